@@ -307,7 +307,7 @@ class RouteParams(ParamGroup):
     mass_kg: float = _p(0.915, 0.0, lo_open=True, doc="Mavic 3E take-off mass")
     speed_m_s: float = _p(5.0, 0.0, lo_open=True)
     air_density: float = _p(1.225, 0.0, lo_open=True)
-    rotor_area_m2: float = _p(0.1307, 0.0, lo_open=True, doc="4 x pi x (0.102 m)^2, 9.4-inch props")
+    rotor_area_m2: float = _p(0.1791, 0.0, lo_open=True, doc="4 x pi x (0.1194 m)^2, 9.4-inch (0.2388 m) props")
     drag_coefficient: float = _p(1.0, 0.0, lo_open=True)
     frontal_area_m2: float = _p(0.0283, 0.0, lo_open=True)
     battery_wh: float = _p(77.0, 0.0, lo_open=True)
