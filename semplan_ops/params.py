@@ -353,6 +353,25 @@ class ReportParams(ParamGroup):
     baselines: bool = True
 
 
+@dataclass(frozen=True)
+class SynthParams(ParamGroup):
+    """`[synth]`: synthetic proxy-mesh generator (`semplan_ops.synthetic`); not part of a site's plan.
+    Lengths in metres; colour noise is the per-face standard deviation on RGB in [0, 1]."""
+
+    section: ClassVar[str] = "synth"
+    size_m: float = _p(200.0, 40.0, 2000.0, doc="side of the square site, m")
+    n_buildings: int = _p(6, 0, 200)
+    include_tower: bool = True
+    n_trees: int = _p(40, 0, 5000)
+    n_water: int = _p(1, 0, 20)
+    n_roads: int = _p(2, 0, 20)
+    n_cars: int = _p(6, 0, 500)
+    edge_m: float = _p(1.0, 0.3, 3.0, doc="target triangle edge length, m")
+    noise_m: float = _p(0.03, 0.0, 0.5, doc="vertex noise standard deviation, m")
+    color_noise: float = _p(0.04, 0.0, 0.5)
+    terrain_amplitude_m: float = _p(2.0, 0.0, 20.0, doc="height range of the gentle terrain, m")
+    building_gap_m: float = _p(15.0, 0.0, 100.0, doc="clearance between buildings and to the site border, m")
+
 GROUPS: tuple[type[ParamGroup], ...] = (
     SiteParams, MeshParams, SegmentationParams, FeatureParams, ClassificationParams, TargetParams,
     CameraParams, ViewpointParams, SafetyParams, SkyViewParams, RouteParams, MissionParams, ReportParams,
