@@ -1,0 +1,380 @@
+"""DSM safety shell (§3.5.1): a gridded top-surface model of the proxy mesh and collision queries on it.
+
+The shell is an m x n grid of d x d cells laid on the XY plane at the proxy's lowest elevation
+`base_z`. Cell (i, j) covers x in [ox + i d, ox + (i+1) d], y in [oy + j d, oy + (j+1) d] (i along x,
+j along y) and becomes the axis-aligned box [base_z, elevation[i, j]] of that footprint; cells whose
+top is base_z (no mesh above them) are empty. `ShellCollider` puts the boxes into one python-fcl
+`DynamicAABBTreeCollisionManager` and answers the viewpoint queries of §3.5.1 (view box collision,
+line of sight, clearance), vectorised on the grid; the grid queries are exact for the union of boxes
+and agree with fcl (tests/test_shell.py checks both).
+
+`adjust_viewpoints` applies the paper's rule: a view whose 2 d_safe box hits the shell, or whose
+line of sight to its sample crosses the shell, is rotated about the sample in the vertical plane,
+upwards, until free, or dropped past the rotation limit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+import pandas as pd
+from scipy import ndimage
+
+from semplan_ops.camera import pitch_yaw_from_direction
+from semplan_ops.params import SafetyParams
+
+#: Bounds of the grid interval (m); the paper uses 0.5-1 m.
+CELL_SIZE_RANGE_M = (0.1, 5.0)
+#: Points per chunk in the vectorised grid queries (bounds temporary memory).
+_CHUNK = 4096
+#: Downward rays start this far (m) above the mesh top.
+_RAY_START_ABOVE_M = 1.0
+
+
+class ShellError(ValueError):
+    """Bad input to the safety shell: the message names the argument, the problem and the fix."""
+
+
+@dataclass(frozen=True)
+class DSMShell:
+    """Gridded DSM safety shell.
+
+    elevation: (m, n) float64, top elevation (m, LOCAL z) of cell (i, j), i along x, j along y;
+        cells with no mesh above them hold base_z.
+    cell_size: grid interval d (m).
+    origin_xy: (2,) float64, the (x, y) of the grid's lower-left corner (m, LOCAL).
+    base_z: the proxy's lowest elevation (m), the bottom of every cell box.
+    """
+
+    elevation: np.ndarray
+    cell_size: float
+    origin_xy: np.ndarray
+    base_z: float
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.elevation.shape
+
+    def cell_centers(self) -> np.ndarray:
+        """(m, n, 2) float64 (x, y) of every cell centre (m)."""
+        m, n = self.shape
+        x = self.origin_xy[0] + (np.arange(m) + 0.5) * self.cell_size
+        y = self.origin_xy[1] + (np.arange(n) + 0.5) * self.cell_size
+        return np.stack(np.meshgrid(x, y, indexing="ij"), axis=-1)
+
+    def occupied(self) -> np.ndarray:
+        """(m, n) bool: cells whose box has positive height."""
+        return self.elevation > self.base_z
+
+    def cell_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes of the occupied cells: (lo (K, 3), hi (K, 3)) corners in metres, K = occupied cells."""
+        occ = self.occupied()
+        i, j = np.nonzero(occ)
+        d = self.cell_size
+        lo = np.column_stack([self.origin_xy[0] + i * d, self.origin_xy[1] + j * d,
+                              np.full(i.size, self.base_z)])
+        hi = np.column_stack([lo[:, 0] + d, lo[:, 1] + d, self.elevation[i, j]])
+        return lo, hi
+
+
+def _check_cell_size(cell_size: float) -> float:
+    lo, hi = CELL_SIZE_RANGE_M
+    if not np.isfinite(cell_size) or not lo <= cell_size <= hi:
+        raise ShellError(f"cell_size = {cell_size!r} m: the DSM grid interval must lie in [{lo}, {hi}] m "
+                         f"(the paper uses 0.5-1 m); set [safety] cell_size_m accordingly")
+    return float(cell_size)
+
+
+def _first_hit_down(vertices, faces, origins, raycaster):
+    """Distances (N,) from origins (N, 3) straight down to the mesh (inf where nothing is hit)."""
+    directions = np.zeros_like(origins)
+    directions[:, 2] = -1.0
+    if raycaster is None:
+        try:
+            from semplan_ops.reconstructability import MeshRaycaster
+        except ImportError:
+            MeshRaycaster = None
+        if MeshRaycaster is not None:
+            raycaster = MeshRaycaster(vertices, faces)
+    if raycaster is not None:
+        return np.asarray(raycaster.first_hit_distance(origins, directions), dtype=np.float64)
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
+    rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
+    return scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+
+
+def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> DSMShell:
+    """Build the DSM safety shell of a mesh by batched vertical ray casting.
+
+    vertices (V, 3) float64 LOCAL metres, faces (F, 3) int; cell_size d in metres, [0.1, 5].
+    raycaster: optional object with `first_hit_distance(origins (N,3), directions (N,3)) -> (N,)`
+        (e.g. `semplan_ops.reconstructability.MeshRaycaster` of the same mesh), reused if given.
+
+    The paper casts an upward ray from each grid point on the base plane and keeps the highest
+    intersection; that is exactly the first hit of a downward ray cast from above the mesh top, so one
+    downward cast per cell centre suffices. Because a cell box must cover everything above its whole
+    footprint (not just above its centre), each cell's top is the max of the centre hit and the mesh
+    vertices falling in the cell: this is exact for a surface that is flat within each cell and
+    conservative wherever a vertex carries the cell's maximum. Cells with no hit hold base_z.
+    """
+    cell_size = _check_cell_size(cell_size)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
+        raise ShellError(f"vertices: expected a non-empty (V, 3) array, got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ShellError(f"faces: expected a non-empty (F, 3) array, got shape {faces.shape}")
+    used = vertices[np.unique(faces)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    extent = hi[:2] - lo[:2]
+    if not np.all(extent > 0):
+        raise ShellError(f"mesh has no horizontal extent (x extent {extent[0]:g} m, y extent {extent[1]:g} m): "
+                         "a DSM shell needs a mesh that covers an area in XY")
+    m, n = np.maximum(np.ceil(extent / cell_size).astype(int), 1)
+    shell_origin = lo[:2].copy()
+    base_z = float(lo[2])
+    centres = DSMShell(np.zeros((m, n)), cell_size, shell_origin, base_z).cell_centers().reshape(-1, 2)
+    z_start = hi[2] + _RAY_START_ABOVE_M
+    origins = np.column_stack([centres, np.full(len(centres), z_start)])
+    t = _first_hit_down(vertices, faces, origins, raycaster)
+    elevation = np.where(np.isfinite(t), z_start - t, base_z).reshape(m, n)
+    # Vertices raise their cell's top so the box covers the whole footprint, not just the centre.
+    ij = np.floor((used[:, :2] - shell_origin) / cell_size).astype(np.int64)
+    ij[:, 0] = np.clip(ij[:, 0], 0, m - 1)
+    ij[:, 1] = np.clip(ij[:, 1], 0, n - 1)
+    np.maximum.at(elevation, (ij[:, 0], ij[:, 1]), used[:, 2])
+    return DSMShell(elevation=np.maximum(elevation, base_z), cell_size=cell_size,
+                    origin_xy=shell_origin, base_z=base_z)
+
+
+def _as_points(name, a) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 1 and a.size == 3:
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ShellError(f"{name}: expected an (N, 3) array of points in metres, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ShellError(f"{name}: contains NaN or infinite coordinates")
+    return a
+
+
+class ShellCollider:
+    """Collision queries against a DSM shell.
+
+    Holds one fcl.Box per occupied cell in a single `fcl.DynamicAABBTreeCollisionManager` (`.manager`)
+    and the grid itself; the public queries are vectorised on the grid and exact for the union of
+    the cell boxes. `boxes_collide(..., backend="fcl")` answers the same question through fcl.
+    """
+
+    def __init__(self, shell: DSMShell):
+        self.shell = shell
+        lo, hi = shell.cell_boxes()
+        size = hi - lo
+        centre = (lo + hi) / 2
+        self._objects = [fcl.CollisionObject(fcl.Box(*s), fcl.Transform(c)) for s, c in zip(size, centre)]
+        self.manager = fcl.DynamicAABBTreeCollisionManager()
+        self.manager.registerObjects(self._objects)
+        self.manager.setup()
+        # Empty cells are -inf so max-over-cells ignores them; the box bottom is always base_z.
+        self._top = np.where(shell.occupied(), shell.elevation, -np.inf)
+        self._blocking_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    @property
+    def n_boxes(self) -> int:
+        return len(self._objects)
+
+    def _cell_index(self, xy):
+        return np.floor((xy - self.shell.origin_xy) / self.shell.cell_size).astype(np.int64)
+
+    def boxes_collide(self, centers, half_size: float, backend: str = "grid") -> np.ndarray:
+        """Do axis-aligned cubes of side 2*half_size (m) centred at centers (N, 3) intersect the shell?
+
+        Returns (N,) bool. backend "grid" (default): exact test on the grid, vectorised -- a cube hits
+        the shell iff the highest occupied cell its footprint overlaps is above the cube's bottom and
+        the cube's top is above base_z. backend "fcl": one fcl box-vs-manager query per cube (slow,
+        the independent reference). Cubes that only touch a box face may differ between backends.
+        """
+        centers = _as_points("centers", centers)
+        if not np.isfinite(half_size) or half_size <= 0:
+            raise ShellError(f"half_size = {half_size!r} m: the view box half side (d_safe) must be > 0")
+        if backend == "fcl":
+            return self._boxes_collide_fcl(centers, float(half_size))
+        if backend != "grid":
+            raise ShellError(f"backend = {backend!r}: use 'grid' or 'fcl'")
+        out = np.zeros(len(centers), dtype=bool)
+        for s in range(0, len(centers), _CHUNK):
+            c = centers[s:s + _CHUNK]
+            top = self._max_top_over_boxes(c[:, :2] - half_size, c[:, :2] + half_size)
+            out[s:s + _CHUNK] = (top > c[:, 2] - half_size) & (c[:, 2] + half_size > self.shell.base_z)
+        return out
+
+    def _max_top_over_boxes(self, lo_xy, hi_xy) -> np.ndarray:
+        """Highest occupied-cell top (-inf if none) over the cells overlapping each rectangle (N, 2)x2."""
+        m, n = self.shell.shape
+        d = self.shell.cell_size
+        i0 = np.floor((lo_xy - self.shell.origin_xy) / d).astype(np.int64)
+        i1 = np.ceil((hi_xy - self.shell.origin_xy) / d).astype(np.int64) - 1
+        i0 = np.maximum(i0, 0)
+        i1 = np.minimum(i1, [m - 1, n - 1])
+        valid = np.all(i1 >= i0, axis=1)
+        wx = int(max((i1[:, 0] - i0[:, 0]).max(initial=0), 0)) + 1
+        wy = int(max((i1[:, 1] - i0[:, 1]).max(initial=0), 0)) + 1
+        # Gather a fixed window per rectangle; offsets past a rectangle's last cell repeat that cell.
+        ii = np.minimum(i0[:, 0, None] + np.arange(wx), i1[:, 0, None]).clip(0, m - 1)
+        jj = np.minimum(i0[:, 1, None] + np.arange(wy), i1[:, 1, None]).clip(0, n - 1)
+        window = self._top[ii[:, :, None], jj[:, None, :]]
+        return np.where(valid, window.max(axis=(1, 2)), -np.inf)
+
+    def _boxes_collide_fcl(self, centers, half_size) -> np.ndarray:
+        box = fcl.CollisionObject(fcl.Box(2 * half_size, 2 * half_size, 2 * half_size), fcl.Transform())
+        request = fcl.CollisionRequest(num_max_contacts=1)
+        out = np.zeros(len(centers), dtype=bool)
+        for k, c in enumerate(centers):
+            box.setTransform(fcl.Transform(c))
+            data = fcl.CollisionData(request=request)
+            self.manager.collide(box, data, fcl.defaultCollisionCallback)
+            out[k] = data.result.is_collision
+        return out
+
+    def point_inside(self, points) -> np.ndarray:
+        """(N,) bool: points (N, 3) inside (or on) a shell box."""
+        points = _as_points("points", points)
+        m, n = self.shell.shape
+        ij = self._cell_index(points[:, :2])
+        inside_grid = (ij[:, 0] >= 0) & (ij[:, 0] < m) & (ij[:, 1] >= 0) & (ij[:, 1] < n)
+        top = np.full(len(points), -np.inf)
+        top[inside_grid] = self._top[ij[inside_grid, 0], ij[inside_grid, 1]]
+        return (points[:, 2] <= top) & (points[:, 2] >= self.shell.base_z)
+
+    def _blocking_grid(self, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+        """(grid (m+2p, n+2p), origin (2,)): top of the shell grown by `clearance`, for segment tests.
+
+        Horizontal growth: each cell takes the max over the cells whose footprint lies within
+        `clearance` of its own (a disc footprint in cell units, scipy maximum_filter); vertical growth:
+        + clearance. This contains the true clearance-neighbourhood of the boxes (conservative by at
+        most one cell). Empty cells are treated as ground at base_z: nothing may pass below the
+        proxy's lowest point.
+        """
+        key = float(clearance)
+        if key in self._blocking_cache:
+            return self._blocking_cache[key]
+        d = self.shell.cell_size
+        p = int(np.ceil(clearance / d))
+        top = np.pad(self.shell.elevation, p, mode="constant", constant_values=-np.inf)
+        if p > 0:
+            off = np.arange(-p, p + 1)
+            gap = np.maximum(np.abs(off) - 1, 0) * d
+            disc = np.hypot(gap[:, None], gap[None, :]) <= clearance
+            top = ndimage.maximum_filter(top, footprint=disc, mode="constant", cval=-np.inf)
+        grown = (top + clearance, self.shell.origin_xy - p * d)
+        self._blocking_cache[key] = grown
+        return grown
+
+    def segments_blocked(self, a, b, clearance: float = 0.0) -> np.ndarray:
+        """(N,) bool: does segment a[k] -> b[k] ((N, 3) each, m) come within `clearance` m of the shell?
+
+        Exact walk over the grid cells each segment crosses (all segments at once): the segment is split
+        at every grid line, and a piece is blocked when its lowest point is below the (clearance-grown,
+        see `_blocking_grid`) top of its cell. With clearance 0 this is exactly "the segment enters a
+        shell box"; space below base_z counts as blocked.
+        """
+        a = _as_points("a", a)
+        b = _as_points("b", b)
+        if a.shape != b.shape:
+            raise ShellError(f"a and b must have the same shape, got {a.shape} and {b.shape}")
+        if not np.isfinite(clearance) or clearance < 0:
+            raise ShellError(f"clearance = {clearance!r} m: must be >= 0")
+        grid, origin = self._blocking_grid(float(clearance))
+        out = np.zeros(len(a), dtype=bool)
+        for s in range(0, len(a), _CHUNK):
+            out[s:s + _CHUNK] = _segments_vs_grid(a[s:s + _CHUNK], b[s:s + _CHUNK], grid, origin,
+                                                  self.shell.cell_size, self.shell.base_z)
+        return out
+
+    def clearance(self, points, window_m: float = 10.0) -> np.ndarray:
+        """(N,) distance (m) from points (N, 3) to the union of shell boxes; 0 inside a box.
+
+        Exact: the distance to every box within `window_m` of the point's cell is computed on the grid
+        (vectorised); a point with no box that close gets its distance from fcl's distance query.
+        """
+        points = _as_points("points", points)
+        d = self.shell.cell_size
+        r = max(int(np.ceil(window_m / d)), 1)
+        m, n = self.shell.shape
+        off = np.arange(-r, r + 1)
+        out = np.empty(len(points))
+        for s in range(0, len(points), _CHUNK // 4):
+            p = points[s:s + _CHUNK // 4]
+            ij = self._cell_index(p[:, :2])
+            ii = ij[:, 0, None] + off
+            jj = ij[:, 1, None] + off
+            x0 = self.shell.origin_xy[0] + ii * d
+            y0 = self.shell.origin_xy[1] + jj * d
+            dx = np.maximum(np.maximum(x0 - p[:, :1], p[:, :1] - (x0 + d)), 0.0)
+            dy = np.maximum(np.maximum(y0 - p[:, 1:2], p[:, 1:2] - (y0 + d)), 0.0)
+            inside = (ii[:, :, None] >= 0) & (ii[:, :, None] < m) & (jj[:, None, :] >= 0) & (jj[:, None, :] < n)
+            top = np.where(inside, self._top[ii.clip(0, m - 1)[:, :, None], jj.clip(0, n - 1)[:, None, :]],
+                           -np.inf)
+            z = p[:, 2, None, None]
+            dz = np.maximum(np.maximum(self.shell.base_z - z, z - top), 0.0)
+            dist = np.sqrt(dx[:, :, None] ** 2 + dy[:, None, :] ** 2 + dz ** 2).min(axis=(1, 2))
+            out[s:s + len(p)] = dist
+        far = out > r * d
+        if np.any(far):
+            out[far] = self._distance_fcl(points[far])
+        return out
+
+    def _distance_fcl(self, points) -> np.ndarray:
+        if self.n_boxes == 0:
+            return np.full(len(points), np.inf)
+        probe = fcl.CollisionObject(fcl.Sphere(1e-9), fcl.Transform())
+        out = np.empty(len(points))
+        for k, p in enumerate(points):
+            probe.setTransform(fcl.Transform(p))
+            data = fcl.DistanceData()
+            self.manager.distance(probe, data, fcl.defaultDistanceCallback)
+            out[k] = max(data.result.min_distance, 0.0)
+        return out
+
+
+def _segments_vs_grid(a, b, grid, origin, d, base_z) -> np.ndarray:
+    """Exact segment-vs-height-grid test for a chunk of segments (see `ShellCollider.segments_blocked`)."""
+    N = len(a)
+    ua = (a[:, :2] - origin) / d
+    ub = (b[:, :2] - origin) / d
+    fa = np.floor(ua).astype(np.int64)
+    fb = np.floor(ub).astype(np.int64)
+    counts = np.abs(fb - fa)
+    ts = [np.zeros(N), np.ones(N)]
+    ids = [np.arange(N), np.arange(N)]
+    for axis in (0, 1):
+        c = counts[:, axis]
+        seg = np.repeat(np.arange(N), c)
+        rank = np.arange(seg.size) - np.repeat(np.cumsum(c) - c, c)
+        forward = ub[seg, axis] > ua[seg, axis]
+        line = np.where(forward, fa[seg, axis] + 1 + rank, fa[seg, axis] - rank)
+        ts.append((line - ua[seg, axis]) / (ub[seg, axis] - ua[seg, axis]))
+        ids.append(seg)
+    t = np.concatenate(ts)
+    seg = np.concatenate(ids)
+    order = np.lexsort((t, seg))
+    t, seg = t[order], seg[order]
+    same = seg[1:] == seg[:-1]
+    t0, t1, s = t[:-1][same], t[1:][same], seg[:-1][same]
+    tm = (t0 + t1) / 2
+    mid = a[s, :2] + tm[:, None] * (b[s, :2] - a[s, :2])
+    ij = np.floor((mid - origin) / d).astype(np.int64)
+    m, n = grid.shape
+    in_grid = (ij[:, 0] >= 0) & (ij[:, 0] < m) & (ij[:, 1] >= 0) & (ij[:, 1] < n)
+    top = np.full(len(s), -np.inf)
+    top[in_grid] = grid[ij[in_grid, 0], ij[in_grid, 1]]
+    za = a[s, 2] + t0 * (b[s, 2] - a[s, 2])
+    zb = a[s, 2] + t1 * (b[s, 2] - a[s, 2])
+    zmin = np.minimum(za, zb)
+    blocked = (zmin < top) | (zmin < base_z)
+    return np.bincount(s[blocked], minlength=N) > 0
