@@ -93,3 +93,19 @@ def in_frustum(points, positions, pitch_deg, yaw_deg, camera: CameraParams = Cam
     tx, ty = half_fov_tangents(camera)
     dist = np.linalg.norm(rel, axis=2)
     return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z) & (dist <= max_distance_m)
+
+
+def in_frustum_pairs(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """Frustum test of matched pairs: point i (N, 3) against view i (positions (N, 3), angles (N,)) -> (N,) bool.
+
+    Same test as `in_frustum` without the range limit, for candidate pairs from a spatial query.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    forward, right, up = camera_basis(pitch_deg, yaw_deg)
+    rel = points - positions
+    z = np.einsum("ij,ij->i", rel, forward)
+    x = np.einsum("ij,ij->i", rel, right)
+    y = np.einsum("ij,ij->i", rel, up)
+    tx, ty = half_fov_tangents(camera)
+    return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z)
