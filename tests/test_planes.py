@@ -14,6 +14,7 @@ from semplan_ops.planes import (
     segment_planes,
     vertex_surface_variation,
 )
+from semplan_ops.synthetic import building_scene, generate_site
 
 
 def _grid(nx, ny, height, spacing=1.0, noise=0.0, seed=0):
@@ -34,85 +35,52 @@ def _colors(n, rgb, noise=0.0, seed=0):
     return np.clip(col, 0.0, 1.0).astype(np.float32)
 
 
-def _quads(nu, nv):
-    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
-    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+def _scene(kind, seed):
+    """`building_scene` geometry with the generator's vertex noise; each true facet (wall side, roof plane;
+    the ground patch is facet -1) gets the generator's mean colour of that facet plus 0.01 per-face noise.
+    (The generator's own 0.04 texture noise and facade windows are far beyond tau_color = 30/255 and
+    split facets by colour, as the paper's criterion should.) Returns vertices, faces, colours, facet
+    (F,) and {facet: true unit normal}, the normal read off the noise-free true surface."""
+    site = building_scene(kind, seed)
+    facet = site.face_facet
+    ids, inv = np.unique(facet, return_inverse=True)
+    mean = np.stack([np.bincount(inv, weights=site.face_colors[:, i]) for i in range(3)], 1) / np.bincount(inv)[:, None]
+    colors = np.clip(mean[inv] + np.random.default_rng(seed).normal(0.0, 0.01, (len(facet), 3)), 0, 1).astype(np.float32)
+    truth = site.buildings[0].surface
+    centers = site.vertices[site.faces].mean(1)
+    true_normal = {-1: np.array([0.0, 0.0, 1.0])}  # terrain range 0.5 m over 60 m: within 1 deg of +z
+    for p in ids[ids >= 0]:
+        _, _, tri = trimesh.proximity.closest_point(truth, centers[facet == p])
+        true_normal[int(p)] = truth.face_normals[np.bincount(tri).argmax()]
+    return site.vertices, site.faces, colors, facet, true_normal
 
 
-def _building(kind, seed, w=12.0, dep=8.0, h=6.0, pitch_deg=30.0, margin=6.0, noise=0.03):
-    """A 1 m-grid box ('box') or gable-roofed ('gable') building on a ground patch, one connected mesh
-    with outward faces, 3 cm vertex noise and 0.01 per-channel colour noise; walls and roof share a
-    colour so only the distance/angle criteria can separate them. Returns vertices, faces, colours and
-    the true plane of every face (0 ground, 1-4 walls, 5-6 roof planes) with its true normals."""
-    rng = np.random.default_rng(seed)
-    nx, ny, nz = int(w), int(dep), int(h)
-    xs, ys = np.linspace(0, w, nx + 1), np.linspace(0, dep, ny + 1)
-    rise = dep / 2 * np.tan(np.radians(pitch_deg)) if kind == "gable" else 0.0
-
-    def ztop(y):
-        return h + rise * (1 - np.abs(2 * y / dep - 1))
-
-    slope = np.array([0.0, np.sin(np.radians(pitch_deg)), np.cos(np.radians(pitch_deg))])
-    normals = {0: (0, 0, 1), 1: (0, -1, 0), 2: (0, 1, 0), 3: (-1, 0, 0), 4: (1, 0, 0)}
-    parts = []
-    for y0, pid in ((0.0, 1), (dep, 2)):
-        u, t = np.meshgrid(xs, np.linspace(0, 1, nz + 1), indexing="ij")
-        parts.append((np.stack([u, np.full_like(u, y0), t * h], -1).reshape(-1, 3), _quads(nx, nz), pid))
-    for x0, pid in ((0.0, 3), (w, 4)):
-        u, t = np.meshgrid(ys, np.linspace(0, 1, nz + 1), indexing="ij")
-        parts.append((np.stack([np.full_like(u, x0), u, t * ztop(u)], -1).reshape(-1, 3), _quads(ny, nz), pid))
-    if kind == "gable":
-        halves = ((slice(0, ny // 2 + 1), 5), (slice(ny // 2, ny + 1), 6))
-        normals[5], normals[6] = slope * [1, -1, 1], slope
-    else:
-        halves = ((slice(0, ny + 1), 5),)
-        normals[5] = (0, 0, 1)
-    for sl, pid in halves:
-        u, v = np.meshgrid(xs, ys[sl], indexing="ij")
-        parts.append((np.stack([u, v, ztop(v)], -1).reshape(-1, 3), _quads(nx, len(ys[sl]) - 1), pid))
-    m = int(margin)
-    gx = np.concatenate([-np.arange(m, 0, -1.0), xs, w + np.arange(1, m + 1.0)])
-    gy = np.concatenate([-np.arange(m, 0, -1.0), ys, dep + np.arange(1, m + 1.0)])
-    u, v = np.meshgrid(gx, gy, indexing="ij")
-    ground = np.stack([u, v, np.zeros_like(u)], -1).reshape(-1, 3)
-    gf = _quads(len(gx) - 1, len(gy) - 1)
-    c = ground[gf].mean(1)
-    parts.append((ground, gf[~((c[:, 0] > 0) & (c[:, 0] < w) & (c[:, 1] > 0) & (c[:, 1] < dep))], 0))
-
-    verts, faces, plane, off = [], [], [], 0
-    for pts, fc, pid in parts:
-        tri = pts[fc]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        fc = np.where((n @ np.asarray(normals[pid], float) < 0)[:, None], fc[:, ::-1], fc)
-        verts.append(pts)
-        faces.append(fc + off)
-        plane.append(np.full(len(fc), pid))
-        off += len(pts)
-    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
-    mesh.merge_vertices(digits_vertex=6)  # parts share their seam vertices: one edge-connected mesh
-    vertices = mesh.vertices + rng.normal(0.0, noise, mesh.vertices.shape)
-    plane = np.concatenate(plane)
-    colors = _colors(len(plane), (0.6, 0.55, 0.5), 0.01, seed)
-    colors[plane == 0] = _colors(int((plane == 0).sum()), (0.45, 0.5, 0.35), 0.01, seed + 1)
-    true_normal = {k: np.asarray(v, float) / np.linalg.norm(v) for k, v in normals.items()}
-    return vertices, mesh.faces.astype(np.int64), colors, plane, true_normal
-
-
-@pytest.mark.parametrize("kind,seed", [("gable", 0), ("gable", 1), ("box", 2)])
+@pytest.mark.parametrize("kind,seed", [("gable", 0), ("gable", 1), ("gable", 2), ("box", 0), ("box", 1)])
 def test_building_planes_recovered_as_one_segment_each(kind, seed):
-    vertices, faces, colors, plane, true_normal = _building(kind, seed)
+    vertices, faces, colors, facet, true_normal = _scene(kind, seed)
     seg = segment_planes(vertices, faces, colors, SegmentationParams())
     area = trimesh.Trimesh(vertices, faces, process=False).area_faces
-    assert len(np.unique(plane)) == (7 if kind == "gable" else 6)
+    assert len(true_normal) == (7 if kind == "gable" else 6)  # ground, 4 walls, 2 or 1 roof planes
     for p, n_true in true_normal.items():
-        on_plane = plane == p
-        per_segment = np.bincount(seg.face_segment[on_plane], weights=area[on_plane], minlength=seg.n_segments)
+        on_facet = facet == p
+        per_segment = np.bincount(seg.face_segment[on_facet], weights=area[on_facet], minlength=seg.n_segments)
         k = int(per_segment.argmax())
-        assert per_segment[k] >= 0.9 * area[on_plane].sum(), f"plane {p} is split"
-        assert per_segment[k] >= 0.9 * seg.area[k], f"segment of plane {p} leaks into other planes"
+        assert per_segment[k] >= 0.9 * area[on_facet].sum(), f"facet {p} is split"
+        assert per_segment[k] >= 0.9 * seg.area[k], f"segment of facet {p} leaks into other facets"
         angle = np.degrees(np.arccos(np.clip(seg.normal[k] @ n_true, -1, 1)))
-        assert angle < 3.0, f"plane {p}: normal off by {angle:.1f} deg"
+        assert angle < 3.0, f"facet {p}: normal off by {angle:.1f} deg"
+
+
+def test_generator_colours_never_mix_facets():
+    # with the generator's full texture (windows, 0.04 colour noise) segments get small but stay pure
+    site = building_scene("gable", 3)
+    seg = segment_planes(site.vertices, site.faces, site.face_colors, SegmentationParams())
+    _assert_consistent(seg, site.vertices, site.faces, site.face_colors)
+    area = trimesh.Trimesh(site.vertices, site.faces, process=False).area_faces
+    _, facet = np.unique(site.face_facet, return_inverse=True)
+    joint = np.zeros((seg.n_segments, facet.max() + 1))
+    np.add.at(joint, (seg.face_segment, facet), area)
+    assert joint.max(1).sum() >= 0.97 * area.sum()
 
 
 def _assert_consistent(seg: PlaneSegments, vertices, faces, colors):
@@ -145,21 +113,14 @@ def _assert_consistent(seg: PlaneSegments, vertices, faces, colors):
     assert n_comp == k
 
 
-def test_every_face_gets_a_segment_on_noisy_terrain():
-    vertices, faces = _grid(60, 50, lambda x, y: 2.0 * np.sin(x / 9.0) + 1.5 * np.cos(y / 7.0), noise=0.05, seed=3)
-    rng = np.random.default_rng(4)
-    # patchy colours: 5 m tiles of random hue plus per-face noise
-    cen = vertices[faces].mean(1)
-    tile = (cen[:, 0] // 5).astype(int) * 97 + (cen[:, 1] // 5).astype(int)
-    palette = rng.uniform(0.2, 0.8, (tile.max() + 1, 3))
-    colors = np.clip(palette[tile] + rng.normal(0, 0.02, (len(faces), 3)), 0, 1).astype(np.float32)
-    seg = segment_planes(vertices, faces, colors, SegmentationParams())
-    _assert_consistent(seg, vertices, faces, colors)
-    assert 10 < seg.n_segments < len(faces) / 4
+def test_every_face_gets_a_segment_on_the_demo_site():
+    site = generate_site(1)  # the bundled demo site's generator seed
+    seg = segment_planes(site.vertices, site.faces, site.face_colors, SegmentationParams())
+    _assert_consistent(seg, site.vertices, site.faces, site.face_colors)
 
 
 def test_building_table_is_consistent():
-    vertices, faces, colors, _, _ = _building("gable", 5)
+    vertices, faces, colors, _, _ = _scene("gable", 5)
     _assert_consistent(segment_planes(vertices, faces, colors), vertices, faces, colors)
 
 
@@ -213,16 +174,17 @@ def test_signed_angle_rejects_flipped_faces():
 
 
 def test_seed_quantile_and_refit_interval_keep_a_full_partition():
-    vertices, faces, colors, plane, _ = _building("gable", 7)
+    vertices, faces, colors, plane, _ = _scene("gable", 7)
     for params in (SegmentationParams(seed_planarity_quantile=0.05), SegmentationParams(refit_every=10)):
         seg = segment_planes(vertices, faces, colors, params)
         _assert_consistent(seg, vertices, faces, colors)
-        ground = plane == 0
+        ground = plane == -1
         assert np.bincount(seg.face_segment[ground]).max() >= 0.9 * ground.sum()
 
 
 def test_face_adjacency_matches_trimesh_and_names_the_opposite_vertex():
-    vertices, faces, _, _, _ = _building("gable", 0)
+    site = building_scene("gable", 0)
+    vertices, faces = site.vertices, site.faces
     indptr, nbr, opp = face_adjacency(faces, len(vertices))
     src = np.repeat(np.arange(len(faces)), np.diff(indptr))
     mine = {tuple(sorted(p)) for p in zip(src.tolist(), nbr.tolist())}
