@@ -1,0 +1,60 @@
+"""Conversions between semplan_ops values and stored artifacts (ArrayBundle / DataFrame)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_ops.mesh_io import ProxyMesh
+
+
+def mesh_to_bundle(mesh: ProxyMesh) -> ArrayBundle:
+    arrays = {
+        "vertices": mesh.vertices, "faces": mesh.faces, "face_colors": mesh.face_colors,
+        "origin": mesh.origin, "input_face_index": mesh.input_face_index,
+    }
+    if mesh.gt_labels is not None:
+        arrays["gt_labels"] = mesh.gt_labels
+    return ArrayBundle(arrays=arrays, attrs={"n_input_faces": int(mesh.n_input_faces),
+                                             "report": _plain(mesh.report)})
+
+
+def bundle_to_mesh(bundle: ArrayBundle) -> ProxyMesh:
+    return ProxyMesh(
+        vertices=bundle["vertices"], faces=bundle["faces"], face_colors=bundle["face_colors"],
+        origin=bundle["origin"], gt_labels=bundle.get("gt_labels"),
+        input_face_index=bundle["input_face_index"], n_input_faces=int(bundle.attrs["n_input_faces"]),
+        report=dict(bundle.attrs.get("report", {})),
+    )
+
+
+def segments_to_artifacts(segments) -> ArrayBundle:
+    """PlaneSegments -> bundle with `face_segment` (F,) and the `segments` table."""
+    return ArrayBundle(arrays={"face_segment": np.asarray(segments.face_segment, dtype=np.int64)},
+                       tables={"segments": segments.table()})
+
+
+def _plain(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, (int, float, str, bool, list)) or v is None:
+            out[k] = v
+        elif isinstance(v, dict):
+            out[k] = _plain(v)
+        else:
+            out[k] = str(v)
+    return out
+
+
+def shell_to_bundle(shell) -> ArrayBundle:
+    return ArrayBundle(arrays={"elevation": shell.elevation, "origin_xy": np.asarray(shell.origin_xy)},
+                       attrs={"cell_size": float(shell.cell_size), "base_z": float(shell.base_z)})
+
+
+def bundle_to_shell(bundle: ArrayBundle):
+    from semplan_ops.shell import DSMShell
+
+    return DSMShell(elevation=bundle["elevation"], cell_size=float(bundle.attrs["cell_size"]),
+                    origin_xy=bundle["origin_xy"], base_z=float(bundle.attrs["base_z"]))

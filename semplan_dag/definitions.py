@@ -1,0 +1,35 @@
+"""The Dagster code location: every asset, check, sensor, schedule and resource of semplan."""
+
+from __future__ import annotations
+
+import os
+
+import dagster as dg
+
+from semplan_dag.defs import automation, mesh, sources
+from semplan_dag.defs.common import IO_MANAGER_KEY
+from semplan_dag.io_manager import SemplanIOManager
+from semplan_dag.sites import SiteStore
+
+ASSET_MODULES = [mesh]
+
+
+def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = None) -> dg.Definitions:
+    """Definitions with the sites folder and artifact store taken from arguments or the environment
+    (SEMPLAN_SITES_DIR, default data/sites; SEMPLAN_ARTIFACTS, default .semplan/artifacts)."""
+    sites_dir = sites_dir or os.environ.get("SEMPLAN_SITES_DIR", "data/sites")
+    artifacts_dir = artifacts_dir or os.environ.get("SEMPLAN_ARTIFACTS", ".semplan/artifacts")
+    assets = [sources.site_mesh, *sources.param_sources]
+    checks = []
+    for module in ASSET_MODULES:
+        assets += dg.load_assets_from_modules([module])
+        checks += dg.load_asset_checks_from_modules([module])
+    return dg.Definitions(
+        assets=assets,
+        asset_checks=checks,
+        sensors=[automation.site_sensor, automation.automation_sensor],
+        resources={IO_MANAGER_KEY: SemplanIOManager(base_path=artifacts_dir), "sites": SiteStore(sites_dir=sites_dir)},
+    )
+
+
+defs = build_definitions()

@@ -1,0 +1,57 @@
+"""Shared pieces of the asset definitions: the site partitions, the asset decorator, data versions."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+from collections.abc import Sequence
+
+import dagster as dg
+
+from semplan_dag.artifacts import content_version
+
+site_partitions = dg.DynamicPartitionsDefinition(name="site")
+
+IO_MANAGER_KEY = "semplan_io"
+
+
+def param_key(name: str) -> dg.AssetKey:
+    """Key of a parameter source asset: a site.toml section, or `viewpoints_<class>`."""
+    return dg.AssetKey(f"{name}_params")
+
+
+def ops_code_version(*modules: str) -> str:
+    """Code version = hash of the semplan_ops modules an asset runs, so editing them marks it stale."""
+    h = hashlib.sha256()
+    for module in ("params", *modules):
+        spec = importlib.util.find_spec(f"semplan_ops.{module}")
+        with open(spec.origin, "rb") as fh:
+            h.update(fh.read())
+    return h.hexdigest()[:12]
+
+
+def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (), deps=(), **kwargs):
+    """Decorator for a per-site asset: site partitions, eager automation, Parquet/Zarr IO manager,
+    parameter-source dependencies and a code version derived from the ops it calls."""
+
+    def decorate(fn):
+        return dg.asset(
+            partitions_def=site_partitions,
+            deps=[*(param_key(p) for p in params), *deps],
+            automation_condition=dg.AutomationCondition.eager(),
+            code_version=ops_code_version(*ops),
+            group_name=group,
+            io_manager_key=IO_MANAGER_KEY,
+            **kwargs,
+        )(fn)
+
+    return decorate
+
+
+def versioned(value, **metadata) -> dg.Output:
+    """Wrap an asset value with a data version hashed from its content, plus metadata."""
+    return dg.Output(value, data_version=dg.DataVersion(content_version(value)), metadata=metadata)
+
+
+def table_preview(df, n: int = 5) -> dg.MetadataValue:
+    return dg.MetadataValue.md(df.head(n).to_markdown(index=False) if len(df) else "(empty)")

@@ -1,0 +1,128 @@
+"""Semantic segmentation stage (§3.3.2): segment features, the random-forest model, the labelled mesh."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_dag.convert import bundle_to_mesh
+from semplan_dag.defs.common import IO_MANAGER_KEY, ops_code_version, site_asset, table_preview, versioned
+from semplan_dag.sites import SiteStore, file_version
+from semplan_ops.classify import (
+    build_training_set, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
+    training_meshes,
+)
+from semplan_ops.features import segment_features as compute_segment_features
+from semplan_ops.labels import CLASS_NAMES
+from semplan_ops.params import ModelParams
+
+
+class ModelConfig(dg.ConfigurableResource):
+    """Training of the semantic model: SUM-RF settings (ModelParams) and an optional folder of
+    SUM-format training tiles (a user who downloaded SUM points `training_dir` there)."""
+
+    training_dir: str = ""
+    n_estimators: int = 200
+    training_seeds: list[int] = list(ModelParams().training_seeds)
+    tile_size_m: float = 120.0
+
+    def params(self) -> ModelParams:
+        return ModelParams(training_dir=self.training_dir, n_estimators=self.n_estimators,
+                           training_seeds=tuple(self.training_seeds))
+
+    def version(self) -> str:
+        """Hash of the settings and of every training file's bytes."""
+        files = sorted(Path(self.training_dir).glob("*.ply")) if self.training_dir else []
+        blob = {"params": self.params().to_dict(), "tile_size_m": self.tile_size_m,
+                "files": [(f.name, file_version(f)) for f in files]}
+        return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dg.observable_source_asset(group_name="inputs",
+                            description="Training tiles and settings of the semantic model (hash).")
+def training_data(model_config: ModelConfig) -> dg.DataVersion:
+    return dg.DataVersion(model_config.version())
+
+
+@site_asset(group="semantics", params=("features",), ops=("features",),
+            description="44 handcrafted features per plane segment (SUM random-forest features, §3.3.2).")
+def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+                     plane_segments: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    mesh = bundle_to_mesh(proxy_mesh)
+    table = compute_segment_features(mesh.vertices, mesh.faces, mesh.face_colors, plane_segments["face_segment"],
+                                     plane_segments.tables["segments"], sites.params(context.partition_key).features)
+    return versioned(table, rows=len(table), columns=len(table.columns) - 1)
+
+
+@dg.asset(group_name="semantics", io_manager_key=IO_MANAGER_KEY, deps=[training_data],
+          code_version=ops_code_version("classify", "features", "planes", "synthetic"),
+          automation_condition=dg.AutomationCondition.eager(),
+          description="Random forest (200 trees, depth 50, balanced classes) trained on labelled tiles; "
+                      "saved with skops. Metadata: per-class precision/recall/IoU on a held-out tile.")
+def semantic_model(context: dg.AssetExecutionContext, model_config: ModelConfig):
+    params = model_config.params()
+    from semplan_ops.params import SynthParams
+
+    synth = SynthParams(size_m=model_config.tile_size_m)
+    tiles = training_meshes(params, synth)
+    heldout = training_meshes(ModelParams(training_seeds=(params.heldout_seed,)), synth)[0]
+    train = build_training_set(tiles)
+    model = train_semantic_model(train.X, train.y, train.sample_weight, params)
+    metrics = _heldout_metrics(model, heldout)
+    context.add_output_metadata({
+        "training_tiles": [t.name for t in tiles], "segments": len(train.y),
+        "heldout_tile": heldout.name, "heldout_accuracy": metrics["accuracy"],
+        "heldout_per_class": dg.MetadataValue.md(_metrics_md(metrics)),
+    })
+    return model
+
+
+def _heldout_metrics(model, tile) -> dict:
+    from semplan_ops.classify import face_areas
+    from semplan_ops.planes import segment_planes
+
+    segments = segment_planes(tile.vertices, tile.faces, tile.face_colors)
+    features = compute_segment_features(tile.vertices, tile.faces, tile.face_colors, segments.face_segment,
+                                        segments.table())
+    labels, _, _ = predict_face_labels(model, features, segments.face_segment)
+    return label_metrics(labels, tile.face_labels, face_areas(tile.vertices, tile.faces))
+
+
+def _fmt(value) -> str:
+    return "-" if value is None else f"{value:.3f}"
+
+
+def _metrics_md(metrics: dict) -> str:
+    rows = ["| class | precision | recall | IoU |", "|---|---|---|---|"]
+    for name, m in metrics["per_class"].items():
+        rows.append(f"| {name} | {_fmt(m['precision'])} | {_fmt(m['recall'])} | {_fmt(m['iou'])} |")
+    return "\n".join(rows) + f"\n\naccuracy (area-weighted): {metrics['accuracy']:.3f}"
+
+
+@site_asset(group="semantics", params=("classification",), ops=("classify",),
+            description="Per-face semantic labels (SUM codes) after the paper's post-processing.")
+def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+                   plane_segments: ArrayBundle, segment_features: pd.DataFrame, semantic_model) -> dg.Output[ArrayBundle]:
+    mesh = bundle_to_mesh(proxy_mesh)
+    raw, segment_labels, proba = predict_face_labels(semantic_model, segment_features, plane_segments["face_segment"])
+    labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context.partition_key).classification)
+    areas = mesh.face_areas()
+    table = pd.DataFrame({"segment_id": segment_features["segment_id"].to_numpy(np.int64),
+                          "label": segment_labels.astype(np.int8),
+                          "class": [CLASS_NAMES[int(c)] for c in segment_labels],
+                          "confidence": proba.max(axis=1)})
+    metadata = {f"area_{CLASS_NAMES[c]}_m2": float(areas[labels == c].sum()) for c in np.unique(labels)}
+    metadata["relabelled_faces"] = int((labels != raw).sum())
+    if mesh.gt_labels is not None:
+        metrics = label_metrics(labels, mesh.gt_labels, areas)
+        metadata["accuracy"] = metrics["accuracy"]
+        metadata["per_class"] = dg.MetadataValue.md(_metrics_md(metrics))
+        metadata["confusion_m2"] = dg.MetadataValue.json({"classes": metrics["classes"], "matrix": metrics["confusion_m2"]})
+    bundle = ArrayBundle(arrays={"face_labels": labels.astype(np.int8)}, tables={"segments": table})
+    return versioned(bundle, **metadata, preview=table_preview(table))

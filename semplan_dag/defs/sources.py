@@ -1,0 +1,31 @@
+"""Observable source assets: the site mesh file and one parameter source per site.toml section.
+
+Each observation returns the data version of every site partition: the mesh's file hash, and for
+parameters the hash of the section's effective values (see `semplan_dag.sites.param_versions`).
+"""
+
+from __future__ import annotations
+
+import dagster as dg
+
+from semplan_dag.defs.common import site_partitions
+from semplan_dag.sites import SiteStore, file_version, param_source_names, param_versions
+
+
+@dg.observable_source_asset(partitions_def=site_partitions, group_name="inputs",
+                            description="The site's proxy mesh file (data version = hash of its bytes).")
+def site_mesh(sites: SiteStore) -> dg.DataVersionsByPartition:
+    return dg.DataVersionsByPartition({name: file_version(s.mesh) for name, s in sites.sites().items()})
+
+
+def _param_source(name: str) -> dg.SourceAsset:
+    @dg.observable_source_asset(name=name, partitions_def=site_partitions, group_name="inputs",
+                                description=f"Parameters `{name}` of each site's site.toml (hash of the values).")
+    def _observe(sites: SiteStore) -> dg.DataVersionsByPartition:
+        return dg.DataVersionsByPartition(
+            {site: param_versions(s.params_file)[name] for site, s in sites.sites().items()})
+
+    return _observe
+
+
+param_sources = [_param_source(name) for name in param_source_names()]

@@ -1,0 +1,54 @@
+"""Multi-resolution viewpoints (§3.4.2): one flight-strip table per class, then the merged set with
+submodular point-target views."""
+
+from __future__ import annotations
+
+import dagster as dg
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_dag.convert import bundle_to_mesh
+from semplan_dag.defs.common import site_asset, versioned
+from semplan_dag.sites import SiteStore
+from semplan_ops.labels import PHOTO_CLASSES
+from semplan_ops.reconstructability import MeshRaycaster
+from semplan_ops.viewpoints import class_viewpoints, merge_viewpoints
+
+
+def _class_asset(cls: str):
+    @site_asset(name=f"viewpoints_{cls}", group="viewpoints", ops=("viewpoints", "camera"),
+                params=("viewpoints", f"viewpoints_{cls}", "camera"),
+                description=f"Flight-strip viewpoints on the {cls} surface and line targets.")
+    def _asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+        params = sites.params(context.partition_key)
+        table = class_viewpoints(photo_targets, cls, params.viewpoints, params.camera)
+        return versioned(table, views=len(table), strips=int(table["strip_id"].nunique()) if len(table) else 0,
+                         distance_m=params.viewpoints.class_distance(cls))
+
+    return _asset
+
+
+class_assets = [_class_asset(cls) for cls in PHOTO_CLASSES]
+
+
+@site_asset(group="viewpoints", ops=("viewpoints", "reconstructability", "camera"), params=("viewpoints", "camera"),
+            ins={f"viewpoints_{cls}": dg.AssetIn() for cls in PHOTO_CLASSES},
+            description="All viewpoints: the class tables merged plus greedy submodular point-target views.")
+def viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
+               proxy_mesh: ArrayBundle, **class_tables: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+    params = sites.params(context.partition_key)
+    mesh = bundle_to_mesh(proxy_mesh)
+    tables = {name.removeprefix("viewpoints_"): t for name, t in class_tables.items()}
+    table, summary = merge_viewpoints(tables, photo_targets, MeshRaycaster(mesh.vertices, mesh.faces),
+                                      params.viewpoints, params.camera)
+    return versioned(table, views=len(table), **_flat(summary))
+
+
+def _flat(summary: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}_"))
+        elif isinstance(value, (int, float, str, bool)):
+            out[f"{prefix}{key}"] = value
+    return out

@@ -1,0 +1,97 @@
+"""Writes the output folder contract (DESIGN.md "Output folder") from the stored artifacts.
+
+Everything is written in the input mesh's frame (local + origin). Files are written to a temporary
+name and renamed, so an export that fails part-way leaves earlier good files in place.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from upath import UPath
+
+from semplan_dag.convert import bundle_to_mesh
+from semplan_dag.io_manager import load_artifact, parquet_bytes
+from semplan_dag.sites import SiteInputs
+
+VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
+                     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id"]
+ROUTE_COLUMNS = ["order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j"]
+
+
+def artifact(base: str, asset: str, site: str):
+    """The stored value of an asset partition, or None when it has not been materialised."""
+    for kind, suffix in (("table", ".parquet"), ("bundle", ".zarr"), ("json", ".json"), ("files", ".files")):
+        path = UPath(base) / asset / f"{site}{suffix}"
+        if path.exists():
+            return load_artifact(path, kind)
+    return None
+
+
+def _write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"), ("target_x", "target_y", "target_z"))):
+    df = df.copy()
+    for triple in columns:
+        if all(c in df for c in triple):
+            for c, o in zip(triple, origin):
+                df[c] = df[c].astype(np.float64) + float(o)
+    return df
+
+
+def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
+    """Write every available contract file for a site into `out`; returns the file names written."""
+    from semplan_ops.mesh_io import write_polygons_ply, write_segmentation_ply
+
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[str] = []
+    mesh_bundle = artifact(base, "proxy_mesh", site.name)
+    if mesh_bundle is None:
+        return written
+    mesh = bundle_to_mesh(mesh_bundle)
+    segmented = artifact(base, "segmented_mesh", site.name)
+    if segmented is not None:
+        write_segmentation_ply(out / "segmentation.ply", mesh, segmented["face_labels"])
+        written.append("segmentation.ply")
+    buildings = artifact(base, "building_polygons", site.name)
+    if buildings is not None:
+        polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
+        write_polygons_ply(out / "buildings.ply", polygons, mesh.origin)
+        written.append("buildings.ply")
+    route = artifact(base, "aco_route", site.name)
+    views = artifact(base, "sky_view_ratios", site.name)
+    if route is not None and views is not None:
+        photos = views[views["view_id"].isin(route["view_id"])]
+        _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
+        _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
+        written += ["viewpoints.parquet", "route.parquet"]
+    for asset in ("flight_mission", "plan_report"):
+        bundle = artifact(base, asset, site.name)
+        if bundle is not None and hasattr(bundle, "files"):
+            for name, data in bundle.files.items():
+                _write(out / name, data)
+                written.append(name)
+    return written
+
+
+def summary_lines(base: str, site: SiteInputs, written: list[str], out: Path) -> list[str]:
+    """The plan summary printed at the end of `semplan plan`."""
+    lines = []
+    report_path = out / "report.json"
+    if report_path.exists():
+        report = json.loads(report_path.read_text())
+        lines.append(f"  images {report['n_images']}  energy {report['energy_wh']:.1f} Wh "
+                     f"({report['battery_pct']:.0f} % battery)  sorties {report['n_sorties']}  "
+                     f"path {report['path_length_m']:.0f} m  min clearance {report['min_clearance_m']:.1f} m")
+        for line in report.get("comparison_lines", []):
+            lines.append(f"  {line}")
+    lines.append(f"  wrote: {', '.join(written) if written else '(nothing yet)'}")
+    return lines

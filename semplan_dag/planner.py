@@ -1,0 +1,168 @@
+"""In-process planning of one site, as the CLI and the tests run it.
+
+The same steps the automation sensor takes in a deployment: register the site partition, observe its
+source assets (mesh hash, parameter-section hashes), resolve which assets of that partition are stale
+or missing from Dagster's own data-version provenance, and materialize only those.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import dagster as dg
+from dagster._core.asset_graph_view.asset_graph_view import AssetGraphView
+from dagster._core.definitions.data_version import CachingStaleStatusResolver, StaleStatus, DATA_VERSION_TAG
+from dagster._core.definitions.temporal_context import TemporalContext
+from dagster._core.events import DagsterEventType
+from dagster._time import get_current_datetime
+
+from semplan_dag.defs.automation import observation_events
+from semplan_dag.defs.common import site_partitions
+from semplan_dag.sites import SiteInputs, site_versions
+
+QUIET = {"loggers": {"console": {"config": {"log_level": "CRITICAL"}}}}
+
+
+@dataclass
+class PlanRun:
+    """What one planning pass did for a site."""
+
+    site: str
+    observed: list[str] = field(default_factory=list)
+    planned: list[str] = field(default_factory=list)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    success: bool = True
+    error: str = ""
+
+
+class PlanError(RuntimeError):
+    """A stage failed; the message is the underlying error's."""
+
+
+def _resolver(instance: dg.DagsterInstance, asset_graph) -> CachingStaleStatusResolver:
+    view = AssetGraphView(
+        temporal_context=TemporalContext(effective_dt=get_current_datetime(), last_event_id=None),
+        instance=instance, asset_graph=asset_graph)
+    return CachingStaleStatusResolver(instance=instance, asset_graph=asset_graph, loading_context=view)
+
+
+def register_site(instance: dg.DagsterInstance, site: str) -> None:
+    if not instance.has_dynamic_partition(site_partitions.name, site):
+        instance.add_dynamic_partitions(site_partitions.name, [site])
+
+
+def observe_site(instance: dg.DagsterInstance, site: SiteInputs) -> list[str]:
+    """Record new data versions of the site's source assets; returns the sources that changed."""
+    previous = {}
+    for key in site_versions(site):
+        record = instance.get_latest_data_version_record(dg.AssetKey(key), is_source=True, partition_key=site.name)
+        if record is not None and record.asset_observation is not None:
+            previous[key] = record.asset_observation.tags.get(DATA_VERSION_TAG)
+    events = observation_events(site.name, site_versions(site), previous)
+    for event in events:
+        instance.report_runless_asset_event(event)
+    return [e.asset_key.to_user_string() for e in events]
+
+
+def stale_or_missing(defs: dg.Definitions, instance: dg.DagsterInstance, site: str,
+                     until: Sequence[str] | None = None) -> list[dg.AssetKey]:
+    """Materializable assets of the partition (and unpartitioned ones) that are stale or missing,
+    in topological order; with `until`, only those assets and their ancestors are considered."""
+    graph = defs.resolve_asset_graph()
+    resolver = _resolver(instance, graph)
+    scope = None
+    if until:
+        targets = {dg.AssetKey(k) for k in until}
+        scope = targets | {a for t in targets for a in graph.get_ancestor_asset_keys(t)}
+    keys = []
+    for level in graph.toposorted_asset_keys_by_level:
+        for key in sorted(level):
+            node = graph.get(key)
+            if not node.is_materializable or (scope is not None and key not in scope):
+                continue
+            status = resolver.get_status(key, site if node.is_partitioned else None)
+            if status in (StaleStatus.STALE, StaleStatus.MISSING):
+                keys.append(key)
+    return keys
+
+
+def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
+              progress: Callable[[str, float, str], None] | None = None,
+              until: Sequence[str] | None = None) -> PlanRun:
+    """Register, observe, and materialize what is stale or missing for one site (up to `until`)."""
+    run = PlanRun(site=site.name)
+    register_site(instance, site.name)
+    run.observed = observe_site(instance, site)
+    keys = stale_or_missing(defs, instance, site.name, until)
+    run.planned = [k.to_user_string() for k in keys]
+    graph = defs.resolve_asset_graph()
+    unpartitioned = [k for k in keys if not graph.get(k).is_partitioned]
+    partitioned = [k for k in keys if graph.get(k).is_partitioned]
+    for batch, partition in ((unpartitioned, None), (partitioned, site.name)):
+        if not batch or not run.success:
+            continue
+        _materialize(defs, instance, batch, partition, run, progress)
+    return run
+
+
+def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> None:
+    job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys))
+    tag = uuid.uuid4().hex
+    stop = threading.Event()
+    watcher = threading.Thread(target=_watch, args=(instance, tag, run, progress, stop), daemon=True)
+    watcher.start()
+    try:
+        result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET,
+                                        tags={"semplan/plan": tag}, raise_on_error=False)
+    finally:
+        stop.set()
+        watcher.join()
+    if not result.success:
+        run.success = False
+        run.error = _failure_message(result)
+
+
+def _watch(instance, tag, run: PlanRun, progress, stop: threading.Event) -> None:
+    """Report each finished step as it lands in the event log (one line per stage)."""
+    seen = set()
+    started: dict[str, float] = {}
+    run_id = None
+    while True:
+        done = stop.is_set()
+        if run_id is None:
+            runs = instance.get_runs(filters=dg.RunsFilter(tags={"semplan/plan": tag}), limit=1)
+            run_id = runs[0].run_id if runs else None
+        if run_id is not None:
+            for record in instance.all_logs(run_id):
+                ev = record.dagster_event
+                if ev is None or record.storage_id in seen:
+                    continue
+                seen.add(record.storage_id)
+                step = ev.step_key
+                if ev.event_type == DagsterEventType.STEP_START:
+                    started[step] = record.timestamp
+                elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
+                    seconds = record.timestamp - started.get(step, record.timestamp)
+                    ok = ev.event_type == DagsterEventType.STEP_SUCCESS
+                    run.stage_seconds[step] = seconds
+                    if progress:
+                        progress(step, seconds, "ok" if ok else "FAILED")
+        if done:
+            return
+        time.sleep(0.2)
+
+
+def _failure_message(result) -> str:
+    for event in result.all_events:
+        if event.event_type == DagsterEventType.STEP_FAILURE:
+            error = event.step_failure_data.error
+            while error is not None and error.cause is not None and error.cls_name in (
+                    "DagsterExecutionStepExecutionError", "DagsterUserCodeExecutionError"):
+                error = error.cause
+            if error is not None:
+                return f"{event.step_key}: {error.message.strip()}"
+    return "planning failed"
