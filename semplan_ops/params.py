@@ -259,11 +259,11 @@ class ViewpointParams(ParamGroup):
     h_threshold: float = _p(1.3, 0.0, lo_open=True, doc="reconstructability H_T")
     d_max_factor: float = _p(2.0, 1.0, doc="d_max = factor x class distance")
     classes: tuple = _p(PHOTO_CLASSES, doc="classes that get views")
-
-    def check(self):
     nadir_tolerance_deg: float = _p(5.0, 0.0, 30.0, doc="surfaces this close to horizontal fly nadir, strip direction free")
     point_tilt_deg: float = _p(20.0, 0.0, 60.0, doc="tilt of 4 extra point-target candidates; 0 = Eq. (6) view only")
     ray_offset_m: float = _p(0.3, 0.0, doc="visibility rays start this far off the target plane (proxy-mesh noise)")
+
+    def check(self):
         unknown = [c for c in self.classes if c not in PHOTO_CLASSES]
         if unknown:
             raise ParamError(f"[viewpoints] classes = {list(self.classes)}: unknown class {unknown[0]!r}; "
