@@ -116,11 +116,14 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
         (e.g. `semplan_ops.reconstructability.MeshRaycaster` of the same mesh), reused if given.
 
     The paper casts an upward ray from each grid point on the base plane and keeps the highest
-    intersection; that is exactly the first hit of a downward ray cast from above the mesh top, so one
-    downward cast per cell centre suffices. Because a cell box must cover everything above its whole
-    footprint (not just above its centre), each cell's top is the max of the centre hit and the mesh
-    vertices falling in the cell: this is exact for a surface that is flat within each cell and
-    conservative wherever a vertex carries the cell's maximum. Cells with no hit hold base_z.
+    intersection; that is exactly the first hit of a downward ray cast from above the mesh top, so
+    downward casts are used. A cell box must cover everything above its whole footprint, not just
+    above its centre (a facade crossing a cell off-centre would otherwise stick out of the shell), so
+    rays are cast on a half-cell lattice -- each cell's centre, corners and edge midpoints -- and a
+    cell's top is the max of its 9 lattice hits and of the mesh vertices falling in the cell. Any
+    surface crossing a cell edge or reaching a lattice point is therefore covered; only detail
+    smaller than half a cell between lattice points and vertices can be under-estimated. Cells with
+    no hit hold base_z.
     """
     cell_size = _check_cell_size(cell_size)
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -138,11 +141,15 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     m, n = np.maximum(np.ceil(extent / cell_size).astype(int), 1)
     shell_origin = lo[:2].copy()
     base_z = float(lo[2])
-    centres = DSMShell(np.zeros((m, n)), cell_size, shell_origin, base_z).cell_centers().reshape(-1, 2)
+    lx = shell_origin[0] + np.arange(2 * m + 1) * (cell_size / 2)
+    ly = shell_origin[1] + np.arange(2 * n + 1) * (cell_size / 2)
+    lattice = np.stack(np.meshgrid(lx, ly, indexing="ij"), axis=-1).reshape(-1, 2)
     z_start = hi[2] + _RAY_START_ABOVE_M
-    origins = np.column_stack([centres, np.full(len(centres), z_start)])
+    origins = np.column_stack([lattice, np.full(len(lattice), z_start)])
     t = _first_hit_down(vertices, faces, origins, raycaster)
-    elevation = np.where(np.isfinite(t), z_start - t, base_z).reshape(m, n)
+    hits = np.where(np.isfinite(t), z_start - t, base_z).reshape(2 * m + 1, 2 * n + 1)
+    # Cell (i, j) owns lattice points [2i, 2i+2] x [2j, 2j+2].
+    elevation = np.lib.stride_tricks.sliding_window_view(hits, (3, 3))[::2, ::2].max(axis=(2, 3))
     # Vertices raise their cell's top so the box covers the whole footprint, not just the centre.
     ij = np.floor((used[:, :2] - shell_origin) / cell_size).astype(np.int64)
     ij[:, 0] = np.clip(ij[:, 0], 0, m - 1)
@@ -378,3 +385,116 @@ def _segments_vs_grid(a, b, grid, origin, d, base_z) -> np.ndarray:
     zmin = np.minimum(za, zb)
     blocked = (zmin < top) | (zmin < base_z)
     return np.bincount(s[blocked], minlength=N) > 0
+
+
+#: Safety statuses and reasons written by `adjust_viewpoints`.
+SAFETY_STATUSES = ("unchanged", "moved", "dropped")
+REASON_BOX = "box collides"
+REASON_SIGHT = "line of sight blocked"
+
+
+def sight_margin_m(cell_size: float) -> float:
+    """Length (m) of the sight line next to its sample that is not tested against the shell.
+
+    A sample lies on the mesh surface, and the DSM cell holding a facade sample is raised to the
+    roof top over its whole footprint, which reaches up to one cell diagonal (sqrt(2) d) out from the
+    facade. Stopping the sight line 2 sqrt(2) d short of the sample clears that cell for every view
+    within 60 deg of the facade normal (cos 60 deg = 1/2).
+    """
+    return 2.0 * np.sqrt(2.0) * cell_size
+
+
+def sight_lines_blocked(collider: ShellCollider, positions, samples) -> np.ndarray:
+    """(N,) bool: is the line of sight from positions (N, 3) to samples (N, 3) (m) crossed by the shell?
+
+    The last `sight_margin_m(cell_size)` metres next to the sample are not tested (see there); a view
+    closer to its sample than twice that margin is tested over its first half.
+    """
+    positions = _as_points("positions", positions)
+    samples = _as_points("samples", samples)
+    ray = positions - samples
+    length = np.linalg.norm(ray, axis=1)
+    margin = np.minimum(sight_margin_m(collider.shell.cell_size), length / 2)
+    end = samples + ray * (margin / np.where(length > 0, length, 1.0))[:, None]
+    return collider.segments_blocked(positions, end)
+
+
+def _rotate_up(offset, angle_deg):
+    """Rotate view offsets (N, 3) (view - sample) upward by angle_deg (N,) in their vertical plane.
+
+    The elevation angle is capped at 90 deg (straight above the sample); offsets with no horizontal
+    component stay as they are.
+    """
+    length = np.linalg.norm(offset, axis=1)
+    horizontal = np.hypot(offset[:, 0], offset[:, 1])
+    elev = np.arctan2(offset[:, 2], horizontal)
+    new_elev = np.minimum(elev + np.radians(angle_deg), np.pi / 2)
+    u = offset[:, :2] / np.where(horizontal > 0, horizontal, 1.0)[:, None]
+    out = np.column_stack([u * (length * np.cos(new_elev))[:, None], length * np.sin(new_elev)])
+    return np.where((horizontal > 0)[:, None], out, offset)
+
+
+def adjust_viewpoints(views: pd.DataFrame, collider: ShellCollider, params: SafetyParams = SafetyParams()
+                      ) -> pd.DataFrame:
+    """Obstacle-avoidance adjustment of viewpoints against the DSM safety shell (§3.5.1).
+
+    views: internal viewpoint table (x, y, z, pitch_deg, yaw_deg, target_x/y/z, ... LOCAL metres).
+    A view is unsafe when its cube of side 2 d_safe hits the shell or its line of sight to its sample
+    is blocked (`sight_lines_blocked`). An unsafe view is rotated about its sample in the vertical
+    plane containing its view direction, upwards (towards straight above the sample), in
+    rotation_step_deg steps; the first step at which both tests pass gives its new pose ("moved"),
+    else, past max_rotation_deg, it is "dropped" (its row keeps the original pose). All views still
+    unsafe at step k are evaluated together. Moved views keep their photography distance and aim at
+    the sample (pitch/yaw recomputed by camera.pitch_yaw_from_direction).
+
+    Returns a copy with all rows and the added columns safety_status ("unchanged" | "moved" |
+    "dropped"), rotation_deg (0 unchanged, the rotation for moved, NaN dropped), safety_reason
+    ("", "box collides", "line of sight blocked", or "no free pose within <max> deg" for dropped)
+    and clearance_m (distance of the final pose to the shell, m).
+    """
+    required = ["x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z"]
+    missing = [c for c in required if c not in views.columns]
+    if missing:
+        raise ShellError(f"views: missing columns {missing}; expected the internal viewpoint table")
+    out = views.copy()
+    pos = out[["x", "y", "z"]].to_numpy(dtype=np.float64)
+    sample = out[["target_x", "target_y", "target_z"]].to_numpy(dtype=np.float64)
+    half = params.d_safe
+    box_hit = collider.boxes_collide(pos, half) if len(out) else np.zeros(0, bool)
+    sight_hit = sight_lines_blocked(collider, pos, sample) if len(out) else np.zeros(0, bool)
+    unsafe = box_hit | sight_hit
+    reason = np.where(box_hit, REASON_BOX, np.where(sight_hit, REASON_SIGHT, "")).astype(object)
+    rotation = np.where(unsafe, np.nan, 0.0)
+    new_pos = pos.copy()
+    pending = np.flatnonzero(unsafe)
+    offset = pos - sample
+    # Rotation stops at straight above the sample, so the applied angle may be less than k steps.
+    headroom = 90.0 - np.degrees(np.arctan2(offset[:, 2], np.hypot(offset[:, 0], offset[:, 1])))
+    n_steps = int(np.floor(params.max_rotation_deg / params.rotation_step_deg + 1e-9))
+    for k in range(1, n_steps + 1):
+        if pending.size == 0:
+            break
+        angle = k * params.rotation_step_deg
+        cand = sample[pending] + _rotate_up(offset[pending], np.full(pending.size, angle))
+        free = ~collider.boxes_collide(cand, half)
+        free[free] = ~sight_lines_blocked(collider, cand[free], sample[pending[free]])
+        done = pending[free]
+        new_pos[done] = cand[free]
+        rotation[done] = np.minimum(angle, headroom[done])
+        pending = pending[~free]
+    status = np.where(~unsafe, "unchanged", "moved").astype(object)
+    status[pending] = "dropped"
+    reason[pending] = f"no free pose within {params.max_rotation_deg:g} deg"
+    moved = status == "moved"
+    if np.any(moved):
+        pitch, yaw = pitch_yaw_from_direction(sample[moved] - new_pos[moved],
+                                              out["yaw_deg"].to_numpy(dtype=np.float64)[moved])
+        out.loc[moved, ["x", "y", "z"]] = new_pos[moved]
+        out.loc[moved, "pitch_deg"] = pitch
+        out.loc[moved, "yaw_deg"] = yaw
+    out["safety_status"] = pd.Series(status, index=out.index, dtype=object).astype(str)
+    out["rotation_deg"] = rotation
+    out["safety_reason"] = pd.Series(reason, index=out.index, dtype=object).astype(str)
+    out["clearance_m"] = collider.clearance(out[["x", "y", "z"]].to_numpy(dtype=np.float64)) if len(out) \
+        else np.zeros(0)
+    return out
