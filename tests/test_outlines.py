@@ -1,0 +1,213 @@
+"""Tests for semplan_ops.outlines: metric alpha shape, Douglas–Peucker, terrain polygons."""
+
+import numpy as np
+import pandas as pd
+import pytest
+import shapely
+import trimesh
+
+from semplan_ops.labels import BUILDING, GROUND, VEGETATION, WATER
+from semplan_ops.outlines import (
+    TERRAIN_POLYGON_COLUMNS, OutlineError, alpha_shape, plane_frame, simplify_outlines, terrain_polygons,
+)
+from semplan_ops.params import TargetParams
+
+L_WITH_HOLE = shapely.Polygon([(0, 0), (30, 0), (30, 12), (12, 12), (12, 25), (0, 25)],
+                              holes=[[(4, 4), (9, 4), (9, 9), (4, 9)]])
+
+
+def planar_mesh(poly, max_edge, rotation, offset, noise, seed=0):
+    """Triangulate a 2D shapely polygon, subdivide to max_edge (None = the bare earcut triangles),
+    add Gaussian noise (m) and place it in 3D: p = R [x, y, 0] + offset."""
+    v2, f = trimesh.creation.triangulate_polygon(poly)
+    v = np.c_[v2, np.zeros(len(v2))]
+    if max_edge is not None:
+        v, f = trimesh.remesh.subdivide_to_size(v, f, max_edge)
+    v = v + np.random.default_rng(seed).normal(0.0, noise, v.shape)
+    return v @ rotation.T + offset, np.asarray(f, dtype=np.int64)
+
+
+def segments_table(vertices, faces, face_segment):
+    """A PlaneSegments.table()-like DataFrame: PCA plane, area and centroid per segment."""
+    rows = []
+    for s in np.unique(face_segment):
+        f = faces[face_segment == s]
+        m = trimesh.Trimesh(vertices, f, process=False)
+        c = m.triangles_center.mean(axis=0)
+        pts = vertices[np.unique(f)]
+        n = np.linalg.eigh(np.cov((pts - c).T))[1][:, 0]
+        rows.append(dict(segment_id=int(s), nx=n[0], ny=n[1], nz=n[2], d=-n @ c, area=m.area, r=0.5, g=0.5,
+                         b=0.5, face_count=len(f), cx=c[0], cy=c[1], cz=c[2]))
+    return pd.DataFrame(rows)
+
+
+def to_plane_2d(geom, rotation, offset):
+    """Map a Polygon Z placed by `planar_mesh` back to its 2D design frame; also return the z residual."""
+    xyz = shapely.get_coordinates(geom, include_z=True)
+    back = (xyz - offset) @ rotation
+    return shapely.set_coordinates(shapely.force_2d(geom), back[:, :2]), np.abs(back[:, 2]).max()
+
+
+TILT = trimesh.transformations.rotation_matrix(np.radians(20.0), [1.0, 0.5, 0.0])[:3, :3]
+OFFSET = np.array([5.0, -3.0, 10.0])
+
+
+@pytest.mark.parametrize("max_edge", [1.0, None], ids=["dense-mesh", "coarse-earcut"])
+def test_alpha_shape_outline_recovers_l_with_hole(max_edge):
+    v, f = planar_mesh(L_WITH_HOLE, max_edge, TILT, OFFSET, noise=0.03)
+    fs = np.zeros(len(f), dtype=np.int64)
+    df = terrain_polygons(v, f, fs, segments_table(v, f, fs), np.full(len(f), GROUND, np.int8), TargetParams())
+    assert len(df) == 1
+    geom = shapely.from_wkb(df.geometry.iloc[0])
+    assert shapely.get_coordinate_dimension(geom) == 3
+    flat, z_resid = to_plane_2d(geom, TILT, OFFSET)
+    assert z_resid < 0.1
+    assert flat.is_valid and len(flat.interiors) == 1
+    # The alpha shape cuts each reflex corner by at most a right triangle with circumradius alpha
+    # (legs sqrt(2) alpha, area alpha^2), so the 25 m^2 hole keeps at least 25 - 4 alpha^2.
+    alpha = TargetParams().alpha_m
+    hole = shapely.Polygon(flat.interiors[0])
+    assert 25.0 - 4 * alpha**2 <= hole.area <= 25.0 * 1.05
+    assert hole.contains(shapely.Point(6.5, 6.5))
+    iou = flat.intersection(L_WITH_HOLE).area / flat.union(L_WITH_HOLE).area
+    assert iou >= 0.95
+    assert df.area_m2.iloc[0] == pytest.approx(flat.area, rel=1e-4)  # PCA plane vs the true tilt
+    # Vertices lie on the reported plane and the normal is the tilted +z, up.
+    n = df[["nx", "ny", "nz"]].to_numpy()[0]
+    xyz = shapely.get_coordinates(geom, include_z=True)
+    assert np.abs(xyz @ n + df.d.iloc[0]).max() < 1e-9
+    assert n @ TILT[:, 2] > 0.999
+    # Exterior counter-clockwise seen from the normal side.
+    ext = np.asarray(geom.exterior.coords)
+    assert np.cross(ext[1:-1] - ext[0], ext[2:] - ext[0]).sum(axis=0) @ n > 0
+
+
+def test_alpha_shape_is_metric():
+    """Two 10 m squares of 0.5 m-spaced points, 4 m apart: alpha 1.5 m keeps them apart, 3 m bridges."""
+    g = np.stack(np.meshgrid(np.arange(0, 10.01, 0.5), np.arange(0, 10.01, 0.5)), -1).reshape(-1, 2)
+    pts = np.vstack([g, g + [14.0, 0.0]])
+    apart = alpha_shape(pts, 1.5)
+    assert apart.geom_type == "MultiPolygon" and len(apart.geoms) == 2
+    assert apart.area == pytest.approx(200.0, rel=1e-9)
+    bridged = alpha_shape(pts, 3.0)
+    assert bridged.geom_type == "Polygon" and bridged.area == pytest.approx(240.0, rel=1e-9)
+
+
+def test_alpha_shape_bad_input():
+    with pytest.raises(OutlineError, match="alpha_m"):
+        alpha_shape(np.zeros((5, 2)), 0.0)
+    with pytest.raises(OutlineError, match=r"\(N, 2\)"):
+        alpha_shape(np.zeros((5, 3)), 1.0)
+    assert alpha_shape(np.c_[np.arange(5.0), np.arange(5.0)], 1.0).is_empty
+
+
+def test_douglas_peucker_reduces_jagged_rectangle_to_corners():
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0, 120, 1000)
+    # 1000 points along a 40 x 20 rectangle's perimeter, jagged by +-0.15 m across the edge.
+    edge = np.select([t < 40, t < 60, t < 100], [0, 1, 2], 3)
+    s = np.select([edge == 0, edge == 1, edge == 2], [t, t - 40, t - 60], t - 100)
+    jag = rng.uniform(-0.15, 0.15, len(t))
+    x = np.select([edge == 0, edge == 1, edge == 2], [s, 40 + jag, 40 - s], jag)
+    y = np.select([edge == 0, edge == 1, edge == 2], [jag, s, 20 + jag], 20 - s)
+    inner = np.stack(np.meshgrid(np.arange(1, 39.5, 1.0), np.arange(1, 19.5, 1.0)), -1).reshape(-1, 2)
+    outline = alpha_shape(np.vstack([np.c_[x, y], inner]), 1.5)
+    assert len(outline.exterior.coords) > 200
+    parts, owner = simplify_outlines([outline], 0.5, 0.25)
+    assert len(parts) == 1 and owner.tolist() == [0]
+    corners = len(parts[0].exterior.coords) - 1
+    assert abs(corners - 4) <= 2
+    assert parts[0].area == pytest.approx(800.0, rel=0.02)
+
+
+def test_simplify_outlines_drops_small_holes_and_pieces():
+    big = shapely.Polygon([(0, 0), (20, 0), (20, 20), (0, 20)],
+                          holes=[[(2, 2), (2.3, 2), (2.3, 2.3), (2, 2.3)], [(10, 10), (14, 10), (14, 14), (10, 14)]])
+    crumb = shapely.box(30, 30, 30.2, 30.2)
+    parts, owner = simplify_outlines([shapely.MultiPolygon([big, crumb])], 0.0, 0.25)
+    assert len(parts) == 1 and owner.tolist() == [0]
+    assert len(parts[0].interiors) == 1 and parts[0].area == pytest.approx(400 - 16)
+
+
+def test_plane_frame_right_handed():
+    n = np.array([[0, 0, 1.0], [1.0, 0, 0], [0.6, 0, 0.8], [0, 0, -1.0]])
+    u, v = plane_frame(n)
+    assert np.allclose(np.einsum("ij,ij->i", u, n), 0) and np.allclose(np.einsum("ij,ij->i", v, n), 0)
+    assert np.allclose(np.linalg.norm(u, axis=1), 1) and np.allclose(np.cross(u, v), n)
+    assert np.allclose(u[0], [1, 0, 0]) and np.allclose(v[0], [0, 1, 0])
+
+
+def test_terrain_polygons_classes_normals_and_dtypes():
+    ground_v, ground_f = planar_mesh(shapely.box(0, 0, 20, 20), 2.0, np.eye(3), np.zeros(3), 0.0)
+    # A vertical vegetation patch facing +x, its faces wound outward (+x).
+    rot_x = np.array([[0, 0, 1.0], [1.0, 0, 0], [0, 1.0, 0]])  # (x, y, 0) -> (0, x, y): normal +x
+    veg_v, veg_f = planar_mesh(shapely.box(0, 0, 6, 4), 1.0, rot_x, np.array([30.0, 0, 0]), 0.0)
+    bld_v, bld_f = planar_mesh(shapely.box(0, 0, 8, 8), 2.0, np.eye(3), np.array([40.0, 0, 5]), 0.0)
+    vs = [ground_v, veg_v, bld_v]
+    fs = [ground_f, veg_f, bld_f]
+    base = np.cumsum([0] + [len(x) for x in vs[:-1]])
+    v = np.vstack(vs)
+    f = np.vstack([x + b for x, b in zip(fs, base)])
+    seg = np.repeat([0, 1, 2], [len(x) for x in fs])
+    labels = np.repeat(np.array([GROUND, VEGETATION, BUILDING], np.int8), [len(x) for x in fs])
+    labels[0] = WATER  # one dissenting face does not change the area majority
+    table = segments_table(v, f, seg)
+    # Give the ground plane a downward normal and the wall an inward one: both must be flipped.
+    table.loc[0, ["nx", "ny", "nz", "d"]] = [0.0, 0.0, -1.0, 0.0]
+    table.loc[1, ["nx", "ny", "nz", "d"]] = [-1.0, 0.0, 0.0, 30.0]
+    df = terrain_polygons(v, f, seg, table, labels, TargetParams())
+    assert tuple(df.columns) == TERRAIN_POLYGON_COLUMNS
+    assert {c: str(t) for c, t in df.dtypes.items()} == {
+        "polygon_id": "int64", "segment_id": "int64", "class": "object", "nx": "float64", "ny": "float64",
+        "nz": "float64", "d": "float64", "geometry": "object", "area_m2": "float64"}
+    assert df.segment_id.tolist() == [0, 1] and df["class"].tolist() == ["ground", "vegetation"]
+    assert df.polygon_id.tolist() == [0, 1]
+    assert np.allclose(df[["nx", "ny", "nz"]].to_numpy(), [[0, 0, 1], [1, 0, 0]])
+    assert np.allclose(df.d, [0.0, -30.0])
+    assert np.allclose(df.area_m2, [400.0, 24.0], rtol=1e-6)
+    assert all(isinstance(g, bytes) for g in df.geometry)
+    wall = shapely.from_wkb(df.geometry.iloc[1])
+    assert np.allclose(shapely.get_coordinates(wall, include_z=True)[:, 0], 30.0)
+
+
+def test_tiny_segments_become_hulls_and_multipart_segments_split():
+    rng = np.random.default_rng(5)
+    n_tiny = 400
+    # 400 single-triangle segments of 0.5 m^2 scattered on z = 0 (vegetation specks).
+    corners = np.array([[0, 0, 0], [1.0, 0, 0], [0, 1.0, 0]])
+    shift = np.c_[rng.uniform(0, 500, (n_tiny, 2)), np.zeros(n_tiny)]
+    tiny_v = (corners[None] + shift[:, None]).reshape(-1, 3)
+    tiny_f = np.arange(3 * n_tiny).reshape(-1, 3)
+    # One ground segment made of two 10 m squares 50 m apart.
+    a_v, a_f = planar_mesh(shapely.box(0, 0, 10, 10), 1.0, np.eye(3), np.array([0, -100.0, 0]), 0.0)
+    b_v, b_f = planar_mesh(shapely.box(0, 0, 10, 10), 1.0, np.eye(3), np.array([60, -100.0, 0]), 0.0)
+    v = np.vstack([tiny_v, a_v, b_v])
+    f = np.vstack([tiny_f, a_f + len(tiny_v), b_f + len(tiny_v) + len(a_v)])
+    seg = np.r_[np.arange(n_tiny), np.full(len(a_f) + len(b_f), n_tiny)]
+    labels = np.r_[np.full(n_tiny, VEGETATION), np.full(len(a_f) + len(b_f), GROUND)].astype(np.int8)
+    df = terrain_polygons(v, f, seg, segments_table(v, f, seg), labels, TargetParams())
+    tiny = df[df.segment_id < n_tiny]
+    assert len(tiny) == n_tiny and (tiny["class"] == "vegetation").all()
+    assert np.allclose(tiny.area_m2, 0.5)
+    first = shapely.from_wkb(tiny.geometry.iloc[0])
+    assert np.allclose(shapely.get_coordinates(first, include_z=True).min(axis=0), shift[0])
+    big = df[df.segment_id == n_tiny]
+    assert len(big) == 2 and np.allclose(big.area_m2, 100.0, rtol=1e-6)
+    assert df.polygon_id.tolist() == list(range(len(df)))
+
+
+def test_terrain_polygons_bad_input():
+    v, f = planar_mesh(shapely.box(0, 0, 4, 4), None, np.eye(3), np.zeros(3), 0.0)
+    seg = np.zeros(len(f), dtype=np.int64)
+    table = segments_table(v, f, seg)
+    labels = np.full(len(f), GROUND, np.int8)
+    with pytest.raises(OutlineError, match="face_segment"):
+        terrain_polygons(v, f, seg[:-1], table, labels)
+    with pytest.raises(OutlineError, match="lacks columns"):
+        terrain_polygons(v, f, seg, table.drop(columns=["cx"]), labels)
+    with pytest.raises(OutlineError, match="missing from segments"):
+        terrain_polygons(v, f, seg + 7, table, labels)
+    with pytest.raises(OutlineError, match="face indices"):
+        terrain_polygons(v, f + 100, seg, table, labels)
+    empty = terrain_polygons(v, f, seg, table, np.full(len(f), BUILDING, np.int8))
+    assert len(empty) == 0 and tuple(empty.columns) == TERRAIN_POLYGON_COLUMNS
