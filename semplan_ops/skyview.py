@@ -1,0 +1,181 @@
+"""Sky-view RTK check (§3.5.2): visible-sky fraction of an upward fisheye, and raising of low views.
+
+The paper renders upward images of the proxy with OpenGL, remaps them to a fisheye and counts sky
+pixels. Here the fisheye's pixels are ray cast directly (open3d RaycastingScene through
+`semplan_ops.reconstructability.MeshRaycaster`): each pixel gets exactly the ray it would show, which
+is what rendering + remapping approximates.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pandas as pd
+
+from semplan_ops.camera import pitch_yaw_from_direction
+from semplan_ops.params import SafetyParams, SkyViewParams
+from semplan_ops.shell import ShellCollider, sight_lines_blocked
+
+#: Rays per open3d call (views x pixels are flattened and cast in chunks of this size).
+_RAY_CHUNK = 1 << 21
+
+SKY_STATUSES = ("not checked", "ok", "raised", "low")
+
+
+class SkyViewError(ValueError):
+    """Bad input to the sky-view check: names the argument, the problem and the fix."""
+
+
+def fisheye_directions(resolution: int = 256) -> np.ndarray:
+    """Unit ray directions (P, 3) of the pixels inside the image circle of an upward fisheye.
+
+    Equidistant projection: a square image of resolution x resolution pixels, centre = zenith, image
+    radius r (1 at the circle's edge) proportional to the zenith angle, r = theta / 90 deg, so the
+    circle's edge is the horizon; the azimuth phi is the polar angle in the image. A pixel centre at
+    (u, v) in [-1, 1]^2 with r = |(u, v)| <= 1 looks along (sin t cos p, sin t sin p, cos t) with
+    t = r pi / 2, p = atan2(v, u).
+    """
+    if not isinstance(resolution, (int, np.integer)) or resolution < 2:
+        raise SkyViewError(f"resolution = {resolution!r}: the fisheye needs an integer >= 2 pixels per side")
+    c = (np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0
+    u, v = np.meshgrid(c, c, indexing="ij")
+    r = np.hypot(u, v)
+    keep = r <= 1.0
+    theta = r[keep] * (np.pi / 2)
+    phi = np.arctan2(v[keep], u[keep])
+    return np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+
+
+def sky_view_ratio(raycaster, positions, resolution: int = 256) -> np.ndarray:
+    """Visible-sky fraction (N,) in [0, 1] of an upward equidistant fisheye at positions (N, 3) (m, LOCAL).
+
+    raycaster: `MeshRaycaster` of the proxy mesh (its open3d scene answers any-hit queries, cheaper
+    than first hits; an object with only `first_hit_distance` works too). Each pixel inside the image
+    circle (see `fisheye_directions`) casts a ray from the position; the ratio is the fraction of those
+    rays that hit nothing. All views x pixels are cast in chunks of ~2 M rays.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 3 or not np.all(np.isfinite(positions)):
+        raise SkyViewError(f"positions: expected a finite (N, 3) array in metres, got shape {positions.shape}")
+    dirs = fisheye_directions(resolution)
+    n_pix = len(dirs)
+    out = np.empty(len(positions))
+    per_chunk = max(1, _RAY_CHUNK // n_pix)
+    scene = getattr(raycaster, "scene", None)
+    dirs32 = dirs.astype(np.float32)
+    for s in range(0, len(positions), per_chunk):
+        p = positions[s:s + per_chunk]
+        rays = np.empty((len(p), n_pix, 6), dtype=np.float32)
+        rays[:, :, :3] = p[:, None, :]
+        rays[:, :, 3:] = dirs32[None, :, :]
+        rays = rays.reshape(-1, 6)
+        if isinstance(scene, o3d.t.geometry.RaycastingScene):
+            hit = scene.test_occlusions(o3d.core.Tensor(rays)).numpy()
+        else:
+            hit = np.isfinite(raycaster.first_hit_distance(rays[:, :3].astype(np.float64),
+                                                           rays[:, 3:].astype(np.float64)))
+        out[s:s + len(p)] = 1.0 - hit.reshape(len(p), n_pix).mean(axis=1)
+    return out
+
+
+def _heights_table(building_heights) -> dict[int, tuple[float, float]]:
+    if isinstance(building_heights, pd.DataFrame):
+        if not {"building_id", "base_z", "top_z"} <= set(building_heights.columns):
+            raise SkyViewError("building_heights: a DataFrame needs columns building_id, base_z, top_z")
+        return {int(b): (float(lo), float(hi)) for b, lo, hi in
+                building_heights[["building_id", "base_z", "top_z"]].itertuples(index=False)}
+    return {int(k): (float(v[0]), float(v[1])) for k, v in dict(building_heights).items()}
+
+
+def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: ShellCollider,
+                    params: SkyViewParams = SkyViewParams(), safety: SafetyParams = SafetyParams()
+                    ) -> pd.DataFrame:
+    """Sky-view check and raising of low building views (§3.5.2).
+
+    views: viewpoint table after `shell.adjust_viewpoints` (x, y, z, pitch_deg, yaw_deg, target_x/y/z,
+    target_nx/ny/nz, building_id; rows with safety_status "dropped" are skipped).
+    building_heights: building_id -> (base_z, top_z) in m (dict, Series of pairs, or a DataFrame with
+    columns building_id, base_z, top_z). raycaster: `MeshRaycaster` of the proxy; collider: the shell.
+
+    A building view is checked when its height above its building's base is below height_fraction x
+    the building's height. If its sky-view ratio is below min_ratio it is raised vertically in
+    raise_step_m steps, still aimed at its sample (pitch recomputed, x, y and heading kept). A raised
+    pose counts only if its viewing angle (between the sample->view direction and the target normal)
+    is <= max_view_angle_deg and it passes the safety shell (view box of side 2 d_safe, line of sight);
+    raising stops at the first counted pose with ratio >= min_ratio ("raised"), or when the angle
+    limit is passed or the view would rise above its building's top. A view that never passes keeps
+    the counted pose with the best ratio (the original pose if none is better) and is flagged "low".
+
+    Returns a copy with the final poses and columns sky_ratio_before, sky_ratio_after (NaN when not
+    checked), raise_m (m) and sky_status ("not checked" | "ok" | "raised" | "low").
+    """
+    required = ["x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
+                "target_nx", "target_ny", "target_nz", "building_id"]
+    missing = [c for c in required if c not in views.columns]
+    if missing:
+        raise SkyViewError(f"views: missing columns {missing}; expected the internal viewpoint table")
+    heights = _heights_table(building_heights)
+    out = views.copy()
+    n = len(out)
+    before = np.full(n, np.nan)
+    after = np.full(n, np.nan)
+    raise_m = np.zeros(n)
+    status = np.full(n, "not checked", dtype=object)
+    bid = out["building_id"].to_numpy(dtype=np.int64)
+    kept = (out["safety_status"].to_numpy() != "dropped") if "safety_status" in out.columns else np.ones(n, bool)
+    is_building = bid >= 0
+    if "class" in out.columns:
+        is_building &= out["class"].to_numpy() == "building"
+    unknown = sorted({int(b) for b in bid[is_building & kept]} - heights.keys())
+    if unknown:
+        raise SkyViewError(f"building_heights: no (base_z, top_z) for building ids {unknown[:10]}")
+    base = np.array([heights.get(int(b), (np.nan, np.nan))[0] for b in bid])
+    top = np.array([heights.get(int(b), (np.nan, np.nan))[1] for b in bid])
+    pos = out[["x", "y", "z"]].to_numpy(dtype=np.float64)
+    sample = out[["target_x", "target_y", "target_z"]].to_numpy(dtype=np.float64)
+    normal = out[["target_nx", "target_ny", "target_nz"]].to_numpy(dtype=np.float64)
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    checked = np.flatnonzero(is_building & kept & (pos[:, 2] - base < params.height_fraction * (top - base)))
+    if checked.size:
+        before[checked] = sky_view_ratio(raycaster, pos[checked], params.resolution_px)
+    after[checked] = before[checked]
+    status[checked] = "ok"
+    pending = checked[before[checked] < params.min_ratio]
+    status[pending] = "low"
+    cos_max = np.cos(np.radians(params.max_view_angle_deg))
+    k = 0
+    while pending.size:
+        k += 1
+        cand = pos[pending].copy()
+        cand[:, 2] += k * params.raise_step_m
+        ray = cand - sample[pending]
+        cos_angle = np.einsum("ij,ij->i", ray, normal[pending]) / np.linalg.norm(ray, axis=1)
+        alive = (cos_angle >= cos_max) & (cand[:, 2] <= top[pending])
+        pending, cand = pending[alive], cand[alive]
+        if not pending.size:
+            break
+        safe = ~collider.boxes_collide(cand, safety.d_safe)
+        safe[safe] = ~sight_lines_blocked(collider, cand[safe], sample[pending[safe]])
+        ratio = np.full(len(pending), -np.inf)
+        if np.any(safe):
+            ratio[safe] = sky_view_ratio(raycaster, cand[safe], params.resolution_px)
+        better = safe & (ratio > after[pending])
+        after[pending[better]] = ratio[better]
+        raise_m[pending[better]] = k * params.raise_step_m
+        passed = better & (ratio >= params.min_ratio)
+        status[pending[passed]] = "raised"
+        pending = pending[~passed]
+    moved = raise_m > 0
+    if np.any(moved):
+        new_pos = pos[moved].copy()
+        new_pos[:, 2] += raise_m[moved]
+        pitch, yaw = pitch_yaw_from_direction(sample[moved] - new_pos,
+                                              out["yaw_deg"].to_numpy(dtype=np.float64)[moved])
+        out.loc[moved, "z"] = new_pos[:, 2]
+        out.loc[moved, "pitch_deg"] = pitch
+        out.loc[moved, "yaw_deg"] = yaw
+    out["sky_ratio_before"] = before
+    out["sky_ratio_after"] = after
+    out["raise_m"] = raise_m
+    out["sky_status"] = pd.Series(status, index=out.index, dtype=object).astype(str)
+    return out
