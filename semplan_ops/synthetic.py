@@ -226,7 +226,9 @@ def _site_kinds(params: SynthParams) -> list[str]:
     kinds = (["tower"] if params.include_tower and params.n_buildings > 0 else [])
     while len(kinds) < params.n_buildings:
         kinds.append(order[(len(kinds) - (1 if params.include_tower else 0)) % len(order)])
-    return kinds
+    # Large footprints first: rejection sampling then still finds room for the small ones.
+    rank = {"U": 0, "L": 1, "tower": 2, "box": 3, "gable": 4, "hipped": 5}
+    return sorted(kinds, key=rank.__getitem__)
 
 
 def _place_buildings(rng, params: SynthParams, half: float) -> list[_Extrusion]:
