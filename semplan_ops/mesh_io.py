@@ -7,7 +7,6 @@ centre in x, y; rounded minimum in z), so large projected offsets (UTM) lose no 
 
 from __future__ import annotations
 
-import io
 import os
 import tempfile
 import warnings
@@ -105,41 +104,22 @@ def _rgb_uint8(colors: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(np.asarray(colors, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
 
 
-def _polygon_ply_bytes(vertices: np.ndarray, faces: list[np.ndarray] | np.ndarray, colors_u8: np.ndarray,
-                       labels: np.ndarray | None, comments: tuple[str, ...] = ()) -> bytes:
-    """Binary little-endian PLY: vertex double x, y, z; face list uchar int vertex_indices, uchar
-    red, green, blue[, int label]. `faces` is (F,3) int or a list of index arrays (polygons)."""
+def _triangle_ply_bytes(vertices: np.ndarray, faces: np.ndarray, colors_u8: np.ndarray, labels: np.ndarray,
+                        comments: tuple[str, ...] = ()) -> bytes:
+    """Binary little-endian PLY: vertex double x, y, z; face list uchar int vertex_indices, uchar red,
+    green, blue, int label. vertices (V,3), faces (F,3), colors_u8 (F,3) uint8, labels (F,) int."""
     vertices = np.ascontiguousarray(vertices, dtype="<f8")
-    if isinstance(faces, np.ndarray):
-        sizes = np.full(len(faces), faces.shape[1] if faces.ndim == 2 else 0, dtype=np.int64)
-        flat = faces.reshape(-1).astype("<i4")
-    else:
-        sizes = np.array([len(f) for f in faces], dtype=np.int64)
-        flat = np.concatenate([np.asarray(f, dtype="<i4") for f in faces]) if faces else np.zeros(0, "<i4")
-    if (sizes > 255).any():
-        raise ValueError("PLY writer: a polygon has more than 255 vertices")
     header = ["ply", "format binary_little_endian 1.0", *[f"comment {c}" for c in comments],
               f"element vertex {len(vertices)}", "property double x", "property double y", "property double z",
-              f"element face {len(sizes)}", "property list uchar int vertex_indices",
-              "property uchar red", "property uchar green", "property uchar blue"]
-    if labels is not None:
-        header.append("property int label")
-    header.append("end_header")
-    # Faces of different sizes: build each record as bytes in one vectorised pass over a byte buffer.
-    rec = 1 + 4 * sizes + 3 + (4 if labels is not None else 0)
-    start = np.concatenate([[0], np.cumsum(rec)[:-1]]).astype(np.int64)
-    buf = np.zeros(int(rec.sum()), dtype=np.uint8)
-    buf[start] = sizes.astype(np.uint8)
-    idx_bytes = flat.view(np.uint8)
-    corner = np.repeat(start + 1, 4 * sizes) + (np.arange(4 * sizes.sum()) - np.repeat(
-        np.concatenate([[0], np.cumsum(4 * sizes)[:-1]]), 4 * sizes))
-    buf[corner] = idx_bytes
-    col_at = start + 1 + 4 * sizes
-    buf[col_at[:, None] + np.arange(3)] = colors_u8
-    if labels is not None:
-        lab = np.asarray(labels, dtype="<i4").view(np.uint8).reshape(-1, 4)
-        buf[(col_at + 3)[:, None] + np.arange(4)] = lab
-    return ("\n".join(header) + "\n").encode("ascii") + vertices.tobytes() + buf.tobytes()
+              f"element face {len(faces)}", "property list uchar int vertex_indices",
+              "property uchar red", "property uchar green", "property uchar blue", "property int label",
+              "end_header"]
+    rec = np.empty(len(faces), dtype=[("n", "u1"), ("idx", "<i4", (3,)), ("rgb", "u1", (3,)), ("label", "<i4")])
+    rec["n"] = 3
+    rec["idx"] = faces
+    rec["rgb"] = colors_u8
+    rec["label"] = labels
+    return ("\n".join(header) + "\n").encode("ascii") + vertices.tobytes() + rec.tobytes()
 
 
 def write_labelled_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarray,
@@ -150,7 +130,7 @@ def write_labelled_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray
     if len(face_colors) != len(faces) or len(face_labels) != len(faces):
         raise ValueError(f"write_labelled_ply: {len(faces)} faces but {len(face_colors)} colours and "
                          f"{len(face_labels)} labels; give one colour and one label per face")
-    data = _polygon_ply_bytes(vertices, faces, _rgb_uint8(face_colors), np.asarray(face_labels),
+    data = _triangle_ply_bytes(vertices, faces, _rgb_uint8(face_colors), np.asarray(face_labels),
                               ("label -1 unclassified", "label 1 ground", "label 2 vegetation",
                                "label 3 building", "label 4 water"))
     return _atomic_write(path, data)
@@ -360,8 +340,12 @@ def load_mesh(path: str | Path, params: MeshParams = MeshParams()) -> ProxyMesh:
     except MeshError:
         raise
     except Exception as exc:  # any parser failure means a corrupt or truncated file
+        hint = ""
+        if suffix == ".ply" and "unexpected length" in str(exc):
+            hint = " (or a binary PLY with faces of different vertex counts, which is not supported: " \
+                   "triangulate it or save it as ASCII PLY)"
         raise MeshError(f"{path}: cannot read the file as {suffix[1:].upper()} ({type(exc).__name__}: {exc}); "
-                        "the file is corrupt or truncated, re-export it") from exc
+                        f"the file is corrupt or truncated{hint}, re-export it") from exc
     return _validate(path, raw, params)
 
 
@@ -446,7 +430,7 @@ def write_segmentation_ply(path: str | Path, mesh: ProxyMesh, face_labels: np.nd
                          f"({len(mesh.faces)},), one label per kept face of the mesh")
     labels = np.zeros(mesh.n_input_faces, dtype=np.int32)
     labels[mesh.input_face_index] = face_labels
-    data = _polygon_ply_bytes(mesh.vertices + mesh.origin, mesh.input_triangles(), class_colors(labels), labels,
+    data = _triangle_ply_bytes(mesh.vertices + mesh.origin, mesh.input_triangles(), class_colors(labels), labels,
                               ("semplan semantic segmentation", "label 0 unclassified", "label 1 ground",
                                "label 2 vegetation", "label 3 building", "label 4 water"))
     return _atomic_write(path, data)
@@ -464,6 +448,12 @@ def write_polygons_ply(path: str | Path, polygons: list[np.ndarray], origin: np.
     vertices = (np.concatenate(polys) if polys else np.zeros((0, 3))) + np.asarray(origin, dtype=np.float64)
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     faces = [np.arange(s, s + k) for s, k in zip(starts, sizes)]
-    labels = np.full(len(faces), BUILDING, dtype=np.int32)
-    data = _polygon_ply_bytes(vertices, faces, class_colors(labels), labels, ("semplan building models",))
-    return _atomic_write(path, data)
+    rgb = class_colors(np.array([BUILDING]))[0]
+    # ASCII: binary PLY readers (trimesh among them) assume one list length for all faces.
+    header = ["ply", "format ascii 1.0", "comment semplan building models", f"element vertex {len(vertices)}",
+              "property double x", "property double y", "property double z", f"element face {len(faces)}",
+              "property list uchar int vertex_indices", "property uchar red", "property uchar green",
+              "property uchar blue", "property int label", "end_header"]
+    rows = [f"{x!r} {y!r} {z!r}" for x, y, z in vertices.tolist()]
+    rows += [f"{len(f)} {' '.join(map(str, f.tolist()))} {rgb[0]} {rgb[1]} {rgb[2]} {BUILDING}" for f in faces]
+    return _atomic_write(path, ("\n".join(header + rows) + "\n").encode("ascii"))
