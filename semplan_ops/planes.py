@@ -77,7 +77,7 @@ class PlaneSegments:
 
 
 # ----------------------------------------------------------------------------------------------------
-# Mesh topology and per-face geometry (numpy, vectorised)
+# Mesh topology (numpy, vectorised)
 
 
 def face_adjacency(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -89,34 +89,38 @@ def face_adjacency(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.n
     edge it shares with f (the paper's "non-shared vertex"). Non-manifold edges (k > 2 faces) connect
     every pair of their faces.
     """
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
     n_faces = faces.shape[0]
-    a = faces[:, [0, 1, 2]].ravel()
-    b = faces[:, [1, 2, 0]].ravel()
-    # corner opposite each directed edge (i, i+1) of a face is its vertex i+2
-    opp = faces[:, [2, 0, 1]].ravel()
-    owner = np.repeat(np.arange(n_faces, dtype=np.int64), 3)
-    key = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)
+    flat = faces.ravel()
+    # directed edge e = 3 f + i runs from corner i to corner i+1 of face f; corner i+2 is opposite it
+    nxt = faces[:, [1, 2, 0]].ravel()
+    key = np.minimum(flat, nxt) * np.int64(n_vertices) + np.maximum(flat, nxt)
+    del nxt
     order = np.argsort(key, kind="stable")
-    key_s, owner_s, opp_s = key[order], owner[order], opp[order]
-    _, counts = np.unique(key_s, return_counts=True)
+    key = key[order]
+    run_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1], True])
+    longest = int(np.diff(run_starts).max())
+    del run_starts
     src, dst, dst_opp = [], [], []
-    # pair every occurrence with the ones 1..k-1 places later in its run of equal edge keys
-    for shift in range(1, int(counts.max(initial=1))):
-        same = np.flatnonzero(key_s[:-shift] == key_s[shift:])
-        i, j = same, same + shift
-        src += [owner_s[i], owner_s[j]]
-        dst += [owner_s[j], owner_s[i]]
-        dst_opp += [opp_s[j], opp_s[i]]
-    if src:
-        src_a, dst_a, opp_a = np.concatenate(src), np.concatenate(dst), np.concatenate(dst_opp)
-        keep = src_a != dst_a  # a face listing the same edge twice is not its own neighbour
-        src_a, dst_a, opp_a = src_a[keep], dst_a[keep], opp_a[keep]
-    else:
-        src_a = dst_a = opp_a = np.zeros(0, dtype=np.int64)
+    # pair every edge with the ones 1..k-1 places later in its run of k equal keys (k > 2: non-manifold)
+    for shift in range(1, longest):
+        same = np.flatnonzero(key[:-shift] == key[shift:])
+        e_i, e_j = order[same], order[same + shift]
+        opp_i, opp_j = flat[e_i + (e_i % 3 + 2) % 3 - e_i % 3], flat[e_j + (e_j % 3 + 2) % 3 - e_j % 3]
+        f_i, f_j = e_i // 3, e_j // 3
+        keep = f_i != f_j  # a face listing the same edge twice is not its own neighbour
+        src += [f_i[keep], f_j[keep]]
+        dst += [f_j[keep], f_i[keep]]
+        dst_opp += [opp_j[keep], opp_i[keep]]
+    del key, order
+    src_a = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
+    dst_a = np.concatenate(dst) if dst else np.zeros(0, dtype=np.int64)
+    opp_a = np.concatenate(dst_opp) if dst_opp else np.zeros(0, dtype=np.int64)
+    del src, dst, dst_opp
     order = np.argsort(src_a, kind="stable")
     indptr = np.zeros(n_faces + 1, dtype=np.int64)
     np.cumsum(np.bincount(src_a, minlength=n_faces), out=indptr[1:])
-    return indptr, dst_a[order].astype(np.int64), opp_a[order].astype(np.int64)
+    return indptr, dst_a[order], opp_a[order]
 
 
 def vertex_faces(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -124,11 +128,11 @@ def vertex_faces(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.nda
 
     faces (F,3) int64; returns indptr (V+1,) int64 and index (3F,) int64 (face ids, ascending per vertex).
     """
-    flat = faces.ravel()
+    flat = np.ascontiguousarray(faces, dtype=np.int64).ravel()
     order = np.argsort(flat, kind="stable")
     indptr = np.zeros(n_vertices + 1, dtype=np.int64)
     np.cumsum(np.bincount(flat, minlength=n_vertices), out=indptr[1:])
-    return indptr, (order // 3).astype(np.int64)
+    return indptr, order // 3
 
 
 def vertex_surface_variation(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -141,27 +145,47 @@ def vertex_surface_variation(vertices: np.ndarray, faces: np.ndarray) -> np.ndar
     return _surface_variation(vertices, v_ptr, v_idx, centroid, area, moment)
 
 
-def _face_geometry(vertices: np.ndarray, faces: np.ndarray):
-    """Per-face area (F,), unit normal (F,3) (zero for degenerate faces), centroid (F,3) and the central
-    second moment of the triangle surface J = integral (p-c)(p-c)^T dA as (F,6) [xx, yy, zz, xy, xz, yz]."""
-    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    cross = np.cross(p1 - p0, p2 - p0)
-    norm = np.linalg.norm(cross, axis=1)
-    area = 0.5 * norm
-    normal = np.divide(cross, norm[:, None], out=np.zeros_like(cross), where=norm[:, None] > 0)
-    centroid = (p0 + p1 + p2) / 3.0
-    # exact triangle moment: integral (p-c)(p-c)^T dA = A/12 * sum_k (v_k - c)(v_k - c)^T
-    d0, d1, d2 = p0 - centroid, p1 - centroid, p2 - centroid
-    w = (area / 12.0)[:, None]
-    pairs = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-    moment = np.stack([d0[:, i] * d0[:, j] + d1[:, i] * d1[:, j] + d2[:, i] * d2[:, j] for i, j in pairs], axis=1)
-    return area, normal, centroid, moment * w
-
-
 # ----------------------------------------------------------------------------------------------------
 # numba kernels
 
 _TWO_PI_3 = 2.0 * math.pi / 3.0
+
+
+@njit(cache=True)
+def _face_geometry(vertices, faces):
+    """Per-face area (F,) m^2, unit normal (F,3) (zero for degenerate faces), centroid (F,3) and the central
+    second moment of the triangle surface J = integral (p-c)(p-c)^T dA as (F,6) [xx, yy, zz, xy, xz, yz]."""
+    n_f = faces.shape[0]
+    area = np.empty(n_f)
+    normal = np.zeros((n_f, 3))
+    centroid = np.empty((n_f, 3))
+    moment = np.empty((n_f, 6))
+    d = np.empty((3, 3))
+    for f in range(n_f):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = vertices[i1, 0] - vertices[i0, 0], vertices[i1, 1] - vertices[i0, 1], vertices[i1, 2] - vertices[i0, 2]
+        wx, wy, wz = vertices[i2, 0] - vertices[i0, 0], vertices[i2, 1] - vertices[i0, 1], vertices[i2, 2] - vertices[i0, 2]
+        cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        nn = math.sqrt(cx * cx + cy * cy + cz * cz)
+        a = 0.5 * nn
+        area[f] = a
+        if nn > 0.0:
+            normal[f, 0], normal[f, 1], normal[f, 2] = cx / nn, cy / nn, cz / nn
+        for i in range(3):
+            centroid[f, i] = (vertices[i0, i] + vertices[i1, i] + vertices[i2, i]) / 3.0
+        for i in range(3):
+            d[0, i] = vertices[i0, i] - centroid[f, i]
+            d[1, i] = vertices[i1, i] - centroid[f, i]
+            d[2, i] = vertices[i2, i] - centroid[f, i]
+        # exact triangle moment: integral (p-c)(p-c)^T dA = A/12 * sum_k (v_k - c)(v_k - c)^T
+        w = a / 12.0
+        moment[f, 0] = w * (d[0, 0] * d[0, 0] + d[1, 0] * d[1, 0] + d[2, 0] * d[2, 0])
+        moment[f, 1] = w * (d[0, 1] * d[0, 1] + d[1, 1] * d[1, 1] + d[2, 1] * d[2, 1])
+        moment[f, 2] = w * (d[0, 2] * d[0, 2] + d[1, 2] * d[1, 2] + d[2, 2] * d[2, 2])
+        moment[f, 3] = w * (d[0, 0] * d[0, 1] + d[1, 0] * d[1, 1] + d[2, 0] * d[2, 1])
+        moment[f, 4] = w * (d[0, 0] * d[0, 2] + d[1, 0] * d[1, 2] + d[2, 0] * d[2, 2])
+        moment[f, 5] = w * (d[0, 1] * d[0, 2] + d[1, 1] * d[1, 2] + d[2, 1] * d[2, 2])
+    return area, normal, centroid, moment
 
 
 @njit(cache=True)
@@ -221,32 +245,30 @@ def _surface_variation(vertices, v_ptr, v_idx, centroid, area, moment):
     out = np.full(n_v, np.inf)
     cov = np.zeros(6)
     for v in range(n_v):
-        s0 = 0.0
-        s1 = np.zeros(3)
-        s2 = np.zeros(6)
+        s0 = sx = sy = sz = sxx = syy = szz = sxy = sxz = syz = 0.0
         for j in range(v_ptr[v], v_ptr[v + 1]):
             f = v_idx[j]
             a = area[f]
             dx, dy, dz = centroid[f, 0] - vertices[v, 0], centroid[f, 1] - vertices[v, 1], centroid[f, 2] - vertices[v, 2]
             s0 += a
-            s1[0] += a * dx
-            s1[1] += a * dy
-            s1[2] += a * dz
-            s2[0] += moment[f, 0] + a * dx * dx
-            s2[1] += moment[f, 1] + a * dy * dy
-            s2[2] += moment[f, 2] + a * dz * dz
-            s2[3] += moment[f, 3] + a * dx * dy
-            s2[4] += moment[f, 4] + a * dx * dz
-            s2[5] += moment[f, 5] + a * dy * dz
+            sx += a * dx
+            sy += a * dy
+            sz += a * dz
+            sxx += moment[f, 0] + a * dx * dx
+            syy += moment[f, 1] + a * dy * dy
+            szz += moment[f, 2] + a * dz * dz
+            sxy += moment[f, 3] + a * dx * dy
+            sxz += moment[f, 4] + a * dx * dz
+            syz += moment[f, 5] + a * dy * dz
         if s0 <= 0.0:
             continue
-        mx, my, mz = s1[0] / s0, s1[1] / s0, s1[2] / s0
-        cov[0] = s2[0] / s0 - mx * mx
-        cov[1] = s2[1] / s0 - my * my
-        cov[2] = s2[2] / s0 - mz * mz
-        cov[3] = s2[3] / s0 - mx * my
-        cov[4] = s2[4] / s0 - mx * mz
-        cov[5] = s2[5] / s0 - my * mz
+        mx, my, mz = sx / s0, sy / s0, sz / s0
+        cov[0] = sxx / s0 - mx * mx
+        cov[1] = syy / s0 - my * my
+        cov[2] = szz / s0 - mz * mz
+        cov[3] = sxy / s0 - mx * my
+        cov[4] = sxz / s0 - mx * mz
+        cov[5] = syz / s0 - my * mz
         trace = cov[0] + cov[1] + cov[2]
         if trace <= 0.0:
             continue
@@ -396,6 +418,49 @@ def _grow_all(seeds, v_ptr, v_idx, vertices, adj_ptr, adj_nbr, adj_opp, area, ce
     return seg, k
 
 
+@njit(cache=True)
+def _summarize(seg, n_seg, area, normal, centroid, moment, color):
+    """Final per-segment planes and statistics from one pass over the faces, with the same surface
+    moments and plane fit as the growth. Zero-area segments get normal +z through the plain mean of
+    their face centroids."""
+    n_f = seg.shape[0]
+    acc = np.zeros((n_seg, 17))
+    ref = np.zeros((n_seg, 3))
+    plain = np.zeros((n_seg, 3))
+    seen = np.zeros(n_seg, dtype=np.bool_)
+    for f in range(n_f):
+        k = seg[f]
+        if not seen[k]:
+            seen[k] = True
+            ref[k, 0], ref[k, 1], ref[k, 2] = centroid[f, 0], centroid[f, 1], centroid[f, 2]
+        _add_face(f, ref[k], area, centroid, moment, normal, color, acc[k])
+        plain[k, 0] += centroid[f, 0]
+        plain[k, 1] += centroid[f, 1]
+        plain[k, 2] += centroid[f, 2]
+    seg_normal = np.empty((n_seg, 3))
+    offset = np.empty(n_seg)
+    seg_area = np.empty(n_seg)
+    mean_color = np.empty((n_seg, 3))
+    count = np.empty(n_seg, dtype=np.int64)
+    seg_centroid = np.empty((n_seg, 3))
+    plane = np.zeros(4)
+    cov = np.zeros(6)
+    vec = np.zeros(3)
+    for k in range(n_seg):
+        a = acc[k]
+        plane[0], plane[1], plane[2], plane[3] = 0.0, 0.0, 1.0, 0.0
+        _fit_plane(a, plane, cov, vec)
+        cnt = a[16]
+        for i in range(3):
+            seg_normal[k, i] = plane[i]
+            mean_color[k, i] = a[13 + i] / cnt
+            seg_centroid[k, i] = ref[k, i] + a[1 + i] / a[0] if a[0] > 0.0 else plain[k, i] / cnt
+        seg_area[k] = a[0]
+        count[k] = np.int64(cnt)
+        offset[k] = -(plane[0] * seg_centroid[k, 0] + plane[1] * seg_centroid[k, 1] + plane[2] * seg_centroid[k, 2])
+    return seg_normal, offset, seg_area, mean_color, count, seg_centroid
+
+
 # ----------------------------------------------------------------------------------------------------
 # public API
 
@@ -463,33 +528,8 @@ def segment_planes(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndar
 
 
 def _segment_summary(seg, n_seg, area, normal, centroid, moment, face_colors) -> PlaneSegments:
-    """Per-segment area, colour, centroid and final least-squares plane (vectorised over segments)."""
-    count = np.bincount(seg, minlength=n_seg)
-    seg_area = np.bincount(seg, weights=area, minlength=n_seg)
-    mean_color = np.stack([np.bincount(seg, weights=face_colors[:, i], minlength=n_seg) for i in range(3)], 1) / count[:, None]
-    weighted = np.stack([np.bincount(seg, weights=area * centroid[:, i], minlength=n_seg) for i in range(3)], 1)
-    plain = np.stack([np.bincount(seg, weights=centroid[:, i], minlength=n_seg) for i in range(3)], 1) / count[:, None]
-    has_area = seg_area > 0
-    seg_centroid = np.where(has_area[:, None], weighted / np.where(has_area, seg_area, 1.0)[:, None], plain)
-
-    dc = centroid - seg_centroid[seg]
-    pairs = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-    cov6 = np.stack([np.bincount(seg, weights=moment[:, m] + area * dc[:, i] * dc[:, j], minlength=n_seg)
-                     for m, (i, j) in enumerate(pairs)], 1)
-    cov = np.empty((n_seg, 3, 3))
-    for m, (i, j) in enumerate(pairs):
-        cov[:, i, j] = cov[:, j, i] = cov6[:, m]
-    eigval, eigvec = np.linalg.eigh(cov)
-    seg_normal = eigvec[:, :, 0]
-    mean_normal = np.stack([np.bincount(seg, weights=area * normal[:, i], minlength=n_seg) for i in range(3)], 1)
-    mean_len = np.linalg.norm(mean_normal, axis=1)
-    # no separated smallest eigenvalue (zero-area or sliver-only segment): use the mean face normal, else +z
-    undefined = ~has_area | (eigval[:, 1] - eigval[:, 0] <= 1e-12 * np.abs(eigval[:, 2]))
-    fallback = np.where(mean_len[:, None] > 0, mean_normal / np.where(mean_len > 0, mean_len, 1.0)[:, None],
-                        np.array([0.0, 0.0, 1.0]))
-    seg_normal = np.where(undefined[:, None], fallback, seg_normal)
-    flip = np.einsum("ij,ij->i", seg_normal, mean_normal) < 0
-    seg_normal[flip] *= -1.0
-    offset = -np.einsum("ij,ij->i", seg_normal, seg_centroid)
+    """Per-segment area, colour, centroid and final least-squares plane."""
+    seg_normal, offset, seg_area, mean_color, count, seg_centroid = _summarize(
+        seg, n_seg, area, normal, centroid, moment, face_colors)
     return PlaneSegments(face_segment=seg, normal=seg_normal, offset=offset, area=seg_area,
-                         mean_color=mean_color, face_count=count.astype(np.int64), centroid=seg_centroid)
+                         mean_color=mean_color, face_count=count, centroid=seg_centroid)
