@@ -1,7 +1,7 @@
 """Benchmark of §3.3.1 plane segmentation (`semplan_ops.planes.segment_planes`).
 
-Meshes: the demo site (generator seed 1, as bundled in data/sites/demo) and a >= 500k-face synthetic
-site (480 m x 480 m, same generator). Each mesh is measured in a fresh worker process with an empty
+Meshes: the bundled demo site (data/sites/demo/mesh.ply read with mesh_io.load_mesh) and a >= 500k-face
+synthetic site (480 m x 480 m, semplan_ops.synthetic.generate_site). Each mesh is measured in a fresh worker process with an empty
 numba cache, so the first call gives the JIT compile time; then the median of 3 timed runs (compile
 excluded) and the peak resident memory above the worker's baseline (arrays loaded, kernels compiled).
 Single-threaded numba/BLAS. Run: `.venv/bin/python bench/bench_planes.py`.
@@ -62,17 +62,19 @@ def _measure(name: str, vertices, faces, colors, tmp: Path) -> dict:
 
 
 def main() -> None:
+    from semplan_ops.mesh_io import load_mesh
     from semplan_ops.params import SynthParams
     from semplan_ops.synthetic import generate_site
 
-    large = SynthParams(size_m=480.0, n_buildings=30, n_trees=230, n_water=3, n_roads=6, n_cars=30)
-    cases = [("demo (generate_site(1))", SynthParams()), ("large (480 m site)", large)]
+    demo = load_mesh(Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply")
+    large = generate_site(1, SynthParams(size_m=480.0, n_buildings=30, n_trees=230, n_water=3, n_roads=6,
+                                         n_cars=30))
+    cases = [("demo (data/sites/demo)", demo), ("large (480 m synthetic)", large)]
     print(f"{'mesh':28s} {'faces':>8s} {'segments':>9s} {'median s':>9s} {'runs s':>22s} "
           f"{'compile s':>9s} {'peak MB':>8s} {'input MB':>8s}")
     with tempfile.TemporaryDirectory() as tmp:
-        for i, (name, synth) in enumerate(cases):
-            site = generate_site(1, synth)
-            r = _measure(f"case{i}", site.vertices, site.faces, site.face_colors, Path(tmp))
+        for i, (name, mesh) in enumerate(cases):
+            r = _measure(f"case{i}", mesh.vertices, mesh.faces, mesh.face_colors, Path(tmp))
             runs = " ".join(f"{t:.2f}" for t in r["all_seconds"])
             print(f"{name:28s} {r['faces']:8d} {r['segments']:9d} {r['seconds']:9.2f} {runs:>22s} "
                   f"{r['compile_s']:9.1f} {r['peak_above_base_mb']:8.0f} {r['input_mb']:8.1f}")

@@ -1,4 +1,7 @@
-"""Tests of §3.3.1 plane segmentation (semplan_ops.planes) on small analytic meshes."""
+"""Tests of §3.3.1 plane segmentation (semplan_ops.planes): synthetic buildings, the demo site, small
+analytic meshes."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -6,6 +9,7 @@ import scipy.sparse as sp
 import scipy.sparse.csgraph as csg
 import trimesh
 
+from semplan_ops.mesh_io import load_mesh
 from semplan_ops.params import SegmentationParams
 from semplan_ops.planes import (
     PlaneSegments,
@@ -14,7 +18,7 @@ from semplan_ops.planes import (
     segment_planes,
     vertex_surface_variation,
 )
-from semplan_ops.synthetic import building_scene, generate_site
+from semplan_ops.synthetic import building_scene
 
 
 def _grid(nx, ny, height, spacing=1.0, noise=0.0, seed=0):
@@ -114,9 +118,9 @@ def _assert_consistent(seg: PlaneSegments, vertices, faces, colors):
 
 
 def test_every_face_gets_a_segment_on_the_demo_site():
-    site = generate_site(1)  # the bundled demo site's generator seed
-    seg = segment_planes(site.vertices, site.faces, site.face_colors, SegmentationParams())
-    _assert_consistent(seg, site.vertices, site.faces, site.face_colors)
+    mesh = load_mesh(Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply")
+    seg = segment_planes(mesh.vertices, mesh.faces, mesh.face_colors, SegmentationParams())
+    _assert_consistent(seg, mesh.vertices, mesh.faces, mesh.face_colors)
 
 
 def test_building_table_is_consistent():
