@@ -8,6 +8,8 @@ is what rendering + remapping approximates.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import open3d as o3d
 import pandas as pd
@@ -18,6 +20,10 @@ from semplan_ops.shell import ShellCollider, sight_lines_blocked
 
 #: Rays per open3d call (views x pixels are flattened and cast in chunks of this size).
 _RAY_CHUNK = 1 << 21
+#: Cells per side of the `HeightBound` grid (the cell size is at least 1 m).
+_BOUND_CELLS = 64
+#: Angular margin (rad) added to the obstruction bound, far above float32 ray round-off.
+_BOUND_MARGIN_RAD = 1e-3
 
 SKY_STATUSES = ("not checked", "ok", "raised", "low")
 
@@ -46,36 +52,111 @@ def fisheye_directions(resolution: int = 256) -> np.ndarray:
     return np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
 
 
-def sky_view_ratio(raycaster, positions, resolution: int = 256) -> np.ndarray:
+@dataclass(frozen=True)
+class HeightBound:
+    """Upper bound of a mesh's height over a coarse grid, to skip fisheye rays that cannot hit.
+
+    top: (m, n) float64, in each cell the highest z of any face whose XY bounding box overlaps the
+    cell (-inf where none does), so every mesh point in the cell is at or below it; cell_size (m);
+    origin_xy (2,) (m, LOCAL).
+    """
+
+    top: np.ndarray
+    cell_size: float
+    origin_xy: np.ndarray
+
+    @classmethod
+    def from_mesh(cls, vertices, faces, cell_size: float | None = None) -> "HeightBound":
+        """Bound grid of a mesh (vertices (V, 3) m, faces (F, 3)); default cell: extent / 64, >= 1 m."""
+        tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)]
+        lo, hi = tri.min(axis=1), tri.max(axis=1)
+        origin = lo[:, :2].min(axis=0)
+        extent = hi[:, :2].max(axis=0) - origin
+        if cell_size is None:
+            cell_size = max(float(extent.max()) / _BOUND_CELLS, 1.0)
+        shape = np.maximum(np.ceil(extent / cell_size).astype(np.int64), 1)
+        i0 = np.clip(np.floor((lo[:, :2] - origin) / cell_size).astype(np.int64), 0, shape - 1)
+        i1 = np.clip(np.floor((hi[:, :2] - origin) / cell_size).astype(np.int64), 0, shape - 1)
+        span = i1 - i0 + 1
+        count = span[:, 0] * span[:, 1]
+        face = np.repeat(np.arange(len(tri)), count)
+        rank = np.arange(face.size) - np.repeat(np.cumsum(count) - count, count)
+        ii = i0[face, 0] + rank // span[face, 1]
+        jj = i0[face, 1] + rank % span[face, 1]
+        top = np.full(tuple(shape), -np.inf)
+        np.maximum.at(top, (ii, jj), hi[face, 2])
+        return cls(top=top, cell_size=float(cell_size), origin_xy=origin)
+
+    def max_elevation(self, positions) -> np.ndarray:
+        """(N,) rad: no mesh point is seen from positions (N, 3) above this elevation angle.
+
+        A cell whose top is U at horizontal gap g from the position bounds the elevation of its points
+        by atan2(max(U - z, 0), g); the bound is the max over cells (pi/2 inside a cell above z).
+        """
+        m, n = self.top.shape
+        x0 = self.origin_xy[0] + np.arange(m) * self.cell_size
+        y0 = self.origin_xy[1] + np.arange(n) * self.cell_size
+        occ = np.isfinite(self.top)
+        ci, cj = np.nonzero(occ)
+        top = self.top[occ]
+        out = np.empty(len(positions))
+        step = max(1, (1 << 22) // max(len(top), 1))
+        for s in range(0, len(positions), step):
+            p = positions[s:s + step]
+            gx = np.maximum(np.maximum(x0[ci] - p[:, :1], p[:, :1] - (x0[ci] + self.cell_size)), 0.0)
+            gy = np.maximum(np.maximum(y0[cj] - p[:, 1:2], p[:, 1:2] - (y0[cj] + self.cell_size)), 0.0)
+            rise = np.maximum(top - p[:, 2:3], 0.0)
+            out[s:s + step] = np.arctan2(rise, np.hypot(gx, gy)).max(axis=1, initial=0.0)
+        return out
+
+
+def sky_view_ratio(raycaster, positions, resolution: int = 256, height_bound: HeightBound | None = None
+                   ) -> np.ndarray:
     """Visible-sky fraction (N,) in [0, 1] of an upward equidistant fisheye at positions (N, 3) (m, LOCAL).
 
     raycaster: `MeshRaycaster` of the proxy mesh (its open3d scene answers any-hit queries, cheaper
     than first hits; an object with only `first_hit_distance` works too). Each pixel inside the image
     circle (see `fisheye_directions`) casts a ray from the position; the ratio is the fraction of those
     rays that hit nothing. All views x pixels are cast in chunks of ~2 M rays.
+    height_bound: optional `HeightBound.from_mesh` of the same mesh; pixels above a view's bound on the
+    obstruction elevation cannot hit anything and are counted as sky without casting (same result,
+    far fewer rays for views in the open).
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 2 or positions.shape[1] != 3 or not np.all(np.isfinite(positions)):
         raise SkyViewError(f"positions: expected a finite (N, 3) array in metres, got shape {positions.shape}")
     dirs = fisheye_directions(resolution)
+    # Lowest pixels first: each view casts a prefix of this order.
+    dirs = dirs[np.argsort(dirs[:, 2], kind="stable")]
     n_pix = len(dirs)
-    out = np.empty(len(positions))
-    per_chunk = max(1, _RAY_CHUNK // n_pix)
-    scene = getattr(raycaster, "scene", None)
+    if height_bound is None:
+        n_cast = np.full(len(positions), n_pix)
+    else:
+        limit = np.sin(np.minimum(height_bound.max_elevation(positions) + _BOUND_MARGIN_RAD, np.pi / 2))
+        n_cast = np.searchsorted(dirs[:, 2], limit, side="right")
+        n_cast[limit >= 1.0] = n_pix
     dirs32 = dirs.astype(np.float32)
-    for s in range(0, len(positions), per_chunk):
-        p = positions[s:s + per_chunk]
-        rays = np.empty((len(p), n_pix, 6), dtype=np.float32)
-        rays[:, :, :3] = p[:, None, :]
-        rays[:, :, 3:] = dirs32[None, :, :]
-        rays = rays.reshape(-1, 6)
+    scene = getattr(raycaster, "scene", None)
+    hits = np.zeros(len(positions), dtype=np.int64)
+    ends = np.cumsum(n_cast)
+    start = 0
+    while start < len(positions):
+        # Views [start, stop) with together about _RAY_CHUNK rays (at least one view).
+        stop = max(int(np.searchsorted(ends, ends[start] - n_cast[start] + _RAY_CHUNK, side="right")), start + 1)
+        count = n_cast[start:stop]
+        view = np.repeat(np.arange(start, stop), count)
+        pixel = np.arange(view.size) - np.repeat(np.cumsum(count) - count, count)
+        rays = np.empty((view.size, 6), dtype=np.float32)
+        rays[:, :3] = positions[view]
+        rays[:, 3:] = dirs32[pixel]
         if isinstance(scene, o3d.t.geometry.RaycastingScene):
-            hit = scene.test_occlusions(o3d.core.Tensor(rays)).numpy()
+            hit = scene.test_occlusions(o3d.core.Tensor.from_numpy(rays)).numpy()
         else:
             hit = np.isfinite(raycaster.first_hit_distance(rays[:, :3].astype(np.float64),
                                                            rays[:, 3:].astype(np.float64)))
-        out[s:s + len(p)] = 1.0 - hit.reshape(len(p), n_pix).mean(axis=1)
-    return out
+        hits[start:stop] = np.bincount(view[hit] - start, minlength=stop - start)
+        start = stop
+    return 1.0 - hits / n_pix
 
 
 def _heights_table(building_heights) -> dict[int, tuple[float, float]]:
@@ -88,14 +169,15 @@ def _heights_table(building_heights) -> dict[int, tuple[float, float]]:
 
 
 def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: ShellCollider,
-                    params: SkyViewParams = SkyViewParams(), safety: SafetyParams = SafetyParams()
-                    ) -> pd.DataFrame:
+                    params: SkyViewParams = SkyViewParams(), safety: SafetyParams = SafetyParams(),
+                    height_bound: HeightBound | None = None) -> pd.DataFrame:
     """Sky-view check and raising of low building views (§3.5.2).
 
     views: viewpoint table after `shell.adjust_viewpoints` (x, y, z, pitch_deg, yaw_deg, target_x/y/z,
     target_nx/ny/nz, building_id; rows with safety_status "dropped" are skipped).
     building_heights: building_id -> (base_z, top_z) in m (dict, Series of pairs, or a DataFrame with
-    columns building_id, base_z, top_z). raycaster: `MeshRaycaster` of the proxy; collider: the shell.
+    columns building_id, base_z, top_z). raycaster: `MeshRaycaster` of the proxy; collider: the shell;
+    height_bound: optional `HeightBound` of the proxy, passed to `sky_view_ratio` (speed only).
 
     A building view is checked when its height above its building's base is below height_fraction x
     the building's height. If its sky-view ratio is below min_ratio it is raised vertically in
@@ -137,7 +219,7 @@ def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: 
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     checked = np.flatnonzero(is_building & kept & (pos[:, 2] - base < params.height_fraction * (top - base)))
     if checked.size:
-        before[checked] = sky_view_ratio(raycaster, pos[checked], params.resolution_px)
+        before[checked] = sky_view_ratio(raycaster, pos[checked], params.resolution_px, height_bound)
     after[checked] = before[checked]
     status[checked] = "ok"
     pending = checked[before[checked] < params.min_ratio]
@@ -158,7 +240,7 @@ def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: 
         safe[safe] = ~sight_lines_blocked(collider, cand[safe], sample[pending[safe]])
         ratio = np.full(len(pending), -np.inf)
         if np.any(safe):
-            ratio[safe] = sky_view_ratio(raycaster, cand[safe], params.resolution_px)
+            ratio[safe] = sky_view_ratio(raycaster, cand[safe], params.resolution_px, height_bound)
         better = safe & (ratio > after[pending])
         after[pending[better]] = ratio[better]
         raise_m[pending[better]] = k * params.raise_step_m

@@ -10,7 +10,7 @@ from semplan_ops.camera import direction_from_pitch_yaw, pitch_yaw_from_directio
 from semplan_ops.params import SafetyParams, SkyViewParams
 from semplan_ops.reconstructability import MeshRaycaster
 from semplan_ops.shell import ShellCollider, build_dsm_shell, sight_lines_blocked
-from semplan_ops.skyview import SkyViewError, fisheye_directions, raise_low_views, sky_view_ratio
+from semplan_ops.skyview import HeightBound, SkyViewError, fisheye_directions, raise_low_views, sky_view_ratio
 
 WALL_ORACLE = {15: 0.9001, 30: 0.8101, 45: 0.7272, 60: 0.6490, 75: 0.5738}
 
@@ -124,6 +124,26 @@ def test_view_that_never_passes_is_kept_at_best_ratio_and_flagged(canyon):
     assert out.raise_m == 2.0
     assert out.sky_ratio_after == pytest.approx(sky_view_ratio(rc, [[out.x, out.y, 12.0]], 256)[0])
     assert out.sky_ratio_before < out.sky_ratio_after < 0.9
+
+
+def test_height_bound_skips_rays_without_changing_ratios(canyon):
+    mesh, rc, _ = canyon
+    bound = HeightBound.from_mesh(mesh.vertices, mesh.faces, 4.0)
+    rng = np.random.default_rng(7)
+    pos = np.vstack([rng.uniform([-55, -55, 1], [55, 55, 45], (40, 3)), [[-6.67, 0.0, 10.0], [0.0, 0.0, 31.0]]])
+    np.testing.assert_array_equal(sky_view_ratio(rc, pos, 96, bound), sky_view_ratio(rc, pos, 96))
+    # The bound is a true upper bound of what the mesh subtends, and 0 above the mesh top.
+    elev = bound.max_elevation(pos)
+    assert elev[-1] == 0.0
+    assert elev[-2] >= np.arctan2(20.0, 6.67)
+    verts = mesh.vertices
+    rel = verts[None, :, :] - pos[:, None, :]
+    seen = np.arctan2(rel[..., 2], np.hypot(rel[..., 0], rel[..., 1])).max(axis=1)
+    assert np.all(elev >= seen - 1e-12)
+    views = _facade_views([10.0])
+    collider = canyon[2]
+    with_bound = raise_low_views(views, {0: (0.0, 30.0)}, rc, collider, height_bound=bound)
+    pd.testing.assert_frame_equal(with_bound, raise_low_views(views, {0: (0.0, 30.0)}, rc, collider))
 
 
 def test_views_that_are_not_checked(canyon):
