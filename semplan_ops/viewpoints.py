@@ -11,10 +11,13 @@ directions and its minimum rotated rectangle's axes to minimise the number of st
 strip heading.
 
 Placement rule (what the analytic counts in the tests use), in the plane frame (a across, t along):
-- across extent W of the polygon: n_lines = max(1, ceil(W / strip_spacing)) lines, centred on the
-  extent (the outer lines lie at most strip_spacing / 2 inside the outline);
-- each line is clipped to the polygon; every piece of the clip (holes and concavities cut a line into
-  pieces) is its own flight strip;
+- across extent W of the polygon: n_lines = ceil(W / strip_spacing) + 1 lines, centred on the extent,
+  so the outer lines lie at most strip_spacing / 2 OUTSIDE the outline and the polygon's edges are
+  imaged by two strips like its interior (with ceil(W / spacing) lines inside the outline, a narrow
+  wall gets a single strip and its H stays below 1.3);
+- each line flies wherever the polygon comes within strip_spacing / 2 of it across: the line is
+  clipped to the polygon swept by +-strip_spacing / 2 across (exact Minkowski sum with that segment);
+  every piece of the clip (holes and concavities cut a line into pieces) is its own flight strip;
 - a piece of length L gets m = max(1, ceil(L / sample_spacing)) samples, centred on the piece (the
   first and last lie at most sample_spacing / 2 inside its ends). Samples thus never leave the
   polygon, so no view is placed below the foot of a wall; with the footprint larger than the spacing
@@ -114,6 +117,21 @@ def _empty_strips(pitch=np.nan, yaw=np.nan) -> dict:
             "order": zi, "n_strips": 0, "strip_direction": np.full(3, np.nan), "pitch": pitch, "yaw": yaw}
 
 
+def _swept_across(poly, half: float):
+    """Minkowski sum of a (Multi)Polygon in (a, t) coordinates with the segment [-half, half] x {0}:
+    both end translates plus the parallelogram swept by every ring edge."""
+    rings = shapely.get_rings(shapely.get_parts(poly))
+    shift = np.array([half, 0.0])
+    pieces = [shapely.transform(poly, lambda c: c - shift), shapely.transform(poly, lambda c: c + shift)]
+    for ring in rings:
+        c = np.asarray(ring.coords)
+        p, q = c[:-1], c[1:]
+        quads = np.stack([p - shift, q - shift, q + shift, p + shift, p - shift], axis=1)
+        sweep = shapely.polygons(quads)
+        pieces.extend(sweep[shapely.area(sweep) > 0])
+    return shapely.union_all(pieces)
+
+
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
                    forward_overlap: float = 0.65, side_overlap: float = 0.5,
                    nadir_tolerance_deg: float = 5.0) -> dict:
@@ -166,11 +184,12 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     rot = shapely.transform(poly2, lambda c: np.stack([c @ a2, c @ t2], axis=1))
     amin, tmin, amax, tmax = rot.bounds
     width = amax - amin
-    k = max(1, int(np.ceil(width / strip_sp - _CEIL_EPS)))
+    k = int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
     lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
                                           np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
-    parts, line_idx = shapely.get_parts(shapely.intersection(lines, rot), return_index=True)
+    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_sp / 2)),
+                                        return_index=True)
     keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
     parts, line_idx = parts[keep], line_idx[keep]
     if len(parts) == 0:

@@ -1,0 +1,164 @@
+"""Benchmark of the viewpoint stage: reconstructability evaluation rate (sample-view pairs/s) beside
+open3d's raw ray-casting rate (rays/s) on the same machine and run, and the stage time on the demo site.
+
+Photo targets: the real `photo_targets` of the demo site when a table is given (--targets file.parquet);
+otherwise they are made from the synthetic demo site's ground truth (seed 1, = data/sites/demo): every
+planar facet of each true building surface -> `targets.building_targets` (surfaces + crease lines), plus
+ground surface targets on 25 m tiles (building footprints cut out) and the generator's small patches as
+point targets. The proxy mesh for visibility is the demo mesh itself (generator output, LOCAL frame).
+
+    .venv/bin/python bench/bench_viewpoints.py [--runs 3] [--targets photo_targets.parquet]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import time
+
+import numpy as np
+import pandas as pd
+import shapely
+
+from semplan_ops.params import CameraParams, ViewpointParams
+from semplan_ops.reconstructability import MeshRaycaster, reconstructability, visibility
+from semplan_ops.synthetic import generate_site
+from semplan_ops.targets import building_targets
+from semplan_ops.viewpoints import (_d_max, _views_for_plane, class_viewpoints, merge_viewpoints,
+                                    polygon_samples)
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def timed(fn, runs):
+    times, out = [], None
+    for _ in range(runs):
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times), out
+
+
+def facet_polygons(site) -> pd.DataFrame:
+    """Planar facets of the true building surfaces as a Polyfit-like table (CCW seen from outside)."""
+    rows = []
+    for bid, b in enumerate(site.buildings):
+        mesh = b.surface
+        groups = [list(f) for f in mesh.facets]
+        covered = np.zeros(len(mesh.faces), dtype=bool)
+        for g in groups:
+            covered[g] = True
+        groups += [[i] for i in np.flatnonzero(~covered & (mesh.area_faces > 1e-6))]
+        for fid, g in enumerate(groups):
+            n = (mesh.face_normals[g] * mesh.area_faces[g, None]).sum(axis=0)
+            if np.linalg.norm(n) < 1e-9:
+                continue
+            n /= np.linalg.norm(n)
+            ref = np.array([0.0, 0, 1]) if abs(n[2]) < 0.9 else np.array([1.0, 0, 0])
+            e1 = np.cross(ref, n)
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(n, e1)
+            tri = mesh.vertices[mesh.faces[g]]
+            o = tri[0, 0]
+            uv = np.stack([(tri - o) @ e1, (tri - o) @ e2], axis=-1)
+            poly = shapely.union_all(shapely.polygons(uv)).buffer(0)
+            if poly.geom_type != "Polygon":
+                poly = max(shapely.get_parts(poly), key=lambda p: p.area)
+            poly = shapely.orient_polygons(poly.simplify(1e-6))
+            ring = np.asarray(poly.exterior.coords)[:-1]
+            xyz = o + ring[:, :1] * e1 + ring[:, 1:2] * e2 + ((tri.reshape(-1, 3) - o) @ n).mean() * n
+            rows.append(dict(building_id=bid, face_id=len(rows), vertices=xyz.tolist(), nx=n[0], ny=n[1], nz=n[2],
+                             area=float(poly.area)))
+    return pd.DataFrame(rows)
+
+
+def ground_targets(site, rc: MeshRaycaster, tile=25.0) -> pd.DataFrame:
+    x0, y0, x1, y1 = site.bounds
+    feet = shapely.union_all([b.footprint.buffer(0.5) for b in site.buildings])
+    rows = []
+    for x in np.arange(x0, x1, tile):
+        for y in np.arange(y0, y1, tile):
+            cell = shapely.box(x, y, x + tile, y + tile).difference(feet)
+            z = 200.0 - rc.first_hit_distance([[x + tile / 2, y + tile / 2, 200.0]], [[0, 0, -1.0]])[0]
+            for part in shapely.get_parts(cell):
+                if part.area < 1.0:
+                    continue
+                p3 = shapely.force_3d(part, z)
+                rows.append(dict(kind="surface", geometry=shapely.to_wkb(p3), nx=0.0, ny=0.0, nz=1.0,
+                                 area_m2=float(part.area), length_m=0.0, building_id=-1, **{"class": "ground"}))
+    return pd.DataFrame(rows)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--targets", default="")
+    args = ap.parse_args()
+    params, camera = ViewpointParams(), CameraParams()
+    site = generate_site(1)
+    rc = MeshRaycaster(site.vertices, site.faces)
+    print(f"demo mesh: {len(site.faces)} faces, {len(site.buildings)} buildings")
+
+    # Raw engine rate: 2M rays from 60 m above the site to random ground points.
+    rng = np.random.default_rng(0)
+    n = 2_000_000
+    a = np.column_stack([rng.uniform(-100, 100, (n, 2)), np.full(n, 60.0)])
+    b = np.column_stack([rng.uniform(-100, 100, (n, 2)), np.zeros(n)])
+    d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    t_hit, _ = timed(lambda: rc.first_hit_distance(a, d), args.runs)
+    t_occ, _ = timed(lambda: rc.occluded(a, b), args.runs)
+    print(f"open3d first hit: {n / t_hit / 1e6:.2f} M rays/s; occlusion test: {n / t_occ / 1e6:.2f} M rays/s")
+
+    if args.targets:
+        targets = pd.read_parquet(args.targets)
+        source = args.targets
+    else:
+        bt = building_targets(facet_polygons(site))
+        gt = ground_targets(site, rc)
+        targets = pd.concat([bt, gt], ignore_index=True)
+        targets["target_id"] = np.arange(len(targets), dtype=np.int64)
+        targets = targets[["target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2", "length_m",
+                           "building_id"]]
+        source = "synthetic demo ground truth (building facets + 25 m ground tiles)"
+    print(f"targets: {source}: {targets.groupby(['class', 'kind']).size().to_dict()}")
+
+    t_strips, tables = timed(lambda: {c: class_viewpoints(targets, c, params, camera) for c in params.classes},
+                             args.runs)
+    t0 = time.perf_counter()
+    views, summary = merge_viewpoints(tables, targets, rc, params, camera)
+    t_merge = time.perf_counter() - t0
+    print(f"strip tables: {t_strips:.3f} s ({sum(len(t) for t in tables.values())} views); "
+          f"merge + point greedy + summary: {t_merge:.2f} s (first run, includes numba cache load)")
+
+    # Reconstructability evaluation rate on the summary's building samples with all views.
+    surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building")]
+    pts, nrm = [], []
+    for g, nn in zip(shapely.from_wkb(surf["geometry"].to_numpy()), surf[["nx", "ny", "nz"]].to_numpy()):
+        if _views_for_plane(nn, camera, params.nadir_tolerance_deg)[4]:
+            p = polygon_samples(g, nn, 1.0)
+            pts.append(p)
+            nrm.append(np.broadcast_to(nn, p.shape))
+    pts, nrm = np.vstack(pts), np.vstack(nrm)
+    dmax = _d_max(np.full(len(pts), "building"), params)
+    pos = views[["x", "y", "z"]].to_numpy()
+    pitch, yaw = views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy()
+    t_vis, vis = timed(lambda: visibility(pts, nrm, pos, pitch, yaw, rc, camera, dmax, params.ray_offset_m),
+                       args.runs)
+    t_h, h = timed(lambda: reconstructability(pts, nrm, pos, vis, dmax), args.runs)
+    k = np.diff(vis.indptr)
+    n_pairs = int((k * (k - 1) // 2).sum())
+    print(f"building samples {len(pts)} x views {len(pos)}: visible sample-view pairs {vis.nnz}")
+    print(f"visibility (KD-tree + frustum + ray cast): {t_vis:.3f} s; H: {t_h:.4f} s over {n_pairs} view pairs "
+          f"-> {vis.nnz / (t_vis + t_h) / 1e6:.2f} M sample-view pairs/s end to end, "
+          f"{n_pairs / t_h / 1e6:.1f} M pair contributions/s")
+    print(f"building samples with H >= {params.h_threshold}: {np.mean(h >= params.h_threshold):.3f}")
+    print(json.dumps(summary, indent=1, default=str))
+    print(f"peak RSS {peak_mb():.0f} MB")
+
+
+if __name__ == "__main__":
+    main()
