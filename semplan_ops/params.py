@@ -359,7 +359,7 @@ class ReportParams(ParamGroup):
 @dataclass(frozen=True)
 class SynthParams(ParamGroup):
     """`[synth]`: synthetic proxy-mesh generator (`semplan_ops.synthetic`); not part of a site's plan.
-    Lengths in metres; colour noise is the per-face standard deviation on RGB in [0, 1]."""
+    Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1])."""
 
     section: ClassVar[str] = "synth"
     size_m: float = _p(200.0, 40.0, 2000.0, doc="side of the square site, m")

@@ -58,10 +58,11 @@ _ROOF_COLORS = np.array([
     [0.22, 0.22, 0.25],  # dark bitumen / slate
     [0.70, 0.70, 0.68],  # light membrane
 ])
-_FACADE_COLORS = np.array([
+_PITCHED_ROOFS = (0, 1, 2, 3)  # tiles, sheet metal, slate
+_FLAT_ROOFS = (2, 3, 4)  # concrete, bitumen, membrane
+_FACADE_COLORS = np.array([  # lighter than the roofs
     [0.82, 0.78, 0.70], [0.76, 0.74, 0.72], [0.86, 0.82, 0.74], [0.74, 0.66, 0.58], [0.80, 0.80, 0.82],
 ])
-_WINDOW = np.array([0.22, 0.26, 0.31])
 _SOIL = np.array([0.50, 0.43, 0.33])
 _GREY_GREEN = np.array([0.45, 0.47, 0.38])
 _GRASS = np.array([0.34, 0.47, 0.22])
@@ -564,7 +565,8 @@ def _assemble(rng, params: SynthParams, half: float, terrain: _Terrain, building
         b_id = len(truths) if is_building else -1
         if is_building:
             facade = _FACADE_COLORS[rng.integers(len(_FACADE_COLORS))]
-            roof_col = _ROOF_COLORS[rng.integers(len(_ROOF_COLORS))] + rng.normal(0, 0.02, 3)
+            palette = _FLAT_ROOFS if ext.roof == "flat" else _PITCHED_ROOFS
+            roof_col = _ROOF_COLORS[palette[rng.integers(len(palette))]] + rng.normal(0, 0.02, 3)
             bld.add_faces(walls, BUILDING, _P_WALL, b_id, wall_facet, facade)
             bld.add_faces(roof_base + r_tri, BUILDING, _P_ROOF, b_id, roof_facet, roof_col)
             truths.append(_truth(ext, xy, base_z, top, r_xyz, r_tri))
@@ -583,8 +585,7 @@ def _assemble(rng, params: SynthParams, half: float, terrain: _Terrain, building
     noise[water_v, 2] = 0.0  # water is smooth and flat
     vertices = vertices + noise
 
-    colors = _face_colors(rng, params, vertices, faces, part, np.concatenate(bld.color), clean_normals,
-                          roads, np.concatenate(bld.building), truths)
+    colors = _face_colors(rng, params, vertices, faces, part, np.concatenate(bld.color), clean_normals, roads)
     return SyntheticSite(
         vertices=vertices, faces=faces, face_colors=colors, labels=np.concatenate(bld.label).astype(np.int8),
         buildings=truths, face_building=np.concatenate(bld.building), face_facet=np.concatenate(bld.facet),
@@ -614,8 +615,8 @@ def _smooth_field(rng, xy: np.ndarray, wavelength: float) -> np.ndarray:
     return 0.5 + 0.5 * v
 
 
-def _face_colors(rng, params, vertices, faces, part, base, normals, roads, face_building, truths):
-    """Per-face RGB (F,3) float32: class colours with texture, windows, baked sun shading and noise."""
+def _face_colors(rng, params, vertices, faces, part, base, normals, roads):
+    """Per-face RGB (F,3) float32: class colours with low-frequency texture, baked sun shading and noise."""
     cen = vertices[faces].mean(axis=1)
     xy = cen[:, :2]
     col = base.copy()
@@ -632,21 +633,12 @@ def _face_colors(rng, params, vertices, faces, part, base, normals, roads, face_
     col[water] = _WATER + 0.03 * (_smooth_field(rng, xy, 30.0)[water, None] - 0.5)
     tree = part == _P_TREE
     col[tree] *= 0.85 + 0.3 * _smooth_field(rng, xy, 3.0)[tree, None]
-    # Facade windows: floors of 3 m, window bands between 0.9 and 2.1 m above each floor.
-    wall = part == _P_WALL
-    if wall.any():
-        base_z = np.array([t.base_z for t in truths])[face_building[wall]]
-        h = cen[wall, 2] - base_z
-        n = normals[wall]
-        along = xy[wall, 0] * -n[:, 1] + xy[wall, 1] * n[:, 0]  # horizontal position along the facade
-        window = (np.mod(h, 3.0) > 0.9) & (np.mod(h, 3.0) < 2.1) & (np.mod(along, 2.5) > 0.8) & (h > 0.5)
-        wc = col[wall]
-        wc[window] = _WINDOW
-        col[wall] = wc
     shade = 0.65 + 0.35 * np.clip(normals @ _SUN, 0, None)
     shade /= 0.65 + 0.35 * _SUN[2]
-    noise_scale = np.where(water, 0.25, np.where(tree, 1.5, 1.0))[:, None] * params.color_noise
-    col = col * shade[:, None] + noise_scale * (rng.normal(0, 1, col.shape) + rng.normal(0, 1, (len(col), 1)))
+    # color_noise is the RMS length of the per-face RGB offset: per channel sigma = color_noise / sqrt(3),
+    # so planar surfaces stay mostly within the paper's 30/255 L1 colour tolerance of their mean.
+    sigma = np.where(water, 0.25, np.where(tree, 1.5, 1.0))[:, None] * params.color_noise / np.sqrt(3.0)
+    col = col * shade[:, None] + sigma * rng.normal(0, 1, col.shape)
     return np.clip(col, 0, 1).astype(np.float32)
 
 

@@ -179,3 +179,13 @@ def test_bundled_demo_is_seed_1_and_within_limits(site):
     assert np.allclose(m.vertices + m.origin, site.vertices, atol=1e-9)
     demo = PlanParams.from_toml(DEMO / "site.toml").site
     assert demo.name == "demo" and demo.has_georef
+
+
+def test_planar_facets_stay_within_the_papers_colour_tolerance(site):
+    # Region growing (§3.3.1) compares a face's colour with its region's mean at L1 <= 30/255.
+    dev = []
+    for fid in np.unique(site.face_facet[site.face_facet >= 0]):
+        c = site.face_colors[site.face_facet == fid]
+        dev.append(np.abs(c - c.mean(axis=0)).sum(axis=1))
+    dev = np.concatenate(dev)
+    assert np.median(dev) < 0.07 and (dev > 30 / 255).mean() < 0.05
