@@ -24,6 +24,7 @@ from scipy import ndimage
 
 from semplan_ops.camera import pitch_yaw_from_direction
 from semplan_ops.params import SafetyParams
+from semplan_ops.reconstructability import MeshRaycaster
 
 #: Bounds of the grid interval (m); the paper uses 0.5-1 m.
 CELL_SIZE_RANGE_M = (0.1, 5.0)
@@ -92,28 +93,16 @@ def _first_hit_down(vertices, faces, origins, raycaster):
     directions = np.zeros_like(origins)
     directions[:, 2] = -1.0
     if raycaster is None:
-        try:
-            from semplan_ops.reconstructability import MeshRaycaster
-        except ImportError:
-            MeshRaycaster = None
-        if MeshRaycaster is not None:
-            raycaster = MeshRaycaster(vertices, faces)
-    if raycaster is not None:
-        return np.asarray(raycaster.first_hit_distance(origins, directions), dtype=np.float64)
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
-    return scene.cast_rays(rays)["t_hit"].numpy().astype(np.float64)
+        raycaster = MeshRaycaster(vertices, faces)
+    return np.asarray(raycaster.first_hit_distance(origins, directions), dtype=np.float64)
 
 
 def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> DSMShell:
     """Build the DSM safety shell of a mesh by batched vertical ray casting.
 
     vertices (V, 3) float64 LOCAL metres, faces (F, 3) int; cell_size d in metres, [0.1, 5].
-    raycaster: optional object with `first_hit_distance(origins (N,3), directions (N,3)) -> (N,)`
-        (e.g. `semplan_ops.reconstructability.MeshRaycaster` of the same mesh), reused if given.
+    raycaster: optional `semplan_ops.reconstructability.MeshRaycaster` of the same mesh (anything with
+        `first_hit_distance(origins (N,3), directions (N,3)) -> (N,)`), reused if given, else built.
 
     The paper casts an upward ray from each grid point on the base plane and keeps the highest
     intersection; that is exactly the first hit of a downward ray cast from above the mesh top, so

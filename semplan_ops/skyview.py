@@ -189,7 +189,8 @@ def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: 
     the counted pose with the best ratio (the original pose if none is better) and is flagged "low".
 
     Returns a copy with the final poses and columns sky_ratio_before, sky_ratio_after (NaN when not
-    checked), raise_m (m) and sky_status ("not checked" | "ok" | "raised" | "low").
+    checked), raise_m (m) and sky_status ("not checked" | "ok" | "raised" | "low"); a clearance_m
+    column (from `adjust_viewpoints`) is updated for raised views.
     """
     required = ["x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
                 "target_nx", "target_ny", "target_nz", "building_id"]
@@ -256,8 +257,36 @@ def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: 
         out.loc[moved, "z"] = new_pos[:, 2]
         out.loc[moved, "pitch_deg"] = pitch
         out.loc[moved, "yaw_deg"] = yaw
+        if "clearance_m" in out.columns:
+            out.loc[moved, "clearance_m"] = collider.clearance(new_pos)
     out["sky_ratio_before"] = before
     out["sky_ratio_after"] = after
     out["raise_m"] = raise_m
     out["sky_status"] = pd.Series(status, index=out.index, dtype=object).astype(str)
+    return out
+
+
+def safety_summary(views: pd.DataFrame, bins: int = 10) -> dict:
+    """Metadata of §3.5 for a table after `adjust_viewpoints` (and optionally `raise_low_views`).
+
+    Returns a JSON-able dict: n_views, counts per safety_status, n_raised / n_low (sky statuses),
+    min_clearance_m over the kept (not dropped) views, and sky_histogram {"edges": bins + 1 values in
+    [0, 1], "before": counts, "after": counts} of the checked views' ratios.
+    """
+    out: dict = {"n_views": int(len(views))}
+    if "safety_status" in views.columns:
+        counts = views["safety_status"].value_counts()
+        out.update({f"n_{k}": int(counts.get(k, 0)) for k in ("unchanged", "moved", "dropped")})
+        kept = views["safety_status"] != "dropped"
+        if "clearance_m" in views.columns and kept.any():
+            out["min_clearance_m"] = float(views.loc[kept, "clearance_m"].min())
+    if "sky_status" in views.columns:
+        counts = views["sky_status"].value_counts()
+        out.update({f"n_sky_{k.replace(' ', '_')}": int(counts.get(k, 0)) for k in SKY_STATUSES})
+        edges = np.linspace(0.0, 1.0, bins + 1)
+        checked = views["sky_status"] != "not checked"
+        out["sky_histogram"] = {
+            "edges": edges.tolist(),
+            "before": np.histogram(views.loc[checked, "sky_ratio_before"], edges)[0].tolist(),
+            "after": np.histogram(views.loc[checked, "sky_ratio_after"], edges)[0].tolist()}
     return out

@@ -10,7 +10,8 @@ from semplan_ops.camera import direction_from_pitch_yaw, pitch_yaw_from_directio
 from semplan_ops.params import SafetyParams, SkyViewParams
 from semplan_ops.reconstructability import MeshRaycaster
 from semplan_ops.shell import ShellCollider, build_dsm_shell, sight_lines_blocked
-from semplan_ops.skyview import HeightBound, SkyViewError, fisheye_directions, raise_low_views, sky_view_ratio
+from semplan_ops.skyview import (HeightBound, SkyViewError, fisheye_directions, raise_low_views, safety_summary,
+                                 sky_view_ratio)
 
 WALL_ORACLE = {15: 0.9001, 30: 0.8101, 45: 0.7272, 60: 0.6490, 75: 0.5738}
 
@@ -158,6 +159,20 @@ def test_views_that_are_not_checked(canyon):
     assert list(out.sky_status) == ["raised", "not checked", "not checked", "not checked"]
     assert np.isnan(out.sky_ratio_before[1:]).all() and (out.raise_m[1:] == 0).all()
     np.testing.assert_array_equal(out.loc[1:, ["x", "y", "z"]].to_numpy(), views.loc[1:, ["x", "y", "z"]].to_numpy())
+
+
+def test_safety_summary_counts_and_histogram(canyon):
+    _, rc, collider = canyon
+    views = _facade_views([10.0, 10.0, 15.0])
+    views.loc[1, "safety_status"] = "dropped"
+    views["clearance_m"] = [1.67, 0.0, 1.67]
+    out = raise_low_views(views, {0: (0.0, 30.0)}, rc, collider)
+    assert out.clearance_m[0] == pytest.approx(collider.clearance([[out.x[0], out.y[0], out.z[0]]])[0])
+    summary = safety_summary(out, bins=4)
+    assert summary["n_views"] == 3 and summary["n_dropped"] == 1 and summary["n_unchanged"] == 2
+    assert summary["n_sky_raised"] == 1 and summary["n_sky_not_checked"] == 2
+    assert summary["min_clearance_m"] == pytest.approx(min(out.clearance_m[0], 1.67))
+    assert summary["sky_histogram"]["before"] == [0, 1, 0, 0] and summary["sky_histogram"]["after"] == [0, 0, 1, 0]
 
 
 def test_bad_inputs(canyon):
