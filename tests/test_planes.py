@@ -75,16 +75,21 @@ def test_building_planes_recovered_as_one_segment_each(kind, seed):
         assert angle < 3.0, f"facet {p}: normal off by {angle:.1f} deg"
 
 
-def test_generator_colours_never_mix_facets():
-    # with the generator's full texture (windows, 0.04 colour noise) segments get small but stay pure
-    site = building_scene("gable", 3)
+@pytest.mark.parametrize("kind,seed", [("gable", 3), ("box", 3)])
+def test_building_facets_recovered_with_the_generator_colours(kind, seed):
+    # the generator's own texture and colour noise: every wall and roof plane is still one segment; the
+    # ground patch is split by its soil/grass colour field, but segments do not mix true facets
+    site = building_scene(kind, seed)
     seg = segment_planes(site.vertices, site.faces, site.face_colors, SegmentationParams())
     _assert_consistent(seg, site.vertices, site.faces, site.face_colors)
     area = trimesh.Trimesh(site.vertices, site.faces, process=False).area_faces
-    _, facet = np.unique(site.face_facet, return_inverse=True)
-    joint = np.zeros((seg.n_segments, facet.max() + 1))
+    ids, facet = np.unique(site.face_facet, return_inverse=True)
+    joint = np.zeros((seg.n_segments, len(ids)))
     np.add.at(joint, (seg.face_segment, facet), area)
-    assert joint.max(1).sum() >= 0.97 * area.sum()
+    assert joint.max(1).sum() >= 0.99 * area.sum()  # area of segments outside their main facet < 1 %
+    building = joint[:, ids >= 0]
+    assert building.shape[1] == (6 if kind == "gable" else 5)
+    assert (building.max(0) >= 0.9 * building.sum(0)).all()
 
 
 def _assert_consistent(seg: PlaneSegments, vertices, faces, colors):
