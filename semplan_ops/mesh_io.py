@@ -156,6 +156,7 @@ class _RawMesh:
     face_colors: np.ndarray | None = None
     vertex_colors: np.ndarray | None = None
     labels: np.ndarray | None = None
+    colour_source: str = ""
 
 
 def _colors01(rgb: np.ndarray) -> np.ndarray:
@@ -217,7 +218,8 @@ def _polygons_from_rows(rows: list[list[int]]):
 def _read_obj(path: Path) -> _RawMesh:
     # Own parse (trimesh reorders the halves of quads); 'v x y z [r g b]' and 'f a[/b[/c]] ...'.
     verts, faces = [], []
-    for ln in _read_text_lines(path):
+    lines = _read_text_lines(path)
+    for ln in lines:
         if ln.startswith("v "):
             verts.append(ln.split()[1:7])
         elif ln.startswith("f "):
@@ -234,7 +236,24 @@ def _read_obj(path: Path) -> _RawMesh:
     # OBJ indices are 1-based; negative ones count back from the end of the vertex list.
     rows = [[i - 1 if i > 0 else n + i for i in f] for f in faces]
     polys = _polygons_from_rows(rows) if rows else np.zeros((0, 3), dtype=np.int64)
-    return _RawMesh(vertices, polys, vertex_colors=colors)
+    raw = _RawMesh(vertices, polys, vertex_colors=colors)
+    if colors is None and isinstance(polys, np.ndarray) and polys.shape[1] == 3 and \
+            any(ln.startswith("mtllib") for ln in lines):
+        raw.face_colors = _obj_material_colors(path, polys)
+        raw.colour_source = "material/texture (sampled at vertices, averaged to faces)"
+    return raw
+
+
+def _obj_material_colors(path: Path, faces: np.ndarray) -> np.ndarray | None:
+    """Face colours (F,3) of an all-triangle OBJ from its materials/texture via trimesh (texture sampled
+    at the vertices, averaged per face), or None when trimesh's faces do not match the file's."""
+    tm = trimesh.load(path, process=False, maintain_order=True, force="mesh")
+    if len(tm.faces) != len(faces):
+        return None
+    fc, vc = _visual_colors(tm)
+    if fc is None and vc is None:
+        return None
+    return fc if fc is not None else vc[tm.faces].mean(axis=1)
 
 
 def _read_off(path: Path) -> _RawMesh:
@@ -291,7 +310,7 @@ def _read_gltf(path: Path) -> _RawMesh:
         # Mixed sources: bring every geometry to face colours.
         fcols = np.concatenate([fc if fc is not None else vc[m.faces].mean(axis=1)
                                 for (fc, vc), m in zip(cols, meshes)])
-    return _RawMesh(vertices, faces, face_colors=fcols)
+    return _RawMesh(vertices, faces, face_colors=fcols, colour_source="glTF visuals (per face)")
 
 
 _READERS = {".ply": _read_ply, ".obj": _read_obj, ".off": _read_off, ".glb": _read_gltf, ".gltf": _read_gltf}
@@ -394,7 +413,7 @@ def _validate(path: Path, raw: _RawMesh, params: MeshParams) -> ProxyMesh:
               "n_faces": int(len(faces)), "extent_m": [float(x) for x in hi - lo]}
     if raw.face_colors is not None:
         colors = raw.face_colors[src[keep]]
-        report["colour_source"] = "face"
+        report["colour_source"] = raw.colour_source or "face"
     elif raw.vertex_colors is not None:
         colors = raw.vertex_colors[faces].mean(axis=1)
         report["colour_source"] = "vertex (averaged to faces)"

@@ -112,7 +112,7 @@ class SyntheticSite:
     3 building, 4 water); buildings: one BuildingTruth per building; face_building (F,) int64 index into
     `buildings` (-1 elsewhere); face_facet (F,) int64 id of the true planar facet (wall side or roof
     plane of a building or car) a face lies on, -1 for terrain, canopy and water; bounds (4,)
-    xmin, ymin, xmax, ymax of the site, m."""
+    xmin, ymin, xmax, ymax of the site, m; water_bodies / road_strips: true outlines (shapely Polygons)."""
 
     vertices: np.ndarray
     faces: np.ndarray
@@ -122,6 +122,8 @@ class SyntheticSite:
     face_building: np.ndarray
     face_facet: np.ndarray
     bounds: np.ndarray
+    water_bodies: list[Polygon] = field(default_factory=list)
+    road_strips: list[Polygon] = field(default_factory=list)
     seed: int = 0
     params: SynthParams = field(default_factory=SynthParams)
 
@@ -589,7 +591,8 @@ def _assemble(rng, params: SynthParams, half: float, terrain: _Terrain, building
     return SyntheticSite(
         vertices=vertices, faces=faces, face_colors=colors, labels=np.concatenate(bld.label).astype(np.int8),
         buildings=truths, face_building=np.concatenate(bld.building), face_facet=np.concatenate(bld.facet),
-        bounds=np.array([-half, -half, half, half]), seed=seed, params=params)
+        bounds=np.array([-half, -half, half, half]), water_bodies=list(waters),
+        road_strips=[line.buffer(w / 2, cap_style="flat") for line, w in roads], seed=seed, params=params)
 
 
 def _truth(ext: _Extrusion, ring_xy, base_z, top, r_xyz, r_tri) -> BuildingTruth:

@@ -223,3 +223,15 @@ def test_polygons_ply_writes_polygonal_faces_in_the_input_frame(tmp_path):
     assert np.allclose(back.vertices + back.origin, np.concatenate([quad, pent]) + origin)
     assert (back.gt_labels == BUILDING).all()
     assert back.face_areas().sum() == pytest.approx(48.0 + 8 * 5 + 0.5 * 8 * 3)
+
+
+def test_textured_obj_gets_colours_from_its_texture(tmp_path):
+    from PIL import Image
+
+    g = trimesh.creation.box((10.0, 20.0, 5.0))
+    g.visual = trimesh.visual.TextureVisuals(uv=np.full((len(g.vertices), 2), 0.25),
+                                             image=Image.new("RGB", (8, 8), (200, 40, 10)))
+    g.export(tmp_path / "t.obj")
+    m = load_mesh(tmp_path / "t.obj")
+    assert m.report["colour_source"].startswith("material/texture")
+    assert np.allclose(m.face_colors, np.array([200, 40, 10]) / 255.0, atol=1e-6)

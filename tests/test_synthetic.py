@@ -60,6 +60,10 @@ def test_buildings_keep_gaps_and_nothing_grows_inside_them(site):
     # Within a footprint (plus 1 m) only building faces and the ground along the wall foot exist.
     assert not np.isin(site.labels[inside], [VEGETATION, WATER]).any()
     assert not (shapely.contains_xy(union.buffer(-0.05), cen[:, 0], cen[:, 1]) & (site.labels != BUILDING)).any()
+    # Water faces lie inside the true water outlines, at one flat level below the surrounding ground.
+    water = site.labels == WATER
+    assert shapely.contains_xy(shapely.union_all(site.water_bodies).buffer(0.5), cen[water, 0], cen[water, 1]).all()
+    assert np.ptp(cen[water, 2]) < 1e-9
 
 
 def test_surface_is_one_stitched_manifold_without_degenerate_faces(site):
