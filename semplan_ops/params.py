@@ -225,6 +225,8 @@ class TargetParams(ParamGroup):
     lambda_complexity: float = _p(0.30, 0.0)
     lambda_coverage: float = _p(0.27, 0.0)
     max_candidate_faces: int = _p(3000, 10, doc="larger arrangements drop their smallest planes")
+    ransac_normal_deg: float = _p(30.0, 0.0, 90.0, lo_open=True, doc="RANSAC inliers' normals within this of the plane")
+    milp_time_limit_s: float = _p(60.0, 0.0, lo_open=True, doc="HiGHS time limit per building, s")
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")
