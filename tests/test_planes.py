@@ -238,3 +238,23 @@ def test_bad_inputs_raise_segmentation_error(mutate, match):
     colors = _colors(len(faces), (0.5, 0.5, 0.5))
     with pytest.raises(SegmentationError, match=match):
         segment_planes(*mutate(vertices, faces, colors))
+
+
+def test_plane_is_the_area_weighted_least_squares_fit_of_the_surface():
+    vertices, faces = _grid(8, 6, lambda x, y: 0.1 * x - 0.05 * y + 3.0, noise=0.05, seed=9)
+    seg = segment_planes(vertices, faces, _colors(len(faces), (0.5, 0.5, 0.5)), SegmentationParams(tau_d=5.0))
+    assert seg.n_segments == 1
+    # independent surface moments: the edge-midpoint rule integrates quadratics exactly on a triangle
+    tri = vertices[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    mids = (tri + np.roll(tri, -1, axis=1)) / 2.0
+    w = np.repeat(area / 3.0, 3)
+    pts = mids.reshape(-1, 3)
+    mean = (w[:, None] * pts).sum(0) / w.sum()
+    cov = ((w[:, None] * (pts - mean)).T @ (pts - mean)) / w.sum()
+    normal = np.linalg.eigh(cov)[1][:, 0]
+    normal *= np.sign(normal[2])
+    np.testing.assert_allclose(seg.normal[0], normal, atol=1e-9)
+    np.testing.assert_allclose(seg.centroid[0], mean, atol=1e-9)
+    assert abs(seg.offset[0] + normal @ mean) < 1e-9
+    assert np.isclose(seg.area[0], area.sum())
