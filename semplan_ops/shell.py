@@ -109,10 +109,10 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     downward casts are used. A cell box must cover everything above its whole footprint, not just
     above its centre (a facade crossing a cell off-centre would otherwise stick out of the shell), so
     rays are cast on a half-cell lattice -- each cell's centre, corners and edge midpoints -- and a
-    cell's top is the max of its 9 lattice hits and of the mesh vertices falling in the cell. Any
-    surface crossing a cell edge or reaching a lattice point is therefore covered; only detail
-    smaller than half a cell between lattice points and vertices can be under-estimated. Cells with
-    no hit hold base_z.
+    cell's top is the max of its 9 lattice hits and of the mesh vertices falling in the cell. A wall
+    crossing the cell reaches the cell's edges, where lattice points sample the roof behind it; only
+    detail narrower than half a cell that falls between lattice points and has no vertex in the cell
+    can be under-estimated. Cells with no hit hold base_z.
     """
     cell_size = _check_cell_size(cell_size)
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -172,6 +172,7 @@ class ShellCollider:
         lo, hi = shell.cell_boxes()
         size = hi - lo
         centre = (lo + hi) / 2
+        # python-fcl has no batch constructor: one object per occupied cell (~30 us each).
         self._objects = [fcl.CollisionObject(fcl.Box(*s), fcl.Transform(c)) for s, c in zip(size, centre)]
         self.manager = fcl.DynamicAABBTreeCollisionManager()
         self.manager.registerObjects(self._objects)

@@ -16,7 +16,7 @@ import pandas as pd
 
 from semplan_ops.camera import pitch_yaw_from_direction
 from semplan_ops.params import SafetyParams, SkyViewParams
-from semplan_ops.shell import ShellCollider, sight_lines_blocked
+from semplan_ops.shell import SAFETY_STATUSES, ShellCollider, sight_lines_blocked
 
 #: Rays per open3d call (views x pixels are flattened and cast in chunks of this size).
 _RAY_CHUNK = 1 << 21
@@ -276,7 +276,7 @@ def safety_summary(views: pd.DataFrame, bins: int = 10) -> dict:
     out: dict = {"n_views": int(len(views))}
     if "safety_status" in views.columns:
         counts = views["safety_status"].value_counts()
-        out.update({f"n_{k}": int(counts.get(k, 0)) for k in ("unchanged", "moved", "dropped")})
+        out.update({f"n_{k}": int(counts.get(k, 0)) for k in SAFETY_STATUSES})
         kept = views["safety_status"] != "dropped"
         if "clearance_m" in views.columns and kept.any():
             out["min_clearance_m"] = float(views.loc[kept, "clearance_m"].min())
