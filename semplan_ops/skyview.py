@@ -212,8 +212,9 @@ def raise_low_views(views: pd.DataFrame, building_heights, raycaster, collider: 
     unknown = sorted({int(b) for b in bid[is_building & kept]} - heights.keys())
     if unknown:
         raise SkyViewError(f"building_heights: no (base_z, top_z) for building ids {unknown[:10]}")
-    base = np.array([heights.get(int(b), (np.nan, np.nan))[0] for b in bid])
-    top = np.array([heights.get(int(b), (np.nan, np.nan))[1] for b in bid])
+    ids = pd.Series(bid)
+    base = ids.map({k: v[0] for k, v in heights.items()}).to_numpy(dtype=np.float64)
+    top = ids.map({k: v[1] for k, v in heights.items()}).to_numpy(dtype=np.float64)
     pos = out[["x", "y", "z"]].to_numpy(dtype=np.float64)
     sample = out[["target_x", "target_y", "target_z"]].to_numpy(dtype=np.float64)
     normal = out[["target_nx", "target_ny", "target_nz"]].to_numpy(dtype=np.float64)
