@@ -253,9 +253,9 @@ def face_adjacency_pairs(faces: np.ndarray) -> np.ndarray:
     faces = np.asarray(faces, dtype=np.int64)
     edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
     owner = np.repeat(np.arange(len(faces)), 3)
-    order = np.lexsort((edges[:, 1], edges[:, 0]))
-    e = edges[order]
-    same = (e[1:] == e[:-1]).all(axis=1)
+    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
+    order = np.argsort(key)
+    same = key[order][1:] == key[order][:-1]
     return np.column_stack([owner[order[:-1][same]], owner[order[1:][same]]])
 
 

@@ -111,17 +111,18 @@ def _weighted_hist(seg: np.ndarray, values: np.ndarray, weights: np.ndarray, bin
 
 def _medial_radius(vertices, faces, centroids, face_segment, k, area) -> np.ndarray:
     """(k,) largest centroid -> nearest own boundary-edge-midpoint distance per segment, m."""
-    f = len(faces)
     edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-    _, edge_id, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
-    edge_id = edge_id.ravel()
     half_seg = np.repeat(face_segment, 3)
-    n_edges = len(counts)
-    seg_min = np.full(n_edges, np.iinfo(np.int64).max)
-    seg_max = np.full(n_edges, -1)
-    np.minimum.at(seg_min, edge_id, half_seg)
-    np.maximum.at(seg_max, edge_id, half_seg)
-    boundary = (counts[edge_id] == 1) | (seg_min[edge_id] != seg_max[edge_id])
+    # Group the half-edges by edge (1-D key sort): an edge bounds a segment when it is on the mesh border
+    # or its faces belong to different segments.
+    key = edges[:, 0] * len(vertices) + edges[:, 1]
+    order = np.argsort(key)
+    ks, ss = key[order], half_seg[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    n_per = np.diff(np.r_[starts, len(ks)])
+    mixed = (n_per == 1) | (np.minimum.reduceat(ss, starts) != np.maximum.reduceat(ss, starts))
+    boundary = np.empty(len(key), dtype=bool)
+    boundary[order] = np.repeat(mixed, n_per)
     radius = np.sqrt(area / np.pi)
     if not boundary.any():
         return radius
@@ -131,7 +132,7 @@ def _medial_radius(vertices, faces, centroids, face_segment, k, area) -> np.ndar
     span = float(np.ptp(vertices, axis=0).max()) + 1.0
     sep = 4.0 * span
     tree = cKDTree(np.column_stack([mid, half_seg[boundary] * sep]))
-    dist, _ = tree.query(np.column_stack([centroids, face_segment * sep]), k=1)
+    dist, _ = tree.query(np.column_stack([centroids, face_segment * sep]), k=1, workers=2)
     own = dist < 2.0 * span
     best = np.zeros(k)
     np.maximum.at(best, face_segment[own], dist[own])
