@@ -76,6 +76,42 @@ def circumradii(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray
     return r, area
 
 
+def _kept_triangles(pts: np.ndarray, owner: np.ndarray, alpha_m: float, cover=None, cover_owner=None):
+    """Delaunay triangles (T, 3, 2) of points pts (N, 2) that belong to the alpha shape, and their
+    owner (T,). A triangle is kept when its three points share one owner and either its
+    circumradius is <= alpha_m or its centroid lies inside a `cover` triangle (M, 3, 2) of that owner."""
+    try:
+        simplices = Delaunay(pts).simplices
+    except QhullError:
+        # All points collinear: no 2D area to outline.
+        return np.empty((0, 3, 2)), np.empty(0, np.int64)
+    tri_owner = owner[simplices[:, 0]]
+    same = (owner[simplices[:, 1]] == tri_owner) & (owner[simplices[:, 2]] == tri_owner)
+    tri = pts[simplices]
+    r, area = circumradii(tri[:, 0], tri[:, 1], tri[:, 2])
+    candidate = same & (area > _FLAT_TRIANGLE_M2)
+    keep = candidate & (r <= alpha_m)
+    if cover is not None and len(cover):
+        rest = np.flatnonzero(candidate & ~keep)
+        if len(rest):
+            tree = shapely.STRtree(shapely.polygons(cover))
+            hit, face = tree.query(shapely.points(tri[rest].mean(axis=1)), predicate="within")
+            hit = hit[cover_owner[face] == tri_owner[rest[hit]]]
+            keep[rest[hit]] = True
+    return tri[keep], tri_owner[keep]
+
+
+def _union(tris: np.ndarray):
+    """Union of non-overlapping triangles (T, 3, 2): Delaunay triangles form a valid coverage, so
+    the fast coverage union applies."""
+    if not len(tris):
+        return shapely.Polygon()
+    region = shapely.coverage_union_all(shapely.polygons(tris))
+    if not region.is_valid:
+        region = shapely.make_valid(region, method="structure", keep_collapsed=False)
+    return region
+
+
 def alpha_shape(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = None):
     """Metric alpha shape of 2D points (N, 2), metres: union of the Delaunay triangles whose
     circumradius is <= alpha_m (holes kept). Returns a shapely Polygon or MultiPolygon (empty
@@ -93,58 +129,93 @@ def alpha_shape(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = N
     pts = np.unique(pts, axis=0)
     if len(pts) < 3:
         return shapely.Polygon()
-    try:
-        simplices = Delaunay(pts).simplices
-    except QhullError:
-        # All points collinear: no 2D area to outline.
-        return shapely.Polygon()
-    a, b, c = pts[simplices[:, 0]], pts[simplices[:, 1]], pts[simplices[:, 2]]
-    r, area = circumradii(a, b, c)
-    keep = (r <= alpha_m) & (area > _FLAT_TRIANGLE_M2)
-    if cover is not None and len(cover):
-        rest = np.flatnonzero(~keep & (area > _FLAT_TRIANGLE_M2))
-        if len(rest):
-            tree = shapely.STRtree(shapely.polygons(np.asarray(cover, dtype=np.float64)))
-            centroids = shapely.points((a[rest] + b[rest] + c[rest]) / 3.0)
-            hit = tree.query(centroids, predicate="within")[0]
-            keep[rest[np.unique(hit)]] = True
-    if not keep.any():
-        return shapely.Polygon()
-    tris = shapely.polygons(pts[simplices[keep]])
-    # Delaunay triangles form a valid coverage, so the fast coverage union applies.
-    region = shapely.coverage_union_all(tris)
-    if not region.is_valid:
-        region = shapely.make_valid(region, method="structure", keep_collapsed=False)
-    return region
+    cover = None if cover is None else np.asarray(cover, dtype=np.float64).reshape(-1, 3, 2)
+    tris, _ = _kept_triangles(pts, np.zeros(len(pts), np.int64), alpha_m, cover,
+                              None if cover is None else np.zeros(len(cover), np.int64))
+    return _union(tris)
 
 
-def _densify_edges(p2: np.ndarray, edges: np.ndarray, spacing: float) -> np.ndarray:
-    """Points (M, 2) inserted along edges (E, 2) of 2D vertices p2 at <= spacing m, excluding endpoints."""
+def _densify_edges(p2: np.ndarray, edges: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 2) inserted along edges (E, 2) of 2D vertices p2 at <= spacing m, excluding
+    endpoints, and the edge (M,) each comes from."""
     a, b = p2[edges[:, 0]], p2[edges[:, 1]]
     length = np.linalg.norm(b - a, axis=1)
     n_extra = np.maximum(np.ceil(length / spacing).astype(np.int64) - 1, 0)
-    if n_extra.sum() == 0:
-        return np.empty((0, 2))
-    owner = np.repeat(np.arange(len(edges)), n_extra)
-    k = np.arange(len(owner)) - np.repeat(np.cumsum(n_extra) - n_extra, n_extra) + 1
-    t = k / (n_extra[owner] + 1.0)
-    return a[owner] + t[:, None] * (b[owner] - a[owner])
+    edge = np.repeat(np.arange(len(edges)), n_extra)
+    k = np.arange(len(edge)) - np.repeat(np.cumsum(n_extra) - n_extra, n_extra) + 1
+    t = k / (n_extra[edge] + 1.0)
+    return a[edge] + t[:, None] * (b[edge] - a[edge]), edge
 
 
-def face_outline(points2d: np.ndarray, faces: np.ndarray, alpha_m: float):
-    """Outline (shapely Polygon/MultiPolygon, plane coordinates, m) of triangles projected to a plane.
+def _shelf_offsets(lo: np.ndarray, hi: np.ndarray, gap: float) -> np.ndarray:
+    """Offsets (K, 2) that move K boxes [lo, hi] (each (K, 2)) into rows of a roughly square
+    layout, at least `gap` apart."""
+    size = hi - lo + gap
+    width = max(np.sqrt((size[:, 0] * size[:, 1]).sum()), size[:, 0].max())
+    end = np.cumsum(size[:, 0])
+    row = np.floor((end - size[:, 0]) / width).astype(np.int64)
+    row = np.unique(row, return_inverse=True)[1].ravel()
+    row_start = np.flatnonzero(np.r_[True, row[1:] != row[:-1]])
+    x = end - size[:, 0] - (end - size[:, 0])[row_start][row]
+    row_height = np.maximum.reduceat(size[:, 1], row_start)
+    y = (np.cumsum(row_height) - row_height)[row]
+    return np.stack([x, y], axis=1) - lo
 
-    points2d (P, 2) projected vertices, faces (F, 3) indices into them. The point set is the
-    vertices plus points along every edge at alpha/2 spacing (so long triangle edges keep the
-    alpha shape closed); the projected faces themselves are passed as `cover` to `alpha_shape`.
+
+def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarray, alpha_m: float):
+    """Alpha-shape outlines of groups of triangles, each group projected to its own plane (§3.4.1).
+
+    points2d (P, 2) projected vertices, m, each used by one group only; faces (F, 3) indices into
+    points2d; face_owner (F,) int group id per face. The point set of a group is its vertices plus
+    points along its boundary edges (edges of one face) at alpha/2 spacing, so long boundary edges
+    keep the alpha shape closed; its projected faces are the `cover` of `alpha_shape`, so coarse
+    interior triangles stay filled. All groups are triangulated together:
+    each group is shifted into its own tile of one layout, tiles more than 2 alpha apart (so no
+    triangle of a group's own alpha shape is disturbed), and triangles mixing groups are dropped.
+
+    Returns (parts (Q,) shapely Polygons in plane coordinates, owner (Q,) int64 group of each part).
     """
     faces = np.asarray(faces, dtype=np.int64)
-    edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
-    extra = _densify_edges(points2d, edges, 0.5 * alpha_m)
-    pts = np.vstack([points2d[np.unique(faces)], extra])
+    face_owner = np.asarray(face_owner, dtype=np.int64)
+    if not len(faces):
+        return np.empty(0, dtype=object), np.empty(0, np.int64)
+    point_owner = np.zeros(len(points2d), np.int64)
+    point_owner[faces.ravel()] = np.repeat(face_owner, 3)
+    edges, uses = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0,
+                            return_counts=True)
+    # Only boundary edges (one face) need extra points: the cover keeps coarse interiors filled.
+    edges = edges[uses == 1]
+    extra, extra_edge = _densify_edges(points2d, edges, 0.5 * alpha_m)
+    used = np.unique(faces)
+    pts = np.vstack([points2d[used], extra])
+    owner = np.r_[point_owner[used], point_owner[edges[extra_edge, 0]]]
+
+    groups, owner = np.unique(owner, return_inverse=True)
+    owner = owner.ravel()
+    lo = np.full((len(groups), 2), np.inf)
+    hi = np.full((len(groups), 2), -np.inf)
+    np.minimum.at(lo, owner, pts)
+    np.maximum.at(hi, owner, pts)
     tri = points2d[faces]
-    _, tri_area = circumradii(tri[:, 0], tri[:, 1], tri[:, 2])
-    return alpha_shape(pts, alpha_m, cover=tri[tri_area > _FLAT_TRIANGLE_M2])
+    _, a_face = circumradii(tri[:, 0], tri[:, 1], tri[:, 2])
+    shift = _shelf_offsets(lo, hi, gap=2.5 * alpha_m)
+    group_of_face = np.searchsorted(groups, face_owner)
+    solid = a_face > _FLAT_TRIANGLE_M2
+    tris, _ = _kept_triangles(pts + shift[owner], owner, alpha_m,
+                              (tri + shift[group_of_face][:, None, :])[solid], group_of_face[solid])
+    if not len(tris):
+        return np.empty(0, dtype=object), np.empty(0, np.int64)
+    parts = shapely.get_parts(_union(tris))
+    # Each part lies in one tile: find its group from any of its vertices' tile, then shift it back.
+    tiles = shapely.STRtree(shapely.box(lo[:, 0] + shift[:, 0] - 1e-6, lo[:, 1] + shift[:, 1] - 1e-6,
+                                        hi[:, 0] + shift[:, 0] + 1e-6, hi[:, 1] + shift[:, 1] + 1e-6))
+    part_idx, tile = tiles.query(shapely.point_on_surface(parts), predicate="within")
+    part_group = np.full(len(parts), -1, np.int64)
+    part_group[part_idx] = tile
+    parts, part_group = parts[part_group >= 0], part_group[part_group >= 0]
+    xy, idx = shapely.get_coordinates(parts, return_index=True)
+    parts = shapely.set_coordinates(parts, xy - shift[part_group[idx]])
+    return parts, groups[part_group]
 
 
 def _check_inputs(vertices, faces, face_segment, segments, face_labels):
@@ -262,42 +333,37 @@ def terrain_polygons(vertices, faces, face_segment, segments: pd.DataFrame, face
     face_sel = np.flatnonzero(wanted[row])
     if not len(face_sel):
         return _empty_table()
-    # Project every corner of the selected faces onto its own segment's plane.
     fr = row[face_sel]
-    rel = tri[face_sel] - origin[fr][:, None, :]
-    corners2d = np.stack([np.einsum("fcj,fj->fc", rel, u[fr]), np.einsum("fcj,fj->fc", rel, v[fr])], axis=-1)
-
     area = seg["area"].to_numpy(np.float64)
     face_count = np.bincount(row, minlength=k)
     hull_seg = wanted & ((area < params.point_target_max_area_m2) | (face_count <= _HULL_MAX_FACES))
     alpha_seg = wanted & ~hull_seg
 
     geoms, owners = [], []
-    on_hull = hull_seg[fr]
-    if on_hull.any():
-        hull_faces = np.flatnonzero(on_hull)
-        hull_faces = hull_faces[np.argsort(fr[hull_faces], kind="stable")]
-        hull_owner, hull_index = np.unique(np.repeat(fr[hull_faces], 3), return_inverse=True)
-        hulls = shapely.convex_hull(shapely.multipoints(corners2d[hull_faces].reshape(-1, 2), indices=hull_index))
+    hull_faces = face_sel[hull_seg[fr]]
+    if len(hull_faces):
+        hull_faces = hull_faces[np.argsort(row[hull_faces], kind="stable")]
+        hr = row[hull_faces]
+        rel = tri[hull_faces] - origin[hr][:, None, :]
+        corners2d = np.stack([np.einsum("fcj,fj->fc", rel, u[hr]), np.einsum("fcj,fj->fc", rel, v[hr])], axis=-1)
+        hull_owner, hull_index = np.unique(np.repeat(hr, 3), return_inverse=True)
+        hulls = shapely.convex_hull(shapely.multipoints(corners2d.reshape(-1, 2), indices=hull_index))
         is_poly = (shapely.get_type_id(hulls) == shapely.GeometryType.POLYGON) & (shapely.area(hulls) > 0)
         geoms.append(hulls[is_poly])
         owners.append(hull_owner[is_poly])
 
-    alpha_faces = np.flatnonzero(alpha_seg[fr])
+    alpha_faces = face_sel[alpha_seg[fr]]
     if len(alpha_faces):
-        order = alpha_faces[np.argsort(fr[alpha_faces], kind="stable")]
-        bounds = np.flatnonzero(np.r_[True, fr[order][1:] != fr[order][:-1], True])
-        outlines, outline_owner = [], []
-        min_area = params.simplify_tolerance_m ** 2
-        # One Delaunay per segment; each iteration is vectorised over that segment's faces.
-        for lo, hi in zip(bounds[:-1], bounds[1:]):
-            sel = order[lo:hi]
-            outlines.append(face_outline(corners2d[sel].reshape(-1, 2), np.arange(3 * len(sel)).reshape(-1, 3),
-                                         params.alpha_m))
-            outline_owner.append(fr[sel[0]])
-        parts, part_owner = simplify_outlines(outlines, params.simplify_tolerance_m, min_area)
+        # One plane per (segment, vertex): a vertex shared by two segments is projected onto each.
+        ar = row[alpha_faces]
+        keys = np.stack([np.repeat(ar, 3), faces[alpha_faces].ravel()], axis=1)
+        uniq, corner = np.unique(keys, axis=0, return_inverse=True)
+        rel = vertices[uniq[:, 1]] - origin[uniq[:, 0]]
+        pts2d = np.stack([np.einsum("ij,ij->i", rel, u[uniq[:, 0]]), np.einsum("ij,ij->i", rel, v[uniq[:, 0]])], 1)
+        outlines, outline_owner = face_outlines(pts2d, corner.reshape(-1, 3), ar, params.alpha_m)
+        parts, part_idx = simplify_outlines(outlines, params.simplify_tolerance_m, params.simplify_tolerance_m ** 2)
         geoms.append(parts)
-        owners.append(np.asarray(outline_owner, dtype=np.int64)[part_owner])
+        owners.append(outline_owner[part_idx])
 
     geoms = np.concatenate(geoms) if geoms else np.empty(0, dtype=object)
     owners = np.concatenate(owners).astype(np.int64) if owners else np.empty(0, np.int64)
