@@ -4,8 +4,8 @@ open3d's raw ray-casting rate (rays/s) on the same machine and run, and the stag
 Photo targets: the real `photo_targets` of the demo site when a table is given (--targets file.parquet);
 otherwise they are made from the synthetic demo site's ground truth (seed 1, = data/sites/demo): every
 planar facet of each true building surface -> `targets.building_targets` (surfaces + crease lines), plus
-ground surface targets on 25 m tiles (building footprints cut out) and the generator's small patches as
-point targets. The proxy mesh for visibility is the demo mesh itself (generator output, LOCAL frame).
+ground surface targets on 25 m tiles (building footprints cut out) and 300 vegetation point targets
+(centroids of random canopy faces, 0.8 m^2 each) for the greedy selection. The proxy mesh for visibility is the demo mesh itself (generator output, LOCAL frame).
 
     .venv/bin/python bench/bench_viewpoints.py [--runs 3] [--targets photo_targets.parquet]
 """
@@ -93,6 +93,20 @@ def ground_targets(site, rc: MeshRaycaster, tile=25.0) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def vegetation_points(site, n=300, seed=0) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    faces = np.flatnonzero(site.labels == 2)
+    pick = rng.choice(faces, size=min(n, len(faces)), replace=False)
+    tri = site.vertices[site.faces[pick]]
+    c = tri.mean(axis=1)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm[nrm[:, 2] < 0] *= -1
+    return pd.DataFrame({"kind": "point", "class": "vegetation", "geometry": shapely.to_wkb(shapely.points(c)),
+                         "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2], "area_m2": 0.8, "length_m": 0.0,
+                         "building_id": -1})
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
@@ -119,20 +133,19 @@ def main():
     else:
         bt = building_targets(facet_polygons(site))
         gt = ground_targets(site, rc)
-        targets = pd.concat([bt, gt], ignore_index=True)
+        targets = pd.concat([bt, gt, vegetation_points(site)], ignore_index=True)
         targets["target_id"] = np.arange(len(targets), dtype=np.int64)
         targets = targets[["target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2", "length_m",
                            "building_id"]]
-        source = "synthetic demo ground truth (building facets + 25 m ground tiles)"
+        source = "synthetic demo ground truth (building facets, 25 m ground tiles, canopy points)"
     print(f"targets: {source}: {targets.groupby(['class', 'kind']).size().to_dict()}")
 
     t_strips, tables = timed(lambda: {c: class_viewpoints(targets, c, params, camera) for c in params.classes},
                              args.runs)
-    t0 = time.perf_counter()
-    views, summary = merge_viewpoints(tables, targets, rc, params, camera)
-    t_merge = time.perf_counter() - t0
+    merge_viewpoints(tables, targets.iloc[:0], rc, params, camera)  # loads the numba cache
+    t_merge, (views, summary) = timed(lambda: merge_viewpoints(tables, targets, rc, params, camera), args.runs)
     print(f"strip tables: {t_strips:.3f} s ({sum(len(t) for t in tables.values())} views); "
-          f"merge + point greedy + summary: {t_merge:.2f} s (first run, includes numba cache load)")
+          f"merge + point greedy + summary (H of all surface samples): {t_merge:.2f} s")
 
     # Reconstructability evaluation rate on the summary's building samples with all views.
     surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building")]

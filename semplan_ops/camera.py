@@ -100,10 +100,13 @@ def in_frustum_pairs(points, positions, pitch_deg, yaw_deg, camera: CameraParams
 
     Same test as `in_frustum` without the range limit, for candidate pairs from a spatial query.
     """
-    points = np.asarray(points, dtype=np.float64)
-    positions = np.asarray(positions, dtype=np.float64)
-    forward, right, up = camera_basis(pitch_deg, yaw_deg)
-    rel = points - positions
+    rel = np.asarray(points, dtype=np.float64) - np.asarray(positions, dtype=np.float64)
+    return frustum_contains(rel, *camera_basis(pitch_deg, yaw_deg), camera)
+
+
+def frustum_contains(rel, forward, right, up, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """Frustum test of offsets rel = point - camera position (N, 3) in camera frames (each (N, 3), from
+    `camera_basis`) -> (N,) bool: in front of the camera and within both half fields of view."""
     z = np.einsum("ij,ij->i", rel, forward)
     x = np.einsum("ij,ij->i", rel, right)
     y = np.einsum("ij,ij->i", rel, up)

@@ -24,7 +24,7 @@ import open3d as o3d
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from semplan_ops.camera import in_frustum_pairs
+from semplan_ops.camera import camera_basis, frustum_contains
 from semplan_ops.params import CameraParams
 
 #: Smith et al. 2018 constants, as set in §3.4.2.
@@ -35,8 +35,10 @@ ALPHA3 = math.pi / 4
 
 #: Rays per open3d call; bounds the float32 ray buffer (~24 bytes/ray) to ~100 MB.
 _RAY_CHUNK = 4_000_000
-#: Views per KD-tree ball query block in `visibility`, bounds the candidate-pair buffers.
-_VIEW_BLOCK = 256
+#: Views per KD-tree query block in `visibility`, bounds the candidate-pair buffers.
+_VIEW_BLOCK = 512
+#: Above this many distinct d_max values `visibility` uses one tree with the largest range.
+_MAX_RANGE_GROUPS = 8
 
 
 class GeometryError(ValueError):
@@ -122,7 +124,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     Views: positions (V, 3) m, pitch_deg/yaw_deg (V,) in the camera.py convention. A pair is visible when
     |sV| <= d_max (scalar or (S,), m), s is inside the view's frustum, V is on the front side of the
     sample's plane, and the segment from s + offset_m * n to V does not hit the mesh (`raycaster`; None
-    skips the occlusion test). Candidate pairs come from a KD-tree ball query per block of views, so the
+    skips the occlusion test). Candidate pairs come from KD-tree range queries per block of views, so the
     work scales with the visible pairs, not with S x V.
     """
     samples = _as_points("samples", samples)
@@ -134,26 +136,32 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     dmax = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (n_s,))
     if n_s == 0 or n_v == 0:
         return sp.csr_matrix((n_s, n_v), dtype=bool)
-    # An unbounded range still needs a finite ball: the diagonal of everything's bounding box.
+    # An unbounded range still needs a finite query radius: the diagonal of everything's bounding box.
     everything = np.vstack([samples, positions])
-    radius = float(min(dmax.max(), np.linalg.norm(np.ptp(everything, axis=0)) + 1.0))
-    tree = cKDTree(samples)
+    dmax = np.minimum(dmax, np.linalg.norm(np.ptp(everything, axis=0)) + 1.0)
+    forward, right, up = camera_basis(pitch, yaw)
+    # One KD-tree per distinct range (one per class in practice), so short-range samples are not
+    # queried with the longest range.
+    values, group = np.unique(dmax, return_inverse=True)
+    if len(values) > _MAX_RANGE_GROUPS:
+        values, group = values[-1:], np.zeros(n_s, dtype=np.int64)
     rows, cols = [], []
-    for lo in range(0, n_v, _VIEW_BLOCK):
-        hi = min(lo + _VIEW_BLOCK, n_v)
-        hits = tree.query_ball_point(positions[lo:hi], radius, return_sorted=False)
-        counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=hi - lo)
-        if counts.sum() == 0:
-            continue
-        s_idx = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
-        v_idx = np.repeat(np.arange(lo, hi), counts)
-        rel = positions[v_idx] - samples[s_idx]
-        keep = (np.einsum("ij,ij->i", rel, rel) <= dmax[s_idx] ** 2)
-        keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) > 0
-        s_idx, v_idx = s_idx[keep], v_idx[keep]
-        keep = in_frustum_pairs(samples[s_idx], positions[v_idx], pitch[v_idx], yaw[v_idx], camera)
-        rows.append(s_idx[keep])
-        cols.append(v_idx[keep])
+    for g, radius in enumerate(values):
+        members = np.flatnonzero(group == g)
+        tree = cKDTree(samples[members])
+        for lo in range(0, n_v, _VIEW_BLOCK):
+            hi = min(lo + _VIEW_BLOCK, n_v)
+            near = tree.sparse_distance_matrix(cKDTree(positions[lo:hi]), radius, output_type="ndarray")
+            s_idx = members[near["i"]]
+            v_idx = near["j"].astype(np.int64) + lo
+            keep = near["v"] <= dmax[s_idx]
+            s_idx, v_idx = s_idx[keep], v_idx[keep]
+            rel = samples[s_idx] - positions[v_idx]
+            keep = np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
+            s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
+            keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
+            rows.append(s_idx[keep])
+            cols.append(v_idx[keep])
     rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
     if raycaster is not None and len(rows):

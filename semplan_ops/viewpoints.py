@@ -53,7 +53,7 @@ TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "ViewpointError", "strip_spacings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "ViewpointError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
            "merge_viewpoints", "surface_reconstructability"]
 
@@ -428,6 +428,15 @@ def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, s
             "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
             "target_id": np.full(m, target_id, dtype=np.int64),
             "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
+
+
+def class_view_settings(params: ViewpointParams, cls: str) -> dict:
+    """The ViewpointParams values `class_viewpoints(..., cls, ...)` depends on (for per-class data
+    versions: changing vegetation_multiplier changes only the vegetation entry). Raises ParamError for an
+    unknown class."""
+    return {"distance_m": params.class_distance(cls), "forward_overlap": params.forward_overlap,
+            "side_overlap": params.side_overlap, "nadir_tolerance_deg": params.nadir_tolerance_deg,
+            "enabled": cls in params.classes}
 
 
 def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),

@@ -12,7 +12,7 @@ import trimesh
 from semplan_ops.camera import footprint_m
 from semplan_ops.params import CameraParams, ParamError, ViewpointParams
 from semplan_ops.reconstructability import MeshRaycaster, visibility
-from semplan_ops.viewpoints import (VIEW_COLUMNS, class_viewpoints, line_strip, merge_viewpoints,
+from semplan_ops.viewpoints import (VIEW_COLUMNS, class_view_settings, class_viewpoints, line_strip, merge_viewpoints,
                                     point_candidates, select_point_views, strip_spacings, surface_strips)
 
 CAM = CameraParams()
@@ -227,3 +227,11 @@ def test_bad_parameters_rejected_before_work():
     with pytest.raises(ParamError, match="unknown class"):
         merge_viewpoints({"roofs": pd.DataFrame()}, pd.DataFrame(), None)
     assert strip_spacings(15.0, CAM, 0.65, 0.5) == pytest.approx((0.5 * GSD15 * 5280, 0.35 * GSD15 * 3956))
+
+
+def test_vegetation_multiplier_only_changes_vegetation_settings():
+    base, changed = ViewpointParams(), ViewpointParams(vegetation_multiplier=4.0)
+    for cls in ("building", "ground", "water"):
+        assert class_view_settings(base, cls) == class_view_settings(changed, cls)
+    assert class_view_settings(changed, "vegetation")["distance_m"] == 60.0
+    assert class_view_settings(base, "vegetation") != class_view_settings(changed, "vegetation")
