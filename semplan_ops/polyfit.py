@@ -2,10 +2,10 @@
 
 One building region at a time: connected building faces of the proxy mesh -> area-proportional point
 cloud (plus the ground plane that closes the 2.5D proxy from below) -> RANSAC planes with the paper's
-merging (theta_t, N_t, PCA refit) -> candidate faces from the arrangement of all planes inside the
-enlarged bounding box -> data fitting / model complexity / point coverage terms -> binary program with
-the "0 or 2 faces per edge" constraints solved exactly by HiGHS (`scipy.optimize.milp`) -> a closed,
-outward-oriented polygonal surface.
+merging (theta_t, N_t, PCA refit), completed by vertical footprint planes where a facade is missing ->
+candidate faces from the arrangement of all planes inside the enlarged bounding box -> data fitting /
+model complexity / point coverage terms -> binary program with the "0 or 2 faces per edge" constraints
+solved exactly by HiGHS (`scipy.optimize.milp`) -> a closed, outward-oriented polygonal surface.
 
 All coordinates are LOCAL metres (x east, y north, z up). Planes are stored as n . p + d = 0 with unit n.
 """
@@ -36,6 +36,8 @@ COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area"]
 # Numerical tolerances (not tuning parameters): side-of-line test in the arrangement, vertex snapping.
 _SIDE_TOL_M = 1e-7
 _SNAP_M = 1e-5
+# RANSAC hypotheses per round: with >= 10 % inliers the best plane is found with near certainty.
+_RANSAC_ITERATIONS = 1000
 # Percentile of the ground heights around a building taken as its base (low, robust to walls' feet).
 _BASE_PERCENTILE = 10.0
 
@@ -208,17 +210,15 @@ def detect_planes(points: np.ndarray, normals: np.ndarray, params: TargetParams 
     misses = 0
     while len(remaining) >= params.ransac_min_points and misses < 3:
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[remaining]))
-        model, inl = pc.segment_plane(params.ransac_distance_m, 3, 1000)
+        model, inl = pc.segment_plane(params.ransac_distance_m, 3, _RANSAC_ITERATIONS)
         inl = np.asarray(inl, dtype=np.int64)
         n = np.asarray(model[:3], dtype=np.float64)
         n /= np.linalg.norm(n)
         good = inl[np.abs(normals[remaining[inl]] @ n) >= cos_n]
         if len(good) < params.ransac_min_points:
+            # a plane across several surfaces (normals disagree): drop its agreeing few, or all if none
             misses += 1
-            if len(good) == 0:
-                remaining = np.delete(remaining, inl)
-            else:
-                remaining = np.delete(remaining, good)
+            remaining = np.delete(remaining, good if len(good) else inl)
             continue
         misses = 0
         idx = remaining[good]
@@ -544,9 +544,10 @@ def select_faces(cand: Candidates, count: np.ndarray, area: np.ndarray, covered:
                 cols += [e[a], e[b], nx + ny + k]
                 vals += [1.0, 1.0, -1.0]
                 r += 1
-    a_sh = sparse.csr_matrix((vals, (rows, cols)), shape=(r, n_var))
-    res = milp(c, integrality=np.ones(n_var), bounds=Bounds(0, 1),
-               constraints=[LinearConstraint(a_eq, 0, 0), LinearConstraint(a_sh, -np.inf, 1)],
+    constraints = [LinearConstraint(a_eq, 0, 0)]
+    if r:
+        constraints.append(LinearConstraint(sparse.csr_matrix((vals, (rows, cols)), shape=(r, n_var)), -np.inf, 1))
+    res = milp(c, integrality=np.ones(n_var), bounds=Bounds(0, 1), constraints=constraints,
                options={"time_limit": params.milp_time_limit_s})
     info.update(milp_vars=int(n_var), milp_constraints=int(ny + r),
                 milp_status={0: "optimal", 1: "limit"}.get(res.status, f"status {res.status}: {res.message}"))
@@ -766,19 +767,26 @@ def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, 
     return wn[~covered], wd[~covered]
 
 
+def _empty_report() -> dict:
+    """Report of one building region before reconstruction (every key always present)."""
+    return {"n_points": 0, "n_planes": 0, "n_footprint_walls": 0, "n_candidates": 0, "milp_vars": 0,
+            "milp_constraints": 0, "seconds": 0.0, "simplified": False, "status": "ok", "reason": "",
+            "base_z": float("nan"), "milp_status": "", "closed": False}
+
+
 def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
                          params: TargetParams = TargetParams(), seed: int = 0) -> tuple[list, list, dict]:
     """Polyfit model of one building from its samples points (N, 3), normals (N, 3) (LOCAL m) and base
     height base_z (m; a horizontal plane closing the 2.5D region from below).
 
     Returns (polygons: list of (k, 3) float64 vertex arrays CCW seen from outside, normals: list of (3,)
-    outward unit normals, report dict). status "skipped" for a degenerate region (fewer than three
-    planes besides the ground), "failed" when the program selects no closed surface.
+    outward unit normals, report dict). Detected planes are completed by `footprint_walls` where the
+    proxy lacks a facade. status "skipped" for a degenerate region (all points on one plane, or fewer
+    than three planes besides the ground), "failed" when even three planes give more than
+    `max_candidate_faces` candidates or the program selects no closed surface.
     """
     t0 = time.perf_counter()
-    report = {"n_points": int(len(points)), "n_planes": 0, "n_candidates": 0, "milp_vars": 0,
-              "milp_constraints": 0, "seconds": 0.0, "simplified": False, "status": "ok", "reason": "",
-              "base_z": float(base_z), "milp_status": "", "closed": False}
+    report = {**_empty_report(), "n_points": int(len(points)), "base_z": float(base_z)}
 
     def done(status, reason, polys=(), norms=()):
         report.update(status=status, reason=reason, seconds=time.perf_counter() - t0)
@@ -844,7 +852,7 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
         return done("failed", f"optimisation selected no faces (HiGHS: {info['milp_status']})")
     sel = np.flatnonzero(selected)
     polys, pl = _merge_coplanar([cand.face_vertices[f] for f in sel], cand.face_plane[sel])
-    polys = [p for p in _drop_degree2_vertices(polys)]
+    polys = _drop_degree2_vertices(polys)
     flip = _orient_outward(polys, cand.vertices)
     out_p, out_n = [], []
     for ids, i, f in zip(polys, pl, flip):
@@ -871,9 +879,8 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
     """
     vertices, faces, face_labels = _check_mesh(vertices, faces, face_labels)
     regions, rejections = building_regions(vertices, faces, face_labels, params)
-    reports = [{"building_id": -1, "n_region_faces": r["faces"], "n_points": 0, "n_planes": 0,
-                "n_candidates": 0, "milp_vars": 0, "milp_constraints": 0, "seconds": 0.0,
-                "simplified": False, "status": "skipped", "reason": r["reason"]} for r in rejections]
+    reports = [{"building_id": -1, "n_region_faces": r["faces"], **_empty_report(), "status": "skipped",
+                "reason": r["reason"]} for r in rejections]
     if not (face_labels == BUILDING).any():
         warnings.warn("no building faces in the mesh: no building models", BuildingWarning, stacklevel=2)
     pairs = face_adjacency(faces, len(vertices)) if regions else None
