@@ -193,8 +193,9 @@ class _Extrusion:
 # Footprints and layout
 
 
-def _footprint_ring(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, float, float, float, float]:
-    """Local CCW outline (k,2), length, width, eave and ridge heights (m) of a building of `kind`."""
+def _footprint_ring(kind: str, rng: np.random.Generator, scale: float = 1.0):
+    """Local CCW outline (k,2), length, width, eave and ridge heights (m) of a building of `kind`;
+    `scale` shrinks the plan dimensions (not the heights) when a small site has no room."""
     if kind == "tower":
         length, width = rng.uniform(14, 20), rng.uniform(12, 16)
         eave = rng.uniform(32, 42)
@@ -204,12 +205,13 @@ def _footprint_ring(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, fl
     else:
         length, width = rng.uniform(24, 34), rng.uniform(18, 24)
         eave = rng.uniform(8, 15)
+    length, width = length * scale, width * scale
     hl, hw = length / 2, width / 2
     if kind == "L":
-        a, b = rng.uniform(9, 11), rng.uniform(9, 11)
+        a, b = rng.uniform(9, 11) * scale, rng.uniform(9, 11) * scale
         ring = [(-hl, -hw), (hl, -hw), (hl, -hw + b), (-hl + a, -hw + b), (-hl + a, hw), (-hl, hw)]
     elif kind == "U":
-        a, b = rng.uniform(8, 10), rng.uniform(8, 10)
+        a, b = rng.uniform(8, 10) * scale, rng.uniform(8, 10) * scale
         ring = [(-hl, -hw), (hl, -hw), (hl, hw), (hl - a, hw), (hl - a, -hw + b), (-hl + a, -hw + b),
                 (-hl + a, hw), (-hl, hw)]
     else:
@@ -218,8 +220,8 @@ def _footprint_ring(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, fl
     return np.array(ring, dtype=np.float64), length, width, eave, ridge
 
 
-def _make_building(kind: str, rng: np.random.Generator, center, angle) -> _Extrusion:
-    ring, length, width, eave, ridge = _footprint_ring(kind, rng)
+def _make_building(kind: str, rng: np.random.Generator, center, angle, scale: float = 1.0) -> _Extrusion:
+    ring, length, width, eave, ridge = _footprint_ring(kind, rng, scale)
     return _Extrusion(kind, ROOF_OF_KIND[kind], (float(center[0]), float(center[1])), float(angle), ring,
                       length, width, eave, ridge, BUILDING)
 
@@ -235,24 +237,29 @@ def _site_kinds(params: SynthParams) -> list[str]:
 
 
 def _place_buildings(rng, params: SynthParams, half: float) -> list[_Extrusion]:
-    """Rejection-sample building poses keeping `building_gap_m` to each other and to the site border."""
-    site = box(-half, -half, half, half)
-    inner = site.buffer(-params.building_gap_m)
-    placed: list[_Extrusion] = []
-    for i, kind in enumerate(_site_kinds(params)):
-        for _ in range(400):
-            angle = rng.uniform(0.0, math.pi)
-            b = _make_building(kind, rng, rng.uniform(-half, half, 2), angle)
-            fp = b.footprint
-            if inner.contains(fp) and all(fp.distance(o.footprint) >= params.building_gap_m for o in placed):
-                placed.append(b)
+    """Rejection-sample building poses keeping `building_gap_m` to each other and to the site border.
+    When a building finds no room, the whole layout restarts with plans 15 % smaller (down to 38 %),
+    so small sites still get every building."""
+    inner = box(-half, -half, half, half).buffer(-params.building_gap_m)
+    kinds = _site_kinds(params)
+    for scale in 0.85 ** np.arange(7):
+        placed: list[_Extrusion] = []
+        for kind in kinds:
+            for _ in range(200):
+                angle = rng.uniform(0.0, math.pi)
+                b = _make_building(kind, rng, rng.uniform(-half, half, 2), angle, float(scale))
+                fp = b.footprint
+                if inner.contains(fp) and all(fp.distance(o.footprint) >= params.building_gap_m for o in placed):
+                    placed.append(b)
+                    break
+            else:
                 break
-        else:
-            raise ValueError(
-                f"synthetic site: could not place building {i + 1} of {params.n_buildings} ({kind}) with "
-                f"{params.building_gap_m} m gaps on a {params.size_m} m site; lower [synth] n_buildings or "
-                "building_gap_m, or raise size_m")
-    return placed
+        if len(placed) == len(kinds):
+            return placed
+    raise ValueError(
+        f"synthetic site: could not place {len(kinds)} buildings ({', '.join(kinds)}) with "
+        f"{params.building_gap_m} m gaps on a {params.size_m} m site, even at 38 % of their size; lower [synth] "
+        "n_buildings or building_gap_m, or raise size_m")
 
 
 def _blob(rng, center, radius, n=48) -> Polygon:

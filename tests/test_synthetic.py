@@ -193,3 +193,12 @@ def test_planar_facets_stay_within_the_papers_colour_tolerance(site):
         dev.append(np.abs(c - c.mean(axis=0)).sum(axis=1))
     dev = np.concatenate(dev)
     assert np.median(dev) < 0.07 and (dev > 30 / 255).mean() < 0.05
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_small_sites_shrink_plans_to_fit_every_building(seed):
+    s = generate_site(seed, SynthParams(size_m=80.0, n_buildings=2, include_tower=False, n_trees=4))
+    a, b = (t.footprint for t in s.buildings)
+    assert {t.kind for t in s.buildings} == {"L", "U"}
+    assert a.distance(b) >= 15.0
+    assert all(t.footprint.distance(shapely.box(*s.bounds).exterior) >= 15.0 for t in s.buildings)
