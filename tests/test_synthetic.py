@@ -168,7 +168,7 @@ def test_write_site_round_trips_through_load_mesh(tmp_path):
 def test_bad_synth_parameters_raise_clear_errors():
     with pytest.raises(ParamError, match="edge_m"):
         SynthParams(edge_m=0.0)
-    with pytest.raises(ValueError, match="could not place building"):
+    with pytest.raises(ValueError, match="could not place 8 buildings"):
         generate_site(0, SynthParams(size_m=60.0, n_buildings=8))
     with pytest.raises(ValueError, match="unknown kind"):
         building_scene("igloo")
