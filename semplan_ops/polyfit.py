@@ -131,22 +131,31 @@ def building_regions(vertices: np.ndarray, faces: np.ndarray, face_labels: np.nd
     return regions, rejections
 
 
-def region_base_height(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray,
-                       region: np.ndarray, pairs: np.ndarray | None = None) -> float:
-    """Base height (m) closing a 2.5D building region from below: a low percentile of the vertex z of
-    the non-building faces adjacent to the region, or of the region's own vertices when it has none.
+def region_base_heights(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray,
+                        regions: list[np.ndarray], pairs: np.ndarray | None = None) -> np.ndarray:
+    """Base height (m) closing each 2.5D building region from below: a low percentile of the vertex z
+    of the non-building faces adjacent to the region, or of the region's own vertices when it has none.
 
-    region (n,) face indices; pairs (M, 2) from `face_adjacency` (computed when None).
+    regions: list of (n_i,) face indices; pairs (M, 2) from `face_adjacency` (computed when None).
+    Returns (R,) float64.
     """
     if pairs is None:
         pairs = face_adjacency(faces, len(vertices))
-    in_region = np.zeros(len(faces), dtype=bool)
-    in_region[region] = True
+    region_of = np.full(len(faces), -1, dtype=np.int64)
+    for r, region in enumerate(regions):
+        region_of[region] = r
     not_bld = face_labels != BUILDING
-    nb = np.concatenate([pairs[in_region[pairs[:, 0]] & not_bld[pairs[:, 1]], 1],
-                         pairs[in_region[pairs[:, 1]] & not_bld[pairs[:, 0]], 0]])
-    z = vertices[faces[np.unique(nb)], 2].ravel() if len(nb) else vertices[faces[region], 2].ravel()
-    return float(np.percentile(z, _BASE_PERCENTILE))
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    hit = (region_of[both[:, 0]] >= 0) & not_bld[both[:, 1]]
+    rid, nb = region_of[both[hit, 0]], both[hit, 1]
+    out = np.empty(len(regions))
+    order = np.argsort(rid, kind="stable")
+    groups = np.split(nb[order], np.cumsum(np.bincount(rid, minlength=len(regions)))[:-1])
+    for r, region in enumerate(regions):
+        ring = np.unique(groups[r])
+        z = vertices[faces[ring if len(ring) else region], 2]
+        out[r] = np.percentile(z, _BASE_PERCENTILE)
+    return out
 
 
 def sample_region(vertices: np.ndarray, faces: np.ndarray, region: np.ndarray, spacing_m: float,
@@ -872,10 +881,12 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
     vertices (V, 3) float64 LOCAL m, faces (F, 3) int64, face_labels (F,) planner codes (3 = building).
     Returns (table, reports). table columns: building_id int64, face_id int64, vertices (list of [x, y, z]
     LOCAL m, CCW seen from outside), nx, ny, nz (outward unit normal), area (m^2). reports: one dict per
-    connected building region (building_id, n_region_faces, n_points, n_planes, n_candidates, milp_vars,
-    milp_constraints, seconds, simplified, status "ok" | "skipped" | "failed", reason, ...); regions
-    rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh without
-    building faces gives an empty table and a BuildingWarning.
+    connected building region: building_id, n_region_faces, n_points (samples), n_planes (incl. the
+    ground plane and footprint walls), n_footprint_walls, n_candidates, milp_vars, milp_constraints,
+    seconds, simplified (planes dropped to meet max_candidate_faces), status "ok" | "skipped" | "failed",
+    reason, base_z (m), milp_status ("optimal" | "limit" = time limit, best solution used), closed.
+    Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
+    without building faces gives an empty table and a BuildingWarning.
     """
     vertices, faces, face_labels = _check_mesh(vertices, faces, face_labels)
     regions, rejections = building_regions(vertices, faces, face_labels, params)
@@ -883,10 +894,9 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
                 "reason": r["reason"]} for r in rejections]
     if not (face_labels == BUILDING).any():
         warnings.warn("no building faces in the mesh: no building models", BuildingWarning, stacklevel=2)
-    pairs = face_adjacency(faces, len(vertices)) if regions else None
+    base = region_base_heights(vertices, faces, face_labels, regions) if regions else np.zeros(0)
     rows = []
-    for b, region in enumerate(regions):
-        base_z = region_base_height(vertices, faces, face_labels, region, pairs)
+    for b, (region, base_z) in enumerate(zip(regions, base)):
         pts, nrm = sample_region(vertices, faces, region, params.sample_spacing_m, seed=b)
         polys, norms, rep = reconstruct_building(pts, nrm, base_z, params, seed=b)
         reports.append({"building_id": b, "n_region_faces": int(len(region)), **rep})

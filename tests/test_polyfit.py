@@ -11,7 +11,7 @@ from semplan_ops.mesh_io import load_mesh
 from semplan_ops.params import TargetParams
 from semplan_ops.polyfit import (
     COLUMNS, BuildingWarning, PolyfitError, building_regions, candidate_faces, merge_planes,
-    model_edges_closed, model_mesh, reconstruct_buildings, region_base_height, sample_region, Planes,
+    model_edges_closed, model_mesh, reconstruct_buildings, region_base_heights, sample_region, Planes,
 )
 from semplan_ops.synthetic import building_scene
 
@@ -110,7 +110,7 @@ def test_building_regions_filters_by_area_and_height():
     assert verts[faces[regions[0]], 0].mean() == pytest.approx(8.0, abs=0.5)
     reasons = sorted(r["reason"].split()[0] for r in rejections)
     assert reasons == ["area", "height"]
-    assert region_base_height(verts, faces, labels, regions[0]) == pytest.approx(0.0)
+    assert region_base_heights(verts, faces, labels, regions) == pytest.approx([0.0])
 
 
 def test_degenerate_region_is_skipped_and_small_regions_reported():
