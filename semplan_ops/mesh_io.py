@@ -73,6 +73,11 @@ class ProxyMesh:
     def input_triangles(self) -> np.ndarray:
         """All triangles of the input's triangulated face list (n_input_faces, 3), kept and dropped, in
         input order (vertex indices into `vertices`)."""
+        n_dropped = self.n_input_faces - len(self.faces)
+        if len(self.dropped_faces) != n_dropped:
+            raise ValueError(f"ProxyMesh: {n_dropped} input triangles were dropped but dropped_faces holds "
+                             f"{len(self.dropped_faces)}; store `dropped_faces` with the mesh so input-order "
+                             "exports can write every input triangle")
         out = np.zeros((self.n_input_faces, 3), dtype=np.int64)
         kept = np.zeros(self.n_input_faces, dtype=bool)
         kept[self.input_face_index] = True

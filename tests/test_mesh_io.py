@@ -1,5 +1,6 @@
 """Mesh I/O: SUM tile, format round trips, colours, triangulation, degenerate faces, bad inputs, writers."""
 
+import dataclasses
 import warnings
 from pathlib import Path
 
@@ -126,6 +127,9 @@ def test_degenerate_faces_are_dropped_and_counted(tmp_path):
     assert m.faces.tolist() == [[0, 1, 2], [1, 4, 5]]
     assert m.input_face_index.tolist() == [0, 3]
     assert m.input_triangles().tolist() == [[0, 1, 2], [0, 0, 3], [0, 6, 1], [1, 4, 5]]
+    stored_without = dataclasses.replace(m, dropped_faces=np.zeros((0, 3), dtype=np.int64))
+    with pytest.raises(ValueError, match="store `dropped_faces`"):
+        stored_without.input_triangles()
 
 
 def test_face_helpers_on_a_known_triangle(tmp_path):
