@@ -111,9 +111,13 @@ def test_building_regions_filters_by_area_and_height():
     reasons = sorted(r["reason"].split()[0] for r in rejections)
     assert reasons == ["area", "height"]
     assert region_base_heights(verts, faces, labels, regions) == pytest.approx([0.0])
+    # the stage reports the rejected regions too, with building_id -1 and the reason
+    table, reports = reconstruct_buildings(verts, faces, labels, PARAMS)
+    assert sorted((r["building_id"], r["status"]) for r in reports) == [(-1, "skipped"), (-1, "skipped"), (0, "ok")]
+    assert set(table["building_id"]) == {0}
 
 
-def test_degenerate_region_is_skipped_and_small_regions_reported():
+def test_degenerate_region_is_skipped():
     # a 20 m x 20 m ramp rising 4 m: area and height pass, but every point lies on one plane
     verts, faces = _grid(21, 1.0, lambda x, y: 0.2 * x)
     labels = np.full(len(faces), BUILDING, dtype=np.int8)
