@@ -133,16 +133,12 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
         for path in sorted(folder.glob("*.ply")):
             try:
                 mesh = load_mesh(path)
-            except (MeshError, ValueError) as exc:
+            except MeshError as exc:  # unreadable tile or labels outside SUM's range
                 raise TrainingDataError(f"training tile {path}: {exc}") from exc
             if mesh.gt_labels is None:
                 continue
-            labels = np.asarray(mesh.gt_labels)
-            if labels.min() < 0 or labels.max() >= N_CLASSES:
-                raise TrainingDataError(f"training tile {path}: labels {np.unique(labels).tolist()} are outside "
-                                        f"the planner codes 0..{N_CLASSES - 1}")
             tiles.append(LabelledTile(path.name, mesh.vertices, mesh.faces,
-                                      np.asarray(mesh.face_colors, np.float64), labels.astype(np.int8)))
+                                      np.asarray(mesh.face_colors, np.float64), np.asarray(mesh.gt_labels, np.int8)))
             n_labelled += 1
         if n_labelled == 0:
             raise TrainingDataError(f"[model] training_dir = {params.training_dir!r}: no labelled SUM-format .ply "

@@ -148,6 +148,14 @@ def test_training_folder_errors(tmp_path):
         training_meshes(ModelParams(training_dir=str(tmp_path / "nowhere"), **no_synth))
     with pytest.raises(TrainingDataError, match="no labelled"):
         training_meshes(ModelParams(training_dir=str(tmp_path), **no_synth))
+    unlabelled = tmp_path / "unlabelled"
+    unlabelled.mkdir()
+    (unlabelled / "tile.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty double x\nproperty double y\nproperty double z\n"
+        "element face 1\nproperty list uchar int vertex_indices\nproperty uchar red\nproperty uchar green\n"
+        "property uchar blue\nend_header\n0 0 0\n10 0 0\n0 10 1\n3 0 1 2 90 90 90\n")
+    with pytest.raises(TrainingDataError, match="no labelled"):
+        training_meshes(ModelParams(training_dir=str(unlabelled), **no_synth))
     with pytest.raises(TrainingDataError, match="no training tiles"):
         training_meshes(ModelParams(**no_synth))
     bad = tmp_path / "bad_labels.ply"
@@ -155,7 +163,7 @@ def test_training_folder_errors(tmp_path):
                    "property double z\nelement face 1\nproperty list uchar int vertex_indices\nproperty int label\n"
                    "property uchar red\nproperty uchar green\nproperty uchar blue\n"
                    "end_header\n0 0 0\n10 0 0\n0 10 1\n3 0 1 2 9 90 90 90\n")
-    with pytest.raises(TrainingDataError, match="bad_labels.ply"):
+    with pytest.raises(TrainingDataError, match="bad_labels.ply.*out of SUM range"):
         training_meshes(ModelParams(training_dir=str(tmp_path), **no_synth))
 
 
