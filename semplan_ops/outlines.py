@@ -169,7 +169,7 @@ def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarra
     points2d; face_owner (F,) int group id per face. The point set of a group is its vertices plus
     points along its boundary edges (edges of one face) at alpha/2 spacing, so long boundary edges
     keep the alpha shape closed; its projected faces are the `cover` of `alpha_shape`, so coarse
-    interior triangles stay filled. All groups are triangulated together:
+    interior triangles (circumradius > alpha/2) stay filled. All groups are triangulated together:
     each group is shifted into its own tile of one layout, tiles more than 2 alpha apart (so no
     triangle of a group's own alpha shape is disturbed), and triangles mixing groups are dropped.
 
@@ -181,11 +181,13 @@ def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarra
         return np.empty(0, dtype=object), np.empty(0, np.int64)
     point_owner = np.zeros(len(points2d), np.int64)
     point_owner[faces.ravel()] = np.repeat(face_owner, 3)
-    edges, uses = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0,
-                            return_counts=True)
+    half_edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    # Integer keys a * P + b: a 1D unique is much faster than np.unique(axis=0).
+    keys, uses = np.unique(half_edges[:, 0] * len(points2d) + half_edges[:, 1], return_counts=True)
+    edges = np.stack([keys // len(points2d), keys % len(points2d)], axis=1)
     # Only boundary edges (one face) need extra points: the cover keeps coarse interiors filled.
     edges = edges[uses == 1]
-    extra, extra_edge = _densify_edges(points2d, edges, 0.5 * alpha_m)
+    extra, extra_edge = _densify_edges(points2d, edges, alpha_m)
     used = np.unique(faces)
     pts = np.vstack([points2d[used], extra])
     owner = np.r_[point_owner[used], point_owner[edges[extra_edge, 0]]]
@@ -197,12 +199,13 @@ def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarra
     np.minimum.at(lo, owner, pts)
     np.maximum.at(hi, owner, pts)
     tri = points2d[faces]
-    _, a_face = circumradii(tri[:, 0], tri[:, 1], tri[:, 2])
+    r_face, a_face = circumradii(tri[:, 0], tri[:, 1], tri[:, 2])
     shift = _shelf_offsets(lo, hi, gap=2.5 * alpha_m)
     group_of_face = np.searchsorted(groups, face_owner)
-    solid = a_face > _FLAT_TRIANGLE_M2
+    # Only faces coarser than the alpha scale can hold Delaunay triangles with circumradius > alpha.
+    coarse = (a_face > _FLAT_TRIANGLE_M2) & (r_face > 0.5 * alpha_m)
     tris, _ = _kept_triangles(pts + shift[owner], owner, alpha_m,
-                              (tri + shift[group_of_face][:, None, :])[solid], group_of_face[solid])
+                              (tri + shift[group_of_face][:, None, :])[coarse], group_of_face[coarse])
     if not len(tris):
         return np.empty(0, dtype=object), np.empty(0, np.int64)
     parts = shapely.get_parts(_union(tris))
@@ -270,7 +273,10 @@ def simplify_outlines(geoms, tolerance_m: float, min_area_m2: float):
         return parts, idx
     rings, ring_part = shapely.get_rings(parts, return_index=True)
     first = np.r_[True, ring_part[1:] != ring_part[:-1]]
-    ring_area = shapely.area(shapely.polygons(rings))
+    xy, ring_of = shapely.get_coordinates(rings, return_index=True)
+    same = ring_of[1:] == ring_of[:-1]
+    shoelace = xy[:-1, 0] * xy[1:, 1] - xy[1:, 0] * xy[:-1, 1]
+    ring_area = 0.5 * np.abs(np.bincount(ring_of[1:][same], weights=shoelace[same], minlength=len(rings)))
     keep_ring = first | (ring_area >= min_area_m2)
     # Every part keeps its shell, so the rebuilt array lines up with `parts`.
     parts = shapely.polygons(rings[keep_ring], indices=ring_part[keep_ring])
@@ -356,10 +362,10 @@ def terrain_polygons(vertices, faces, face_segment, segments: pd.DataFrame, face
     if len(alpha_faces):
         # One plane per (segment, vertex): a vertex shared by two segments is projected onto each.
         ar = row[alpha_faces]
-        keys = np.stack([np.repeat(ar, 3), faces[alpha_faces].ravel()], axis=1)
-        uniq, corner = np.unique(keys, axis=0, return_inverse=True)
-        rel = vertices[uniq[:, 1]] - origin[uniq[:, 0]]
-        pts2d = np.stack([np.einsum("ij,ij->i", rel, u[uniq[:, 0]]), np.einsum("ij,ij->i", rel, v[uniq[:, 0]])], 1)
+        keys, corner = np.unique(np.repeat(ar, 3) * len(vertices) + faces[alpha_faces].ravel(), return_inverse=True)
+        pr, pv = keys // len(vertices), keys % len(vertices)
+        rel = vertices[pv] - origin[pr]
+        pts2d = np.stack([np.einsum("ij,ij->i", rel, u[pr]), np.einsum("ij,ij->i", rel, v[pr])], axis=1)
         outlines, outline_owner = face_outlines(pts2d, corner.reshape(-1, 3), ar, params.alpha_m)
         parts, part_idx = simplify_outlines(outlines, params.simplify_tolerance_m, params.simplify_tolerance_m ** 2)
         geoms.append(parts)

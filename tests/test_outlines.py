@@ -211,3 +211,26 @@ def test_terrain_polygons_bad_input():
         terrain_polygons(v, f + 100, seg, table, labels)
     empty = terrain_polygons(v, f, seg, table, np.full(len(f), BUILDING, np.int8))
     assert len(empty) == 0 and tuple(empty.columns) == TERRAIN_POLYGON_COLUMNS
+
+
+def test_terrain_polygons_on_synthetic_box_scene():
+    """Generator scene (noisy 60 m ground patch + one box building) through the real plane
+    segmentation: every ground segment is outlined, no building segment is, and the outlines
+    tile the patch minus the building footprint."""
+    from semplan_ops.labels import fold_sum_labels
+    from semplan_ops.planes import segment_planes
+    from semplan_ops.synthetic import building_scene
+
+    scene = building_scene("box", seed=0)
+    segs = segment_planes(scene.vertices, scene.faces, scene.face_colors)
+    labels = fold_sum_labels(scene.labels)
+    df = terrain_polygons(scene.vertices, scene.faces, segs.face_segment, segs.table(), labels, TargetParams())
+    majority = pd.Series(labels).groupby(segs.face_segment).agg(lambda x: np.bincount(x).argmax())
+    assert set(df.segment_id) == set(majority.index[majority == GROUND])
+    assert (df["class"] == "ground").all() and (df.nz > 0.95).all()
+    flat = shapely.force_2d(shapely.from_wkb(df.geometry.to_numpy()))
+    assert shapely.is_valid(flat).all()
+    footprint = scene.buildings[0].footprint
+    assert not shapely.contains_xy(flat, *footprint.centroid.coords[0]).any()
+    covered = shapely.union_all(flat)
+    assert covered.area == pytest.approx(60.0 * 60.0 - footprint.area, rel=0.02)
