@@ -13,6 +13,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import tomli_w
 import trimesh
@@ -179,9 +180,90 @@ def _column(data, name):
     return col
 
 
+_PLY_TYPES = {"char": "i1", "uchar": "u1", "int8": "i1", "uint8": "u1", "short": "i2", "ushort": "u2",
+              "int16": "i2", "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+@numba.njit(cache=True)
+def _ply_record_offsets(buf, start, n, is_list, size, count_size, big_endian):
+    """Byte offset (n, P) of each property of each record of a binary PLY element with list properties,
+    and the offset after the element (-1 when the buffer ends early). Lists: a count of `count_size`
+    bytes, then count x `size` bytes."""
+    n_props = is_list.shape[0]
+    n_buf = buf.shape[0]
+    offsets = np.empty((n, n_props), dtype=np.int64)
+    o = start
+    for r in range(n):
+        for p in range(n_props):
+            offsets[r, p] = o
+            if o + max(count_size[p], size[p]) > n_buf:
+                return offsets, -1
+            if is_list[p]:
+                c = 0
+                for k in range(count_size[p]):
+                    shift = 8 * (count_size[p] - 1 - k) if big_endian else 8 * k
+                    c |= np.int64(buf[o + k]) << shift
+                o += count_size[p] + c * size[p]
+            else:
+                o += size[p]
+    return offsets, o
+
+
+def _gather(buf: np.ndarray, starts: np.ndarray, counts: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """Concatenate counts[i] values of `dtype` read at byte offsets starts[i] (vectorised)."""
+    isz = dtype.itemsize
+    nbytes = counts * isz
+    first = np.repeat(starts - np.concatenate([[0], np.cumsum(nbytes)[:-1]]), nbytes)
+    return buf[first + np.arange(int(nbytes.sum()))].view(dtype)
+
+
+def _read_binary_ply_lists(path: Path) -> dict:
+    """Binary PLY whose list properties vary in length (trimesh assumes one length): elements as
+    {name: {"length", "properties", "data": {prop: array or list of arrays}}}."""
+    blob = path.read_bytes()
+    end = blob.index(b"end_header")
+    end = blob.index(b"\n", end) + 1
+    lines = blob[:end].decode("ascii").splitlines()
+    big = any("binary_big_endian" in ln for ln in lines)
+    bo = ">" if big else "<"
+    elements: dict = {}
+    for ln in lines:
+        tok = ln.split()
+        if tok and tok[0] == "element":
+            cur = elements[tok[1]] = {"length": int(tok[2]), "properties": {}, "data": {}}
+        elif tok and tok[0] == "property":
+            cur["properties"][tok[-1]] = (tok[2], tok[3]) if tok[1] == "list" else tok[1]
+    buf = np.frombuffer(blob, dtype=np.uint8)
+    o = end
+    for el_name, el in elements.items():
+        props = list(el["properties"].items())
+        is_list = np.array([isinstance(t, tuple) for _, t in props])
+        size = np.array([np.dtype(_PLY_TYPES[t[1] if isinstance(t, tuple) else t]).itemsize for _, t in props])
+        csize = np.array([np.dtype(_PLY_TYPES[t[0]]).itemsize if isinstance(t, tuple) else 0 for _, t in props])
+        offsets, o = _ply_record_offsets(buf, o, el["length"], is_list, size, csize, big)
+        if o < 0 or o > len(buf):
+            raise ValueError(f"PLY element '{el_name}': the data ends before its {el['length']} records")
+        for p, (name, t) in enumerate(props):
+            if isinstance(t, tuple):
+                counts = _gather(buf, offsets[:, p], np.ones(el["length"], np.int64),
+                                 np.dtype(bo + _PLY_TYPES[t[0]])).astype(np.int64)
+                flat = _gather(buf, offsets[:, p] + csize[p], counts, np.dtype(bo + _PLY_TYPES[t[1]]))
+                el["data"][name] = np.split(flat, np.cumsum(counts)[:-1])
+            else:
+                el["data"][name] = _gather(buf, offsets[:, p], np.ones(el["length"], np.int64),
+                                           np.dtype(bo + _PLY_TYPES[t]))
+    return elements
+
+
 def _read_ply(path: Path) -> _RawMesh:
-    with open(path, "rb") as fh:
-        elements = load_ply(fh, skip_materials=True, fix_texture=False)["metadata"]["_ply_raw"]
+    try:
+        with open(path, "rb") as fh:
+            elements = load_ply(fh, skip_materials=True, fix_texture=False)["metadata"]["_ply_raw"]
+    except ValueError as exc:
+        if "unexpected length" not in str(exc):
+            raise
+        elements = _read_binary_ply_lists(path)
     if "vertex" not in elements or not {"x", "y", "z"} <= set(elements["vertex"]["properties"]):
         raise MeshError(f"{path}: PLY has no 'vertex' element with x, y, z; export the mesh with vertex positions")
     vdata = elements["vertex"]["data"]
@@ -193,8 +275,12 @@ def _read_ply(path: Path) -> _RawMesh:
         return _RawMesh(vertices, np.zeros((0, 3), dtype=np.int64))
     fdata = face["data"]
     polys = _column(fdata, key)
-    polys = [np.asarray(p, dtype=np.int64) for p in polys] if polys.dtype == object else \
-        np.asarray(polys, dtype=np.int64).reshape(face["length"], -1)
+    if isinstance(polys, list) or polys.dtype == object:
+        polys = [np.asarray(q, dtype=np.int64) for q in polys]
+        if len({len(q) for q in polys}) == 1:
+            polys = np.array(polys, dtype=np.int64).reshape(face["length"], -1)
+    else:
+        polys = np.asarray(polys, dtype=np.int64).reshape(face["length"], -1)
     raw = _RawMesh(vertices, polys)
     if {"red", "green", "blue"} <= props:
         raw.face_colors = _colors01(np.column_stack([np.asarray(_column(fdata, c)).reshape(-1)
@@ -364,12 +450,8 @@ def load_mesh(path: str | Path, params: MeshParams = MeshParams()) -> ProxyMesh:
     except MeshError:
         raise
     except Exception as exc:  # any parser failure means a corrupt or truncated file
-        hint = ""
-        if suffix == ".ply" and "unexpected length" in str(exc):
-            hint = " (or a binary PLY with faces of different vertex counts, which is not supported: " \
-                   "triangulate it or save it as ASCII PLY)"
         raise MeshError(f"{path}: cannot read the file as {suffix[1:].upper()} ({type(exc).__name__}: {exc}); "
-                        f"the file is corrupt or truncated{hint}, re-export it") from exc
+                        "the file is corrupt or truncated, re-export it") from exc
     return _validate(path, raw, params)
 
 

@@ -239,3 +239,25 @@ def test_textured_obj_gets_colours_from_its_texture(tmp_path):
     m = load_mesh(tmp_path / "t.obj")
     assert m.report["colour_source"].startswith("material/texture")
     assert np.allclose(m.face_colors, np.array([200, 40, 10]) / 255.0, atol=1e-6)
+
+
+def _binary_mixed_ply(path, polygons, labels, truncate=0):
+    hdr = ("ply\nformat binary_little_endian 1.0\nelement vertex 6\nproperty double x\nproperty double y\n"
+           "property double z\nelement face 3\nproperty list uchar int vertex_indices\nproperty uchar red\n"
+           "property uchar green\nproperty uchar blue\nproperty int label\nend_header\n")
+    body = np.array(SQUARE, dtype="<f8").tobytes()
+    for poly, lab in zip(polygons, labels):
+        body += bytes([len(poly)]) + np.array(poly, "<i4").tobytes() + bytes([10, 20, 30]) + \
+            np.array([lab], "<i4").tobytes()
+    path.write_bytes(hdr.encode() + body[:len(body) - truncate])
+    return path
+
+
+def test_binary_ply_with_mixed_polygon_sizes(tmp_path):
+    polys = [[0, 1, 2, 3], [1, 4, 5], [1, 4, 5, 2]]
+    m = load_mesh(_binary_mixed_ply(tmp_path / "m.ply", polys, [3, 2, 1]))
+    assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3], [1, 4, 5], [1, 4, 5], [1, 5, 2]]
+    assert m.gt_labels.tolist() == [3, 3, 2, 1, 1]
+    assert np.allclose(m.face_colors * 255, [10, 20, 30])
+    with pytest.raises(MeshError, match="data ends before its 3 records"):
+        load_mesh(_binary_mixed_ply(tmp_path / "t.ply", polys, [3, 2, 1], truncate=10))
