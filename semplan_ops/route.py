@@ -1,0 +1,203 @@
+"""§3.6 battery sorties and the route table (DESIGN.md `route.parquet`).
+
+A tour from `semplan_ops.aco` visits every unit (a flight strip, flown whole in the direction the tour
+gives, or a point view) once. When one battery cannot fly it, it is split into sorties: each takes off
+at home, flies a contiguous run of units, returns and lands, within the usable battery
+(usable_battery_fraction x battery_wh). The split points minimise the total energy, by dynamic
+programming over the unit order with the exact home legs (take-off, landing, detours) of each run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from semplan_ops.aco import Route
+from semplan_ops.energy import EnergyGraph, EnergyModel, RouteError
+from semplan_ops.params import RouteParams
+
+#: route.parquet columns, in order (DESIGN.md output contract).
+ROUTE_COLUMNS = ("order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j")
+
+
+@dataclass(frozen=True)
+class Sorties:
+    """Units of the tour in flight order and their split into sorties.
+
+    entry (K,), exit (K,) int64: graph nodes where unit k is entered and left (equal for a point view);
+    start (S,), stop (S,) int64: sortie s flies units start[s] .. stop[s] (inclusive), consecutive;
+    energy_j (S,): energy of each sortie incl. home legs and photo stops, J; capacity_j: usable battery, J.
+    """
+
+    entry: np.ndarray
+    exit: np.ndarray
+    start: np.ndarray
+    stop: np.ndarray
+    energy_j: np.ndarray
+    capacity_j: float
+
+    @property
+    def n_sorties(self) -> int:
+        return len(self.start)
+
+
+def tour_units(graph: EnergyGraph, node_order) -> tuple[np.ndarray, np.ndarray]:
+    """(entry (K,), exit (K,)) graph nodes of the tour's units in flight order, home excluded."""
+    t = np.asarray(node_order, dtype=np.int64)
+    entry, exit_ = [], []
+    k = 1
+    while k < len(t):
+        node = t[k]
+        partner = graph.node_partner[node]
+        if partner >= 0:
+            if k + 1 >= len(t) or t[k + 1] != partner:
+                raise RouteError(f"tour splits the flight strip {graph.node_strip[node]}")
+            entry.append(node)
+            exit_.append(partner)
+            k += 2
+        else:
+            entry.append(node)
+            exit_.append(node)
+            k += 1
+    return np.asarray(entry, dtype=np.int64), np.asarray(exit_, dtype=np.int64)
+
+
+def _unit_internal(graph: EnergyGraph, entry, exit_) -> np.ndarray:
+    """Energy (J) inside each unit: strip legs in the direction flown plus its photo stops."""
+    e = np.full(len(entry), graph.photo_energy_j)
+    strip = graph.node_partner[entry] >= 0
+    if np.any(strip):
+        s = np.searchsorted(graph.strip_ids, graph.node_strip[entry[strip]])
+        forward = graph.strip_nodes[s, 0] == entry[strip]
+        n_views = graph.strip_offsets[s + 1] - graph.strip_offsets[s]
+        e[strip] = np.where(forward, graph.strip_cost[s, 0], graph.strip_cost[s, 1]) + n_views * graph.photo_energy_j
+    return e
+
+
+def plan_sorties(graph: EnergyGraph, route: Route, params: RouteParams = RouteParams()) -> Sorties:
+    """Split the tour into battery sorties with minimum total energy (dynamic programming, O(K^2)).
+
+    Sortie over units a..b costs home -> entry[a] + internal legs + transits + exit[b] -> home (J);
+    each must be <= usable_battery_fraction x battery_wh x 3600. Raises RouteError naming
+    `[route] battery_wh` / `usable_battery_fraction` if some unit cannot be flown even alone.
+    """
+    entry, exit_ = tour_units(graph, route.node_order)
+    cap = params.usable_battery_fraction * params.battery_wh * 3600.0
+    k = len(entry)
+    internal = _unit_internal(graph, entry, exit_)
+    transit = graph.cost[exit_[:-1], entry[1:]]
+    out = graph.cost[0, entry]
+    back = graph.cost[exit_, 0]
+    p_int = np.r_[0.0, np.cumsum(internal)]
+    p_tr = np.r_[0.0, np.cumsum(transit)]
+    alone = out + internal + back
+    worst = int(np.argmax(alone))
+    if alone[worst] > cap:
+        view = graph.node_view_ids[entry[worst]]
+        raise RouteError(
+            f"[route] battery_wh = {params.battery_wh} Wh x usable_battery_fraction = "
+            f"{params.usable_battery_fraction}: usable {cap / 3600:.1f} Wh is less than the cheapest out-and-back "
+            f"to view {view} ({alone[worst] / 3600:.1f} Wh); use a larger battery or fraction, or split that strip")
+    best = np.full(k + 1, np.inf)
+    best[0] = 0.0
+    prev = np.zeros(k + 1, dtype=np.int64)
+    for b in range(k):
+        a = np.arange(b + 1)
+        e = out[a] + (p_int[b + 1] - p_int[a]) + (p_tr[b] - p_tr[a]) + back[b]
+        total = np.where(e <= cap, best[a] + e, np.inf)
+        j = int(np.argmin(total))
+        best[b + 1], prev[b + 1] = total[j], j
+    stops = []
+    b = k
+    while b > 0:
+        stops.append((prev[b], b - 1))
+        b = prev[b]
+    start = np.array([s for s, _ in reversed(stops)], dtype=np.int64)
+    stop = np.array([e for _, e in reversed(stops)], dtype=np.int64)
+    energy = out[start] + (p_int[stop + 1] - p_int[start]) + (p_tr[stop] - p_tr[start]) + back[stop]
+    return Sorties(entry=entry, exit=exit_, start=start, stop=stop, energy_j=energy, capacity_j=cap)
+
+
+def _unit_views(graph: EnergyGraph, entry: int) -> np.ndarray:
+    """View ids of one unit in flight order (a strip reversed when entered at its last end)."""
+    if graph.node_partner[entry] < 0:
+        return graph.node_view_ids[entry:entry + 1]
+    s = int(np.searchsorted(graph.strip_ids, graph.node_strip[entry]))
+    views = graph.strip_view_ids[graph.strip_offsets[s]:graph.strip_offsets[s + 1]]
+    return views if graph.strip_nodes[s, 0] == entry else views[::-1]
+
+
+def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.DataFrame:
+    """The flight order as the `route.parquet` table (LOCAL x, y, z; the exporter adds the origin).
+
+    One row per photo (view_id >= 0) and per transit waypoint (view_id = -1: the take-off point above
+    home, detour corners, and home itself at the end of each sortie, so a sortie's leg_energy_j sums
+    to its energy). leg_energy_j (J) is the energy of the leg arriving at the row from the previous row
+    (from home for a sortie's first row), plus the photo stop on photo rows. Transit rows carry the
+    camera angles of the next photo (of the last photo on the way home). sortie is 1-based.
+    """
+    row_of = pd.Index(graph.view_ids)
+    vid_parts, xyz_parts, sortie_parts, photo_parts = [], [], [], []
+    for s in range(sorties.n_sorties):
+        units = range(sorties.start[s], sorties.stop[s] + 1)
+        seq = [np.array([-1])]
+        for u in units:
+            seq.append(_unit_views(graph, sorties.entry[u]))
+        seq.append(np.array([-1]))
+        flat = np.concatenate(seq).astype(np.int64)
+        pts, ids, photo = [], [], []
+        for a, b in zip(flat[:-1], flat[1:]):
+            mid = graph.detour(int(a), int(b))
+            pts.append(mid)
+            ids.append(np.full(len(mid), -1))
+            photo.append(np.zeros(len(mid), dtype=bool))
+            end = graph.home if b < 0 else graph.view_xyz[row_of.get_loc(int(b))]
+            pts.append(end[None])
+            ids.append(np.array([b]))
+            photo.append(np.array([b >= 0]))
+        vid_parts.append(np.concatenate(ids))
+        xyz_parts.append(np.vstack(pts))
+        photo_parts.append(np.concatenate(photo))
+        sortie_parts.append(np.full(len(vid_parts[-1]), s + 1))
+    vid = np.concatenate(vid_parts)
+    xyz = np.vstack(xyz_parts)
+    sortie = np.concatenate(sortie_parts)
+    photo = np.concatenate(photo_parts)
+    first = np.r_[True, sortie[1:] != sortie[:-1]]
+    prev = np.vstack([graph.home[None], xyz[:-1]])
+    prev[first] = graph.home
+    leg = model.leg_energy(prev, xyz) + np.where(photo, graph.photo_energy_j, 0.0)
+    pitch = np.full(len(vid), np.nan)
+    yaw = np.full(len(vid), np.nan)
+    rows = row_of.get_indexer(vid[photo])
+    pitch[photo] = graph.view_pitch_deg[rows]
+    yaw[photo] = graph.view_yaw_deg[rows]
+    angles = pd.DataFrame({"pitch_deg": pitch, "yaw_deg": yaw, "sortie": sortie})
+    angles[["pitch_deg", "yaw_deg"]] = angles.groupby("sortie")[["pitch_deg", "yaw_deg"]].transform(
+        lambda c: c.bfill().ffill())
+    return pd.DataFrame({
+        "order": np.arange(len(vid), dtype=np.int64), "view_id": vid, "x": xyz[:, 0], "y": xyz[:, 1],
+        "z": xyz[:, 2], "pitch_deg": angles["pitch_deg"].to_numpy(), "yaw_deg": angles["yaw_deg"].to_numpy(),
+        "sortie": sortie.astype(np.int64), "leg_energy_j": leg,
+    })[list(ROUTE_COLUMNS)]
+
+
+def route_summary(table: pd.DataFrame, home, model: EnergyModel) -> dict:
+    """Plan figures of a route table: energy_wh, battery_pct (of one battery, as the paper reports),
+    n_sorties, n_images, path_length_m (everything flown, home legs included), sortie_energy_wh list."""
+    xyz = table[["x", "y", "z"]].to_numpy(np.float64)
+    sortie = table["sortie"].to_numpy()
+    prev = np.vstack([np.asarray(home, dtype=np.float64)[None], xyz[:-1]])
+    prev[np.r_[True, sortie[1:] != sortie[:-1]]] = home
+    energy = float(table["leg_energy_j"].sum())
+    per = table.groupby("sortie")["leg_energy_j"].sum() / 3600.0
+    return {
+        "energy_wh": energy / 3600.0,
+        "battery_pct": float(model.battery_percent(energy)),
+        "n_sorties": int(table["sortie"].nunique()),
+        "n_images": int((table["view_id"] >= 0).sum()),
+        "path_length_m": float(np.linalg.norm(xyz - prev, axis=1).sum()),
+        "sortie_energy_wh": [float(x) for x in per.to_numpy()],
+    }
