@@ -1,8 +1,9 @@
 """Proxy-mesh input and output: loading with validation (PLY, OBJ, OFF, GLB/GLTF, SUM-format PLY) and
 atomic writers for labelled meshes, segmentation results and building polygons.
 
-All loaded arrays are in the LOCAL frame: input coordinates minus a float64 `origin` (rounded bounding-box
-centre in x, y; rounded minimum in z), so large projected offsets (UTM) lose no precision.
+All loaded arrays are in the LOCAL frame: input coordinates minus a float64 `origin` (bounding-box centre
+in x, y rounded to whole metres; z 0, or the rounded minimum z when that is beyond +-1000 m), so large
+projected offsets (UTM) lose no precision and heights stay absolute for ordinary sites.
 """
 
 from __future__ import annotations
