@@ -37,7 +37,10 @@ _HULL_MAX_FACES = 2
 #: Triangles with less area than this (m^2) are numerically flat and ignored.
 _FLAT_TRIANGLE_M2 = 1e-12
 
-_SEGMENT_COLUMNS = ("segment_id", "nx", "ny", "nz", "d", "area", "face_count", "cx", "cy", "cz")
+_SEGMENT_COLUMNS = ("segment_id", "nx", "ny", "nz", "d", "area", "cx", "cy", "cz")
+
+
+_CLASS_NAME_ARRAY = np.array([CLASS_NAMES.get(c, "unclassified") for c in range(max(CLASS_NAMES) + 1)], dtype=object)
 
 
 class OutlineError(ValueError):
@@ -167,7 +170,7 @@ def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarra
 
     points2d (P, 2) projected vertices, m, each used by one group only; faces (F, 3) indices into
     points2d; face_owner (F,) int group id per face. The point set of a group is its vertices plus
-    points along its boundary edges (edges of one face) at alpha/2 spacing, so long boundary edges
+    points along its boundary edges (edges of one face) at <= alpha spacing, so long boundary edges
     keep the alpha shape closed; its projected faces are the `cover` of `alpha_shape`, so coarse
     interior triangles (circumradius > alpha/2) stay filled. All groups are triangulated together:
     each group is shifted into its own tile of one layout, tiles more than 2 alpha apart (so no
@@ -388,7 +391,7 @@ def terrain_polygons(vertices, faces, face_segment, segments: pd.DataFrame, face
     return pd.DataFrame({
         "polygon_id": np.arange(len(geoms3), dtype=np.int64),
         "segment_id": seg_ids[owners],
-        "class": pd.Series([CLASS_NAMES[int(c)] for c in seg_class[owners]], dtype=object),
+        "class": pd.Series(_CLASS_NAME_ARRAY[seg_class[owners]], dtype=object),
         "nx": n[owners, 0], "ny": n[owners, 1], "nz": n[owners, 2],
         "d": d[owners],
         "geometry": pd.Series(list(shapely.to_wkb(geoms3, output_dimension=3)), dtype=object),

@@ -127,8 +127,9 @@ def building_targets(building_polygons: pd.DataFrame) -> pd.DataFrame:
     building_polygons: building_id, face_id, vertices (list of [x, y, z], LOCAL m), nx, ny, nz
     (outward unit normal). Surfaces: every face with n_z >= MIN_TARGET_NZ. Lines: edges shared by
     exactly two faces of one model whose normals differ by more than COPLANAR_DEG, merged into one
-    LineString Z per face pair (one per edge if the pair's edges are not contiguous), normal = normalised sum of the two face normals, kept when its
-    n_z >= MIN_TARGET_NZ; source_id is the first face's face_id.
+    LineString Z per face pair (one per edge if the pair's edges are not contiguous), normal =
+    normalised sum of the two face normals, kept when its n_z >= MIN_TARGET_NZ; source_id is the
+    first face's face_id. Vertices closer than SNAP_M are one vertex.
     """
     if not len(building_polygons):
         return _empty()

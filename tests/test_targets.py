@@ -169,3 +169,21 @@ def test_bad_inputs_raise():
     tp.loc[0, "geometry"] = b"not wkb"
     with pytest.raises(TargetError, match="WKB"):
         photo_targets(pd.DataFrame(), tp)
+
+
+def test_photo_targets_on_polyfit_box_model():
+    """The real Polyfit model of the generator's box building: 4 walls + roof, 4 eaves + 4 corners."""
+    from semplan_ops.labels import fold_sum_labels
+    from semplan_ops.polyfit import reconstruct_buildings
+    from semplan_ops.synthetic import building_scene
+
+    scene = building_scene("box", seed=0)
+    models, _ = reconstruct_buildings(scene.vertices, scene.faces, fold_sum_labels(scene.labels))
+    out = photo_targets(models, empty_terrain())
+    assert out.groupby("kind").size().to_dict() == {"line": 8, "surface": 5}
+    assert np.allclose(np.linalg.norm(out[["nx", "ny", "nz"]].to_numpy(), axis=1), 1.0)
+    assert out.nz.min() > -0.05
+    lines = out[out.kind == "line"]
+    eaves = lines[lines.nz > 0.5]
+    assert len(eaves) == 4 and np.allclose(eaves.nz, 1 / np.sqrt(2), atol=0.02)
+    assert np.isclose(out[out.kind == "surface"].area_m2.max(), scene.buildings[0].footprint.area, rtol=0.05)
