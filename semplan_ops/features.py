@@ -12,9 +12,10 @@ Basic (5)
                         thin strips (walls' edges, kerbs) score low, large roofs and lawns high. A segment
                         without boundary (a closed surface) gets the radius of the disc of its area.
   area                  summed triangle area, m^2.
-  relative_elevation    mean_height minus the local ground level, m. Ground level = the lowest of the
-                        per-cell 10th-percentile vertex heights within `ground_radius_m` (XY) of the
-                        segment centroid, on a grid of cell ~ radius/8; robust to single low spikes.
+  relative_elevation    mean_height minus the local ground level, m. Ground level = grey-scale opening
+                        (disc of radius `ground_radius_m` in XY) of the per-cell 10th-percentile vertex
+                        heights on a grid of cell ~ radius/8, read at the segment centroid: objects
+                        narrower than the disc are removed, slopes are followed, single low spikes ignored.
   triangle_density      faces per m^2 (proxy meshes are denser on detailed, non-planar objects).
 Eigen (4), from the covariance of the segment's surface (its triangles, uniformly), eigenvalues l1 >= l2 >= l3
   verticality           1 - |n_z| of the eigenvector of l3 (the fitted plane normal): 0 flat, 1 vertical.
@@ -170,8 +171,13 @@ def _neighbourhood_features(vertices, centroids, face_area, seg_centroid_xy, mea
     pick = order[starts + np.floor(_GROUND_QUANTILE * (n_per - 1)).astype(np.int64)]
     low = np.full(shape, np.inf)
     low.flat[flat_sorted[starts]] = vertices[pick, 2]
-    ground = ndimage.minimum_filter(low, footprint=_disc(params.ground_radius_m / cell), mode="constant", cval=np.inf)
-    rel = mean_height - ground[seg_cell[:, 0], seg_cell[:, 1]]
+    # Grey-scale opening (erosion then dilation with the same disc): removes objects narrower than the
+    # disc and, unlike a plain minimum, follows sloping terrain instead of dropping to its lowest point.
+    disc = _disc(params.ground_radius_m / cell)
+    eroded = ndimage.minimum_filter(low, footprint=disc, mode="constant", cval=np.inf)
+    eroded[~np.isfinite(eroded)] = -np.inf  # no data within the radius: ignored by the dilation
+    ground = ndimage.maximum_filter(eroded, footprint=disc, mode="constant", cval=-np.inf)[seg_cell[:, 0], seg_cell[:, 1]]
+    rel = np.where(np.isfinite(ground), mean_height - ground, 0.0)
 
     # Area-weighted mean height within each radius: disc convolution of per-cell sums.
     fc = _grid_index(centroids[:, :2], lo, cell)

@@ -138,6 +138,19 @@ def test_multiscale_elevation_sees_surroundings():
     assert df["relative_elevation"][1] == pytest.approx(6.0)
 
 
+def test_relative_elevation_follows_a_slope():
+    # Ground rising 10 % towards +x; a 6 x 6 m roof 6 m above the ground under it.
+    ground = list(grid(50, 50, 100.0, 100.0)) + [(0.5, 0.5, 0.5)]
+    ground[0] = ground[0].copy()
+    ground[0][:, 2] = 0.1 * ground[0][:, 0]
+    roof = grid(6, 6, 6.0, 6.0, origin=(47.0, 47.0, 0.1 * 50.0 + 6.0)) + ((0.5, 0.5, 0.5),)
+    v, f, c, s = assemble(tuple(ground), roof)
+    df = segment_features(v, f, c, s, pd.DataFrame({"segment_id": [0, 1]}))
+    # A plain neighbourhood minimum would put the ground 2 m (10 % of the 20 m radius) too low.
+    assert df["relative_elevation"][1] == pytest.approx(6.0, abs=0.3)
+    assert df["relative_elevation"][0] == pytest.approx(0.0, abs=0.3)
+
+
 def test_renumbering_segments_permutes_rows(scene):
     v, f, c, s, table, df = scene
     perm = np.array([2, 0, 3, 1])
