@@ -490,7 +490,8 @@ def _canopy(trees: list[_Tree], xy: np.ndarray, rng) -> tuple[np.ndarray, np.nda
         r_theta = t.radius * (1 + 0.15 * np.cos(theta - p[0]) + 0.10 * np.cos(2 * theta - p[1])
                               + 0.06 * np.cos(3 * theta - p[2]))
         q = np.hypot(d[:, 0], d[:, 1]) / r_theta
-        h = t.height * np.sqrt(np.clip(1 - q * q, 0, None))
+        # A dome on a skirt: photogrammetry sees the crown top from above and drapes its rim to the ground.
+        h = np.where(q < 1.0, t.height * (0.5 + 0.5 * np.sqrt(np.clip(1 - q * q, 0, None))), 0.0)
         better = h > height[near]
         height[near[better]] = h[better]
         owner[near[better]] = i
