@@ -6,7 +6,7 @@ import pytest
 import shapely
 
 from semplan_ops.params import TargetParams
-from semplan_ops.targets import MIN_TARGET_NZ, TARGET_COLUMNS, TargetError, photo_targets
+from semplan_ops.targets import TARGET_COLUMNS, TargetError, photo_targets
 
 BOX = np.array([[0, 0, 0], [10, 0, 0], [10, 8, 0], [0, 8, 0], [0, 0, 6], [10, 0, 6], [10, 8, 6], [0, 8, 6]],
                dtype=np.float64)
@@ -153,7 +153,6 @@ def test_downward_targets_are_dropped():
     tp = terrain_table([overhang], [[0, 0, -1.0]], [3.0], ["vegetation"])
     out = photo_targets(pd.DataFrame(), tp)
     assert len(out) == 0 and tuple(out.columns) == TARGET_COLUMNS
-    assert MIN_TARGET_NZ == -0.5
 
 
 def test_bad_inputs_raise():
