@@ -94,7 +94,7 @@ def cmd_plan(args) -> int:
         def progress(step: str, seconds: float, state: str) -> None:
             print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
 
-        run = plan_site(defs, instance, site, progress)
+        run = plan_site(defs, instance, site, progress, until=args.until)
         if not run.success:
             status = _fail(f"site {site.name}: {run.error}")
             continue
@@ -145,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--params", help="site.toml to use instead of the one beside the mesh")
     plan.add_argument("--out", help="output folder (default out/<site>/)")
     plan.add_argument("--all", action="store_true", help="plan every site under --sites-dir")
+    plan.add_argument("--until", action="append", metavar="ASSET",
+                      help="only materialise this asset and what it needs (repeatable), e.g. plane_segments")
     plan.add_argument("--sites-dir", default=os.environ.get("SEMPLAN_SITES_DIR", "data/sites"))
     plan.add_argument("--artifacts", default=os.environ.get("SEMPLAN_ARTIFACTS", ".semplan/artifacts"))
     plan.set_defaults(func=cmd_plan)

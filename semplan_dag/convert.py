@@ -12,6 +12,7 @@ def mesh_to_bundle(mesh: ProxyMesh) -> ArrayBundle:
     arrays = {
         "vertices": mesh.vertices, "faces": mesh.faces, "face_colors": mesh.face_colors,
         "origin": mesh.origin, "input_face_index": mesh.input_face_index,
+        "dropped_faces": np.asarray(mesh.dropped_faces, dtype=np.int64).reshape(-1, 3),
     }
     if mesh.gt_labels is not None:
         arrays["gt_labels"] = mesh.gt_labels
@@ -24,6 +25,7 @@ def bundle_to_mesh(bundle: ArrayBundle) -> ProxyMesh:
         vertices=bundle["vertices"], faces=bundle["faces"], face_colors=bundle["face_colors"],
         origin=bundle["origin"], gt_labels=bundle.get("gt_labels"),
         input_face_index=bundle["input_face_index"], n_input_faces=int(bundle.attrs["n_input_faces"]),
+        dropped_faces=bundle["dropped_faces"],
         report=dict(bundle.attrs.get("report", {})),
     )
 
@@ -58,3 +60,17 @@ def bundle_to_shell(bundle: ArrayBundle):
 
     return DSMShell(elevation=bundle["elevation"], cell_size=float(bundle.attrs["cell_size"]),
                     origin_xy=bundle["origin_xy"], base_z=float(bundle.attrs["base_z"]))
+
+
+def building_heights(building_polygons) -> "pd.DataFrame":
+    """building_id, base_z, top_z (m) of each Polyfit model, from its face vertices."""
+    import pandas as pd
+
+    if not len(building_polygons):
+        return pd.DataFrame({"building_id": np.zeros(0, np.int64), "base_z": [], "top_z": []})
+    z = [np.asarray(np.stack(v), dtype=np.float64)[:, 2] for v in building_polygons["vertices"]]
+    per_face = pd.DataFrame({"building_id": building_polygons["building_id"].to_numpy(np.int64),
+                             "lo": [a.min() for a in z], "hi": [a.max() for a in z]})
+    g = per_face.groupby("building_id")
+    return pd.DataFrame({"building_id": g.size().index.to_numpy(np.int64),
+                         "base_z": g["lo"].min().to_numpy(), "top_z": g["hi"].max().to_numpy()})

@@ -6,19 +6,23 @@ import os
 
 import dagster as dg
 
-from semplan_dag.defs import automation, mesh, sources
+from semplan_dag.defs import automation, mesh, safety, semantics, sources, targets, viewpoints
+from semplan_dag.defs.semantics import ModelConfig
 from semplan_dag.defs.common import IO_MANAGER_KEY
 from semplan_dag.io_manager import SemplanIOManager
 from semplan_dag.sites import SiteStore
 
-ASSET_MODULES = [mesh]
+ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety]
 
 
-def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = None) -> dg.Definitions:
-    """Definitions with the sites folder and artifact store taken from arguments or the environment
-    (SEMPLAN_SITES_DIR, default data/sites; SEMPLAN_ARTIFACTS, default .semplan/artifacts)."""
+def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = None,
+                      model: ModelConfig | None = None) -> dg.Definitions:
+    """Definitions with the sites folder, artifact store and model training taken from arguments or the
+    environment (SEMPLAN_SITES_DIR, default data/sites; SEMPLAN_ARTIFACTS, default .semplan/artifacts;
+    SEMPLAN_TRAINING_DIR, SUM-format training tiles, default none)."""
     sites_dir = sites_dir or os.environ.get("SEMPLAN_SITES_DIR", "data/sites")
     artifacts_dir = artifacts_dir or os.environ.get("SEMPLAN_ARTIFACTS", ".semplan/artifacts")
+    model = model or ModelConfig(training_dir=os.environ.get("SEMPLAN_TRAINING_DIR", ""))
     assets = [sources.site_mesh, *sources.param_sources]
     checks = []
     for module in ASSET_MODULES:
@@ -28,7 +32,8 @@ def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = 
         assets=assets,
         asset_checks=checks,
         sensors=[automation.site_sensor, automation.automation_sensor],
-        resources={IO_MANAGER_KEY: SemplanIOManager(base_path=artifacts_dir), "sites": SiteStore(sites_dir=sites_dir)},
+        resources={IO_MANAGER_KEY: SemplanIOManager(base_path=artifacts_dir), "sites": SiteStore(sites_dir=sites_dir),
+                   "model_config": model},
     )
 
 

@@ -69,16 +69,16 @@ def observe_site(instance: dg.DagsterInstance, site: SiteInputs) -> list[str]:
 
 
 def stale_or_missing(defs: dg.Definitions, instance: dg.DagsterInstance, site: str,
-                     until: Sequence[str] | None = None) -> list[dg.AssetKey]:
-    """Materializable assets of the partition (and unpartitioned ones) that are stale or missing,
-    in topological order; with `until`, only those assets and their ancestors are considered."""
+                     until: Sequence[str] | None = None) -> dict[dg.AssetKey, StaleStatus]:
+    """Materializable assets of the partition (and unpartitioned ones) that are stale or missing, in
+    topological order, with their status; with `until`, only those assets and their ancestors."""
     graph = defs.resolve_asset_graph()
     resolver = _resolver(instance, graph)
     scope = None
     if until:
         targets = {dg.AssetKey(k) for k in until}
         scope = targets | {a for t in targets for a in graph.get_ancestor_asset_keys(t)}
-    keys = []
+    found: dict[dg.AssetKey, StaleStatus] = {}
     for level in graph.toposorted_asset_keys_by_level:
         for key in sorted(level):
             node = graph.get(key)
@@ -86,26 +86,42 @@ def stale_or_missing(defs: dg.Definitions, instance: dg.DagsterInstance, site: s
                 continue
             status = resolver.get_status(key, site if node.is_partitioned else None)
             if status in (StaleStatus.STALE, StaleStatus.MISSING):
-                keys.append(key)
-    return keys
+                found[key] = status
+    return found
+
+
+def next_wave(graph, pending: dict[dg.AssetKey, StaleStatus]) -> list[dg.AssetKey]:
+    """The pending assets that can run now without wasting work.
+
+    A stale asset whose ancestor is also pending waits: once the ancestor has run, its new data
+    version decides whether the asset is still stale (identical output leaves it fresh). Everything
+    else runs, in one run, in topological order.
+    """
+    waiting = {k for k, status in pending.items() if status == StaleStatus.STALE
+               and graph.get_ancestor_asset_keys(k) & pending.keys()}
+    return [k for k in pending if k not in waiting and not graph.get_ancestor_asset_keys(k) & waiting]
 
 
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
               until: Sequence[str] | None = None) -> PlanRun:
-    """Register, observe, and materialize what is stale or missing for one site (up to `until`)."""
+    """Register, observe, and materialize what is stale or missing for one site (up to `until`),
+    in waves so that an asset re-run with identical output leaves its children fresh."""
     run = PlanRun(site=site.name)
     register_site(instance, site.name)
     run.observed = observe_site(instance, site)
-    keys = stale_or_missing(defs, instance, site.name, until)
-    run.planned = [k.to_user_string() for k in keys]
     graph = defs.resolve_asset_graph()
-    unpartitioned = [k for k in keys if not graph.get(k).is_partitioned]
-    partitioned = [k for k in keys if graph.get(k).is_partitioned]
-    for batch, partition in ((unpartitioned, None), (partitioned, site.name)):
-        if not batch or not run.success:
-            continue
-        _materialize(defs, instance, batch, partition, run, progress)
+    while run.success:
+        pending = stale_or_missing(defs, instance, site.name, until)
+        pending = {k: v for k, v in pending.items() if k.to_user_string() not in run.planned}
+        wave = next_wave(graph, pending)
+        if not wave:
+            break
+        run.planned += [k.to_user_string() for k in wave]
+        for partitioned in (False, True):
+            batch = [k for k in wave if graph.get(k).is_partitioned == partitioned]
+            if batch and run.success:
+                _materialize(defs, instance, batch, site.name if partitioned else None, run, progress)
     return run
 
 
@@ -128,7 +144,7 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> Non
 
 def _watch(instance, tag, run: PlanRun, progress, stop: threading.Event) -> None:
     """Report each finished step as it lands in the event log (one line per stage)."""
-    seen = set()
+    n_seen = 0
     started: dict[str, float] = {}
     run_id = None
     while True:
@@ -137,11 +153,12 @@ def _watch(instance, tag, run: PlanRun, progress, stop: threading.Event) -> None
             runs = instance.get_runs(filters=dg.RunsFilter(tags={"semplan/plan": tag}), limit=1)
             run_id = runs[0].run_id if runs else None
         if run_id is not None:
-            for record in instance.all_logs(run_id):
+            records = instance.all_logs(run_id)
+            new, n_seen = records[n_seen:], len(records)
+            for record in new:
                 ev = record.dagster_event
-                if ev is None or record.storage_id in seen:
+                if ev is None:
                     continue
-                seen.add(record.storage_id)
                 step = ev.step_key
                 if ev.event_type == DagsterEventType.STEP_START:
                     started[step] = record.timestamp

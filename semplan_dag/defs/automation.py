@@ -1,6 +1,5 @@
 """Sensors and schedules: the site sensor (partitions + source observations) and the automation sensor."""
 
-from __future__ import annotations
 
 import json
 

@@ -1,6 +1,5 @@
 """Mesh stage: `proxy_mesh` (load + validate) and `plane_segments` (§3.3.1 region growing)."""
 
-from __future__ import annotations
 
 import dagster as dg
 
@@ -17,10 +16,10 @@ from semplan_ops.planes import segment_planes
 def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output[ArrayBundle]:
     site = sites.site(context.partition_key)
     mesh = load_mesh(site.mesh, sites.params(context.partition_key).mesh)
-    return versioned(mesh_to_bundle(mesh), source=str(site.mesh), n_vertices=len(mesh.vertices),
-                     n_faces=len(mesh.faces), origin=[float(v) for v in mesh.origin],
-                     has_ground_truth=mesh.gt_labels is not None,
-                     **{k: v for k, v in mesh.report.items() if isinstance(v, (int, float, str))})
+    metadata = {k: v for k, v in mesh.report.items() if isinstance(v, (int, float, str))}
+    metadata.update(source=str(site.mesh), n_vertices=len(mesh.vertices), n_faces=len(mesh.faces),
+                    origin=[float(v) for v in mesh.origin], has_ground_truth=mesh.gt_labels is not None)
+    return versioned(mesh_to_bundle(mesh), **metadata)
 
 
 @site_asset(group="mesh", params=("segmentation",), ops=("planes",),

@@ -1,18 +1,17 @@
 """Flight safety (§3.5): the DSM safety shell, collision-adjusted viewpoints, the RTK sky-view check."""
 
-from __future__ import annotations
 
 import dagster as dg
 import numpy as np
 import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
-from semplan_dag.convert import bundle_to_mesh, bundle_to_shell, shell_to_bundle
+from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell, shell_to_bundle
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.reconstructability import MeshRaycaster
 from semplan_ops.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-from semplan_ops.skyview import building_heights, raise_low_views
+from semplan_ops.skyview import raise_low_views
 
 
 @site_asset(group="safety", params=("safety",), ops=("shell",),

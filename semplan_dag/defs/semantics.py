@@ -1,6 +1,5 @@
 """Semantic segmentation stage (§3.3.2): segment features, the random-forest model, the labelled mesh."""
 
-from __future__ import annotations
 
 import hashlib
 import json
@@ -16,7 +15,7 @@ from semplan_dag.defs.common import IO_MANAGER_KEY, ops_code_version, site_asset
 from semplan_dag.sites import SiteStore, file_version
 from semplan_ops.classify import (
     build_training_set, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
-    training_meshes,
+    training_meshes, training_tile_params,
 )
 from semplan_ops.features import segment_features as compute_segment_features
 from semplan_ops.labels import CLASS_NAMES
@@ -30,7 +29,7 @@ class ModelConfig(dg.ConfigurableResource):
     training_dir: str = ""
     n_estimators: int = 200
     training_seeds: list[int] = list(ModelParams().training_seeds)
-    tile_size_m: float = 120.0
+    tile_size_m: float = 150.0
 
     def params(self) -> ModelParams:
         return ModelParams(training_dir=self.training_dir, n_estimators=self.n_estimators,
@@ -67,9 +66,7 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
                       "saved with skops. Metadata: per-class precision/recall/IoU on a held-out tile.")
 def semantic_model(context: dg.AssetExecutionContext, model_config: ModelConfig):
     params = model_config.params()
-    from semplan_ops.params import SynthParams
-
-    synth = SynthParams(size_m=model_config.tile_size_m)
+    synth = training_tile_params(model_config.tile_size_m)
     tiles = training_meshes(params, synth)
     heldout = training_meshes(ModelParams(training_seeds=(params.heldout_seed,)), synth)[0]
     train = build_training_set(tiles)

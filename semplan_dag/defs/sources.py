@@ -4,7 +4,6 @@ Each observation returns the data version of every site partition: the mesh's fi
 parameters the hash of the section's effective values (see `semplan_dag.sites.param_versions`).
 """
 
-from __future__ import annotations
 
 import dagster as dg
 

@@ -1,6 +1,5 @@
 """Photography targets (§3.4.1): Polyfit building models, non-building outlines, point/line/surface targets."""
 
-from __future__ import annotations
 
 import dagster as dg
 import numpy as np

@@ -1,7 +1,6 @@
 """Multi-resolution viewpoints (§3.4.2): one flight-strip table per class, then the merged set with
 submodular point-target views."""
 
-from __future__ import annotations
 
 import dagster as dg
 import pandas as pd

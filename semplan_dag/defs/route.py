@@ -1,0 +1,48 @@
+"""Low-energy route (§3.6): the collapsed energy graph with safe detours, the ACO tour, battery sorties."""
+
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
+from semplan_dag.defs.common import site_asset, versioned
+from semplan_dag.sites import SiteStore
+from semplan_ops.aco import solve_route
+from semplan_ops.energy import EnergyGraph, EnergyModel, build_energy_graph, check_home
+from semplan_ops.route import home_point, plan_sorties, route_summary, route_table
+from semplan_ops.shell import ShellCollider
+
+
+@site_asset(group="route", params=("route", "safety", "site"), ops=("energy",),
+            description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
+                        "blocked legs replaced by their cheapest safe detour.")
+def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
+                 dsm_shell: ArrayBundle, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    params = sites.params(context.partition_key)
+    mesh = bundle_to_mesh(proxy_mesh)
+    collider = ShellCollider(bundle_to_shell(dsm_shell))
+    home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
+                                 params.site.takeoff, mesh.origin), collider)
+    model = EnergyModel.from_params(params.route)
+    graph = build_energy_graph(sky_view_ratios, collider, params.safety.d_safe, model, home)
+    finite = np.isfinite(graph.cost)
+    return versioned(ArrayBundle(arrays=graph.to_arrays()), nodes=int(graph.n_nodes), photos=int(graph.n_photos),
+                     strips=len(graph.strip_ids), detoured_legs=int(graph.n_detours),
+                     unreachable_legs=int((~finite).sum()), home=[float(v) for v in home])
+
+
+@site_asset(group="route", params=("route",), ops=("aco", "route", "energy"),
+            description="The route: ACO (or LKH) tour over the energy graph, split into battery sorties.")
+def aco_route(context: dg.AssetExecutionContext, sites: SiteStore, energy_graph: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    params = sites.params(context.partition_key).route
+    graph = EnergyGraph.from_arrays(energy_graph.arrays)
+    model = EnergyModel.from_params(params)
+    tour = solve_route(graph, params)
+    sorties = plan_sorties(graph, tour, params)
+    table = route_table(graph, sorties, model)
+    summary = route_summary(table, graph.home, model)
+    return versioned(table, solver=tour.solver, solver_seconds=float(tour.seconds), iterations=int(tour.iterations),
+                     tour_energy_wh=float(tour.energy_j / 3600.0),
+                     **{k: v for k, v in summary.items() if isinstance(v, (int, float))})

@@ -1,0 +1,55 @@
+"""Every definition loads, the asset graph has the DESIGN.md shape, and checks are partition-aware."""
+
+from __future__ import annotations
+
+import dagster as dg
+
+from semplan_dag.definitions import build_definitions
+from semplan_dag.sites import param_source_names
+
+EXPECTED_EDGES = {
+    "proxy_mesh": {"site_mesh", "mesh_params"},
+    "plane_segments": {"proxy_mesh", "segmentation_params"},
+    "segment_features": {"proxy_mesh", "plane_segments", "features_params"},
+    "segmented_mesh": {"segment_features", "semantic_model", "classification_params"},
+    "building_polygons": {"segmented_mesh", "proxy_mesh", "targets_params"},
+    "terrain_polygons": {"segmented_mesh", "plane_segments", "targets_params"},
+    "photo_targets": {"building_polygons", "terrain_polygons"},
+    "dsm_shell": {"proxy_mesh", "safety_params"},
+    "viewpoints_building": {"photo_targets", "viewpoints_params", "viewpoints_building_params"},
+    "viewpoints_vegetation": {"photo_targets", "viewpoints_vegetation_params"},
+    "viewpoints": {"viewpoints_building", "viewpoints_ground", "viewpoints_vegetation", "viewpoints_water"},
+    "safe_viewpoints": {"viewpoints", "dsm_shell", "safety_params"},
+    "sky_view_ratios": {"safe_viewpoints", "proxy_mesh", "skyview_params"},
+    "energy_graph": {"sky_view_ratios", "dsm_shell", "route_params"},
+    "aco_route": {"energy_graph", "route_params"},
+}
+
+
+def test_definitions_load_and_validate():
+    defs = build_definitions()
+    dg.Definitions.validate_loadable(defs)
+    graph = defs.resolve_asset_graph()
+    keys = {k.to_user_string() for k in graph.get_all_asset_keys()}
+    assert {"site_mesh", *param_source_names(), *EXPECTED_EDGES} <= keys
+    for asset, parents in EXPECTED_EDGES.items():
+        actual = {p.to_user_string() for p in graph.get(dg.AssetKey(asset)).parent_keys}
+        assert parents <= actual, f"{asset}: missing parents {parents - actual}"
+
+
+def test_every_site_asset_is_partitioned_eager_and_versioned():
+    defs = build_definitions()
+    graph = defs.resolve_asset_graph()
+    for key in graph.materializable_asset_keys:
+        node = graph.get(key)
+        assert node.automation_condition is not None, key
+        assert node.code_version, key
+        if key.to_user_string() != "semantic_model":
+            assert node.partitions_def is not None and node.partitions_def.name == "site", key
+
+
+def test_sensors_run_by_default():
+    defs = build_definitions()
+    statuses = {s.name: s.default_status for s in defs.sensors}
+    assert statuses["site_sensor"] == dg.DefaultSensorStatus.RUNNING
+    assert statuses["semplan_automation"] == dg.DefaultSensorStatus.RUNNING

@@ -1,0 +1,80 @@
+"""Incremental re-planning through Dagster's data versions (issue 2/3/5/7 acceptance):
+nothing changed -> nothing re-materialised; a changed section re-materialises its stage and what is
+downstream of it only; another site's artifacts are untouched."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from semplan_dag.definitions import build_definitions
+from semplan_dag.defs.semantics import ModelConfig
+from semplan_dag.planner import plan_site
+from semplan_dag.sites import discover_sites
+from tests.conftest import make_site
+
+pytestmark = pytest.mark.slow
+
+TEST_MODEL = ModelConfig(n_estimators=40, training_seeds=[9101], tile_size_m=80.0)
+
+
+def _mtimes(artifacts: Path, site: str) -> dict[str, float]:
+    out = {}
+    for asset_dir in artifacts.iterdir():
+        for p in asset_dir.glob(f"{site}.*"):
+            out[asset_dir.name] = os.stat(p).st_mtime_ns
+    return out
+
+
+def _set_key(toml: Path, section: str, key: str, value: str) -> None:
+    text = toml.read_text()
+    header = f"[{section}]"
+    if header in text:
+        text = text.replace(header, f"{header}\n{key} = {value}", 1)
+    else:
+        text += f"\n{header}\n{key} = {value}\n"
+    toml.write_text(text)
+
+
+def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
+    instance, state = isolated_state
+    sites_dir = tmp_path / "sites"
+    make_site(sites_dir, "alpha", 11, small_site_params)
+    make_site(sites_dir, "beta", 12, small_site_params)
+    artifacts = tmp_path / "artifacts"
+    defs = build_definitions(str(sites_dir), str(artifacts), model=TEST_MODEL)
+    sites = discover_sites(sites_dir)
+    until = ("sky_view_ratios",)
+
+    first = plan_site(defs, instance, sites["alpha"], until=until)
+    assert first.success, first.error
+    assert {"proxy_mesh", "plane_segments", "segmented_mesh", "viewpoints", "sky_view_ratios"} <= set(first.planned)
+    beta = plan_site(defs, instance, sites["beta"], until=until)
+    assert beta.success, beta.error
+    beta_before = _mtimes(artifacts, "beta")
+
+    again = plan_site(defs, instance, sites["alpha"], until=until)
+    assert again.success and again.planned == [], again.planned
+
+    toml = sites_dir / "alpha" / "site.toml"
+    _set_key(toml, "segmentation", "tau_d", "0.4")
+    changed = plan_site(defs, instance, sites["alpha"], until=until)
+    assert changed.success, changed.error
+    assert "plane_segments" in changed.planned and "proxy_mesh" not in changed.planned
+    assert "dsm_shell" not in changed.planned and "semantic_model" not in changed.planned
+
+    _set_key(toml, "viewpoints", "vegetation_multiplier", "2.5")
+    veg = plan_site(defs, instance, sites["alpha"], until=until)
+    assert veg.success, veg.error
+    assert "viewpoints_vegetation" in veg.planned and "viewpoints" in veg.planned
+    assert not {"viewpoints_building", "viewpoints_ground", "viewpoints_water", "photo_targets"} & set(veg.planned)
+
+    _set_key(toml, "classification", "min_region_area_m2", "3.0")
+    cls = plan_site(defs, instance, sites["alpha"], until=until)
+    assert cls.success, cls.error
+    assert "segmented_mesh" in cls.planned
+    assert not {"segment_features", "plane_segments", "proxy_mesh"} & set(cls.planned)
+
+    assert _mtimes(artifacts, "beta") == beta_before
