@@ -284,7 +284,9 @@ def _dilated_shell(shell, radius: float) -> _DilatedShell:
     gap = np.maximum(np.abs(off) - 2, 0) * cell
     footprint = np.hypot(gap[:, None], gap[None, :]) <= radius
     gap_in = np.maximum(np.abs(off) - 1, 0) * cell
-    footprint_in = np.hypot(gap_in[:, None], gap_in[None, :]) <= radius
+    # The collider's footprint also stops at ceil(radius / cell) cells (its padding).
+    within = np.abs(off) <= math.ceil(radius / cell)
+    footprint_in = (np.hypot(gap_in[:, None], gap_in[None, :]) <= radius) & within[:, None] & within[None, :]
     raw = np.pad(elev, k, constant_values=-np.inf)
     grid = ndimage.maximum_filter(raw, footprint=footprint, mode="constant", cval=-np.inf)
     inner = ndimage.maximum_filter(raw, footprint=footprint_in, mode="constant", cval=-np.inf)
