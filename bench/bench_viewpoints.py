@@ -1,13 +1,13 @@
 """Benchmark of the viewpoint stage: reconstructability evaluation rate (sample-view pairs/s) beside
 open3d's raw ray-casting rate (rays/s) on the same machine and run, and the stage time on the demo site.
 
-Photo targets: the real `photo_targets` of the demo site when a table is given (--targets file.parquet);
-otherwise they are made from the synthetic demo site's ground truth (seed 1, = data/sites/demo): every
+Photo targets: the real `photo_targets` of the demo site when a table is given (--targets file.parquet,
+LOCAL frame of `mesh_io.load_mesh(--mesh)`, which is then the proxy mesh for visibility); otherwise they are made from the synthetic demo site's ground truth (seed 1, = data/sites/demo): every
 planar facet of each true building surface -> `targets.building_targets` (surfaces + crease lines), plus
 ground surface targets on 25 m tiles (building footprints cut out) and 300 vegetation point targets
 (centroids of random canopy faces, 0.8 m^2 each) for the greedy selection. The proxy mesh for visibility is the demo mesh itself (generator output, LOCAL frame).
 
-    .venv/bin/python bench/bench_viewpoints.py [--runs 3] [--targets photo_targets.parquet]
+    .venv/bin/python bench/bench_viewpoints.py [--runs 3] [--targets photo_targets.parquet [--mesh mesh.ply]]
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 import shapely
 
+from semplan_ops.mesh_io import load_mesh
 from semplan_ops.params import CameraParams, ViewpointParams
 from semplan_ops.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.synthetic import generate_site
@@ -111,11 +112,17 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--targets", default="")
+    ap.add_argument("--mesh", default="data/sites/demo/mesh.ply")
     args = ap.parse_args()
     params, camera = ViewpointParams(), CameraParams()
     site = generate_site(1)
-    rc = MeshRaycaster(site.vertices, site.faces)
-    print(f"demo mesh: {len(site.faces)} faces, {len(site.buildings)} buildings")
+    if args.targets:
+        mesh = load_mesh(args.mesh)
+        rc = MeshRaycaster(mesh.vertices, mesh.faces)
+        print(f"proxy mesh {args.mesh}: {len(mesh.faces)} faces")
+    else:
+        rc = MeshRaycaster(site.vertices, site.faces)
+        print(f"demo mesh (generator, seed 1): {len(site.faces)} faces, {len(site.buildings)} buildings")
 
     # Raw engine rate: 2M rays from 60 m above the site to random ground points.
     rng = np.random.default_rng(0)

@@ -214,8 +214,10 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
 
 def line_strip(line, normal, distance_m: float, camera: CameraParams = CameraParams(),
                forward_overlap: float = 0.65, nadir_tolerance_deg: float = 5.0) -> dict:
-    """One flight strip along a line target (shapely LineString Z, LOCAL m; the straight segment between
-    its end points) with unit `normal` (3,). Same dict as `surface_strips` (strip all 0)."""
+    """One flight strip along a line target (shapely LineString Z, LOCAL m; a polyline or a closed
+    boundary ring is followed by its 3D arc length) with unit `normal` (3,). Samples are placed along the
+    arc length like a strip piece (ceil(L / sample_spacing), centred); nadir views head along the local
+    segment. Same dict as `surface_strips` (strip all 0; strip_direction = first segment's direction)."""
     n = _unit(normal, "line target")
     _, sample_sp = strip_spacings(distance_m, camera, forward_overlap, 0.0)
     nadir, pitch, yaw, _, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
@@ -224,21 +226,25 @@ def line_strip(line, normal, distance_m: float, camera: CameraParams = CameraPar
     coords = np.asarray(line.coords, dtype=np.float64)
     if not ok or len(coords) < 2 or coords.shape[1] != 3:
         return out
-    p0, p1 = coords[0], coords[-1]
-    length = float(np.linalg.norm(p1 - p0))
-    if length <= 0:
+    seg = np.diff(coords, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    coords, seg, seg_len = np.vstack([coords[:1], coords[1:][seg_len > 0]]), seg[seg_len > 0], seg_len[seg_len > 0]
+    if len(seg) == 0:
         return out
-    direction = (p1 - p0) / length
-    _, pos, order = _centred(np.zeros(1), np.array([length]), sample_sp)
-    samples = p0 + pos[:, None] * direction
-    if nadir:
-        heading = math.degrees(math.atan2(direction[0], direction[1]))
-        p, y = pitch_yaw_from_direction(np.array([[0.0, 0.0, -1.0]]), fallback_yaw_deg=heading)
-        pitch, yaw = float(p[0]), float(y[0])
+    arc = np.concatenate([[0.0], np.cumsum(seg_len)])
+    _, pos, order = _centred(np.zeros(1), arc[-1:], sample_sp)
+    k = np.clip(np.searchsorted(arc, pos, side="right") - 1, 0, len(seg) - 1)
+    direction = seg[k] / seg_len[k, None]
+    samples = coords[k] + (pos - arc[k])[:, None] * direction
     m = len(samples)
-    out.update(samples=samples, positions=samples + distance_m * n, pitch_deg=np.full(m, pitch),
-               yaw_deg=np.full(m, yaw), strip=np.zeros(m, dtype=np.int64), order=order.astype(np.int64),
-               n_strips=1, strip_direction=direction)
+    if nadir:
+        heading = np.degrees(np.arctan2(direction[:, 0], direction[:, 1]))
+        p, y = pitch_yaw_from_direction(np.tile([0.0, 0.0, -1.0], (m, 1)), fallback_yaw_deg=heading)
+    else:
+        p, y = np.full(m, pitch), np.full(m, yaw)
+    out.update(samples=samples, positions=samples + distance_m * n, pitch_deg=p, yaw_deg=y,
+               strip=np.zeros(m, dtype=np.int64), order=order.astype(np.int64), n_strips=1,
+               strip_direction=direction[0])
     return out
 
 

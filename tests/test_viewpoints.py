@@ -235,3 +235,18 @@ def test_vegetation_multiplier_only_changes_vegetation_settings():
         assert class_view_settings(base, cls) == class_view_settings(changed, cls)
     assert class_view_settings(changed, "vegetation")["distance_m"] == 60.0
     assert class_view_settings(base, "vegetation") != class_view_settings(changed, "vegetation")
+
+
+def test_line_strip_follows_a_closed_boundary():
+    ring = shapely.LineString([(0, 0, 2), (40, 0, 2), (40, 20, 2), (0, 20, 2), (0, 0, 2)])
+    res = line_strip(ring, [0, 0, 1], 30.0, CAM, 0.65)
+    sp_ = 0.35 * 2 * GSD15 * 3956
+    assert len(res["samples"]) == math.ceil(120 / sp_)
+    assert shapely.distance(ring, shapely.points(res["samples"])).max() < 1e-9
+    np.testing.assert_allclose(res["samples"][:, 2], 2.0)
+    np.testing.assert_allclose(res["positions"][:, 2], 32.0)
+    np.testing.assert_allclose(res["pitch_deg"], -90.0)
+    # nadir line views head along the local boundary segment: east on the first side, north on the second
+    first = res["samples"][:, 1] < 1e-9
+    east = np.abs(res["samples"][:, 0] - 40) < 1e-9
+    np.testing.assert_allclose(res["yaw_deg"][first & ~east], 90.0)
