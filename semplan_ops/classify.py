@@ -246,6 +246,22 @@ def predict_face_labels(model: RandomForestClassifier, features: pd.DataFrame,
     return segment_labels[rows], segment_labels, proba
 
 
+def evaluate_tile(model: RandomForestClassifier, tile: LabelledTile,
+                  seg_params: SegmentationParams = SegmentationParams(),
+                  feat_params: FeatureParams = FeatureParams(),
+                  cls_params: ClassificationParams = ClassificationParams()) -> dict:
+    """Segment, featurise, predict and post-process a labelled tile; `label_metrics` of the final face
+    labels against tile.face_labels (area-weighted, m^2), plus "raw_accuracy" before post-processing."""
+    segs = segment_planes(tile.vertices, tile.faces, tile.face_colors, seg_params)
+    feats = segment_features(tile.vertices, tile.faces, tile.face_colors, segs.face_segment, segs.table(), feat_params)
+    raw, _, _ = predict_face_labels(model, feats, segs.face_segment)
+    final = postprocess_labels(tile.vertices, tile.faces, raw, cls_params)
+    areas = face_areas(tile.vertices, tile.faces)
+    metrics = label_metrics(final, tile.face_labels, areas)
+    metrics["raw_accuracy"] = label_metrics(raw, tile.face_labels, areas)["accuracy"]
+    return metrics
+
+
 def face_adjacency_pairs(faces: np.ndarray) -> np.ndarray:
     """Pairs (P, 2) int64 of faces that share an edge (faces (F, 3)); a non-manifold edge chains its faces."""
     faces = np.asarray(faces, dtype=np.int64)

@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from semplan_ops.classify import (ClassifyError, LabelledTile, ModelFileError, TrainingDataError,
-                                  build_training_set, face_areas, label_metrics, load_model,
+from semplan_ops.classify import (ClassifyError, ModelFileError, TrainingDataError,
+                                  build_training_set, evaluate_tile, label_metrics, load_model,
                                   postprocess_labels, predict_face_labels, save_model,
                                   segment_labels_from_faces, train_semantic_model, training_meshes,
                                   training_tile_params)
@@ -198,15 +198,9 @@ def test_training_set_one_sample_per_segment(heldout_run):
 
 
 def test_heldout_synthetic_accuracy(heldout_run):
-    from semplan_ops.features import segment_features
-    from semplan_ops.planes import segment_planes
-
     _, model, tile = heldout_run
-    segs = segment_planes(tile.vertices, tile.faces, tile.face_colors)
-    feats = segment_features(tile.vertices, tile.faces, tile.face_colors, segs.face_segment, segs.table())
-    face_labels, _, _ = predict_face_labels(model, feats, segs.face_segment)
-    final = postprocess_labels(tile.vertices, tile.faces, face_labels)
-    m = label_metrics(final, tile.face_labels, face_areas(tile.vertices, tile.faces))
+    m = evaluate_tile(model, tile)
     # The acceptance levels are 0.92 / 0.88; this small 40-tree model reaches ~0.99 on this tile.
     assert m["accuracy"] >= 0.95
     assert m["per_class"]["building"]["iou"] >= 0.92
+    assert m["raw_accuracy"] >= 0.9
