@@ -720,14 +720,18 @@ def model_mesh(polygons: list) -> tuple[np.ndarray, np.ndarray]:
 # One building, all buildings
 # --------------------------------------------------------------------------------------------------
 
-def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, alpha_radius: float,
-                    params: TargetParams = TargetParams()) -> tuple[np.ndarray, np.ndarray]:
+def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, base_z: float,
+                    alpha_radius: float, params: TargetParams = TargetParams(),
+                    every_edge: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Vertical planes along the building footprint where no detected plane runs: the proxy's walls are
     often missing (nadir imagery) or cut off at the mesh border, and Polyfit can only close a model with
     planes it has. Footprint = alpha shape (circumradius <= alpha_radius, m) of the samples' xy,
     simplified by Douglas-Peucker (`simplify_tolerance_m`); each outline edge longer than 2 alpha_radius
     gets a vertical plane unless a detected plane within `merge_angle_deg` passes within
-    max(2 ransac_distance_m, simplify_tolerance_m) of both its ends (at mid height).
+    max(2 ransac_distance_m, simplify_tolerance_m) of both its ends (at mid height), or the region comes
+    down to the ground there (10th percentile of z of the samples within alpha_radius of the edge,
+    away from its ends, less than `building_min_height_m` above base_z, m): a slope reaching the
+    ground needs no wall (every_edge=True skips this test).
 
     points (N, 3) samples; normal (K, 3), offset (K,) detected planes. Returns wall normals (W, 3),
     offsets (W,), without support points (the selection takes them only to close the surface).
@@ -748,8 +752,7 @@ def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, 
         keep = (area2 > 1e-12) & (a * b * c / (2.0 * area2) <= alpha_radius)
     if not keep.any():
         return empty
-    shape = shapely.coverage_union_all(shapely.polygons(t[keep]))
-    shape = shapely.simplify(shape, params.simplify_tolerance_m)
+    shape = shapely.simplify(shapely.coverage_union_all(shapely.polygons(t[keep])), params.simplify_tolerance_m)
     rings = [np.asarray(r.coords) for g in getattr(shape, "geoms", [shape]) if g.geom_type == "Polygon"
              for r in [g.exterior, *g.interiors]]
     if not rings:
@@ -773,7 +776,50 @@ def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, 
         covered = (parallel & (dist.max(axis=1) <= tol)).any(axis=1)
     else:
         covered = np.zeros(len(seg), dtype=bool)
-    return wn[~covered], wd[~covered]
+    # xy distance of every sample to every uncovered edge: is the region high (cut off) along it?
+    open_edges = np.flatnonzero(~covered)
+    rel = xy[None, :, :] - seg[open_edges, None, 0]                                  # (W', N, 2)
+    along = np.einsum("wnj,wj->wn", rel, vec[open_edges]) / length[open_edges, None]      # m
+    gap = np.linalg.norm(rel - (along / length[open_edges, None])[..., None] * vec[open_edges, None], axis=2)
+    # the edge's ends are left out: the adjacent facades' feet lie there
+    inner = (along >= alpha_radius) & (along <= length[open_edges, None] - alpha_radius)
+    high = np.zeros(len(seg), dtype=bool)
+    for w, near in zip(open_edges, (gap <= alpha_radius) & inner):
+        high[w] = every_edge or (near.any() and
+                                 np.percentile(points[near, 2], 10) - base_z >= params.building_min_height_m)
+    return wn[high], wd[high]
+
+
+def _select_model(all_pts, normal, offset, support, base_support, base_z, lo, hi, box_area, alpha_radius,
+                  params: TargetParams, report: dict):
+    """Arrangement, face terms and binary program for one plane set (the ground plane z = base_z with
+    support base_support is appended). Planes are dropped smallest-support first until the arrangement
+    has at most `max_candidate_faces` faces. Updates report; returns (candidates, planes, selected (N,)
+    bool, info) or a failure reason (str)."""
+    up = np.array([0.0, 0.0, 1.0])
+    order = np.argsort([-len(sp) for sp in support], kind="stable")
+    n_use = len(order)
+    report["simplified"] = False
+    while True:
+        use = order[:n_use]
+        allp = Planes(np.vstack([normal[use], up]), np.append(offset[use], -base_z),
+                      [support[k] for k in use] + [base_support])
+        cand = candidate_faces(allp.normal, allp.offset, lo, hi, params.max_candidate_faces)
+        if cand is not None:
+            break
+        if n_use <= 3:
+            return (f"more than max_candidate_faces = {params.max_candidate_faces} candidates even with the "
+                    f"3 largest planes")
+        # the face count grows about cubically with the plane count: shrink by at least one plane, more
+        # when far over the limit
+        n_use = max(3, min(n_use - 1, int(0.8 * n_use)))
+        report["simplified"] = True
+    report.update(n_planes=len(allp), n_candidates=len(cand.face_plane))
+    count, area, covered = face_terms(cand, all_pts, allp, alpha_radius)
+    selected, info = select_faces(cand, count, area, covered, len(all_pts), box_area, params)
+    report.update(milp_vars=info["milp_vars"], milp_constraints=info["milp_constraints"],
+                  milp_status=info["milp_status"])
+    return cand, allp, selected, info
 
 
 def _empty_report() -> dict:
@@ -790,9 +836,10 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
 
     Returns (polygons: list of (k, 3) float64 vertex arrays CCW seen from outside, normals: list of (3,)
     outward unit normals, report dict). Detected planes are completed by `footprint_walls` where the
-    proxy lacks a facade. status "skipped" for a degenerate region (all points on one plane, or fewer
-    than three planes besides the ground), "failed" when even three planes give more than
-    `max_candidate_faces` candidates or the program selects no closed surface.
+    proxy lacks a facade; when no closed surface is selected that way, the program is solved once more
+    with a wall on every long footprint edge. status "skipped" for a degenerate region (all points on
+    one plane, or fewer than three planes besides the ground), "failed" when even three planes give
+    more than `max_candidate_faces` candidates or the program selects no closed surface.
     """
     t0 = time.perf_counter()
     report = {**_empty_report(), "n_points": int(len(points)), "base_z": float(base_z)}
@@ -815,18 +862,7 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
         return done("skipped", f"degenerate region: all points on one plane ({len(keep)} plane(s) found "
                                f"besides the ground); no volume to enclose")
     alpha_radius = max(params.alpha_m, 2.0 * params.sample_spacing_m)
-    support = [planes.support[k] for k in keep]
-    normal = planes.normal[keep]
-    offset = planes.offset[keep]
-    walls_n, walls_d = footprint_walls(points, normal, offset, alpha_radius, params)
-    report["n_footprint_walls"] = int(len(walls_d))
-    if len(walls_d):
-        normal = np.vstack([normal, walls_n])
-        offset = np.concatenate([offset, walls_d])
-        support += [np.zeros(0, dtype=np.int64)] * len(walls_d)
-    if len(offset) < 3:
-        return done("skipped", f"degenerate region: {len(offset)} plane(s) besides the ground; need >= 3 "
-                               f"to enclose a volume")
+    detected = (planes.normal[keep], planes.offset[keep], [planes.support[k] for k in keep])
     # footprint samples on the base plane: the 2.5D region's xy projection is the building's footprint
     base_pts = np.column_stack([points[:, :2], np.full(len(points), base_z)])
     all_pts = np.vstack([points, base_pts])
@@ -835,28 +871,30 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
     margin = max(1.0, 0.05 * float(np.linalg.norm(hi - lo)))
     lo, hi = lo - margin, hi + margin
     box_area = 2.0 * float(np.prod(hi - lo) * np.sum(1.0 / (hi - lo)))
-    # planes by decreasing support: simplification keeps a prefix (drops the smallest planes)
-    order = np.argsort([-len(sp) for sp in support], kind="stable")
-    n_use = len(order)
-    while True:
-        use = order[:n_use]
-        allp = Planes(np.vstack([normal[use], up]), np.append(offset[use], -base_z),
-                      [support[k] for k in use] + [np.arange(len(points), len(all_pts))])
-        cand = candidate_faces(allp.normal, allp.offset, lo, hi, params.max_candidate_faces)
-        if cand is not None:
+    # first with footprint walls only where the region is cut off high; when nothing closes that way
+    # (e.g. a dome reaching the ground), once more with a wall on every long footprint edge
+    result, tried = None, set()
+    for every_edge in (False, True):
+        walls_n, walls_d = footprint_walls(points, detected[0], detected[1], base_z, alpha_radius, params,
+                                           every_edge)
+        if len(walls_d) in tried:
             break
-        if n_use <= 3:
-            return done("failed", f"more than max_candidate_faces = {params.max_candidate_faces} candidates "
-                                  f"even with the 3 largest planes")
-        # the face count grows about cubically with the plane count: shrink by at least one plane, more
-        # when far over the limit
-        n_use = max(3, min(n_use - 1, int(0.8 * n_use)))
-        report["simplified"] = True
-    report.update(n_planes=len(allp), n_candidates=len(cand.face_plane))
-    count, area, covered = face_terms(cand, all_pts, allp, alpha_radius)
-    selected, info = select_faces(cand, count, area, covered, len(all_pts), box_area, params)
-    report.update(milp_vars=info["milp_vars"], milp_constraints=info["milp_constraints"],
-                  milp_status=info["milp_status"])
+        tried.add(len(walls_d))
+        if len(detected[1]) + len(walls_d) < 3:
+            continue
+        report["n_footprint_walls"] = int(len(walls_d))
+        result = _select_model(all_pts, np.vstack([detected[0], walls_n]), np.concatenate([detected[1], walls_d]),
+                               detected[2] + [np.zeros(0, dtype=np.int64)] * len(walls_d),
+                               np.arange(len(points), len(all_pts)), base_z, lo, hi, box_area, alpha_radius,
+                               params, report)
+        if isinstance(result, str) or result[2].any():
+            break
+    if result is None:
+        return done("skipped", f"degenerate region: {len(detected[1])} plane(s) besides the ground and no "
+                               f"footprint walls; need >= 3 to enclose a volume")
+    if isinstance(result, str):
+        return done("failed", result)
+    cand, allp, selected, info = result
     if not selected.any():
         return done("failed", f"optimisation selected no faces (HiGHS: {info['milp_status']})")
     sel = np.flatnonzero(selected)

@@ -10,8 +10,9 @@ from semplan_ops.labels import BUILDING, GROUND, fold_sum_labels
 from semplan_ops.mesh_io import load_mesh
 from semplan_ops.params import TargetParams
 from semplan_ops.polyfit import (
-    COLUMNS, BuildingWarning, PolyfitError, building_regions, candidate_faces, merge_planes,
-    model_edges_closed, model_mesh, reconstruct_buildings, region_base_heights, sample_region, Planes,
+    COLUMNS, BuildingWarning, PolyfitError, Planes, building_regions, candidate_faces, detect_planes,
+    footprint_walls, merge_planes, model_edges_closed, model_mesh, reconstruct_buildings, region_base_heights,
+    sample_region,
 )
 from semplan_ops.synthetic import building_scene
 
@@ -221,3 +222,24 @@ def test_real_sum_tile():
     pts, _ = sample_region(mesh.vertices, mesh.faces, regions[ok["building_id"]], 0.5)
     dist = np.abs(trimesh.proximity.closest_point(model, pts)[1])
     assert np.percentile(dist, 90) <= 0.5
+
+
+def test_region_sloping_to_the_ground_needs_the_footprint_wall_fallback():
+    """A noisy dome labelled building (e.g. a misclassified tree) reaches the ground all round: the
+    footprint walls meant for missing facades are not proposed there, nothing closes without walls, and
+    the fallback with a wall on every footprint edge gives a closed model."""
+    rng = np.random.default_rng(0)
+    dome = lambda x, y: np.where(np.hypot(x, y) < 8, 6 * np.cos(np.hypot(x, y) / 16 * np.pi), 0.0)  # noqa: E731
+    verts, faces = _grid(61, 0.5, dome)
+    verts[:, 2] += np.where(verts[:, 2] > 0, rng.normal(0, 0.4, len(verts)), 0.0)
+    labels = np.where(verts[faces, 2].max(axis=1) > 0.3, BUILDING, GROUND).astype(np.int8)
+    params = TargetParams()
+    regions, _ = building_regions(verts, faces, labels, params)
+    pts, nrm = sample_region(verts, faces, regions[0], params.sample_spacing_m)
+    planes = detect_planes(pts, nrm, params)
+    args = (pts, planes.normal, planes.offset, 0.0, max(params.alpha_m, 2 * params.sample_spacing_m), params)
+    assert len(footprint_walls(*args)[1]) == 0
+    assert len(footprint_walls(*args, every_edge=True)[1]) >= 4
+    table, reports = reconstruct_buildings(verts, faces, labels, params)
+    assert reports[0]["status"] == "ok" and reports[0]["n_footprint_walls"] >= 4
+    assert model_edges_closed(_as_polygons(table))
