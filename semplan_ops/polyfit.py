@@ -36,6 +36,8 @@ COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area"]
 # Numerical tolerances (not tuning parameters): side-of-line test in the arrangement, vertex snapping.
 _SIDE_TOL_M = 1e-7
 _SNAP_M = 1e-5
+# Vertices closer than this (m) are the same point for face adjacency (meshes split at texture seams).
+_WELD_M = 1e-3
 # RANSAC hypotheses per round: with >= 10 % inliers the best plane is found with near certainty.
 _RANSAC_ITERATIONS = 1000
 # Percentile of the ground heights around a building taken as its base (low, robust to walls' feet).
@@ -70,10 +72,15 @@ def _check_mesh(vertices, faces, face_labels):
     return vertices, faces, face_labels
 
 
-def face_adjacency(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Pairs of faces sharing an edge, (M, 2) int64 (non-manifold edges chain their faces)."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    key = edges[:, 0] * np.int64(n_vertices) + edges[:, 1]
+def face_adjacency(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Pairs of faces sharing an edge, (M, 2) int64 (non-manifold edges chain their faces).
+
+    Vertices at the same position (1 mm grid) count as one: meshes split at texture seams stay connected.
+    """
+    _, weld = np.unique(np.round(vertices / _WELD_M).astype(np.int64), axis=0, return_inverse=True)
+    wf = weld.ravel()[faces]
+    edges = np.sort(wf[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]
     order = np.argsort(key, kind="stable")
     ks, fid = key[order], order // 3
     same = ks[1:] == ks[:-1]
@@ -99,7 +106,7 @@ def building_regions(vertices: np.ndarray, faces: np.ndarray, face_labels: np.nd
     is_bld = face_labels == BUILDING
     if not is_bld.any():
         return [], []
-    pairs = face_adjacency(faces, len(vertices))
+    pairs = face_adjacency(vertices, faces)
     pairs = pairs[is_bld[pairs[:, 0]] & is_bld[pairs[:, 1]]]
     bld = np.flatnonzero(is_bld)
     local = np.full(len(faces), -1, dtype=np.int64)
@@ -140,7 +147,7 @@ def region_base_heights(vertices: np.ndarray, faces: np.ndarray, face_labels: np
     Returns (R,) float64.
     """
     if pairs is None:
-        pairs = face_adjacency(faces, len(vertices))
+        pairs = face_adjacency(vertices, faces)
     region_of = np.full(len(faces), -1, dtype=np.int64)
     for r, region in enumerate(regions):
         region_of[region] = r

@@ -243,3 +243,16 @@ def test_region_sloping_to_the_ground_needs_the_footprint_wall_fallback():
     table, reports = reconstruct_buildings(verts, faces, labels, params)
     assert reports[0]["status"] == "ok" and reports[0]["n_footprint_walls"] >= 4
     assert model_edges_closed(_as_polygons(table))
+
+
+def test_unwelded_mesh_gives_the_same_regions():
+    """A mesh split at texture seams (here: every triangle with its own vertices) stays connected."""
+    site = building_scene("box", seed=2)
+    labels = fold_sum_labels(site.labels)
+    welded, _ = building_regions(site.vertices, site.faces, labels, PARAMS)
+    soup_v = site.vertices[site.faces].reshape(-1, 3)
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    soup, _ = building_regions(soup_v, soup_f, labels, PARAMS)
+    assert len(welded) == len(soup) == 1 and np.array_equal(np.sort(welded[0]), np.sort(soup[0]))
+    table, reports = reconstruct_buildings(soup_v, soup_f, labels, PARAMS)
+    assert reports[0]["status"] == "ok" and len(table) == 6
