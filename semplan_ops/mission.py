@@ -12,7 +12,8 @@ because QGC keeps the home position in `plannedHomePosition`):
     2  MAV_CMD_DO_CHANGE_SPEED   ground speed = route speed
     per photo row:
        MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (1000)  param1 pitch, param2 heading (earth frame: flags =
-                                 GIMBAL_MANAGER_FLAGS_YAW_LOCK), param3/4 rates NaN (= not used)
+                                 GIMBAL_MANAGER_FLAGS_YAW_LOCK in x), param3/4 rates 0 (ArduPilot takes
+                                 zero rates as angle control), z = gimbal id 0 (primary)
        MAV_CMD_NAV_WAYPOINT      param1 hold = photo stop, param4 heading, MAV_FRAME_GLOBAL_RELATIVE_ALT
        MAV_CMD_IMAGE_START_CAPTURE (2000)  param3 = 1 image, param4 = capture sequence number (1-based)
     per transit row:             MAV_CMD_NAV_WAYPOINT only (no hold, no capture)
@@ -102,9 +103,9 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
 
     route: the route.parquet table (columns `ROUTE_INPUT_COLUMNS`; LOCAL x, y, z in m; pitch_deg, yaw_deg
     in degrees, DESIGN.md convention; sortie numbers, any integers, written in ascending order).
-    home: (3,) LOCAL take-off point, m. speed_m_s: cruise speed, m/s. site_polygon_local: (k, 2) LOCAL
-    x, y outline of the site (m) for the QGC geofence, grown by `[mission] geofence_margin_m`; None = no
-    fence. photo_stop_s: hold time (s) at photo waypoints. created_ms: WPML create/update time (ms since
+    home: (3,) LOCAL take-off point, m. speed_m_s: cruise speed, m/s (DJI files cap it at 15 m/s).
+    site_polygon_local: (k, 2) LOCAL x, y (m) of the site outline or any site points (e.g. mesh vertices);
+    the QGC geofence is their convex hull grown by `[mission] geofence_margin_m`; None = no fence. photo_stop_s: hold time (s) at photo waypoints. created_ms: WPML create/update time (ms since
     the epoch; 0 keeps the output deterministic).
 
     Returns (files, report): files maps a file name (see the module docstring) to its bytes; report has
@@ -236,7 +237,7 @@ def mission_items(rows: pd.DataFrame, home_wgs, params: MissionParams, speed_m_s
             items.append(wp)
             continue
         n_capture += 1
-        items.append((cmd, GIMBAL_COMMAND, float(r.gimbal_pitch_deg), _wrap180(heading), nan, nan,
+        items.append((cmd, GIMBAL_COMMAND, float(r.gimbal_pitch_deg), _wrap180(heading), 0.0, 0.0,
                       float(ML.GIMBAL_MANAGER_FLAGS_YAW_LOCK), 0.0, 0.0))
         items.append((wp[0], wp[1], float(photo_stop_s)) + wp[3:])
         items.append((cmd, CAPTURE_COMMAND, 0.0, 0.0, 1.0, float(n_capture), 0.0, 0.0, 0.0))
@@ -302,17 +303,21 @@ def plan_json(items: list[tuple], home_wgs, speed_m_s: float, fence: list[list[l
                      "polygons": [{"polygon": poly, "inclusion": True, "version": 1} for poly in fence]},
         "rallyPoints": {"version": 2, "points": []},
     }
-    return json.dumps(plan, indent=2, allow_nan=False)
+    return json.dumps(plan, allow_nan=False)
 
 
 def _geofence(site_polygon_local, params: MissionParams, georef: LocalGeoref, home) -> list[list[list[float]]]:
-    """Inclusion fence: the site outline (k, 2) LOCAL grown by geofence_margin_m, as [[[lat, lon], ...]]."""
+    """Inclusion fence: the convex hull of the site points (k, 2) LOCAL (an outline or e.g. the mesh vertices'
+    x, y; one simple polygon a GCS accepts, never cutting into a concave site) grown by geofence_margin_m
+    with mitred corners, as [[[lat, lon], ...]]."""
     if site_polygon_local is None:
         return []
     ring = np.asarray(site_polygon_local, dtype=np.float64)
-    if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3:
-        raise MissionError(f"site_polygon_local must be (k >= 3, 2) LOCAL x, y, got shape {ring.shape}")
-    poly = shapely.make_valid(shapely.Polygon(ring)).convex_hull
+    if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3 or not np.isfinite(ring).all():
+        raise MissionError(f"site_polygon_local must be (k >= 3, 2) finite LOCAL x, y, got shape {ring.shape}")
+    poly = shapely.MultiPoint(ring).convex_hull
+    if poly.area <= 0.0:
+        raise MissionError("site_polygon_local points are collinear: no area to fence")
     grown = shapely.buffer(poly, params.geofence_margin_m, quad_segs=4, join_style="mitre")
     xy = np.asarray(grown.exterior.coords)[:-1]
     pts = np.column_stack([xy, np.full(len(xy), home[2])])
@@ -477,16 +482,17 @@ def _w(parent: ET.Element, tag: str, text=None) -> ET.Element:
 
 
 def _num(v) -> str:
-    """Decimal text with millimetre / milli-degree resolution and no exponent."""
-    return f"{float(v):.6f}".rstrip("0").rstrip(".") if math.isfinite(float(v)) else "0"
+    """Decimal text with 1e-6 resolution and no exponent; a non-finite value is an error, never a 0."""
+    v = float(v)
+    if not math.isfinite(v):
+        raise MissionError(f"non-finite value {v} for a DJI WPML number (height, speed or angle)")
+    return f"{v:.6f}".rstrip("0").rstrip(".")
 
 
 def _xml_bytes(root: ET.Element) -> bytes:
-    tree = ET.ElementTree(root)
-    ET.indent(tree)
-    buf = io.BytesIO()
-    tree.write(buf, encoding="UTF-8", xml_declaration=True)
-    return buf.getvalue()
+    """UTF-8 XML document; serialised to a str first (ElementTree's byte writer is several times slower)."""
+    ET.indent(root)
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")).encode()
 
 
 def _wrap180(deg: float) -> float:
@@ -529,4 +535,4 @@ def route_geojson(rows: pd.DataFrame, home_wgs, stems_per_sortie: dict[int, list
                                         "route_pitch_deg": float(r.pitch_deg),
                                         "yaw_deg": None if math.isnan(r.heading_deg) else float(r.heading_deg),
                                         "alt": float(r.rel_alt), "alt_amsl": float(r.alt_amsl)}})
-    return json.dumps({"type": "FeatureCollection", "features": features}, indent=1, allow_nan=False)
+    return json.dumps({"type": "FeatureCollection", "features": features}, allow_nan=False)

@@ -148,7 +148,7 @@ def test_waypoints_sequence_loaded_with_mavwp(tmp_path):
             g, c = items[i - 1], items[i + 1]
             assert g.command == ML.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW and g.param1 == pytest.approx(pitch[k])
             assert (g.param2 - heading[k] + 180) % 360 - 180 == pytest.approx(0.0, abs=1e-5)
-            assert g.x == ML.GIMBAL_MANAGER_FLAGS_YAW_LOCK and math.isnan(g.param3)
+            assert g.x == ML.GIMBAL_MANAGER_FLAGS_YAW_LOCK and (g.param3, g.param4, g.z) == (0.0, 0.0, 0.0)
             assert c.command == ML.MAV_CMD_IMAGE_START_CAPTURE and c.param3 == 1.0
             assert w.param1 == 2.0  # photo stop
         else:
@@ -299,3 +299,16 @@ def test_bad_route_and_home_errors():
         _build(only_home)
     with pytest.raises(MissionError, match="home point"):
         build_missions(_route(), np.array([0.0, np.nan, 0.0]), _georef_crs())
+
+
+def test_geofence_from_scattered_site_points_is_their_grown_hull():
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-20.0, -20.0], [80.0, 60.0], (500, 2))
+    georef = _georef_crs()
+    fence = json.loads(_build(outline=pts)[0]["mission.plan"])["geoFence"]["polygons"][0]["polygon"]
+    xy = georef.from_wgs84([p[0] for p in fence], [p[1] for p in fence], np.zeros(len(fence)))[:, :2]
+    hull = shapely.MultiPoint(pts).convex_hull
+    grown = shapely.Polygon(xy)
+    assert grown.contains(hull) and grown.area == pytest.approx(hull.buffer(20.0, join_style="mitre").area, rel=1e-6)
+    with pytest.raises(MissionError, match="collinear"):
+        _build(outline=np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
