@@ -39,9 +39,10 @@ the return is the RTL item / DJI finishAction goHome.
 
 Files: `mission.*` for a one-sortie plan, `mission_s<k>.*` (k = 1, 2, ... in sortie order) otherwise.
 A sortie with more route rows (navigation waypoints) than `[mission] max_waypoints_per_file` is split into
-consecutive parts of at most that many rows, named `<stem>_part<p>.*` (p = 1, 2, ...), e.g.
-`mission_part1.plan`, `mission_s2_part3.kmz`. Every part is a complete mission (take-off, its rows, RTL),
-so the vehicle lands between parts; the report lists the split sorties.
+consecutive parts (`split_sortie`) of at most that many navigation waypoints, named `<stem>_part<p>.*`
+(p = 1, 2, ...), e.g. `mission_part1.plan`, `mission_s2_part3.kmz`. Every part is a complete mission
+(take-off, its rows, RTL), so the vehicle lands between parts; the unplanned legs between home and a cut
+are flown at the sortie's highest route height (transfer waypoints). The report lists the split sorties.
 """
 
 from __future__ import annotations
@@ -105,8 +106,9 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
     in degrees, DESIGN.md convention; sortie numbers, any integers, written in ascending order).
     home: (3,) LOCAL take-off point, m. speed_m_s: cruise speed, m/s (DJI files cap it at 15 m/s).
     site_polygon_local: (k, 2) LOCAL x, y (m) of the site outline or any site points (e.g. mesh vertices);
-    the QGC geofence is their convex hull grown by `[mission] geofence_margin_m`; None = no fence. photo_stop_s: hold time (s) at photo waypoints. created_ms: WPML create/update time (ms since
-    the epoch; 0 keeps the output deterministic).
+    the QGC geofence is their convex hull grown by `[mission] geofence_margin_m`; None = no fence.
+    photo_stop_s: hold time (s) at photo waypoints. created_ms: WPML create/update time (ms since the
+    epoch; 0 keeps the output deterministic).
 
     Returns (files, report): files maps a file name (see the module docstring) to its bytes; report has
     n_views, n_transit, n_capture_items per format, n_pitch_clamped, files, parts_per_sortie,
@@ -125,45 +127,39 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
     if rows.empty:
         raise MissionError("the route has no waypoint away from home: nothing to fly")
 
-    xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
-    lat, lon, alt = georef.to_wgs84(xyz)
-    h_lat, h_lon, h_alt = (float(v[0]) for v in georef.to_wgs84(home[None]))
-    rows["lat"], rows["lon"], rows["alt_amsl"] = lat, lon, alt
-    rows["rel_alt"] = alt - h_alt
-    rows["heading_deg"] = georef.true_heading(xyz, rows["yaw_deg"].to_numpy(np.float64))
     pitch = rows["pitch_deg"].to_numpy(np.float64)
-    gimbal = np.clip(pitch, camera.gimbal_pitch_min_deg, camera.gimbal_pitch_max_deg)
-    rows["gimbal_pitch_deg"] = gimbal
     is_view = rows["view_id"].to_numpy() >= 0
     if not np.isfinite(pitch[is_view]).all():
         raise MissionError("route photo rows (view_id >= 0) need a finite pitch_deg; found NaN")
+    gimbal = np.clip(pitch, camera.gimbal_pitch_min_deg, camera.gimbal_pitch_max_deg)
     n_clamped = int((is_view & (np.abs(gimbal - pitch) > 1e-9)).sum())
 
-    fence = _geofence(site_polygon_local, params, georef, home) if params.geofence else []
+    h_lat, h_lon, h_alt = (float(v[0]) for v in georef.to_wgs84(home[None]))
     home_wgs = (h_lat, h_lon, h_alt)
+    fence = _geofence(site_polygon_local, params, georef, home) if params.geofence else []
     sorties = np.unique(rows["sortie"].to_numpy())
     files: dict[str, bytes] = {}
     captures = {"waypoints": 0, "plan": 0, "kmz": 0}
     parts_per_sortie: dict[int, int] = {}
     stems_per_sortie: dict[int, list[str]] = {}
-    n_max = params.max_waypoints_per_file
     for k, s in enumerate(sorties, start=1):
-        part_rows = rows[rows["sortie"].to_numpy() == s].reset_index(drop=True)
-        n_parts = math.ceil(len(part_rows) / n_max)
-        parts_per_sortie[k] = n_parts
+        parts = split_sortie(rows[rows["sortie"].to_numpy() == s], params.max_waypoints_per_file)
+        parts_per_sortie[k] = len(parts)
         stems_per_sortie[k] = []
-        for p in range(n_parts):
-            chunk = part_rows.iloc[p * n_max:(p + 1) * n_max].reset_index(drop=True)
-            stem = "mission" + (f"_s{k}" if len(sorties) > 1 else "") + (f"_part{p + 1}" if n_parts > 1 else "")
+        for p, part in enumerate(parts, start=1):
+            chunk = _georeferenced(part, georef, camera, h_alt)
+            stem = "mission" + (f"_s{k}" if len(sorties) > 1 else "") + (f"_part{p}" if len(parts) > 1 else "")
             stems_per_sortie[k].append(stem)
             items = mission_items(chunk, home_wgs, params, speed_m_s, photo_stop_s)
             files[f"{stem}.waypoints"] = waypoints_text(items).encode()
             files[f"{stem}.plan"] = plan_json(items, home_wgs, speed_m_s, fence).encode()
-            files[f"{stem}.kmz"] = wpml_kmz(chunk, home, params, speed_m_s, photo_stop_s, created_ms)
+            kmz, n_photos = wpml_kmz(chunk, home, params, speed_m_s, photo_stop_s, created_ms)
+            files[f"{stem}.kmz"] = kmz
             n_cap = sum(1 for it in items if it[1] == CAPTURE_COMMAND)
             captures["waypoints"] += n_cap
             captures["plan"] += n_cap
-            captures["kmz"] += int((chunk["view_id"] >= 0).sum())
+            captures["kmz"] += n_photos
+    rows = _georeferenced(rows, georef, camera, h_alt)
     files["route.geojson"] = route_geojson(rows, home_wgs, stems_per_sortie, sorties, params.rtl_at_end).encode()
     report = {
         "n_views": int(is_view.sum()),
@@ -208,6 +204,58 @@ def _route_rows(route: pd.DataFrame) -> pd.DataFrame:
     if not np.isfinite(xyz).all():
         bad = rows["order"].to_numpy()[~np.isfinite(xyz).all(axis=1)][:5].tolist()
         raise MissionError(f"route rows with order {bad} have non-finite x, y or z")
+    return rows
+
+
+def split_sortie(rows: pd.DataFrame, max_waypoints: int) -> list[pd.DataFrame]:
+    """One sortie's route rows (LOCAL) as consecutive files of at most max_waypoints navigation waypoints.
+
+    A sortie that fits is one part, unchanged. Otherwise every part is a complete flight whose legs to and
+    from home were not planned by the route stage, so they are flown at the sortie's highest route height
+    (its detours clear the safety shell there): a part after the first starts with a transit row at that
+    height above its first row, a part before the last ends with one above its last row. These transfer
+    rows (view_id -1) count toward max_waypoints, so each part has at most max_waypoints - 2 route rows.
+    """
+    n = len(rows)
+    if n <= max_waypoints:
+        return [rows.reset_index(drop=True)]
+    if max_waypoints < 3:
+        raise MissionError(f"[mission] max_waypoints_per_file = {max_waypoints}: a sortie of {n} waypoints must "
+                           "be split, and split files need room for 2 transfer waypoints besides route rows; "
+                           "set max_waypoints_per_file >= 3")
+    per_part = max_waypoints - 2
+    z_transit = float(rows["z"].max())
+    bounds = list(range(0, n, per_part))
+    parts = []
+    for i, start in enumerate(bounds):
+        part = rows.iloc[start:start + per_part]
+        pieces = [part]
+        if i > 0:
+            pieces.insert(0, _transfer_row(part.iloc[[0]], z_transit))
+        if i < len(bounds) - 1:
+            pieces.append(_transfer_row(part.iloc[[-1]], z_transit))
+        parts.append(pd.concat(pieces, ignore_index=True))
+    return parts
+
+
+def _transfer_row(row: pd.DataFrame, z: float) -> pd.DataFrame:
+    """A transit row (view_id -1) above the given one-row frame at height z (LOCAL m), same angles."""
+    out = row.copy()
+    out["view_id"] = -1
+    out["z"] = z
+    return out
+
+
+def _georeferenced(rows: pd.DataFrame, georef: LocalGeoref, camera: CameraParams, home_alt: float) -> pd.DataFrame:
+    """rows plus lat, lon, alt_amsl, rel_alt (m above home), heading_deg (true) and gimbal_pitch_deg (clamped)."""
+    rows = rows.reset_index(drop=True).copy()
+    xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
+    lat, lon, alt = georef.to_wgs84(xyz)
+    rows["lat"], rows["lon"], rows["alt_amsl"] = lat, lon, alt
+    rows["rel_alt"] = alt - home_alt
+    rows["heading_deg"] = georef.true_heading(xyz, rows["yaw_deg"].to_numpy(np.float64))
+    rows["gimbal_pitch_deg"] = np.clip(rows["pitch_deg"].to_numpy(np.float64), camera.gimbal_pitch_min_deg,
+                                       camera.gimbal_pitch_max_deg)
     return rows
 
 
@@ -328,13 +376,14 @@ def _geofence(site_polygon_local, params: MissionParams, georef: LocalGeoref, ho
 # ----------------------------------------------------------------------------------------- DJI WPML
 
 def wpml_kmz(rows: pd.DataFrame, home, params: MissionParams, speed_m_s: float, photo_stop_s: float,
-             created_ms: int = 0) -> bytes:
+             created_ms: int = 0) -> tuple[bytes, int]:
     """DJI WPML `.kmz` (zip with wpmz/template.kml and wpmz/waylines.wpml) of one file's route rows.
 
     rows need lat, lon, rel_alt (m above the take-off point), heading_deg, gimbal_pitch_deg, view_id.
     One placemark per row; photo rows get an actionGroup on reachPoint: gimbalRotate (absolute pitch)
     then takePhoto (file suffix `view<view_id>`). The aircraft stops at every point
     (toPointAndStopWithDiscontinuityCurvature) and turns to the heading while flying there.
+    Returns (kmz bytes, number of takePhoto actions).
     """
     speed = min(float(speed_m_s), _DJI_MAX_SPEED)
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
@@ -369,7 +418,9 @@ def wpml_kmz(rows: pd.DataFrame, home, params: MissionParams, speed_m_s: float, 
     _w(w_folder, "distance", _num(distance))
     _w(w_folder, "duration", _num(duration))
     _w(w_folder, "autoFlightSpeed", _num(speed))
+    n_photos = 0
     for i, r in enumerate(rows.itertuples(index=False)):
+        n_photos += int(r.view_id >= 0)
         for folder, height_tag in ((t_folder, "height"), (w_folder, "executeHeight")):
             pm = _sub(folder, "Placemark")
             point = _sub(pm, "Point")
@@ -395,7 +446,7 @@ def wpml_kmz(rows: pd.DataFrame, home, params: MissionParams, speed_m_s: float, 
             info = zipfile.ZipInfo(name, date_time=_ZIP_TIME)
             info.compress_type = zipfile.ZIP_DEFLATED
             zf.writestr(info, _xml_bytes(root))
-    return buf.getvalue()
+    return buf.getvalue(), n_photos
 
 
 def _kml_document(created_ms: int | None) -> tuple[ET.Element, ET.Element]:

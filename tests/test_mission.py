@@ -90,24 +90,46 @@ def test_two_sorties_give_numbered_file_sets():
 
 def test_long_sortie_is_split_never_truncated(tmp_path):
     route = _route()
-    files, report = _build(route, params=MissionParams(max_waypoints_per_file=2))
+    georef = _georef_crs()
+    files, report = _build(route, georef, params=MissionParams(max_waypoints_per_file=4))
     flown = _flown(route)
     assert report["parts_per_sortie"] == {1: 3} and report["split_sorties"] == [1]
     stems = [f"mission_part{p}" for p in (1, 2, 3)]
     assert sorted(files) == sorted([f"{s}.{e}" for s in stems for e in ("kmz", "plan", "waypoints")] + ["route.geojson"])
-    nav, capture = 0, 0
-    for stem in stems:
+    h_alt = georef.to_wgs84(HOME[None])[2][0]
+    z_transit = flown["z"].max() - HOME[2]
+    local, capture = [], 0
+    for p, stem in enumerate(stems):
         items = _load_wpl(files[f"{stem}.waypoints"], tmp_path, f"{stem}.waypoints").wpoints
         # each part is a complete mission: home, take-off, ..., RTL
         assert items[0].frame == ML.MAV_FRAME_GLOBAL and items[1].command == ML.MAV_CMD_NAV_TAKEOFF
         assert items[-1].command == ML.MAV_CMD_NAV_RETURN_TO_LAUNCH
-        n_nav = sum(w.command == ML.MAV_CMD_NAV_WAYPOINT for w in items[1:])
-        assert n_nav <= 2
-        nav += n_nav
+        nav = [w for w in items[1:] if w.command == ML.MAV_CMD_NAV_WAYPOINT]
+        assert len(nav) <= 4
+        # legs to and from a cut fly at the sortie's highest route height
+        if p > 0:
+            assert nav[0].z == pytest.approx(z_transit, abs=1e-6)
+            assert items[1].z == pytest.approx(z_transit, abs=1e-6)  # take-off straight to that height
+            nav = nav[1:]
+        if p < len(stems) - 1:
+            assert nav[-1].z == pytest.approx(z_transit, abs=1e-6)
+            nav = nav[:-1]
+        local += [georef.from_wgs84([w.x], [w.y], [w.z + h_alt])[0] for w in nav]
         capture += sum(w.command == ML.MAV_CMD_IMAGE_START_CAPTURE for w in items)
-    assert nav == len(flown) and capture == int((flown["view_id"] >= 0).sum())
-    two = _build(_route(sorties=(1, 2)), params=MissionParams(max_waypoints_per_file=4))[0]
+        n_pm = len(_kmz_docs(files[f"{stem}.kmz"])["wpmz/waylines.wpml"].findall(".//kml:Placemark", NS))
+        assert n_pm == len(nav) + (p > 0) + (p < len(stems) - 1)
+    # every route row is in exactly one part, in order
+    assert np.abs(np.array(local) - flown[["x", "y", "z"]].to_numpy()).max() < 0.01
+    assert capture == int((flown["view_id"] >= 0).sum()) == report["n_capture_items"]["kmz"]
+    two = _build(_route(sorties=(1, 2)), params=MissionParams(max_waypoints_per_file=5))[0]
     assert {"mission_s1_part1.kmz", "mission_s1_part2.kmz", "mission_s2_part2.plan"} <= set(two)
+
+
+def test_split_needs_room_for_transfer_waypoints():
+    with pytest.raises(MissionError, match=r"\[mission\] max_waypoints_per_file = 2: .* >= 3"):
+        _build(params=MissionParams(max_waypoints_per_file=2))
+    files, report = _build(params=MissionParams(max_waypoints_per_file=6))  # fits: no split needed
+    assert report["split_sorties"] == [] and "mission.kmz" in files
 
 
 def test_max_waypoints_zero_names_the_key():
