@@ -97,6 +97,26 @@ def random_instance(seed: int = 0, n_views: int = 1000, strip_fraction: float = 
     return v.reset_index(drop=True), collider, home
 
 
+def artifact_instance(views_parquet: str, shell_zarr: str):
+    """(views, collider, home) from pipeline artifacts: a safe_viewpoints Parquet (dropped rows removed)
+    and a dsm_shell Zarr group (elevation, origin_xy; attrs cell_size, base_z). Home: the lowest shell
+    cell within 30 m of the grid centre."""
+    import zarr
+
+    views = pd.read_parquet(views_parquet)
+    if "safety_status" in views:
+        views = views[views["safety_status"] != "dropped"].reset_index(drop=True)
+    z = zarr.open_group(shell_zarr, mode="r")
+    shell = DSMShell(elevation=np.asarray(z["elevation"]), cell_size=float(z.attrs["cell_size"]),
+                     origin_xy=np.asarray(z["origin_xy"]), base_z=float(z.attrs["base_z"]))
+    centres = shell.cell_centers().reshape(-1, 2)
+    elev = shell.elevation.ravel()
+    mid = shell.origin_xy + np.array(shell.shape) * shell.cell_size / 2
+    near = np.flatnonzero(np.linalg.norm(centres - mid, axis=1) < 30.0)
+    k = near[np.argmin(elev[near])]
+    return views, ShellCollider(shell), np.r_[centres[k], elev[k]]
+
+
 def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -104,24 +124,31 @@ def _peak_mb() -> float:
 def bench(name, views, collider, home, seeds, lkh_runs):
     """Print graph build time, LKH and ACO (several seeds) energies and times for one instance."""
     model = EnergyModel.from_params(RouteParams())
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     graph = build_energy_graph(views, collider, D_SAFE, model, home)
-    t_graph = time.perf_counter() - t
+    t_graph, c_graph = time.perf_counter() - t, time.process_time() - c
     print(f"\n== {name}: {len(views)} views, {graph.strip_ids.size} strips, {graph.n_nodes} graph nodes, "
-          f"{graph.n_detours} over-shell detours; energy graph {t_graph:.2f} s")
-    t = time.perf_counter()
+          f"{graph.n_detours} over-shell detours; energy graph {t_graph:.2f} s wall, {c_graph:.2f} s CPU")
+    # Tour-independent energy (photo stops, strip legs at their mean): the transit ratio shows the
+    # solver difference undiluted.
+    const = graph.n_photos * graph.photo_energy_j + graph.strip_cost.mean(axis=1).sum()
+    t, c = time.perf_counter(), time.process_time()
     lkh = solve_lkh(graph, runs=lkh_runs)
-    print(f"LKH (elkai, runs={lkh_runs}): {lkh.energy_j / 3600:.3f} Wh in {time.perf_counter() - t:.2f} s")
-    ratios, times = [], []
+    print(f"LKH (elkai, runs={lkh_runs}): {lkh.energy_j / 3600:.3f} Wh in {time.perf_counter() - t:.2f} s wall, "
+          f"{time.process_time() - c:.2f} s CPU")
+    ratios, transit, times, cpus = [], [], [], []
     for seed in range(seeds):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         aco = solve_aco(graph, RouteParams(seed=seed))
         times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
         ratios.append(aco.energy_j / lkh.energy_j)
-        print(f"ACO seed {seed}: {aco.energy_j / 3600:.3f} Wh = {ratios[-1]:.4f} x LKH, "
-              f"{aco.iterations} iterations, {times[-1]:.2f} s")
-    print(f"ACO median {statistics.median(ratios):.4f} x LKH (worst {max(ratios):.4f}), "
-          f"median time {statistics.median(times):.2f} s")
+        transit.append((aco.energy_j - const) / (lkh.energy_j - const))
+        print(f"ACO seed {seed}: {aco.energy_j / 3600:.3f} Wh = {ratios[-1]:.4f} x LKH (transit legs "
+              f"{transit[-1]:.4f} x), {aco.iterations} iterations, {times[-1]:.2f} s wall, {cpus[-1]:.2f} s CPU")
+    print(f"ACO median {statistics.median(ratios):.4f} x LKH (worst {max(ratios):.4f}; transit median "
+          f"{statistics.median(transit):.4f}, worst {max(transit):.4f}), median {statistics.median(times):.2f} s wall, "
+          f"{statistics.median(cpus):.2f} s CPU")
     route = solve_aco(graph, RouteParams(seed=0))
     sorties = plan_sorties(graph, route, RouteParams())
     summary = route_summary(route_table(graph, sorties, model), graph.home, model)
@@ -134,6 +161,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--lkh-runs", type=int, default=1)
+    ap.add_argument("--views", help="safe_viewpoints Parquet of a planned site (with --shell)")
+    ap.add_argument("--shell", help="dsm_shell Zarr of the same site")
+    ap.add_argument("--only-artifacts", action="store_true", help="skip the synthetic instances")
     args = ap.parse_args()
 
     views, collider, home = synthetic_instance(0, 2.0)
@@ -141,8 +171,16 @@ def main():
     t = time.perf_counter()
     solve_aco(build_energy_graph(views.iloc[:40], collider, D_SAFE, model, home), RouteParams())
     print(f"warm-up (numba compile, or load from its cache): {time.perf_counter() - t:.2f} s")
+    if args.views and args.shell:
+        bench(f"pipeline artifacts {args.views}", *artifact_instance(args.views, args.shell), args.seeds,
+              args.lkh_runs)
+    if args.only_artifacts:
+        print(f"\npeak memory (maxrss): {_peak_mb():.0f} MB")
+        return
     bench("synthetic site (facade/roof/ground strips + point views)", views, collider, home,
           args.seeds, args.lkh_runs)
+    bench("same site, sparser (about the paper's 617 images)", *synthetic_instance(0, 1.0), args.seeds,
+          args.lkh_runs)
     bench("random 3D views, half in strips of 5", *random_instance(0, 1000), args.seeds, args.lkh_runs)
     bench("random 3D views, all point views", *random_instance(0, 1000, 0.0), args.seeds, args.lkh_runs)
     print(f"\npeak memory (maxrss): {_peak_mb():.0f} MB")

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numba
@@ -211,6 +212,10 @@ class EnergyGraph:
         """(c + c.T) / 2, (n, n): exact for closed tours (the climb asymmetry is a potential)."""
         return 0.5 * (self.cost + self.cost.T)
 
+    @functools.cached_property
+    def _encoded_keys(self) -> np.ndarray:
+        return self.detour_keys[:, 0] * _KEY_BASE + self.detour_keys[:, 1]
+
     @property
     def n_detours(self) -> int:
         return len(self.detour_keys)
@@ -220,7 +225,7 @@ class EnergyGraph:
         Home legs start (end) with the vertical take-off (landing) at `takeoff`."""
         lo, hi = min(view_a, view_b), max(view_a, view_b)
         keys = self.detour_keys
-        t = np.searchsorted(keys[:, 0] * _KEY_BASE + keys[:, 1], lo * _KEY_BASE + hi) if len(keys) else 0
+        t = np.searchsorted(self._encoded_keys, lo * _KEY_BASE + hi) if len(keys) else 0
         if len(keys) and t < len(keys) and keys[t, 0] == lo and keys[t, 1] == hi:
             mid = self.detour_corners[t]
             mid = mid[np.isfinite(mid[:, 0])]
