@@ -24,7 +24,7 @@ import open3d as o3d
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from semplan_ops.camera import camera_basis, frustum_contains
+from semplan_ops.camera import camera_basis, frustum_contains, half_fov_tangents
 from semplan_ops.params import CameraParams
 
 #: Smith et al. 2018 constants, as set in §3.4.2.
@@ -145,19 +145,24 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     values, group = np.unique(dmax, return_inverse=True)
     if len(values) > _MAX_RANGE_GROUPS:
         values, group = values[-1:], np.zeros(n_s, dtype=np.int64)
+    # The frustum cut at range R lies in the ball of radius R / (2 cos phi) centred that far along the
+    # optical axis (phi = half diagonal field of view), ~3x smaller than the ball of radius R.
+    cos_phi = 1.0 / math.sqrt(1.0 + float(np.hypot(*half_fov_tangents(camera))) ** 2)
+    scale = 1.0 / (2.0 * cos_phi) if cos_phi > 0.5 else 0.0
     rows, cols = [], []
-    for g, radius in enumerate(values):
+    for g, range_m in enumerate(values):
         members = np.flatnonzero(group == g)
         tree = cKDTree(samples[members])
+        radius = range_m * scale if scale else range_m
+        centres = positions + forward * (range_m * scale)
         for lo in range(0, n_v, _VIEW_BLOCK):
             hi = min(lo + _VIEW_BLOCK, n_v)
-            near = tree.sparse_distance_matrix(cKDTree(positions[lo:hi]), radius, output_type="ndarray")
+            near = tree.sparse_distance_matrix(cKDTree(centres[lo:hi]), radius, output_type="ndarray")
             s_idx = members[near["i"]]
             v_idx = near["j"].astype(np.int64) + lo
-            keep = near["v"] <= dmax[s_idx]
-            s_idx, v_idx = s_idx[keep], v_idx[keep]
             rel = samples[s_idx] - positions[v_idx]
-            keep = np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
+            keep = np.einsum("ij,ij->i", rel, rel) <= dmax[s_idx] ** 2
+            keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
             s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
             keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
             rows.append(s_idx[keep])
@@ -199,8 +204,8 @@ def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
 
 
 @numba.njit(cache=True)
-def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3):
-    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views."""
+def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
+    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap."""
     n = len(indptr) - 1
     h = np.zeros(n)
     for s in range(n):
@@ -212,6 +217,8 @@ def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3):
             p = positions[indices[i]]
             for j in range(i + 1, hi):
                 acc += _pair_c(sx, sy, sz, nx, ny, nz, p, positions[indices[j]], dmax[s], k1, a1, k3, a3)
+            if acc >= h_cap:
+                break
         h[s] = acc
     return h
 
@@ -250,10 +257,12 @@ def _check_visible(visible, n_s: int, n_v: int) -> sp.csr_matrix:
 
 
 def reconstructability(samples, normals, positions, visible, d_max, k1=K1, alpha1=ALPHA1, k3=K3,
-                       alpha3=ALPHA3) -> np.ndarray:
+                       alpha3=ALPHA3, h_cap: float = np.inf) -> np.ndarray:
     """H(s, V) for samples (S, 3) m with unit normals (S, 3), views at positions (V, 3) m -> (S,) float64.
 
-    `visible` (S, V) sparse bool is v(s, V_i) (see `visibility`); d_max scalar or (S,) m.
+    `visible` (S, V) sparse bool is v(s, V_i) (see `visibility`); d_max scalar or (S,) m. With a finite
+    h_cap a sample stops accumulating once H >= h_cap (its value is then >= h_cap, not exact): the
+    threshold test H >= H_T stays exact for h_cap >= H_T and dense view sets cost O(k) instead of O(k^2).
     """
     samples = _as_points("samples", samples)
     normals = _as_points("normals", normals, len(samples))
@@ -261,7 +270,7 @@ def reconstructability(samples, normals, positions, visible, d_max, k1=K1, alpha
     vis = _check_visible(visible, len(samples), len(positions))
     dmax = _broadcast_dmax(d_max, len(samples))
     return _h_rows(vis.indptr.astype(np.int64), vis.indices.astype(np.int64), samples, normals, positions,
-                   dmax, float(k1), float(alpha1), float(k3), float(alpha3))
+                   dmax, float(k1), float(alpha1), float(k3), float(alpha3), float(h_cap))
 
 
 def reconstructability_gain(view: int, samples, normals, positions, visible: sp.csr_matrix, selected,

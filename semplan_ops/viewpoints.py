@@ -50,6 +50,8 @@ VIEW_COLUMNS: tuple[str, ...] = (
 )
 TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2",
                                    "length_m", "building_id")
+#: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
+H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
@@ -310,8 +312,9 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
         raise ViewpointError(f"visible: expected shape ({n_s}, {n_all}), got {vis.shape}")
     selected = np.zeros(n_all, dtype=np.bool_)
     selected[:n_existing] = True
-    h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax) \
-        if n_existing else np.zeros(n_s)
+    # The deficit depends on min(H, H_T) only, so H is accumulated up to H_T (exact for the greedy).
+    h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax,
+                           h_cap=h_threshold) if n_existing else np.zeros(n_s)
     csc = vis.tocsc()
     indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
     n_seen = np.asarray(vis[:, :n_existing].sum(axis=1)).ravel()
@@ -323,6 +326,7 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
 
     def gain(v):
         rows = col_rows(v)
+        rows = rows[h[rows] < h_threshold]  # satisfied samples gain nothing
         delta = _gain_rows(rows, v, indptr, indices, selected, samples, normals, positions, dmax,
                            K1, ALPHA1, K3, ALPHA3)
         return float(np.sum(areas[rows] * (_deficit(h[rows], h_threshold) - _deficit(h[rows] + delta, h_threshold)))), rows, delta
@@ -495,7 +499,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
     classes in params.classes are the samples of Eq. (7) with A_s = area_m2 and d_max = d_max_factor x
     class distance; H counts all strip views. Visibility uses `raycaster` (the proxy mesh).
     Returns (viewpoint table, summary) with summary = {"counts": {class: {kind: n}}, "n_views",
-    "reconstructability": {class: {"n_samples", "fraction_h_ok", "median_h"}} over surface-target
+    "reconstructability": {class: {"n_samples", "fraction_h_ok", "median_h_capped"}} over surface-target
     samples at samples_per_m2 (targets outside the gimbal range excluded), "point_targets":
     {"n", "candidates", "chosen", "fraction_h_ok"}, "skipped_out_of_gimbal": {class: n}}.
     """
@@ -566,7 +570,9 @@ def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, rayca
     """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
 
     Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
-    "fraction_h_ok" (H >= params.h_threshold), "median_h"}}.
+    "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
+    accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
+    view sets cheap and the threshold test exact.
     """
     surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
     spacing = 1.0 / math.sqrt(samples_per_m2)
@@ -587,6 +593,7 @@ def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, rayca
     pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
     vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
                      camera, dmax, params.ray_offset_m)
-    h = reconstructability(pts, nrm, pos, vis, dmax)
+    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
     return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
-                "median_h": float(np.median(h[cls == c]))} for c in np.unique(cls)}
+                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
+            for c in np.unique(cls)}

@@ -140,3 +140,17 @@ def test_bad_shapes_rejected():
                            sp.csr_matrix((3, 2), dtype=bool), 30.0)
     with pytest.raises(GeometryError, match="faces"):
         MeshRaycaster(np.zeros((3, 3)), np.array([[0, 1, 5]]))
+
+
+def test_h_cap_keeps_threshold_test_exact():
+    rng = np.random.default_rng(1)
+    s = np.column_stack([rng.uniform(-5, 5, (50, 2)), np.zeros(50)])
+    n = np.tile([0.0, 0, 1], (50, 1))
+    pos = np.column_stack([rng.uniform(-15, 15, (40, 2)), rng.uniform(12, 18, 40)])
+    vis = sp.csr_matrix(rng.random((50, 40)) < rng.uniform(0.02, 0.5, (50, 1)))
+    exact = reconstructability(s, n, pos, vis, 30.0)
+    capped = reconstructability(s, n, pos, vis, 30.0, h_cap=1.3)
+    assert (exact < 1.3).any() and (exact >= 1.3).any()
+    np.testing.assert_array_equal(capped >= 1.3, exact >= 1.3)
+    np.testing.assert_allclose(capped[exact < 1.3], exact[exact < 1.3])
+    assert (capped <= exact + 1e-12).all()
