@@ -95,7 +95,8 @@ def test_long_sortie_is_split_never_truncated(tmp_path):
     flown = _flown(route)
     assert report["parts_per_sortie"] == {1: 3} and report["split_sorties"] == [1]
     stems = [f"mission_part{p}" for p in (1, 2, 3)]
-    assert sorted(files) == sorted([f"{s}.{e}" for s in stems for e in ("kmz", "plan", "waypoints")] + ["route.geojson"])
+    expected = [f"{s}.{e}" for s in stems for e in ("kmz", "plan", "waypoints")] + ["route.geojson"]
+    assert sorted(files) == sorted(expected)
     h_alt = georef.to_wgs84(HOME[None])[2][0]
     z_transit = flown["z"].max() - HOME[2]
     local, capture = [], 0
