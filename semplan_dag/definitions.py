@@ -6,13 +6,13 @@ import os
 
 import dagster as dg
 
-from semplan_dag.defs import automation, mesh, safety, semantics, sources, targets, viewpoints
+from semplan_dag.defs import automation, mesh, mission, route, safety, semantics, sources, targets, viewpoints
 from semplan_dag.defs.semantics import ModelConfig
 from semplan_dag.defs.common import IO_MANAGER_KEY
 from semplan_dag.io_manager import SemplanIOManager
 from semplan_dag.sites import SiteStore
 
-ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety]
+ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety, route, mission]
 
 
 def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = None,
@@ -32,6 +32,7 @@ def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = 
         assets=assets,
         asset_checks=checks,
         sensors=[automation.site_sensor, automation.automation_sensor],
+        schedules=[automation.build_replan_schedule(os.environ.get("SEMPLAN_REPLAN_CRON", "0 2 * * *"))],
         resources={IO_MANAGER_KEY: SemplanIOManager(base_path=artifacts_dir), "sites": SiteStore(sites_dir=sites_dir),
                    "model_config": model},
     )

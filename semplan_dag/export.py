@@ -73,6 +73,12 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
         _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
         _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]
+    missions = artifact(base, "flight_mission", site.name)
+    if missions is not None:
+        # a re-plan with fewer sorties or file parts must not leave the old ones beside the new set
+        for old in out.glob("mission*.*"):
+            if old.name not in missions.files:
+                old.unlink()
     for asset in ("flight_mission", "plan_report"):
         bundle = artifact(base, asset, site.name)
         if bundle is not None and hasattr(bundle, "files"):

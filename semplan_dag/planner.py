@@ -68,11 +68,10 @@ def observe_site(instance: dg.DagsterInstance, site: SiteInputs) -> list[str]:
     return [e.asset_key.to_user_string() for e in events]
 
 
-def stale_or_missing(defs: dg.Definitions, instance: dg.DagsterInstance, site: str,
+def stale_or_missing(graph, instance: dg.DagsterInstance, site: str,
                      until: Sequence[str] | None = None) -> dict[dg.AssetKey, StaleStatus]:
-    """Materializable assets of the partition (and unpartitioned ones) that are stale or missing, in
-    topological order, with their status; with `until`, only those assets and their ancestors."""
-    graph = defs.resolve_asset_graph()
+    """Materializable assets of the partition (and unpartitioned ones) of an asset graph that are stale
+    or missing, in topological order, with their status; with `until`, only those and their ancestors."""
     resolver = _resolver(instance, graph)
     scope = None
     if until:
@@ -102,6 +101,20 @@ def next_wave(graph, pending: dict[dg.AssetKey, StaleStatus]) -> list[dg.AssetKe
     return [k for k in pending if k not in waiting and not graph.get_ancestor_asset_keys(k) & waiting]
 
 
+def replan_selection(graph, instance: dg.DagsterInstance, site: str) -> list[dg.AssetKey]:
+    """Everything one run must materialise to bring a site up to date: the stale or missing assets and
+    all their descendants, in topological order."""
+    selected = set(stale_or_missing(graph, instance, site))
+    frontier = list(selected)
+    while frontier:
+        for child in graph.get(frontier.pop()).child_keys:
+            if child not in selected:
+                selected.add(child)
+                frontier.append(child)
+    order = [k for level in graph.toposorted_asset_keys_by_level for k in sorted(level)]
+    return [k for k in order if k in selected and graph.get(k).is_materializable]
+
+
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
               until: Sequence[str] | None = None) -> PlanRun:
@@ -112,7 +125,7 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
     run.observed = observe_site(instance, site)
     graph = defs.resolve_asset_graph()
     while run.success:
-        pending = stale_or_missing(defs, instance, site.name, until)
+        pending = stale_or_missing(graph, instance, site.name, until)
         pending = {k: v for k, v in pending.items() if k.to_user_string() not in run.planned}
         wave = next_wave(graph, pending)
         if not wave:

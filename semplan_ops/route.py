@@ -201,3 +201,52 @@ def route_summary(table: pd.DataFrame, home, model: EnergyModel) -> dict:
         "path_length_m": float(np.linalg.norm(xyz - prev, axis=1).sum()),
         "sortie_energy_wh": [float(x) for x in per.to_numpy()],
     }
+
+
+def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0, 0.0),
+               open_radius_m: float = 5.0) -> np.ndarray:
+    """The home (take-off) point (3,) LOCAL m.
+
+    takeoff: `[site] takeoff` in the input frame, (x, y) or (x, y, z); a 2-D point takes the height of the
+    safety shell's top surface there. Empty: the lowest ground point nearest the site centre — the
+    centroid of a ground face (label 1) nearest the centre of the mesh's XY extent whose shell column
+    within open_radius_m is no higher than the face itself (open ground, not under a roof or canopy).
+    vertices (V, 3), faces (F, 3), face_labels (F,) planner codes; shell: `DSMShell`.
+    Raises RouteError naming `[site] takeoff` when no such point exists.
+    """
+    from scipy import ndimage
+
+    from semplan_ops.labels import GROUND
+
+    origin = np.asarray(origin, dtype=np.float64)
+    elev = shell.elevation
+    d = shell.cell_size
+
+    def cell(xy):
+        ij = np.floor((xy - shell.origin_xy) / d).astype(np.int64)
+        return np.clip(ij[..., 0], 0, elev.shape[0] - 1), np.clip(ij[..., 1], 0, elev.shape[1] - 1)
+
+    if len(takeoff):
+        p = np.asarray(takeoff, dtype=np.float64)
+        xy = p[:2] - origin[:2]
+        if len(p) == 3:
+            return np.array([xy[0], xy[1], p[2] - origin[2]])
+        i, j = cell(xy)
+        return np.array([xy[0], xy[1], float(elev[i, j])])
+    ground = np.asarray(face_labels) == GROUND
+    if not ground.any():
+        raise RouteError("[site] takeoff: the site has no ground faces to take off from; set "
+                         "takeoff = [x, y] (input frame) in the site's site.toml")
+    centroids = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[ground]].mean(axis=1)
+    r = max(1, int(np.ceil(open_radius_m / d)))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    top = ndimage.maximum_filter(elev, footprint=(xx ** 2 + yy ** 2) <= r * r, mode="nearest")
+    i, j = cell(centroids[:, :2])
+    open_ground = top[i, j] <= centroids[:, 2] + 0.5
+    if not open_ground.any():
+        raise RouteError("[site] takeoff: no open ground found (every ground face is under or next to an "
+                         "obstacle); set takeoff = [x, y] (input frame) in the site's site.toml")
+    candidates = centroids[open_ground]
+    lo, hi = np.asarray(vertices).min(axis=0), np.asarray(vertices).max(axis=0)
+    centre = (lo[:2] + hi[:2]) / 2
+    return candidates[int(np.argmin(np.linalg.norm(candidates[:, :2] - centre, axis=1)))].copy()

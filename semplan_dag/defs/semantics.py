@@ -14,7 +14,7 @@ from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import IO_MANAGER_KEY, ops_code_version, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore, file_version
 from semplan_ops.classify import (
-    build_training_set, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
+    build_training_set, evaluate_tile, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
     training_meshes, training_tile_params,
 )
 from semplan_ops.features import segment_features as compute_segment_features
@@ -29,7 +29,7 @@ class ModelConfig(dg.ConfigurableResource):
     training_dir: str = ""
     n_estimators: int = 200
     training_seeds: list[int] = list(ModelParams().training_seeds)
-    tile_size_m: float = 150.0
+    tile_size_m: float = 200.0
 
     def params(self) -> ModelParams:
         return ModelParams(training_dir=self.training_dir, n_estimators=self.n_estimators,
@@ -71,24 +71,14 @@ def semantic_model(context: dg.AssetExecutionContext, model_config: ModelConfig)
     heldout = training_meshes(ModelParams(training_seeds=(params.heldout_seed,)), synth)[0]
     train = build_training_set(tiles)
     model = train_semantic_model(train.X, train.y, train.sample_weight, params)
-    metrics = _heldout_metrics(model, heldout)
+    metrics = evaluate_tile(model, heldout)
     context.add_output_metadata({
         "training_tiles": [t.name for t in tiles], "segments": len(train.y),
         "heldout_tile": heldout.name, "heldout_accuracy": metrics["accuracy"],
+        "heldout_raw_accuracy": metrics["raw_accuracy"],
         "heldout_per_class": dg.MetadataValue.md(_metrics_md(metrics)),
     })
     return model
-
-
-def _heldout_metrics(model, tile) -> dict:
-    from semplan_ops.classify import face_areas
-    from semplan_ops.planes import segment_planes
-
-    segments = segment_planes(tile.vertices, tile.faces, tile.face_colors)
-    features = compute_segment_features(tile.vertices, tile.faces, tile.face_colors, segments.face_segment,
-                                        segments.table())
-    labels, _, _ = predict_face_labels(model, features, segments.face_segment)
-    return label_metrics(labels, tile.face_labels, face_areas(tile.vertices, tile.faces))
 
 
 def _fmt(value) -> str:

@@ -1,0 +1,32 @@
+"""Flight mission export: MAVLink WPL, QGroundControl plan, DJI WPML and GeoJSON, per sortie."""
+
+import dagster as dg
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle, FileBundle
+from semplan_dag.convert import bundle_to_mesh
+from semplan_dag.defs.common import site_asset, versioned
+from semplan_dag.sites import SiteStore
+from semplan_ops.geodesy import GeorefError, LocalGeoref
+from semplan_ops.mission import MissionError, build_missions
+
+
+@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission", "geodesy"),
+            description="Mission files a pilot can fly: mission.waypoints (QGC WPL 110), mission.plan, "
+                        "mission.kmz (DJI WPML) per sortie, and route.geojson.")
+def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
+                   energy_graph: ArrayBundle, proxy_mesh: ArrayBundle) -> dg.Output[FileBundle]:
+    params = sites.params(context.partition_key)
+    mesh = bundle_to_mesh(proxy_mesh)
+    try:
+        georef = LocalGeoref.from_site(params.site, mesh.origin)
+        files, report = build_missions(
+            aco_route, energy_graph["home"], georef, params.mission, params.camera,
+            speed_m_s=params.route.speed_m_s, site_polygon_local=mesh.vertices[:, :2] if params.mission.geofence else None,
+            photo_stop_s=params.route.photo_stop_s)
+    except (GeorefError, MissionError) as exc:
+        raise dg.Failure(description=f"mission files refused: {exc}") from exc
+    report = {k: v for k, v in report.items() if k != "parts_per_sortie"}
+    return versioned(FileBundle(files=files, attrs=report), files=sorted(files),
+                     capture_items=dg.MetadataValue.json(report.get("n_capture_items", {})),
+                     pitch_clamped=int(report.get("n_pitch_clamped", 0)), georef=georef.kind)
