@@ -250,3 +250,13 @@ def test_line_strip_follows_a_closed_boundary():
     first = res["samples"][:, 1] < 1e-9
     east = np.abs(res["samples"][:, 0] - 40) < 1e-9
     np.testing.assert_allclose(res["yaw_deg"][first & ~east], 90.0)
+
+
+def test_small_patch_gets_one_centred_view():
+    res = surface_strips(rect(4, 3), [0, 0, 1], 15.0, CAM, 0.65, 0.5)
+    assert res["n_strips"] == 1 and len(res["samples"]) == 1
+    np.testing.assert_allclose(res["samples"][0], [2, 1.5, 0], atol=1e-9)
+    # just wider than half a strip spacing: two lines, half a spacing either side of the centre line
+    w = 0.5 * GSD15 * 5280 / 2 + 0.1
+    res = surface_strips(rect(20, w), [0, 0, 1], 15.0, CAM, 0.65, 0.5)
+    assert res["n_strips"] == 2
