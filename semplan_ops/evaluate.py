@@ -157,8 +157,8 @@ def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.D
     pixel / focal; seen_fraction = share of the class's samples some view sees),
     min_clearance_m (views and en-route legs to the mesh surface; vertical take-off/landing legs at home
     excluded), min_clearance_views_m, min_clearance_legs_m, worst_view_id, worst_leg_order (route
-    `order` of the row the closest leg arrives at), and with a collider min_shell_clearance_views_m,
-    min_shell_clearance_legs_m.
+    `order` of the row the closest leg arrives at), and with a collider the same to the safety shell:
+    min_shell_clearance_views_m, min_shell_clearance_legs_m, worst_shell_view_id, worst_shell_leg_order.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -231,14 +231,51 @@ def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.D
     both = [v for v in (out["min_clearance_views_m"], out["min_clearance_legs_m"]) if v is not None]
     out["min_clearance_m"] = float(min(both)) if both else None
     if collider is not None:
-        out["min_shell_clearance_views_m"] = float(collider.clearance(pos).min()) if len(pos) else None
-        out["min_shell_clearance_legs_m"] = float(collider.clearance(lp).min()) if len(lp) else None
+        shell_views = collider.clearance(pos) if len(pos) else np.zeros(0)
+        shell_legs = collider.clearance(lp) if len(lp) else np.zeros(0)
+        out["min_shell_clearance_views_m"] = float(shell_views.min()) if len(pos) else None
+        out["min_shell_clearance_legs_m"] = float(shell_legs.min()) if len(lp) else None
+        out["worst_shell_view_id"] = int(photos["view_id"].iloc[int(np.argmin(shell_views))]) if len(pos) else None
+        out["worst_shell_leg_order"] = int(route["order"].iloc[leg[int(np.argmin(shell_legs))]]) if len(lp) else None
     return out
 
 
 #: Figures of a baseline repeated in the comparison (so a report needs only plan + comparison).
 _FIGURE_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_length_m", "images_by_class",
                 "coverage_by_class", "min_clearance_m")
+
+
+#: Acceptance targets of the comparison (issue 9, after the paper's -30.5 % images / -37.7 % energy).
+MAX_IMAGES_RATIO = 0.70
+MAX_ENERGY_RATIO = 0.63
+#: Non-building classes may lose at most this much coverage against the geometric baseline.
+COVERAGE_TOLERANCE = 0.05
+#: Building GSD must be at least this many times finer than oblique photogrammetry's.
+MIN_OBLIQUE_GSD_RATIO = 3.0
+
+
+def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "oblique") -> dict:
+    """The comparison's acceptance targets -> {target: {"value", "limit", "ok"}} for the baselines present:
+    images and energy ratio vs `geometric` (<= 0.70, <= 0.63), building coverage >= the geometric
+    baseline's, other classes' coverage no more than 0.05 below it, building GSD median >= 3x finer
+    than `oblique`. A missing figure gives ok = False with value None."""
+    base = comparison["baselines"]
+    out = {}
+
+    def put(name, value, limit, ok):
+        out[name] = {"value": value, "limit": limit, "ok": bool(value is not None and ok(value))}
+
+    if geometric in base:
+        g = base[geometric]
+        put("images_ratio", g["images_ratio"], MAX_IMAGES_RATIO, lambda x: x <= MAX_IMAGES_RATIO)
+        put("energy_ratio", g["energy_ratio"], MAX_ENERGY_RATIO, lambda x: x <= MAX_ENERGY_RATIO)
+        for c, d in g["coverage_delta"].items():
+            limit = 0.0 if c == "building" else -COVERAGE_TOLERANCE
+            put(f"coverage_delta_{c}", d, limit, lambda x, lim=limit: x >= lim)
+    if oblique in base:
+        put("building_gsd_vs_oblique", base[oblique]["gsd_median_ratio"].get("building"), MIN_OBLIQUE_GSD_RATIO,
+            lambda x: x >= MIN_OBLIQUE_GSD_RATIO)
+    return out
 
 
 def compare(plan: dict, baselines: dict[str, dict]) -> dict:
@@ -248,7 +285,8 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
     coverage_delta {class: plan - baseline}, gsd_median_ratio {class: baseline median / plan median,
     > 1 = plan finer}, figures {the baseline's n_images, energy_wh, battery_pct, n_sorties,
     path_length_m, images_by_class, coverage_by_class, min_clearance_m}, gsd_median_m {class: m}}},
-    "comparison_lines": [printable str]}.
+    "comparison_lines": [printable str], "acceptance": `acceptance` of it (baselines named "geometric"
+    and "oblique")}.
     """
     def ratio(a, b):
         return float(a / b) if b else None
@@ -277,7 +315,10 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
             for c, d in cov.items()))
         lines.append(f"  GSD median {name} / plan: " + ", ".join(
             f"{c} {_fmt(r)}x" for c, r in gsd.items()))
-    return {"baselines": out, "comparison_lines": lines}
+    acc = acceptance({"baselines": out})
+    lines += [f"target {k}: {_fmt(a['value'])} (limit {a['limit']:g}) {'met' if a['ok'] else 'MISSED'}"
+              for k, a in acc.items()]
+    return {"baselines": out, "comparison_lines": lines, "acceptance": acc}
 
 
 def _fmt(x) -> str:

@@ -253,7 +253,16 @@ def _table_html(evaluation: dict, comparison: dict) -> str:
     header, rows = comparison_rows(evaluation, comparison)
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
-    return f'<table id="comparison-table"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+    table = f'<table id="comparison-table"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+    acc = comparison.get("acceptance", {})
+    if not acc:
+        return table
+    cells = "".join(
+        f"<tr><td>{html.escape(k)}</td><td>{_num(a['value'], '.3f')}</td><td>{a['limit']:g}</td>"
+        f"<td class=\"{'ok' if a['ok'] else 'missed'}\">{'met' if a['ok'] else 'missed'}</td></tr>"
+        for k, a in acc.items())
+    return (table + '<table id="acceptance-table"><thead><tr><th>target</th><th>value</th><th>limit</th>'
+            f"<th>status</th></tr></thead><tbody>{cells}</tbody></table>")
 
 
 _HEAD_SCRIPT = """<script>
@@ -280,6 +289,7 @@ table { border-collapse: collapse; margin: 8px 0 24px; }
 th, td { border: 1px solid #bbb; padding: 3px 8px; text-align: right; }
 td:first-child, th:first-child { text-align: left; }
 th { background: #eee; }
+td.ok { color: #070; } td.missed { color: #b00; font-weight: bold; }
 .lines { font-family: monospace; white-space: pre; background: #f6f6f6; padding: 8px; }
 </style>"""
 

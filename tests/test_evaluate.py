@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from semplan_ops.camera import pitch_yaw_from_direction
-from semplan_ops.evaluate import EvaluationError, compare, evaluate_plan, leg_points, surface_samples
+from semplan_ops.evaluate import (EvaluationError, acceptance, compare, evaluate_plan, leg_points,
+                                 surface_samples)
 from semplan_ops.labels import BUILDING, GROUND
 from semplan_ops.params import CameraParams, ReportParams, ViewpointParams
 
@@ -187,3 +188,18 @@ def test_compare_ratios_and_deltas():
     assert c["baselines"]["oblique"]["gsd_median_ratio"]["building"] == pytest.approx(3.5)
     assert c["baselines"]["oblique"]["figures"]["n_images"] == 50
     assert any("0.700x" in line for line in c["comparison_lines"])
+
+
+def test_acceptance_targets():
+    def ev(n, e, cov_b, cov_g, gsd):
+        return {"n_images": n, "energy_wh": e, "battery_pct": e, "n_sorties": 1, "path_length_m": e,
+                "images_by_class": {}, "coverage_by_class": {"building": cov_b, "ground": cov_g},
+                "min_clearance_m": 5.0, "gsd_by_class": {"building": {"median_m": gsd}, "ground": {"median_m": gsd}}}
+
+    plan = ev(69, 60, 0.96, 0.90, 0.004)
+    acc = acceptance(compare(plan, {"geometric": ev(100, 100, 0.95, 0.96, 0.004),
+                                    "oblique": ev(50, 30, 0.0, 0.3, 0.0118)}))
+    assert acc["images_ratio"]["ok"] and acc["energy_ratio"]["ok"] and acc["coverage_delta_building"]["ok"]
+    # Ground loses 6 points (> 5): missed, by how much is in value.
+    assert not acc["coverage_delta_ground"]["ok"] and acc["coverage_delta_ground"]["value"] == pytest.approx(-0.06)
+    assert not acc["building_gsd_vs_oblique"]["ok"] and acc["building_gsd_vs_oblique"]["value"] == pytest.approx(2.95)

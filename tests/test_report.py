@@ -77,8 +77,8 @@ def test_report_json_has_exactly_the_design_keys(reports):
 def test_report_html_is_self_contained_with_map_and_table(reports):
     v, f, labels, ev, views, route, cmp = reports
     page = report_html(ev, cmp, v, f, labels, views, route, site_name="unit")
-    for marker in ('id="comparison-table"', 'id="route-map"', 'id="scene-3d"', 'id="coverage-bars"',
-                   'id="gsd-bars"', "data-report-ready", "data-report-errors"):
+    for marker in ('id="comparison-table"', 'id="acceptance-table"', 'id="route-map"', 'id="scene-3d"',
+                   'id="coverage-bars"', 'id="gsd-bars"', "data-report-ready", "data-report-errors"):
         assert marker in page
     # plotly.js inlined: no external scripts or stylesheets.
     assert not re.search(r"<script[^>]+src=", page) and "<link" not in page
