@@ -114,11 +114,11 @@ def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
     return piece, pos, order
 
 
-def _empty_strips(pitch=np.nan, yaw=np.nan) -> dict:
+def _empty_strips() -> dict:
     z3 = np.zeros((0, 3))
     zi = np.zeros(0, dtype=np.int64)
     return {"samples": z3, "positions": z3, "pitch_deg": np.zeros(0), "yaw_deg": np.zeros(0), "strip": zi,
-            "order": zi, "n_strips": 0, "strip_direction": np.full(3, np.nan), "pitch": pitch, "yaw": yaw}
+            "order": zi, "n_strips": 0, "strip_direction": np.full(3, np.nan)}
 
 
 def _swept_across(poly, half: float):
