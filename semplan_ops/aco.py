@@ -3,7 +3,11 @@
 The paper connects the viewpoints with ACO (up to 500 iterations, stopping when the best energy is
 unchanged for several iterations). Here it is a MAX-MIN ant system (Stuetzle & Hoos 2000): pheromone
 bounds tau_min..tau_max, candidate lists (nearest nodes by cost), every ant's tour improved by 2-opt and
-Or-opt local search with neighbour lists and don't-look bits, all compiled with numba.
+Or-opt local search with neighbour lists and don't-look bits (an ant's search starts only from the
+ends of edges that differ from the best tour), all compiled with numba. The colony's best tour is
+finally polished by iterated local search: segment-local double-bridge kicks (20 per node), each
+followed by the same local search, kept when shorter. On 1,000 point views this takes the transit
+energy from ~1 % to ~0.3 % above LKH for under a second.
 
 Strips: each flight strip is a pair of nodes joined by a forced edge (`EnergyGraph.node_partner`). An ant
 that enters a strip end flies to the other end next; a 2-opt move never removes a forced edge (reversing
@@ -26,6 +30,9 @@ from semplan_ops.params import RouteParams
 
 #: Probability that the MMAS converged colony rebuilds the best tour (Stuetzle & Hoos' p_best).
 _P_BEST = 0.05
+#: Final iterated local search: double-bridge kicks per node, longest run moved by a kick (nodes).
+_KICKS_PER_NODE = 20
+_KICK_MAX_SEG = 30
 #: Minimum energy improvement counted as a move or a new best, J.
 _EPS = 1e-7
 
@@ -351,8 +358,51 @@ def _changed_ends(t, succ, pred, active):
 
 
 @numba.njit(cache=True)
+def _kick_polish(d, t, cand, partner, kicks, max_seg):
+    """Iterated local search on the tour t (in place): `kicks` segment-local double-bridge kicks (swap
+    two adjacent runs of 1..max_seg nodes, never cutting a forced edge), each followed by the local
+    search from the six cut ends, kept when the tour gets shorter. Uses numba's seeded RNG."""
+    n = t.shape[0]
+    if n < 8:
+        return
+    best_len = _tour_length(d, t)
+    trial = np.empty(n, dtype=np.int64)
+    active = np.zeros(n, dtype=np.bool_)
+    seg = min(max_seg, (n - 2) // 3)
+    for _ in range(kicks):
+        i = np.random.randint(n)
+        l1 = 1 + np.random.randint(seg)
+        l2 = 1 + np.random.randint(seg)
+        # Cut after positions i, i + l1, i + l1 + l2: runs B = (i, i + l1], C = (i + l1, i + l1 + l2].
+        a = t[i % n]
+        b1 = t[(i + 1) % n]
+        b2 = t[(i + l1) % n]
+        c1 = t[(i + l1 + 1) % n]
+        c2 = t[(i + l1 + l2) % n]
+        e = t[(i + l1 + l2 + 1) % n]
+        if partner[a] == b1 or partner[b2] == c1 or partner[c2] == e:
+            continue
+        for k in range(n):
+            trial[k] = t[(i + 1 + k) % n]
+        # trial = B C rest (a is last); write C B rest.
+        for k in range(l2):
+            trial[k] = t[(i + l1 + 1 + k) % n]
+        for k in range(l1):
+            trial[l2 + k] = t[(i + 1 + k) % n]
+        active[:] = False
+        for x in (a, b1, b2, c1, c2, e):
+            active[x] = True
+        _local_search(d, trial, cand, partner, active)
+        length = _tour_length(d, trial)
+        if length < best_len - _EPS:
+            best_len = length
+            t[:] = trial
+
+
+@numba.njit(cache=True)
 def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed):
-    """MAX-MIN ant system with local search. Returns (best tour, iterations run)."""
+    """MAX-MIN ant system with local search, then `_kick_polish` of the best tour (_KICKS_PER_NODE x n
+    kicks). Returns (best tour, iterations run)."""
     np.random.seed(seed)
     n = d.shape[0]
     # Start: nearest-neighbour tour (respecting strips) + local search.
@@ -428,6 +478,7 @@ def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed)
         for i in range(n):
             for k in range(ncand):
                 cand_total[i, k] = total[i, cand[i, k]]
+    _kick_polish(d, best, cand, partner, _KICKS_PER_NODE * n, _KICK_MAX_SEG)
     return best, it
 
 
