@@ -121,6 +121,8 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     has = np.linalg.norm(mean_n, axis=1) > 1e-12
     mean_n[has] /= np.linalg.norm(mean_n[has], axis=1, keepdims=True)
     mean_n[~has] = (0.0, 0.0, 1.0)
+    # The nadir cap flies north-south strips (yaw 0), not the heading of its mean normal's small tilt.
+    mean_n[0] = (0.0, 0.0, 1.0)
     pitch_b, yaw_b = pitch_yaw_from_direction(-mean_n, fallback_yaw_deg=0.0)
     _, right_b, up_b = camera_basis(pitch_b, yaw_b)
 
