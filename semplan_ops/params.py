@@ -230,6 +230,16 @@ class TargetParams(ParamGroup):
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")
+    # Photo regions (outlines.merge_photo_regions): adjacent same-class plane segments merge while the
+    # region stays one plane. Flatness bounds the photography-distance spread: +-1 m at the ground's
+    # 30 m is +-3 % GSD, +-3 m at vegetation's 45 m +-7 % (canopies are rough anyway), +-0.5 m at
+    # water's 45 m ~1 % (water is flat; tight so regions do not climb the banks). 0 m or 0 deg = no merging.
+    ground_merge_angle_deg: float = _p(15.0, 0.0, 90.0, doc="max angle of a merged ground segment to the region plane")
+    vegetation_merge_angle_deg: float = _p(35.0, 0.0, 90.0, doc="same for vegetation (canopies curve)")
+    water_merge_angle_deg: float = _p(10.0, 0.0, 90.0, doc="same for water")
+    ground_flatness_m: float = _p(1.0, 0.0, doc="max |distance| of a ground region's faces to its plane, m")
+    vegetation_flatness_m: float = _p(3.0, 0.0, doc="same for vegetation, m")
+    water_flatness_m: float = _p(0.5, 0.0, doc="same for water, m")
 
 
 @dataclass(frozen=True)

@@ -159,8 +159,10 @@ def test_terrain_polygons_classes_normals_and_dtypes():
     assert tuple(df.columns) == TERRAIN_POLYGON_COLUMNS
     assert {c: str(t) for c, t in df.dtypes.items()} == {
         "polygon_id": "int64", "segment_id": "int64", "class": "object", "nx": "float64", "ny": "float64",
-        "nz": "float64", "d": "float64", "geometry": "object", "area_m2": "float64"}
+        "nz": "float64", "d": "float64", "geometry": "object", "area_m2": "float64", "segment_ids": "object"}
     assert df.segment_id.tolist() == [0, 1] and df["class"].tolist() == ["ground", "vegetation"]
+    # Ground and vegetation touch nowhere and differ in class: each stays its own region.
+    assert [list(m) for m in df.segment_ids] == [[0], [1]]
     assert df.polygon_id.tolist() == [0, 1]
     assert np.allclose(df[["nx", "ny", "nz"]].to_numpy(), [[0, 0, 1], [1, 0, 0]])
     assert np.allclose(df.d, [0.0, -30.0])
@@ -215,8 +217,8 @@ def test_terrain_polygons_bad_input():
 
 def test_terrain_polygons_on_synthetic_box_scene():
     """Generator scene (noisy 60 m ground patch + one box building) through the real plane
-    segmentation: every ground segment is outlined, no building segment is, and the outlines
-    tile the patch minus the building footprint."""
+    segmentation: every ground segment is outlined in exactly one photo region, no building segment
+    is, and the outlines tile the patch minus the building footprint."""
     from semplan_ops.labels import fold_sum_labels
     from semplan_ops.planes import segment_planes
     from semplan_ops.synthetic import building_scene
@@ -226,7 +228,9 @@ def test_terrain_polygons_on_synthetic_box_scene():
     labels = fold_sum_labels(scene.labels)
     df = terrain_polygons(scene.vertices, scene.faces, segs.face_segment, segs.table(), labels, TargetParams())
     majority = pd.Series(labels).groupby(segs.face_segment).agg(lambda x: np.bincount(x).argmax())
-    assert set(df.segment_id) == set(majority.index[majority == GROUND])
+    members = np.concatenate(df.drop_duplicates("segment_id").segment_ids.to_numpy())
+    assert len(members) == len(set(members)) and set(members) == set(majority.index[majority == GROUND])
+    assert set(df.segment_id) <= set(members)
     assert (df["class"] == "ground").all() and (df.nz > 0.95).all()
     flat = shapely.force_2d(shapely.from_wkb(df.geometry.to_numpy()))
     assert shapely.is_valid(flat).all()
@@ -234,3 +238,117 @@ def test_terrain_polygons_on_synthetic_box_scene():
     assert not shapely.contains_xy(flat, *footprint.centroid.coords[0]).any()
     covered = shapely.union_all(flat)
     assert covered.area == pytest.approx(60.0 * 60.0 - footprint.area, rel=0.02)
+
+
+# Photo regions: merging of adjacent same-class plane segments.
+
+
+def grid_terrain(x_max, y_max, height, spacing=1.0, x_min=0.0):
+    """Grid mesh over [x_min, x_max] x [0, y_max], z = height(x, y); returns vertices, faces and
+    face centroids (F, 3)."""
+    xs = np.arange(x_min, x_max + 1e-9, spacing)
+    ys = np.arange(0.0, y_max + 1e-9, spacing)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    v = np.c_[gx.ravel(), gy.ravel(), height(gx.ravel(), gy.ravel())]
+    i, j = np.meshgrid(np.arange(len(xs) - 1), np.arange(len(ys) - 1), indexing="ij")
+    a = (i * len(ys) + j).ravel()
+    b, c, dd = a + len(ys), a + len(ys) + 1, a + 1
+    f = np.vstack([np.c_[a, b, c], np.c_[a, c, dd]]).astype(np.int64)
+    return v, f, v[f].mean(axis=1)
+
+
+def regions_of(df):
+    """{seed segment id: set of member segment ids} of a terrain_polygons table."""
+    first = df.drop_duplicates("segment_id")
+    return {int(s): set(int(x) for x in m) for s, m in zip(first.segment_id, first.segment_ids)}
+
+
+def max_plane_distance(df, v, f, face_segment):
+    """Largest |n.p + d| of any member face vertex to its region's reported plane, m."""
+    worst = 0.0
+    for _, r in df.drop_duplicates("segment_id").iterrows():
+        pts = v[np.unique(f[np.isin(face_segment, r.segment_ids)])]
+        worst = max(worst, np.abs(pts @ [r.nx, r.ny, r.nz] + r.d).max())
+    return worst
+
+
+def test_undulating_ground_patches_merge_into_one_region():
+    """A 60 m x 60 m noisy terrain (amplitude 0.5 m) cut into 200 random patches of alternating
+    colours merges into at most a few photo regions covering the whole patch area."""
+    rng = np.random.default_rng(11)
+    v, f, cen = grid_terrain(60.0, 60.0, lambda x, y: 0.5 * np.sin(2 * np.pi * x / 45) * np.cos(2 * np.pi * y / 38))
+    v[:, 2] += rng.normal(0.0, 0.05, len(v))
+    seeds = rng.uniform(0, 60, (200, 2))
+    seg = np.argmin(((cen[:, None, :2] - seeds[None]) ** 2).sum(axis=2), axis=1)
+    seg = np.unique(seg, return_inverse=True)[1].ravel()
+    table = segments_table(v, f, seg)
+    table[["r", "g", "b"]] = np.where((table.segment_id.to_numpy() % 2 == 0)[:, None], [0.2, 0.6, 0.2], [0.5, 0.4, 0.3])
+    df = terrain_polygons(v, f, seg, table, np.full(len(f), GROUND, np.int8), TargetParams())
+    regions = regions_of(df)
+    assert len(regions) <= 3
+    assert set().union(*regions.values()) == set(np.unique(seg))
+    assert df.area_m2.sum() == pytest.approx(3600.0, rel=0.02)
+    assert max_plane_distance(df, v, f, seg) <= TargetParams().ground_flatness_m
+    # Without merging every patch is its own polygon.
+    alone = terrain_polygons(v, f, seg, table, np.full(len(f), GROUND, np.int8), TargetParams(ground_flatness_m=0.0))
+    assert alone.segment_id.nunique() == seg.max() + 1
+
+
+def test_roof_like_fold_stays_two_regions():
+    """Two 15-degree slopes meeting at a ridge (30 degrees between normals), each cut into 6 patches:
+    with the ground angle limit of 15 degrees each slope is one region, the ridge is not crossed;
+    with 35 degrees it is."""
+    slope = np.tan(np.radians(15.0))
+    v, f, cen = grid_terrain(20.0, 30.0, lambda x, y: slope * (20.0 - np.abs(x)), x_min=-20.0)
+    side = (cen[:, 0] > 0).astype(np.int64)
+    seg = side * 6 + np.minimum(cen[:, 1] // 10, 2).astype(np.int64) * 2 + (np.abs(cen[:, 0]) > 10)
+    table, labels = segments_table(v, f, seg), np.full(len(f), GROUND, np.int8)
+    # A flatness of 10 m would hold the 5.4 m high ridge: only the angle limit splits it.
+    df = terrain_polygons(v, f, seg, table, labels, TargetParams(ground_flatness_m=10.0))
+    assert sorted(map(sorted, regions_of(df).values())) == [list(range(6)), list(range(6, 12))]
+    wide = terrain_polygons(v, f, seg, table, labels, TargetParams(ground_flatness_m=10.0, ground_merge_angle_deg=35.0))
+    assert list(regions_of(wide).values()) == [set(range(12))]
+    tilt = np.degrees(np.arccos(df.drop_duplicates("segment_id").nz.to_numpy()))
+    assert np.allclose(tilt, 15.0, atol=0.1)
+    assert df.area_m2.sum() == pytest.approx(2 * 20.0 * 30.0 / np.cos(np.radians(15.0)), rel=0.02)
+
+
+def test_classes_never_merge():
+    """One flat 40 m x 20 m plane, ground on the left, vegetation on the right, 4 patches each."""
+    v, f, cen = grid_terrain(40.0, 20.0, lambda x, y: np.zeros_like(x))
+    seg = (cen[:, 0] // 10).astype(np.int64) * 2 + (cen[:, 1] > 10)
+    labels = np.where(cen[:, 0] < 20, GROUND, VEGETATION).astype(np.int8)
+    df = terrain_polygons(v, f, seg, segments_table(v, f, seg), labels, TargetParams())
+    regions = regions_of(df)
+    assert sorted(map(sorted, regions.values())) == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    cls = df.drop_duplicates("segment_id").set_index("segment_id")["class"]
+    assert {cls[s] for s, m in regions.items() if 0 in m} == {"ground"}
+    assert sorted(df["class"].unique()) == ["ground", "vegetation"]
+
+
+def test_step_beyond_flatness_stays_split():
+    """A 72 m plain with a 3 m high, 16 m wide plateau in its middle, sides sloping 14 degrees (within
+    the 15-degree angle limit), cut into patches. A flatness of 1 m is a band of +-1 m, which
+    a (tilted) plane can fit over any 2 m step; 3 m exceeds it, so plain and plateau stay split
+    and every region is within 1 m of its plane. With a flatness of 4 m everything merges."""
+    v, f, cen = grid_terrain(72.0, 72.0, lambda x, y: 3.0 * np.clip(
+        (20.0 - np.maximum(np.abs(x - 36.0), np.abs(y - 36.0))) / 12.0, 0.0, 1.0))
+    # As plane segmentation does: big segments on the plain (12 m cells), small ones on the relief (6 m).
+    fine = (cen[:, 0] // 6).astype(np.int64) * 12 + (cen[:, 1] // 6).astype(np.int64)
+    coarse = 1000 + (cen[:, 0] // 12).astype(np.int64) * 6 + (cen[:, 1] // 12).astype(np.int64)
+    seg = np.where(np.maximum(np.abs(cen[:, 0] - 36.0), np.abs(cen[:, 1] - 36.0)) > 22.0, coarse, fine)
+    seg = np.unique(seg, return_inverse=True)[1].ravel()
+    table = segments_table(v, f, seg)
+    labels = np.full(len(f), GROUND, np.int8)
+    z_max = pd.Series(v[f, 2].max(axis=1)).groupby(seg).max()
+    z_min = pd.Series(v[f, 2].min(axis=1)).groupby(seg).min()
+    plain, plateau = set(z_max.index[z_max == 0.0]), set(z_min.index[z_min == 3.0])
+    assert len(plain) >= 20 and len(plateau) == 4
+    df = terrain_polygons(v, f, seg, table, labels, TargetParams(ground_flatness_m=1.0))
+    regions = regions_of(df)
+    # A tilted plane may pair a plateau patch with plain patches along the foot of its slope, but
+    # no region holds the plateau top and most of the plain.
+    assert all(not (m & plateau) or len(m & plain) < len(plain) / 2 for m in regions.values())
+    assert max_plane_distance(df, v, f, seg) <= 1.0
+    loose = terrain_polygons(v, f, seg, table, labels, TargetParams(ground_flatness_m=4.0))
+    assert list(regions_of(loose).values()) == [set(range(seg.max() + 1))]
