@@ -407,7 +407,7 @@ def takeoff_point(home, collider, d_safe: float) -> np.ndarray:
 
 
 def _dilated_top(shell, point) -> float:
-    """Shell top elevation (m) of the cell under point (3,), -inf off the grid."""
+    """Highest shell top (m) of the cell under point (3,) and its 8 neighbours, -inf off the grid."""
     dil = _dilated_shell(shell, 0.0)
     p = np.asarray(point, dtype=np.float64)[None]
     return float(_scan(dil, p, p)[1][0])
