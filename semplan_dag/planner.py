@@ -150,6 +150,7 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> Non
     finally:
         stop.set()
         watcher.join()
+    _report_missed_steps(result, run, progress)
     if not result.success:
         run.success = False
         run.error = _failure_message(result)
@@ -184,6 +185,19 @@ def _watch(instance, tag, run: PlanRun, progress, stop: threading.Event) -> None
         if done:
             return
         time.sleep(0.2)
+
+
+def _report_missed_steps(result, run: PlanRun, progress) -> None:
+    """Report, from the run's own events, any finished step the event-log watcher did not see."""
+    for event in result.all_events:
+        step = event.step_key
+        if event.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE) \
+                and step not in run.stage_seconds:
+            ok = event.event_type == DagsterEventType.STEP_SUCCESS
+            seconds = event.event_specific_data.duration_ms / 1000.0 if ok else 0.0
+            run.stage_seconds[step] = seconds
+            if progress:
+                progress(step, seconds, "ok" if ok else "FAILED")
 
 
 def _failure_message(result) -> str:
