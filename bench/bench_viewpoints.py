@@ -168,12 +168,15 @@ def main():
     pitch, yaw = views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy()
     t_vis, vis = timed(lambda: visibility(pts, nrm, pos, pitch, yaw, rc, camera, dmax, params.ray_offset_m),
                        args.runs)
+    t_geo, cand = timed(lambda: visibility(pts, nrm, pos, pitch, yaw, None, camera, dmax), args.runs)
     t_h, h = timed(lambda: reconstructability(pts, nrm, pos, vis, dmax), args.runs)
     k = np.diff(vis.indptr)
     n_pairs = int((k * (k - 1) // 2).sum())
-    print(f"building samples {len(pts)} x views {len(pos)}: visible sample-view pairs {vis.nnz}")
+    print(f"building samples {len(pts)} x views {len(pos)}: {cand.nnz} pairs in range/frustum/front "
+          f"(rays cast), {vis.nnz} visible; geometry part {t_geo:.3f} s, ray part {t_vis - t_geo:.3f} s "
+          f"-> {cand.nnz / max(t_vis - t_geo, 1e-9) / 1e6:.2f} M rays/s inside the stage")
     print(f"visibility (KD-tree + frustum + ray cast): {t_vis:.3f} s; H: {t_h:.4f} s over {n_pairs} view pairs "
-          f"-> {vis.nnz / (t_vis + t_h) / 1e6:.2f} M sample-view pairs/s end to end, "
+          f"-> {cand.nnz / (t_vis + t_h) / 1e6:.2f} M sample-view pairs/s end to end, "
           f"{n_pairs / t_h / 1e6:.1f} M pair contributions/s")
     print(f"building samples with H >= {params.h_threshold}: {np.mean(h >= params.h_threshold):.3f}")
     print(json.dumps(summary, indent=1, default=str))

@@ -14,9 +14,9 @@ Placement rule (what the analytic counts in the tests use), in the plane frame (
 - across extent W of the polygon: n_lines = ceil(W / strip_spacing) + 1 lines, centred on the extent,
   so the outer lines lie at most strip_spacing / 2 OUTSIDE the outline and the polygon's edges are
   imaged by two strips like its interior (with ceil(W / spacing) lines inside the outline, a narrow
-  wall gets a single strip and its H stays below 1.3); a polygon narrower than strip_spacing / 2
-  gets one centred line instead (two lines would both lie outside it, doubling the images of every
-  small terrain patch);
+  wall gets a single strip and its H stays below 1.3); a small patch (narrower than strip_spacing / 2
+  and not longer than sample_spacing) gets one centred line, i.e. one view at its centre (two lines
+  would both lie outside it, doubling the images of every small terrain patch);
 - each line flies wherever the polygon comes within strip_spacing / 2 of it across: the line is
   clipped to the polygon swept by +-strip_spacing / 2 across (exact Minkowski sum with that segment);
   every piece of the clip (holes and concavities cut a line into pieces) is its own flight strip;
@@ -188,7 +188,8 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     rot = shapely.transform(poly2, lambda c: np.stack([c @ a2, c @ t2], axis=1))
     amin, tmin, amax, tmax = rot.bounds
     width = amax - amin
-    k = int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1 if width > strip_sp / 2 else 1
+    small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
+    k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
     lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
                                           np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))

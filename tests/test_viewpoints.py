@@ -256,7 +256,9 @@ def test_small_patch_gets_one_centred_view():
     res = surface_strips(rect(4, 3), [0, 0, 1], 15.0, CAM, 0.65, 0.5)
     assert res["n_strips"] == 1 and len(res["samples"]) == 1
     np.testing.assert_allclose(res["samples"][0], [2, 1.5, 0], atol=1e-9)
-    # just wider than half a strip spacing: two lines, half a spacing either side of the centre line
+    # just wider than half a strip spacing, or narrow but long (a tower wall): two lines
     w = 0.5 * GSD15 * 5280 / 2 + 0.1
-    res = surface_strips(rect(20, w), [0, 0, 1], 15.0, CAM, 0.65, 0.5)
-    assert res["n_strips"] == 2
+    assert surface_strips(rect(20, w), [0, 0, 1], 15.0, CAM, 0.65, 0.5)["n_strips"] == 2
+    wall = shapely.Polygon([(0, 0, 0), (5, 0, 0), (5, 0, 30), (0, 0, 30)])
+    res = surface_strips(wall, [0, -1, 0], 15.0, CAM, 0.65, 0.5)
+    assert res["n_strips"] == 2 and len(res["samples"]) == 2 * math.ceil(30 / (0.35 * GSD15 * 3956))
