@@ -4,7 +4,7 @@ VENV ?= .venv
 STAMP := $(VENV)/.installed-stamp
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: demo test install system-deps bench clean
+.PHONY: demo test install system-deps bench clean cluster-demo
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
@@ -28,6 +28,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -m "not cluster"
+
+# Loopback cluster: PostgreSQL + Redis + two dagster-celery workers plan three sites, then stop (deploy/README.md).
+cluster-demo: $(STAMP)
+	$(VENV)/bin/pip install -q -e '.[cluster]'
+	bash deploy/cluster_demo.sh
 
 bench: $(STAMP)
 	@for f in bench/bench_*.py; do echo "== $$f"; $(VENV)/bin/python $$f || exit 1; done
