@@ -69,7 +69,13 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     route = artifact(base, "aco_route", site.name)
     views = artifact(base, "sky_view_ratios", site.name)
     if route is not None and views is not None:
-        photos = views[views["view_id"].isin(route["view_id"])]
+        from semplan_ops.camera import gsd_from_distance
+        from semplan_ops.params import PlanParams
+
+        photos = views[views["view_id"].isin(route["view_id"])].copy()
+        # the achieved GSD at the final pose (moved and raised views are farther than planned)
+        distance = np.linalg.norm(photos[["x", "y", "z"]].to_numpy() - photos[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)
+        photos["gsd_m"] = gsd_from_distance(distance, PlanParams.from_toml(site.params_file).camera)
         _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
         _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]
@@ -99,5 +105,9 @@ def summary_lines(base: str, site: SiteInputs, written: list[str], out: Path) ->
                      f"path {report['path_length_m']:.0f} m  min clearance {report['min_clearance_m']:.1f} m")
         for line in report.get("comparison_lines", []):
             lines.append(f"  {line}")
-    lines.append(f"  wrote: {', '.join(written) if written else '(nothing yet)'}")
+    missions = [w for w in written if w.startswith("mission")]
+    others = [w for w in written if not w.startswith("mission")]
+    if missions:
+        others.append(f"{len(missions)} mission files ({', '.join(sorted(missions)[:3])}{', ...' if len(missions) > 3 else ''})")
+    lines.append(f"  wrote: {', '.join(others) if others else '(nothing yet)'}")
     return lines

@@ -97,7 +97,7 @@ class ParamGroup:
         names = [f.name for f in dataclasses.fields(cls)]
         for key in data:
             if key not in names:
-                close = difflib.get_close_matches(key, names, n=1)
+                close = [n for n in names if n.startswith(key)] or difflib.get_close_matches(key, names, n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else f"; known keys: {', '.join(names)}"
                 raise ParamError(f"[{cls.section}] unknown key '{key}'{hint}")
         return cls(**data)
@@ -347,7 +347,9 @@ class MissionParams(ParamGroup):
     """`[mission]`: exported flight files."""
 
     section: ClassVar[str] = "mission"
-    max_waypoints_per_file: int = _p(200, 1, doc="longer sorties are split into several files")
+    # A battery sortie holds a few hundred photos; 1000 keeps one file per sortie (the output contract's
+    # mission_s<k>.*) while still splitting a file before controllers that cap mission size choke on it.
+    max_waypoints_per_file: int = _p(1000, 1, doc="longer sorties are split into <stem>_part<p> files")
     geofence: bool = True
     geofence_margin_m: float = _p(20.0, 0.0)
     rtl_at_end: bool = True
