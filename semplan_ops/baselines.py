@@ -5,12 +5,14 @@ same safety adjustment, energy graph and route solver fly them.
 
 - `geometric_viewpoints`, like Metashape's Plan Mission (§4.2.3): no semantics, every surface flown at
   the building distance with the same overlaps. Faces are grouped by normal direction into orientation
-  bins (a nadir cap, then rings of 8 headings); within a bin the faces are cut into cells of the 15 m
-  footprint's strip spacing (across) x sample spacing (along), in the camera frame of the bin's mean
-  normal, and along the normal into depth clusters (so two parallel walls, or a roof above the ground,
-  get their own views). Each cell with enough surface gets one view at s + d n, s the area-weighted
-  centroid of the cell's faces and n their area-weighted (smoothed) normal. Rows of cells form the
-  flight strips.
+  bins (a nadir cap, then rings of 8 headings whose sectors are turned to centre on the site's main
+  wall directions) and, within a bin, into connected patches (a wall, a roof plane, the terrain); each
+  patch is cut into a grid of cells of the 15 m footprint's strip spacing (across) x sample spacing
+  (along) in the camera frame of the bin's mean normal, centred on the patch's extent, with
+  ceil(extent / spacing) cells along and one more across (so a patch's edges are seen by two strips,
+  the semantic planner's line rule). Every cell of a patch of at least 10 % of a footprint cell gets
+  one view at s + d n, s the area-weighted centroid of the cell's faces and n their area-weighted
+  (smoothed) normal; smaller patches (noise, slivers) none. Rows of cells form the flight strips.
 - `oblique_viewpoints` (§4.2.2): a station grid at a fixed altitude above the site's ground, spaced by
   the nadir footprint with the configured overlaps, five photos per station (nadir and four obliques
   tilted by `oblique_tilt_deg` towards headings 0/90/180/270, as a sweeping gimbal or a five-lens
@@ -27,6 +29,8 @@ import math
 import numpy as np
 import open3d as o3d
 import pandas as pd
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 
 from semplan_ops.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
@@ -38,12 +42,12 @@ from semplan_ops.viewpoints import VIEW_COLUMNS, strip_spacings
 _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)
 #: Headings per ring (the nadir cap has none).
 _RING_HEADINGS = (1, 8, 8, 8)
-#: A cell gets a view when its faces cover at least this fraction of the cell's area (no sliver views).
+#: Width (deg) of a heading sector of the rings.
+_SECTOR_DEG = 45.0
+#: A patch gets views when its area is at least this fraction of a footprint cell (no sliver views).
 _MIN_CELL_FILL = 0.1
-#: Faces of one cell farther apart than this along the bin normal (m) belong to different surfaces.
-_DEPTH_GAP_M = 3.0
-#: Depth quantum (m) that keeps one strip on one surface level.
-_STRIP_DEPTH_M = 5.0
+#: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
+_CEIL_EPS = 1e-9
 _INT_COLUMNS = ("view_id", "strip_id", "strip_order", "target_id", "building_id")
 
 
@@ -68,22 +72,78 @@ def _class_names(codes: np.ndarray) -> np.ndarray:
     return table[np.clip(codes, 0, len(table) - 1)]
 
 
-def orientation_bins(normals) -> np.ndarray:
+def orientation_bins(normals, heading_offset_deg: float = 0.0) -> np.ndarray:
     """Orientation bin (F,) int64 of unit normals (F, 3): 0 = nadir cap (< 20 deg from up), then 8
-    headings in each ring of polar angle 20-60, 60-120 and 120-180 deg."""
+    headings in each ring of polar angle 20-60, 60-120 and 120-180 deg; sector k of a ring is centred
+    on heading heading_offset_deg + 45 k (deg clockwise from north)."""
     n = np.asarray(normals, dtype=np.float64)
     polar = np.degrees(np.arccos(np.clip(n[:, 2], -1.0, 1.0)))
     ring = np.clip(np.searchsorted(_RING_EDGES_DEG, polar, side="right") - 1, 0, len(_RING_HEADINGS) - 1)
-    heading = np.mod(np.degrees(np.arctan2(n[:, 0], n[:, 1])), 360.0)
+    heading = np.mod(np.degrees(np.arctan2(n[:, 0], n[:, 1])) - heading_offset_deg, 360.0)
     per = np.asarray(_RING_HEADINGS)[ring]
     sector = np.floor(np.mod(heading + 180.0 / per, 360.0) / (360.0 / per)).astype(np.int64) % per
     first = np.r_[0, np.cumsum(_RING_HEADINGS)[:-1]]
     return first[ring] + sector
 
 
+def sector_offset(normals, areas) -> float:
+    """Heading offset (deg, in [0, 45)) of the 8 heading sectors that keeps the most surface area away
+    from the sector boundaries: walls of one orientation then fall into one bin instead of being split
+    by normal noise between two. normals (F, 3) unit, areas (F,) m^2; only faces off the nadir cap
+    count."""
+    n = np.asarray(normals, dtype=np.float64)
+    side = n[:, 2] < math.cos(math.radians(_RING_EDGES_DEG[1]))
+    heading = np.mod(np.degrees(np.arctan2(n[side, 0], n[side, 1])), _SECTOR_DEG)
+    hist = np.bincount(np.floor(heading).astype(np.int64) % int(_SECTOR_DEG), np.asarray(areas)[side],
+                       int(_SECTOR_DEG))
+    # Cost of a boundary at heading b: area weighted by closeness to b (triangular, zero half a sector
+    # away), so the boundary lands as far from the walls as possible.
+    centres = np.arange(int(_SECTOR_DEG)) + 0.5
+    b = np.arange(int(_SECTOR_DEG), dtype=np.float64)
+    gap = np.abs(centres[None, :] - b[:, None])
+    gap = np.minimum(gap, _SECTOR_DEG - gap)
+    cost = (np.maximum(0.0, 1.0 - gap / (_SECTOR_DEG / 2)) * hist[None, :]).sum(axis=1)
+    # Sector centres lie half a sector from the boundaries.
+    return float(np.mod(b[int(np.argmin(cost))] - _SECTOR_DEG / 2, _SECTOR_DEG))
+
+
 def _group_ids(keys: np.ndarray) -> np.ndarray:
     """Dense ids of equal rows of an integer key array (N, k)."""
     return np.unique(keys, axis=0, return_inverse=True)[1].ravel()
+
+
+def surface_patches(faces, bins) -> np.ndarray:
+    """Connected patches of faces (F, 3) int sharing an edge and an orientation bin (F,) -> patch id (F,)
+    (dense, 0-based): one wall, one roof plane, one stretch of terrain."""
+    faces = np.asarray(faces, dtype=np.int64)
+    n = len(faces)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    edges = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]], axis=2).reshape(-1, 2)
+    owner = np.repeat(np.arange(n), 3)
+    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
+    srt = np.argsort(key, kind="stable")
+    k, o = key[srt], owner[srt]
+    # Faces around one edge are consecutive after the sort: chain each to the next.
+    same = (k[1:] == k[:-1]) & (bins[o[1:]] == bins[o[:-1]])
+    graph = sp.coo_matrix((np.ones(int(same.sum())), (o[:-1][same], o[1:][same])), shape=(n, n))
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def _centred_cells(coord: np.ndarray, patch: np.ndarray, spacing: float, extra: int) -> np.ndarray:
+    """Cell index (N,) along one axis: ceil(extent / spacing) cells per patch, plus `extra` when the
+    extent is at least half a spacing (tiny patches, e.g. slices of a tree crown, get one), centred on
+    its extent."""
+    n_p = int(patch.max()) + 1
+    lo = np.full(n_p, np.inf)
+    hi = np.full(n_p, -np.inf)
+    np.minimum.at(lo, patch, coord)
+    np.maximum.at(hi, patch, coord)
+    width = hi - lo
+    count = np.maximum(1, np.ceil(width / spacing - _CEIL_EPS)).astype(np.int64) + extra * (width >= spacing / 2)
+    start = lo + ((hi - lo) - count * spacing) / 2
+    cell = np.floor((coord - start[patch]) / spacing).astype(np.int64)
+    return np.clip(cell, 0, count[patch] - 1)
 
 
 def _empty_table() -> pd.DataFrame:
@@ -100,7 +160,7 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     cell's smoothed normal. face_labels (F,) planner codes (optional) only fill the `class` column
     (majority class by area of the cell's faces). Cells whose view pitch is outside the gimbal range
     get no view. Returns the internal viewpoint table (kind "surface", target_id = cell id,
-    building_id -1, strip_id/strip_order along the rows of each bin's grid).
+    building_id -1, strip_id/strip_order along the rows of each patch's grid).
     """
     vertices, faces, labels = _check_mesh(vertices, faces, face_labels)
     d = params.distance_m
@@ -112,7 +172,7 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     normal = np.zeros_like(cross)
     normal[ok] = cross[ok] / (2.0 * area[ok, None])
     centroid = tri.mean(axis=1)
-    bins = np.where(ok, orientation_bins(normal), -1)
+    bins = np.where(ok, orientation_bins(normal, sector_offset(normal[ok], area[ok])), -1)
     n_bins = int(np.sum(_RING_HEADINGS))
 
     # Camera frame of each bin's mean normal: right (across, horizontal) and up (along the strips).
@@ -128,17 +188,15 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
 
     f = np.flatnonzero(ok)
     b = bins[f]
+    patch = surface_patches(faces[f], b)
     a_coord = np.einsum("ij,ij->i", centroid[f], right_b[b])
     t_coord = np.einsum("ij,ij->i", centroid[f], up_b[b])
-    depth = np.einsum("ij,ij->i", centroid[f], mean_n[b])
-    ia = np.floor(a_coord / strip_sp).astype(np.int64)
-    it = np.floor(t_coord / sample_sp).astype(np.int64)
-    # Depth clusters within each (bin, column): split the depth-sorted faces at gaps > _DEPTH_GAP_M.
-    col = _group_ids(np.stack([b, ia, it], axis=1))
-    srt = np.lexsort((depth, col))
-    new = np.r_[True, (col[srt][1:] != col[srt][:-1]) | (np.diff(depth[srt]) > _DEPTH_GAP_M)]
-    cell = np.empty(len(f), dtype=np.int64)
-    cell[srt] = np.cumsum(new) - 1
+    # Each patch's grid is centred on its extent: ceil(extent / spacing) cells along the strips and one
+    # more across them, so that the edges of a patch are seen by two strips (parallax), as the semantic
+    # planner's line rule does.
+    ia = _centred_cells(a_coord, patch, strip_sp, extra=1)
+    it = _centred_cells(t_coord, patch, sample_sp, extra=0)
+    cell = _group_ids(np.stack([patch, ia, it], axis=1))
     n_cells = int(cell.max()) + 1 if len(cell) else 0
 
     w = area[f]
@@ -148,17 +206,21 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     n_len = np.linalg.norm(n, axis=1)
     cell_bin = np.zeros(n_cells, dtype=np.int64)
     cell_bin[cell] = b
+    cell_patch = np.zeros(n_cells, dtype=np.int64)
+    cell_patch[cell] = patch
     cell_ia = np.zeros(n_cells, dtype=np.int64)
     cell_ia[cell] = ia
     cell_it = np.zeros(n_cells, dtype=np.int64)
     cell_it[cell] = it
-    cell_depth = np.bincount(cell, w * depth, n_cells) / cell_area
     # Majority class by area.
     codes = np.unique(labels)
     by_class = np.stack([np.bincount(cell, w * (labels[f] == c), n_cells) for c in codes], axis=1)
     cell_code = codes[np.argmax(by_class, axis=1)]
 
-    keep = (cell_area >= _MIN_CELL_FILL * strip_sp * sample_sp) & (n_len > 1e-9)
+    # Cells of a patch big enough for a view of its own all get one (its edges included); smaller
+    # patches (noise, slivers) none.
+    patch_area = np.bincount(patch, w)
+    keep = (patch_area[cell_patch] >= _MIN_CELL_FILL * strip_sp * sample_sp) & (n_len > 1e-9)
     n[keep] /= n_len[keep, None]
     pitch, yaw = pitch_yaw_from_direction(-n[keep], fallback_yaw_deg=yaw_b[cell_bin[keep]]) if keep.any() \
         else (np.zeros(0), np.zeros(0))
@@ -175,10 +237,9 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     samples = s[idx]
     positions = samples + d * n_sel
 
-    # Strips: cells of one bin, one across index and one depth level, consecutive along the strip.
-    level = np.floor(cell_depth[idx] / _STRIP_DEPTH_M).astype(np.int64)
-    row_key = np.stack([cell_bin[idx], cell_ia[idx], level], axis=1)
-    order = np.lexsort((cell_it[idx], row_key[:, 2], row_key[:, 1], row_key[:, 0]))
+    # Strips: the cells of one patch and one across index, consecutive along the strip.
+    row_key = np.stack([cell_patch[idx], cell_ia[idx]], axis=1)
+    order = np.lexsort((cell_it[idx], row_key[:, 1], row_key[:, 0]))
     rk, it_o = row_key[order], cell_it[idx][order]
     same_row = np.r_[False, np.all(rk[1:] == rk[:-1], axis=1)]
     contiguous = same_row & (np.r_[0, np.diff(it_o)] <= 1)

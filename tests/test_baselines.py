@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from semplan_ops.baselines import geometric_viewpoints, oblique_viewpoints, orientation_bins, site_ground_z
+from semplan_ops.baselines import (geometric_viewpoints, oblique_viewpoints, orientation_bins, sector_offset,
+                                   site_ground_z, surface_patches)
 from semplan_ops.labels import BUILDING, GROUND
 from semplan_ops.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints import VIEW_COLUMNS, strip_spacings
@@ -26,21 +27,23 @@ def grid_mesh(x1, y1, nx, ny, z=0.0):
 def test_geometric_flat_plane_analytic_grid():
     params = ViewpointParams()
     across, along = strip_spacings(params.distance_m, CAM, params.forward_overlap, params.side_overlap)
-    # Exactly 4 x 6 footprint cells; triangles small enough that no centroid sits on a cell edge.
+    # A 4 x 6 footprint plane; triangles small enough that no centroid sits on a cell edge.
     v, f = grid_mesh(4 * across, 6 * along, 32, 48)
     views = geometric_viewpoints(v, f, params, CAM, face_labels=np.full(len(f), GROUND))
     assert list(views.columns) == list(VIEW_COLUMNS)
-    assert len(views) == 24
+    # Across: ceil(4) + 1 = 5 strips centred on the plane, cells [-1/2, 1/2], [1/2, 3/2], ... x across;
+    # each view over the area-weighted centre of its cell's part of the plane. Along: 6 cells.
+    assert len(views) == 30
     assert np.allclose(views["z"], params.distance_m) and np.allclose(views["pitch_deg"], -90.0)
     assert np.allclose(views["yaw_deg"], 0.0)
-    xs = np.sort(np.unique(np.round(views["x"], 3)))
-    ys = np.sort(np.unique(np.round(views["y"], 3)))
-    assert np.allclose(xs, (np.arange(4) + 0.5) * across, atol=1e-3)
-    assert np.allclose(ys, (np.arange(6) + 0.5) * along, atol=1e-3)
-    # One strip per column across, six views along it in order.
-    assert views["strip_id"].nunique() == 4
+    xs = np.sort(views.groupby("strip_id")["x"].mean().to_numpy())
+    assert np.allclose(xs, np.array([0.25, 1, 2, 3, 3.75]) * across, atol=1e-6)
     for _, s in views.groupby("strip_id"):
-        assert np.allclose(s["x"], s["x"].iloc[0])
+        assert np.allclose(np.sort(s["y"]), (np.arange(6) + 0.5) * along, atol=1e-6)
+    # One strip per column across, six views along it in order.
+    assert views["strip_id"].nunique() == 5
+    for _, s in views.groupby("strip_id"):
+        assert len(s) == 6 and np.allclose(s["x"], s["x"].iloc[0])
         assert np.all(np.diff(s.sort_values("strip_order")["y"].to_numpy()) > 0)
     assert set(views["class"]) == {"ground"}
     assert np.allclose(views["gsd_m"], 15.0 * CAM.pixel_size_m / CAM.focal_length_m)
@@ -72,6 +75,25 @@ def test_orientation_bins():
     assert b[0] == 0
     assert len(set(b[1:4])) == 3 and all(9 <= x < 17 for x in b[1:4])
     assert 1 <= b[4] < 9 and b[5] >= 17
+
+
+def test_sector_offset_centres_sectors_on_the_walls():
+    # Walls facing 22.5 / 112.5 deg: sectors centred on them, boundaries 22.5 deg away.
+    h = np.radians([22.5, 112.5, 202.5])
+    n = np.stack([np.sin(h), np.cos(h), np.zeros(3)], axis=1)
+    off = sector_offset(n, np.ones(3))
+    assert off == pytest.approx(22.5, abs=1.0)
+    assert len(set(orientation_bins(n + np.array([0.01, -0.01, 0]), off))) == 3
+
+
+def test_surface_patches_split_by_bin_and_connectivity():
+    v, f = grid_mesh(10, 10, 2, 2)
+    bins = np.zeros(len(f), dtype=np.int64)
+    bins[0] = 5
+    patch = surface_patches(f, bins)
+    assert len(np.unique(patch)) == 2 and np.sum(patch == patch[0]) == 1
+    two = np.vstack([f, f + len(v)])
+    assert len(np.unique(surface_patches(two, np.zeros(len(two), dtype=np.int64)))) == 2
 
 
 def test_oblique_grid_nadir_plus_four():
