@@ -6,7 +6,7 @@ baselines are generated, adjusted on the safety shell, routed with the same ener
 the route's quality) and evaluated several times (median). Also times the baselines, the report HTML
 and PNG, and prints the comparison (geometric as "the plan" vs oblique) and peak RSS.
 
-    .venv/bin/python bench/bench_evaluate.py [--repeats 3] [--site data/sites/demo/mesh.ply]
+    .venv/bin/python bench/bench_evaluate.py [--repeats 3] [--site data/sites/demo/mesh.ply] [--html report.html]
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import argparse
 import resource
 import statistics
 import time
+from pathlib import Path
 
 from semplan_ops.aco import solve_route
 from semplan_ops.baselines import geometric_viewpoints, oblique_viewpoints
@@ -46,6 +47,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--site", default="data/sites/demo/mesh.ply")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--html", type=Path, default=None, help="also write the report HTML here (for report_screenshot.py)")
     args = ap.parse_args()
     mesh = load_mesh(args.site)
     v, f, labels = mesh.vertices, mesh.faces, mesh.gt_labels
@@ -89,6 +91,8 @@ def main() -> None:
     page, t_html = timed(lambda: report_html(geo, cmp, v, f, labels, final, route, "demo"), args.repeats)
     png, t_png = timed(lambda: report_figures_png(geo, cmp, v, f, labels, final, route), args.repeats)
     report_json(geo, cmp, {"evaluate": 0.0})
+    if args.html:
+        args.html.write_text(page)
     print(f"report_html: {t_html:.2f} s ({len(page) / 1e6:.1f} MB); report_figures_png: {t_png:.2f} s "
           f"({len(png) / 1e3:.0f} kB)")
     print(f"peak RSS {peak_rss_mb():.0f} MB")
