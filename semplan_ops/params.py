@@ -230,6 +230,15 @@ class TargetParams(ParamGroup):
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")
+    # Beyond the paper: at 3x the building distance one vegetation image covers ~3,200 m^2, so canopy
+    # patches below this area are photographed far more cheaply as point targets (the submodular
+    # selection lets one view serve many crowns) than with a flight strip each. Measured on the demo:
+    # 486 -> 63 vegetation images, vegetation coverage 0.98 -> 0.91.
+    vegetation_point_target_max_area_m2: float = _p(200.0, 0.0, doc="vegetation polygons below this -> point targets")
+    # The paper adds every non-building polygon boundary as a line target; our surface strips already
+    # image each edge from two strips (lines swept +-s/2 beyond the outline), so the boundary strips were
+    # measured to add 43 % more terrain images for +0.1 points of ground coverage. Off by default.
+    terrain_line_targets: bool = False
     # Photo regions (outlines.merge_photo_regions): adjacent same-class plane segments merge while the
     # region stays one plane. Flatness bounds the photography-distance spread: +-1 m at the ground's
     # 30 m is +-3 % GSD, +-3 m at vegetation's 45 m +-7 % (canopies are rough anyway), +-0.5 m at

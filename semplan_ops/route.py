@@ -216,7 +216,7 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
     """
     from scipy import ndimage
 
-    from semplan_ops.labels import GROUND
+    from semplan_ops.labels import BUILDING, GROUND
 
     origin = np.asarray(origin, dtype=np.float64)
     elev = shell.elevation
@@ -231,6 +231,11 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
         xy = p[:2] - origin[:2]
         if len(p) == 3:
             return np.array([xy[0], xy[1], p[2] - origin[2]])
+        centroids = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+        near = np.linalg.norm(centroids[:, :2] - xy, axis=1) < max(d, 1.0)
+        if near.any() and (np.asarray(face_labels)[near] == BUILDING).any():
+            raise RouteError(f"[site] takeoff = {list(takeoff)}: lies on a building (its roof or wall); "
+                             "give a take-off point on open ground")
         i, j = cell(xy)
         return np.array([xy[0], xy[1], float(elev[i, j])])
     ground = np.asarray(face_labels) == GROUND
@@ -250,3 +255,29 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
     lo, hi = np.asarray(vertices).min(axis=0), np.asarray(vertices).max(axis=0)
     centre = (lo[:2] + hi[:2]) / 2
     return candidates[int(np.argmin(np.linalg.norm(candidates[:, :2] - centre, axis=1)))].copy()
+
+
+@dataclass(frozen=True)
+class PlannedRoute:
+    """A routed set of views: the energy graph, the tour, its sorties, the route table and its summary."""
+
+    graph: EnergyGraph
+    tour: Route
+    sorties: Sorties
+    table: pd.DataFrame
+    summary: dict
+
+
+def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: RouteParams = RouteParams()) -> PlannedRoute:
+    """Route a final viewpoint table (internal schema, LOCAL) from home with the §3.6 machinery: energy
+    graph with safe detours, the configured solver, battery sorties. Used for the baselines, which are
+    routed exactly like the plan."""
+    from semplan_ops.aco import solve_route
+    from semplan_ops.energy import build_energy_graph
+
+    model = EnergyModel.from_params(params)
+    graph = build_energy_graph(views, collider, d_safe, model, home)
+    tour = solve_route(graph, params)
+    sorties = plan_sorties(graph, tour, params)
+    table = route_table(graph, sorties, model)
+    return PlannedRoute(graph, tour, sorties, table, route_summary(table, graph.home, model))

@@ -213,9 +213,10 @@ def terrain_targets(terrain_polygons: pd.DataFrame, params: TargetParams = Targe
     """Point, surface and line targets of non-building polygons (columns of `photo_targets` but target_id).
 
     terrain_polygons: the `outlines.terrain_polygons` table. Polygons with area_m2 <
-    params.point_target_max_area_m2 -> one point target at the planar centroid (area_m2 = the
-    polygon's area); others -> a surface target and one line target per boundary ring (exterior
-    and holes). All take the polygon's plane normal; building_id is -1, source_id the polygon_id.
+    params.point_target_max_area_m2 (vegetation: vegetation_point_target_max_area_m2) -> one point
+    target at the planar centroid (area_m2 = the polygon's area); others -> a surface target and, with
+    params.terrain_line_targets (the paper's rule), one line target per boundary ring (exterior and
+    holes). All take the polygon's plane normal; building_id is -1, source_id the polygon_id.
     """
     if not len(terrain_polygons):
         return _empty()
@@ -234,7 +235,9 @@ def terrain_targets(terrain_polygons: pd.DataFrame, params: TargetParams = Targe
     none = np.full(len(tp), -1, dtype=np.int64)
 
     visible = normals[:, 2] >= MIN_TARGET_NZ
-    small = visible & (area < params.point_target_max_area_m2)
+    threshold = np.where(cls == "vegetation", params.vegetation_point_target_max_area_m2,
+                         params.point_target_max_area_m2)
+    small = visible & (area < threshold)
     _, centroid = planar_areas_centroids(polys[small], normals[small], tp["d"].to_numpy(np.float64)[small])
     points = _table("point", cls[small], shapely.points(centroid), normals[small], area[small],
                     np.zeros(small.sum()), none[small], pid[small])
@@ -242,6 +245,8 @@ def terrain_targets(terrain_polygons: pd.DataFrame, params: TargetParams = Targe
     big = visible & ~small
     surfaces = _table("surface", cls[big], polys[big], normals[big], area[big], np.zeros(big.sum()),
                       none[big], pid[big])
+    if not params.terrain_line_targets:
+        return pd.concat([surfaces, points], ignore_index=True)
     rings, ring_owner = shapely.get_rings(polys[big], return_index=True)
     xyz, idx = shapely.get_coordinates(rings, include_z=True, return_index=True)
     lines = shapely.linestrings(xyz, indices=idx)

@@ -44,3 +44,10 @@ def test_no_ground_is_a_clear_error(scene):
     site, shell = scene
     with pytest.raises(RouteError, match=r"\[site\] takeoff"):
         home_point(site.vertices, site.faces, np.full(len(site.faces), 3), shell)
+
+
+def test_takeoff_on_a_roof_is_rejected(scene):
+    site, shell = scene
+    centre = site.buildings[0].footprint.centroid
+    with pytest.raises(RouteError, match=r"\[site\] takeoff .* building"):
+        home_point(site.vertices, site.faces, site.labels, shell, takeoff=(centre.x, centre.y))

@@ -119,7 +119,7 @@ def test_small_terrain_polygon_is_point_target_at_centroid():
     field = shapely.Polygon([(0, 0, 0), (30, 0, 0), (30, 20, 0), (0, 20, 0)],
                             holes=[[(10, 10, 0), (10, 14, 0), (14, 14, 0), (14, 10, 0)]])
     tp = terrain_table([tri, field], [[0, 0, 1.0], [0, 0, 1.0]], [-2.0, 0.0], ["vegetation", "ground"])
-    out = photo_targets(pd.DataFrame(), tp, TargetParams())  # no buildings at all
+    out = photo_targets(pd.DataFrame(), tp, TargetParams(terrain_line_targets=True))  # no buildings at all
     assert {c: str(t) for c, t in out.dtypes.items()} == EXPECTED_DTYPES
     pt = out[out.kind == "point"]
     assert len(pt) == 1 and pt["class"].iloc[0] == "vegetation" and pt.source_id.iloc[0] == 10
@@ -133,6 +133,18 @@ def test_small_terrain_polygon_is_point_target_at_centroid():
     assert sorted(lines.length_m) == pytest.approx([16.0, 100.0])
     assert (lines["class"] == "ground").all() and np.allclose(lines[["nx", "ny", "nz"]], [0, 0, 1])
     assert all(shapely.from_wkb(g).geom_type == "LineString" for g in lines.geometry)
+    default = photo_targets(pd.DataFrame(), tp, TargetParams())
+    assert (default.kind != "line").all() and len(default) == 2
+
+
+def test_vegetation_patches_below_their_threshold_become_point_targets():
+    patch = shapely.Polygon([(0, 0, 5), (10, 0, 5), (10, 10, 5), (0, 10, 5)])  # 100 m^2
+    tp = terrain_table([patch, patch], [[0, 0, 1.0], [0, 0, 1.0]], [-5.0, -5.0], ["vegetation", "ground"])
+    out = photo_targets(pd.DataFrame(), tp, TargetParams())
+    kinds = dict(zip(out["class"], out.kind))
+    assert kinds == {"vegetation": "point", "ground": "surface"}
+    out = photo_targets(pd.DataFrame(), tp, TargetParams(vegetation_point_target_max_area_m2=50.0))
+    assert set(out.kind) == {"surface"}
 
 
 def test_tilted_point_target_centroid_lies_on_plane():

@@ -1,0 +1,90 @@
+"""Blocking asset checks on the route: a failing check stops `flight_mission` from being written and
+its metadata names the failing view or leg."""
+
+import dagster as dg
+import numpy as np
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
+from semplan_dag.defs.common import site_partitions
+from semplan_dag.defs.report import evaluation_labels
+from semplan_dag.sites import SiteStore
+from semplan_ops.evaluate import evaluate_plan
+from semplan_ops.route import route_summary
+from semplan_ops.energy import EnergyModel
+from semplan_ops.shell import ShellCollider
+
+#: Legs within this horizontal distance of home at both ends are the vertical take-off / landing.
+_HOME_COLUMN_M = 0.5
+
+
+def _legs(route: pd.DataFrame, home: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start (N,3), end (N,3), order (N,)) of every leg, the first of each sortie starting at home."""
+    xyz = route[["x", "y", "z"]].to_numpy(np.float64)
+    sortie = route["sortie"].to_numpy()
+    start = np.vstack([home[None], xyz[:-1]])
+    start[np.r_[True, sortie[1:] != sortie[:-1]]] = home
+    return start, xyz, route["order"].to_numpy()
+
+
+@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
+                additional_ins={"dsm_shell": dg.AssetIn(), "energy_graph": dg.AssetIn()},
+                description="No viewpoint and no route leg comes within d_safe of the safety shell "
+                            "(vertical take-off and landing at home excepted).")
+def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
+                         dsm_shell: ArrayBundle, energy_graph: ArrayBundle) -> dg.AssetCheckResult:
+    d_safe = sites.params(context.partition_key).safety.d_safe
+    collider = ShellCollider(bundle_to_shell(dsm_shell))
+    home = np.asarray(energy_graph["home"], dtype=np.float64)
+    photos = aco_route[aco_route["view_id"] >= 0]
+    clearance = collider.clearance(photos[["x", "y", "z"]].to_numpy())
+    bad_views = photos["view_id"].to_numpy()[clearance < d_safe - 1e-6]
+    a, b, order = _legs(aco_route, home)
+    at_home = (np.linalg.norm(a[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M) | \
+              (np.linalg.norm(b[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M)
+    blocked = collider.segments_blocked(a[~at_home], b[~at_home], d_safe)
+    bad_legs = order[~at_home][blocked]
+    return dg.AssetCheckResult(
+        passed=bool(len(bad_views) == 0 and len(bad_legs) == 0),
+        metadata={"min_view_clearance_m": float(clearance.min()) if len(clearance) else float("inf"),
+                  "views_too_close": [int(v) for v in bad_views[:20]],
+                  "legs_too_close (route order)": [int(o) for o in bad_legs[:20]],
+                  "d_safe_m": d_safe})
+
+
+@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
+                description="Every sortie's energy is within the usable battery.")
+def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteStore,
+                           aco_route: pd.DataFrame) -> dg.AssetCheckResult:
+    route = sites.params(context.partition_key).route
+    usable_j = route.usable_battery_fraction * route.battery_wh * 3600.0
+    per_sortie = aco_route.groupby("sortie")["leg_energy_j"].sum()
+    over = per_sortie[per_sortie > usable_j * (1 + 1e-9)]
+    return dg.AssetCheckResult(
+        passed=bool(over.empty),
+        metadata={"usable_wh": usable_j / 3600.0,
+                  "sortie_wh": {int(k): round(v / 3600.0, 2) for k, v in per_sortie.items()},
+                  "over_budget_sorties": [int(k) for k in over.index]})
+
+
+@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
+                additional_ins={"proxy_mesh": dg.AssetIn(), "segmented_mesh": dg.AssetIn(),
+                                "sky_view_ratios": dg.AssetIn(), "energy_graph": dg.AssetIn()},
+                description="Building coverage (area share with reconstructability H >= 1.3, measured by "
+                            "the evaluator from the final poses) reaches [report] building_coverage_min.")
+def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
+                      proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle, sky_view_ratios: pd.DataFrame,
+                      energy_graph: ArrayBundle) -> dg.AssetCheckResult:
+    params = sites.params(context.partition_key)
+    mesh = bundle_to_mesh(proxy_mesh)
+    labels = evaluation_labels(mesh, segmented_mesh)
+    summary = route_summary(aco_route, energy_graph["home"], EnergyModel.from_params(params.route))
+    result = evaluate_plan(mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route, summary,
+                           params.viewpoints, params.camera, params.report)
+    coverage = result["coverage_by_class"].get("building")
+    if coverage is None:
+        return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})
+    return dg.AssetCheckResult(
+        passed=bool(coverage >= params.report.building_coverage_min),
+        metadata={"building_coverage": float(coverage), "threshold": params.report.building_coverage_min})
