@@ -10,6 +10,7 @@ redis-server, PostgreSQL or dagster-celery are not installed. Run with `pytest -
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -37,10 +38,14 @@ def cluster(tmp_path, small_site_params):
     reason = _missing_services()
     if reason:
         pytest.skip(f"cluster services unavailable: {reason}")
+    code = tmp_path / "code"  # workers and planner import this copy: concurrent edits cannot change code versions
+    for package in ("semplan_ops", "semplan_dag"):
+        shutil.copytree(REPO / package, code / package, ignore=shutil.ignore_patterns("__pycache__"))
     sites = tmp_path / "sites"
     for i, name in enumerate(SITES):
-        make_site(sites, name, 61 + i, small_site_params)
-    env = {**os.environ, **MODEL_ENV, "SEMPLAN_SITES_DIR": str(sites), "SEMPLAN_ARTIFACTS": str(tmp_path / "artifacts"),
+        # coverage on these tiny sites is not what this test is about: the blocking coverage check is disabled
+        make_site(sites, name, 61 + i, small_site_params, "[report]\nbuilding_coverage_min = 0.0")
+    env = {**os.environ, **MODEL_ENV, "PYTHONPATH": str(code), "SEMPLAN_SITES_DIR": str(sites), "SEMPLAN_ARTIFACTS": str(tmp_path / "artifacts"),
            "SEMPLAN_STATE_DIR": str(tmp_path / "state")}
     start = subprocess.run(["bash", str(CLUSTER), "start"], env=env, capture_output=True, text=True, timeout=300)
     assert start.returncode == 0, start.stderr[-3000:]
