@@ -9,6 +9,7 @@ redis-server, PostgreSQL or dagster-celery are not installed. Run with `pytest -
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -16,7 +17,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from upath import UPath
 
+from semplan_dag.io_manager import load_artifact
 from tests.conftest import make_site
 
 pytestmark = pytest.mark.cluster
@@ -84,8 +87,6 @@ print(json.dumps(out))
 """
     probe = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0, probe.stderr[-3000:]
-    import json
-
     info = json.loads(probe.stdout.strip().splitlines()[-1])
     assert info["storage"] == "PostgresRunStorage"
     runs = info["runs"]
@@ -98,10 +99,6 @@ print(json.dumps(out))
     assert used == {"semplan-w1@" + os.uname().nodename, "semplan-w2@" + os.uname().nodename}, used
 
     # the artifacts of both sites are on the shared store, complete and readable
-    from upath import UPath
-
-    from semplan_dag.io_manager import load_artifact
-
     artifacts = Path(env["SEMPLAN_ARTIFACTS"])
     kinds = {".parquet": "table", ".zarr": "bundle", ".files": "files", ".json": "json", ".skops": "model"}
     for site in SITES:
