@@ -138,8 +138,22 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
     return run
 
 
+def guarding_checks(graph, keys: Sequence[dg.AssetKey]) -> set:
+    """Checks to run with `keys`: their own, plus the blocking checks of parents that are not re-run,
+    so a mission is never written past a failed check because only the mission was missing."""
+    selected = set(keys)
+    checks = {c for k in selected for c in graph.get(k).check_keys}
+    for key in selected:
+        for parent in graph.get(key).parent_keys - selected:
+            if graph.has(parent):
+                checks |= {c for c in graph.get(parent).check_keys if graph.get_check_spec(c).blocking}
+    return checks
+
+
 def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> None:
-    job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys))
+    graph = defs.resolve_asset_graph()
+    job = defs.resolve_implicit_global_asset_job_def().get_subset(
+        asset_selection=set(keys), asset_check_selection=guarding_checks(graph, keys))
     tag = uuid.uuid4().hex
     stop = threading.Event()
     watcher = threading.Thread(target=_watch, args=(instance, tag, run, progress, stop), daemon=True)

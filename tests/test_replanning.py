@@ -17,7 +17,7 @@ from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
-TEST_MODEL = ModelConfig(n_estimators=40, training_seeds=[9101], tile_size_m=80.0)
+TEST_MODEL = ModelConfig(n_estimators=60, training_seeds=[9101, 9102], tile_size_m=200.0)
 
 
 def _mtimes(artifacts: Path, site: str) -> dict[str, float]:
@@ -29,13 +29,14 @@ def _mtimes(artifacts: Path, site: str) -> dict[str, float]:
 
 
 def _set_key(toml: Path, section: str, key: str, value: str) -> None:
-    text = toml.read_text()
-    header = f"[{section}]"
-    if header in text:
-        text = text.replace(header, f"{header}\n{key} = {value}", 1)
-    else:
-        text += f"\n{header}\n{key} = {value}\n"
-    toml.write_text(text)
+    """Set `[section] key = value` (value as TOML source) in a site.toml."""
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(toml.read_text())
+    data.setdefault(section, {})[key] = tomllib.loads(f"v = {value}")["v"]
+    toml.write_text(tomli_w.dumps(data))
 
 
 def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
@@ -65,10 +66,14 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
     assert "plane_segments" in changed.planned and "proxy_mesh" not in changed.planned
     assert "dsm_shell" not in changed.planned and "semantic_model" not in changed.planned
 
+    veg_table = artifacts / "viewpoints_vegetation" / "alpha.parquet"
+    veg_before = veg_table.read_bytes()
     _set_key(toml, "viewpoints", "vegetation_multiplier", "2.5")
     veg = plan_site(defs, instance, sites["alpha"], until=until)
     assert veg.success, veg.error
-    assert "viewpoints_vegetation" in veg.planned and "viewpoints" in veg.planned
+    assert "viewpoints_vegetation" in veg.planned
+    # the merged table re-runs exactly when the vegetation table's content (data version) changed
+    assert ("viewpoints" in veg.planned) == (veg_table.read_bytes() != veg_before)
     assert not {"viewpoints_building", "viewpoints_ground", "viewpoints_water", "photo_targets"} & set(veg.planned)
 
     _set_key(toml, "classification", "min_region_area_m2", "3.0")

@@ -30,15 +30,16 @@ def ops_code_version(*modules: str) -> str:
     return h.hexdigest()[:12]
 
 
-def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (), deps=(), **kwargs):
-    """Decorator for a per-site asset: site partitions, eager automation, Parquet/Zarr IO manager,
-    parameter-source dependencies and a code version derived from the ops it calls."""
+def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (), deps=(),
+               automation: dg.AutomationCondition | None = None, **kwargs):
+    """Decorator for a per-site asset: site partitions, eager automation (or `automation`), Parquet/Zarr
+    IO manager, parameter-source dependencies and a code version derived from the ops it calls."""
 
     def decorate(fn):
         return dg.asset(
             partitions_def=site_partitions,
             deps=[*(param_key(p) for p in params), *deps],
-            automation_condition=dg.AutomationCondition.eager(),
+            automation_condition=automation or dg.AutomationCondition.eager(),
             code_version=ops_code_version(*ops),
             group_name=group,
             io_manager_key=IO_MANAGER_KEY,
