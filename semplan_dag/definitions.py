@@ -15,6 +15,21 @@ from semplan_dag.sites import SiteStore
 ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety, route, mission, report, checks]
 
 
+def model_config_from_env() -> ModelConfig:
+    """Semantic-model training settings: SEMPLAN_TRAINING_DIR (SUM-format tiles), SEMPLAN_MODEL_TREES,
+    SEMPLAN_MODEL_SEEDS (comma-separated synthetic tile seeds), SEMPLAN_MODEL_TILE_M; defaults = the
+    paper's forest on four 200 m synthetic tiles."""
+    env = os.environ
+    defaults = ModelConfig()
+    seeds = env.get("SEMPLAN_MODEL_SEEDS")
+    return ModelConfig(
+        training_dir=env.get("SEMPLAN_TRAINING_DIR", ""),
+        n_estimators=int(env.get("SEMPLAN_MODEL_TREES", defaults.n_estimators)),
+        training_seeds=[int(x) for x in seeds.split(",")] if seeds else defaults.training_seeds,
+        tile_size_m=float(env.get("SEMPLAN_MODEL_TILE_M", defaults.tile_size_m)),
+    )
+
+
 def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = None,
                       model: ModelConfig | None = None) -> dg.Definitions:
     """Definitions with the sites folder, artifact store and model training taken from arguments or the
@@ -22,7 +37,7 @@ def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = 
     SEMPLAN_TRAINING_DIR, SUM-format training tiles, default none)."""
     sites_dir = sites_dir or os.environ.get("SEMPLAN_SITES_DIR", "data/sites")
     artifacts_dir = artifacts_dir or os.environ.get("SEMPLAN_ARTIFACTS", ".semplan/artifacts")
-    model = model or ModelConfig(training_dir=os.environ.get("SEMPLAN_TRAINING_DIR", ""))
+    model = model or model_config_from_env()
     assets = [sources.site_mesh, *sources.param_sources]
     checks = []
     for module in ASSET_MODULES:

@@ -86,9 +86,25 @@ def read_table(path: UPath) -> pd.DataFrame:
     return with_retries(lambda: pq.read_table(io.BytesIO(path.read_bytes())).to_pandas())
 
 
-def _atomic_bytes(data: bytes, path: UPath) -> None:
+#: Temporaries older than this beside an artifact are left-overs of killed writes.
+STALE_TMP_S = 3600.0
+
+
+def _temporary(path: UPath) -> UPath:
+    """A fresh temporary name beside `path`, removing left-overs of killed writes of the same artifact."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
+    if _is_local(path):
+        for old in path.parent.glob(f".{path.name}.*.tmp"):
+            try:
+                if time.time() - old.stat().st_mtime > STALE_TMP_S:
+                    shutil.rmtree(old.path) if old.is_dir() else old.unlink()
+            except OSError:
+                pass
+    return path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
+
+
+def _atomic_bytes(data: bytes, path: UPath) -> None:
+    tmp = _temporary(path)
 
     def write():
         tmp.write_bytes(data)
@@ -111,8 +127,7 @@ def write_bundle(bundle: ArrayBundle, path: UPath) -> None:
     """Write an ArrayBundle as a Zarr group (one array per key, attrs as JSON) atomically."""
     import zarr
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
+    tmp = _temporary(path)
 
     def write():
         group = zarr.open_group(store=_zarr_store(tmp, read_only=False), mode="w")
@@ -144,8 +159,7 @@ def read_bundle(path: UPath) -> ArrayBundle:
 
 def write_files(bundle: FileBundle, path: UPath) -> None:
     """Write a FileBundle (relative name -> bytes) as a folder atomically."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
+    tmp = _temporary(path)
 
     def write():
         tmp.mkdir(parents=True, exist_ok=True)

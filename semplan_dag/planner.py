@@ -7,6 +7,8 @@ or missing from Dagster's own data-version provenance, and materialize only thos
 
 from __future__ import annotations
 
+import os
+import socket
 import threading
 import time
 import uuid
@@ -115,12 +117,32 @@ def replan_selection(graph, instance: dg.DagsterInstance, site: str) -> list[dg.
     return [k for k in order if k in selected and graph.get(k).is_materializable]
 
 
+def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
+    """Mark runs started by a `semplan plan` process on this host that no longer exists as failed (a
+    killed plan would otherwise stay STARTED and hold automation back). Returns their run ids."""
+    from dagster._core.storage.dagster_run import DagsterRunStatus
+
+    failed = []
+    for record in instance.get_runs(filters=dg.RunsFilter(statuses=[DagsterRunStatus.STARTED],
+                                                          tags={"semplan/host": socket.gethostname()})):
+        pid = int(record.tags.get("semplan/pid", "0"))
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            instance.report_run_failed(record, message=f"the semplan plan process {pid} is gone")
+            failed.append(record.run_id)
+        except PermissionError:
+            pass
+    return failed
+
+
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
               until: Sequence[str] | None = None) -> PlanRun:
     """Register, observe, and materialize what is stale or missing for one site (up to `until`),
     in waves so that an asset re-run with identical output leaves its children fresh."""
     run = PlanRun(site=site.name)
+    fail_orphaned_runs(instance)
     register_site(instance, site.name)
     run.observed = observe_site(instance, site)
     graph = defs.resolve_asset_graph()
@@ -160,7 +182,8 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> Non
     watcher.start()
     try:
         result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET,
-                                        tags={"semplan/plan": tag}, raise_on_error=False)
+                                        tags={"semplan/plan": tag, "semplan/pid": str(os.getpid()),
+                                              "semplan/host": socket.gethostname()}, raise_on_error=False)
     finally:
         stop.set()
         watcher.join()
