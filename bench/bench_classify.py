@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import argparse
 import resource
-import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchlib import peak_mb, timed
 from semplan_ops.classify import (build_training_set, face_areas, label_metrics, postprocess_labels,
                                   predict_face_labels, train_semantic_model, training_meshes)
 from semplan_ops.features import segment_features
@@ -32,20 +32,6 @@ from semplan_ops.synthetic import generate_site
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "data" / "sites" / "demo" / "mesh.ply"
 SUM_TILE = ROOT.parent / "shared" / "data" / "external" / "sum_tiny_test_c.ply"
-
-
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def timed(fn, runs):
-    """(median seconds, last result) of `runs` calls of fn()."""
-    times, out = [], None
-    for _ in range(runs):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
 
 
 def run_stage(name, vertices, faces, colors, model, runs, gt=None):

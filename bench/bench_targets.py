@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import resource
-import statistics
 import time
 from pathlib import Path
 
 import pandas as pd
 
+from benchlib import peak_mb, timed_runs as timed
 from semplan_ops.mesh_io import load_mesh
 from semplan_ops.outlines import terrain_polygons
 from semplan_ops.params import TargetParams
@@ -26,20 +26,6 @@ from semplan_ops.planes import segment_planes
 from semplan_ops.targets import photo_targets
 
 DEMO = Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply"
-
-
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def timed(fn, runs):
-    """(median seconds, all seconds, last result) of `runs` calls of fn()."""
-    times, out = [], None
-    for _ in range(runs):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), times, out
 
 
 def main() -> None:

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
-import statistics
-import time
 
 import numpy as np
 import pandas as pd
 import shapely
 
+from benchlib import peak_mb, timed
 from semplan_ops.mesh_io import load_mesh
 from semplan_ops.params import CameraParams, ViewpointParams
 from semplan_ops.reconstructability import MeshRaycaster, reconstructability, visibility
@@ -29,19 +27,6 @@ from semplan_ops.synthetic import generate_site
 from semplan_ops.targets import building_targets
 from semplan_ops.viewpoints import (_d_max, _views_for_plane, class_viewpoints, merge_viewpoints,
                                     polygon_samples)
-
-
-def peak_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def timed(fn, runs):
-    times, out = [], None
-    for _ in range(runs):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
 
 
 def facet_polygons(site) -> pd.DataFrame:

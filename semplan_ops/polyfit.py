@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 
 from semplan_ops.labels import BUILDING
+from semplan_ops.outlines import circumradii
 from semplan_ops.params import TargetParams
 
 #: Columns of the building polygon table.
@@ -460,15 +461,8 @@ def _alpha_triangles(uv, radius):
     except QhullError:
         return np.empty(0, dtype=object)
     t = uv[tri.simplices]
-    a = np.linalg.norm(t[:, 1] - t[:, 2], axis=1)
-    b = np.linalg.norm(t[:, 0] - t[:, 2], axis=1)
-    c = np.linalg.norm(t[:, 0] - t[:, 1], axis=1)
-    d1, d2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    area2 = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        circ = a * b * c / (2.0 * area2)
-    keep = np.isfinite(circ) & (circ <= radius)
-    return shapely.polygons(t[keep])
+    circ, _ = circumradii(t[:, 0], t[:, 1], t[:, 2])
+    return shapely.polygons(t[circ <= radius])
 
 
 def face_terms(cand: Candidates, points: np.ndarray, planes: Planes, alpha_radius: float):
@@ -745,21 +739,10 @@ def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, 
     """
     xy = points[:, :2]
     empty = (np.zeros((0, 3)), np.zeros(0))
-    try:
-        tri = Delaunay(xy)
-    except QhullError:
+    cells = _alpha_triangles(xy, alpha_radius)
+    if not len(cells):
         return empty
-    t = xy[tri.simplices]
-    a = np.linalg.norm(t[:, 1] - t[:, 2], axis=1)
-    b = np.linalg.norm(t[:, 0] - t[:, 2], axis=1)
-    c = np.linalg.norm(t[:, 0] - t[:, 1], axis=1)
-    d1, d2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-    area2 = np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        keep = (area2 > 1e-12) & (a * b * c / (2.0 * area2) <= alpha_radius)
-    if not keep.any():
-        return empty
-    shape = shapely.simplify(shapely.coverage_union_all(shapely.polygons(t[keep])), params.simplify_tolerance_m)
+    shape = shapely.simplify(shapely.coverage_union_all(cells), params.simplify_tolerance_m)
     rings = [np.asarray(r.coords) for g in getattr(shape, "geoms", [shape]) if g.geom_type == "Polygon"
              for r in [g.exterior, *g.interiors]]
     if not rings:
