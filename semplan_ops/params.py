@@ -309,6 +309,9 @@ class SafetyParams(ParamGroup):
     cell_size_m: float = _p(1.0, 0.1, 5.0, doc="DSM grid interval, m")
     max_rotation_deg: float = _p(60.0, 0.0, 90.0, lo_open=True)
     rotation_step_deg: float = _p(2.0, 0.0, 30.0, lo_open=True)
+    # Beyond the paper: before a view is dropped, the rotation sweep is retried at these fractions of its
+    # distance (finer GSD), which saves the facades of courtyards and narrow streets; () = paper's rule.
+    closer_distance_factors: tuple = _p((0.75, 0.5), 0.0, 1.0, lo_open=True, hi_open=True)
 
 
 @dataclass(frozen=True)

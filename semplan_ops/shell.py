@@ -433,14 +433,17 @@ def adjust_viewpoints(views: pd.DataFrame, collider: ShellCollider, params: Safe
     is blocked (`sight_lines_blocked`). An unsafe view is rotated about its sample in the vertical
     plane containing its view direction, upwards (towards straight above the sample), in
     rotation_step_deg steps; the first step at which both tests pass gives its new pose ("moved"),
-    else, past max_rotation_deg, it is "dropped" (its row keeps the original pose). All views still
-    unsafe at step k are evaluated together. Moved views keep their photography distance and aim at
-    the sample (pitch/yaw recomputed by camera.pitch_yaw_from_direction).
+    else the same sweep (from 0 deg) is tried at each of params.closer_distance_factors x the distance,
+    and past all of them the view is "dropped" (its row keeps the original pose). All views still unsafe
+    at step k are evaluated together. Moved views aim at the sample (pitch/yaw recomputed by
+    camera.pitch_yaw_from_direction) and keep their distance unless a closer sweep found them.
 
     Returns a copy with all rows and the added columns safety_status ("unchanged" | "moved" |
     "dropped"), rotation_deg (0 unchanged, the rotation for moved, NaN dropped), safety_reason
-    ("", "box collides", "line of sight blocked", or "no free pose within <max> deg" for dropped)
-    and clearance_m (distance of the final pose to the shell, m).
+    ("", "box collides", "line of sight blocked", or "no free pose within <max> deg" for dropped),
+    distance_factor (final / planned photography distance: 1, or one of closer_distance_factors when
+    the sweep only found a free pose closer in) and clearance_m (distance of the final pose to the
+    shell, m).
     """
     required = ["x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z"]
     missing = [c for c in required if c not in views.columns]
@@ -455,23 +458,32 @@ def adjust_viewpoints(views: pd.DataFrame, collider: ShellCollider, params: Safe
     unsafe = box_hit | sight_hit
     reason = np.where(box_hit, REASON_BOX, np.where(sight_hit, REASON_SIGHT, "")).astype(object)
     rotation = np.where(unsafe, np.nan, 0.0)
+    distance_factor = np.ones(len(out))
     new_pos = pos.copy()
     pending = np.flatnonzero(unsafe)
     offset = pos - sample
     # Rotation stops at straight above the sample, so the applied angle may be less than k steps.
     headroom = 90.0 - np.degrees(np.arctan2(offset[:, 2], np.hypot(offset[:, 0], offset[:, 1])))
     n_steps = int(np.floor(params.max_rotation_deg / params.rotation_step_deg + 1e-9))
-    for k in range(1, n_steps + 1):
+    # The paper's sweep at the planned distance first; then (beyond the paper) the same sweep closer in,
+    # for walls whose view space is narrower than the distance (courtyards, narrow streets).
+    for factor in (1.0, *params.closer_distance_factors):
         if pending.size == 0:
             break
-        angle = k * params.rotation_step_deg
-        cand = sample[pending] + _rotate_up(offset[pending], np.full(pending.size, angle))
-        free = ~collider.boxes_collide(cand, half)
-        free[free] = ~sight_lines_blocked(collider, cand[free], sample[pending[free]])
-        done = pending[free]
-        new_pos[done] = cand[free]
-        rotation[done] = np.minimum(angle, headroom[done])
-        pending = pending[~free]
+        if factor * np.linalg.norm(offset[pending], axis=1).max(initial=0.0) <= half:
+            continue
+        for k in range(0 if factor < 1.0 else 1, n_steps + 1):
+            if pending.size == 0:
+                break
+            angle = k * params.rotation_step_deg
+            cand = sample[pending] + factor * _rotate_up(offset[pending], np.full(pending.size, angle))
+            free = ~collider.boxes_collide(cand, half)
+            free[free] = ~sight_lines_blocked(collider, cand[free], sample[pending[free]])
+            done = pending[free]
+            new_pos[done] = cand[free]
+            rotation[done] = np.minimum(angle, headroom[done])
+            distance_factor[done] = factor
+            pending = pending[~free]
     status = np.where(~unsafe, "unchanged", "moved").astype(object)
     status[pending] = "dropped"
     reason[pending] = f"no free pose within {params.max_rotation_deg:g} deg"
@@ -484,6 +496,7 @@ def adjust_viewpoints(views: pd.DataFrame, collider: ShellCollider, params: Safe
         out.loc[moved, "yaw_deg"] = yaw
     out["safety_status"] = pd.Series(status, index=out.index, dtype=object).astype(str)
     out["rotation_deg"] = rotation
+    out["distance_factor"] = distance_factor
     out["safety_reason"] = pd.Series(reason, index=out.index, dtype=object).astype(str)
     out["clearance_m"] = collider.clearance(out[["x", "y", "z"]].to_numpy(dtype=np.float64)) if len(out) \
         else np.zeros(0)

@@ -245,3 +245,33 @@ def test_bad_inputs_raise_clear_errors(site):
         collider.boxes_collide(np.zeros((1, 3)), 0.0)
     with pytest.raises(ShellError, match="missing columns"):
         adjust_viewpoints(pd.DataFrame({"x": [0.0]}), collider)
+
+
+def test_courtyard_facade_view_moves_closer_instead_of_being_dropped():
+    """A U-shaped courtyard 10 m wide between 30 m wings: a 15 m facade view has no free pose within
+    60 deg at 15 m, but has one closer in; with the paper's rule only (no closer factors) it is dropped."""
+    import trimesh
+
+    from semplan_ops.params import SafetyParams
+
+    ground = trimesh.creation.box(extents=(120, 120, 1.0))
+    ground.apply_translation((0, 0, -0.5))
+    wings = [trimesh.creation.box(extents=(10, 40, 30)), trimesh.creation.box(extents=(10, 40, 30))]
+    wings[0].apply_translation((-10, 0, 15))
+    wings[1].apply_translation((10, 0, 15))
+    back = trimesh.creation.box(extents=(30, 10, 30))
+    back.apply_translation((0, 25, 15))
+    mesh = trimesh.util.concatenate([ground, *wings, back])
+    collider = ShellCollider(build_dsm_shell(mesh.vertices, mesh.faces, 0.5))
+    sample = np.array([-5.0, 0.0, 6.0])          # inner face of the west wing, facing +x
+    view = sample + np.array([15.0, 0.0, 0.0])   # lands inside the east wing
+    views = pd.DataFrame({"view_id": [0], "x": [view[0]], "y": [view[1]], "z": [view[2]], "pitch_deg": [0.0],
+                          "yaw_deg": [270.0], "target_x": [sample[0]], "target_y": [sample[1]],
+                          "target_z": [sample[2]]})
+    out = adjust_viewpoints(views, collider, SafetyParams(d_safe=3.0))
+    assert out.safety_status.iloc[0] == "moved" and out.distance_factor.iloc[0] < 1.0
+    p = out[["x", "y", "z"]].to_numpy()
+    assert not collider.boxes_collide(p, 3.0, backend="fcl")[0]
+    assert np.linalg.norm(p[0] - sample) == pytest.approx(15.0 * out.distance_factor.iloc[0])
+    paper = adjust_viewpoints(views, collider, SafetyParams(d_safe=3.0, closer_distance_factors=()))
+    assert paper.safety_status.iloc[0] == "dropped"
