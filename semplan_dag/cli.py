@@ -96,9 +96,10 @@ def cmd_plan(args) -> int:
 
         run = plan_site(defs, instance, site, progress, until=args.until)
         if not run.success:
+            # what did materialise (e.g. the plan and report when only the mission files were refused)
+            # is still exported below; the exit status says the plan is incomplete
             status = _fail(f"site {site.name}: {run.error}")
-            continue
-        if not run.planned:
+        elif not run.planned:
             print("  everything up to date; nothing re-materialised")
         out = Path(args.out) if args.out and not args.all else Path("out") / site.name
         try:

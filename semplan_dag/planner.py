@@ -237,7 +237,23 @@ def _report_missed_steps(result, run: PlanRun, progress) -> None:
                 progress(step, seconds, "ok" if ok else "FAILED")
 
 
+def _failed_checks(result) -> list[str]:
+    """One line per failed blocking check of a run: its name and its metadata (what failed, by how much)."""
+    lines = []
+    for event in result.all_events:
+        if event.event_type == DagsterEventType.ASSET_CHECK_EVALUATION:
+            evaluation = event.event_specific_data
+            if not evaluation.passed and evaluation.blocking:
+                facts = ", ".join(f"{k} {getattr(v, 'value', v)}" for k, v in evaluation.metadata.items())
+                lines.append(f"check {evaluation.check_name} on {evaluation.asset_key.to_user_string()} failed "
+                             f"({facts}); the mission files were not written")
+    return lines
+
+
 def _failure_message(result) -> str:
+    checks = _failed_checks(result)
+    if checks:
+        return "; ".join(checks)
     for event in result.all_events:
         if event.event_type == DagsterEventType.STEP_FAILURE:
             error = event.step_failure_data.error

@@ -238,20 +238,29 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
                              "give a take-off point on open ground")
         i, j = cell(xy)
         return np.array([xy[0], xy[1], float(elev[i, j])])
-    ground = np.asarray(face_labels) == GROUND
-    if not ground.any():
-        raise RouteError("[site] takeoff: the site has no ground faces to take off from; set "
+    labels = np.asarray(face_labels)
+    centroids_all = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+    # Open ground first; on cramped or poorly classified sites relax to any non-building surface and to
+    # a smaller open radius before giving up.
+    candidates = None
+    for allowed in (labels == GROUND, labels != BUILDING):
+        for radius in (open_radius_m, open_radius_m / 2.5, 0.0):
+            if not allowed.any():
+                continue
+            centroids = centroids_all[allowed]
+            r = max(0, int(np.ceil(radius / d)))
+            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+            top = ndimage.maximum_filter(elev, footprint=(xx ** 2 + yy ** 2) <= r * r, mode="nearest")
+            i, j = cell(centroids[:, :2])
+            open_ground = top[i, j] <= centroids[:, 2] + 0.5
+            if open_ground.any():
+                candidates = centroids[open_ground]
+                break
+        if candidates is not None:
+            break
+    if candidates is None:
+        raise RouteError("[site] takeoff: no open, non-building surface found to take off from; set "
                          "takeoff = [x, y] (input frame) in the site's site.toml")
-    centroids = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[ground]].mean(axis=1)
-    r = max(1, int(np.ceil(open_radius_m / d)))
-    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-    top = ndimage.maximum_filter(elev, footprint=(xx ** 2 + yy ** 2) <= r * r, mode="nearest")
-    i, j = cell(centroids[:, :2])
-    open_ground = top[i, j] <= centroids[:, 2] + 0.5
-    if not open_ground.any():
-        raise RouteError("[site] takeoff: no open ground found (every ground face is under or next to an "
-                         "obstacle); set takeoff = [x, y] (input frame) in the site's site.toml")
-    candidates = centroids[open_ground]
     lo, hi = np.asarray(vertices).min(axis=0), np.asarray(vertices).max(axis=0)
     centre = (lo[:2] + hi[:2]) / 2
     return candidates[int(np.argmin(np.linalg.norm(candidates[:, :2] - centre, axis=1)))].copy()

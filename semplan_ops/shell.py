@@ -112,7 +112,8 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     cell's top is the max of its 9 lattice hits and of the mesh vertices falling in the cell. A wall
     crossing the cell reaches the cell's edges, where lattice points sample the roof behind it; only
     detail narrower than half a cell that falls between lattice points and has no vertex in the cell
-    can be under-estimated. Cells with no hit hold base_z.
+    can be under-estimated. Cells with no surface at all above them (holes of the proxy) take the
+    elevation of the nearest observed cell: unknown space is not free space.
     """
     cell_size = _check_cell_size(cell_size)
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -144,6 +145,16 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     ij[:, 0] = np.clip(ij[:, 0], 0, m - 1)
     ij[:, 1] = np.clip(ij[:, 1], 0, n - 1)
     np.maximum.at(elevation, (ij[:, 0], ij[:, 1]), used[:, 2])
+    # Holes of the proxy (no surface above a cell: unreconstructed glass, water, tile gaps) are unknown
+    # space, not free space down to base_z: they take the elevation of the nearest observed cell.
+    observed = np.lib.stride_tricks.sliding_window_view(np.isfinite(t).reshape(hits.shape), (3, 3))[::2, ::2]
+    observed = observed.any(axis=(2, 3))
+    observed[ij[:, 0], ij[:, 1]] = True
+    if not observed.all():
+        from scipy import ndimage
+
+        nearest = ndimage.distance_transform_edt(~observed, return_distances=False, return_indices=True)
+        elevation = elevation[nearest[0], nearest[1]]
     return DSMShell(elevation=np.maximum(elevation, base_z), cell_size=cell_size,
                     origin_xy=shell_origin, base_z=base_z)
 

@@ -66,15 +66,17 @@ def test_dsm_of_box_is_box_top_over_footprint_and_ground_outside(site):
     assert len(lo) == 3600 and np.all(hi[:, 2] > lo[:, 2])
 
 
-def test_cells_with_no_mesh_hold_base_z():
-    # Two boxes on no ground, x in [0, 4.2] and [14.1, 18.1]: 0.5 m cells 9..27 lie over nothing.
+def test_holes_take_the_nearest_observed_elevation():
+    # Two boxes on no ground, x in [0, 4.2] and [14.1, 18.1]: 0.5 m cells 9..27 lie over nothing. Unknown
+    # space is not free space: each hole cell takes the top of the nearest observed cell.
     parts = trimesh.util.concatenate([_box([4.2, 4, 6], [2.1, 2, 3]), _box([4, 4, 3], [16.1, 2, 1.5])])
     shell = build_dsm_shell(parts.vertices, parts.faces, 0.5)
     assert shell.base_z == 0.0 and shell.shape == (37, 8)
     np.testing.assert_allclose(shell.elevation[:9], 6.0, atol=1e-4)
-    np.testing.assert_allclose(shell.elevation[9:28], 0.0)
+    np.testing.assert_allclose(shell.elevation[9:18], 6.0, atol=1e-4)
+    np.testing.assert_allclose(shell.elevation[19:28], 3.0, atol=1e-4)
     np.testing.assert_allclose(shell.elevation[28:], 3.0, atol=1e-4)
-    assert ShellCollider(shell).n_boxes == 18 * 8
+    assert ShellCollider(shell).n_boxes == 37 * 8
 
 
 def test_grid_box_test_agrees_with_fcl(site):

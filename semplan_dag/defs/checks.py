@@ -1,18 +1,15 @@
-"""Blocking asset checks on the route: a failing check stops `flight_mission` from being written and
-its metadata names the failing view or leg."""
+"""Blocking asset checks on the measured plan (`plan_report`): a failing check stops `flight_mission`
+(which depends on the report) from being written, while the report itself, which says why, is kept.
+The metadata names the failing views, legs or sorties."""
 
 import dagster as dg
 import numpy as np
 import pandas as pd
 
-from semplan_dag.artifacts import ArrayBundle
-from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
+from semplan_dag.artifacts import ArrayBundle, FileBundle
+from semplan_dag.convert import bundle_to_shell
 from semplan_dag.defs.common import site_partitions
-from semplan_dag.defs.report import evaluation_labels
 from semplan_dag.sites import SiteStore
-from semplan_ops.evaluate import evaluate_plan
-from semplan_ops.route import route_summary
-from semplan_ops.energy import EnergyModel
 from semplan_ops.shell import ShellCollider
 
 #: Legs within this horizontal distance of home at both ends are the vertical take-off / landing.
@@ -28,12 +25,13 @@ def _legs(route: pd.DataFrame, home: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return start, xyz, route["order"].to_numpy()
 
 
-@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
-                additional_ins={"dsm_shell": dg.AssetIn(), "energy_graph": dg.AssetIn()},
+@dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
+                additional_ins={"aco_route": dg.AssetIn(), "dsm_shell": dg.AssetIn(), "energy_graph": dg.AssetIn()},
                 description="No viewpoint and no route leg comes within d_safe of the safety shell "
                             "(vertical take-off and landing at home excepted).")
-def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
-                         dsm_shell: ArrayBundle, energy_graph: ArrayBundle) -> dg.AssetCheckResult:
+def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStore, plan_report,
+                         aco_route: pd.DataFrame, dsm_shell: ArrayBundle, energy_graph: ArrayBundle
+                         ) -> dg.AssetCheckResult:
     d_safe = sites.params(context.partition_key).safety.d_safe
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     home = np.asarray(energy_graph["home"], dtype=np.float64)
@@ -53,9 +51,10 @@ def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStor
                   "d_safe_m": d_safe})
 
 
-@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
+@dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
+                additional_ins={"aco_route": dg.AssetIn()},
                 description="Every sortie's energy is within the usable battery.")
-def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteStore,
+def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteStore, plan_report,
                            aco_route: pd.DataFrame) -> dg.AssetCheckResult:
     route = sites.params(context.partition_key).route
     usable_j = route.usable_battery_fraction * route.battery_wh * 3600.0
@@ -68,23 +67,14 @@ def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteSt
                   "over_budget_sorties": [int(k) for k in over.index]})
 
 
-@dg.asset_check(asset="aco_route", blocking=True, partitions_def=site_partitions,
-                additional_ins={"proxy_mesh": dg.AssetIn(), "segmented_mesh": dg.AssetIn(),
-                                "sky_view_ratios": dg.AssetIn(), "energy_graph": dg.AssetIn()},
+@dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
                 description="Building coverage (area share with reconstructability H >= 1.3, measured by "
                             "the evaluator from the final poses) reaches [report] building_coverage_min.")
-def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
-                      proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle, sky_view_ratios: pd.DataFrame,
-                      energy_graph: ArrayBundle) -> dg.AssetCheckResult:
-    params = sites.params(context.partition_key)
-    mesh = bundle_to_mesh(proxy_mesh)
-    labels = evaluation_labels(mesh, segmented_mesh)
-    summary = route_summary(aco_route, energy_graph["home"], EnergyModel.from_params(params.route))
-    result = evaluate_plan(mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route, summary,
-                           params.viewpoints, params.camera, params.report)
-    coverage = result["coverage_by_class"].get("building")
+def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore,
+                      plan_report: FileBundle) -> dg.AssetCheckResult:
+    threshold = sites.params(context.partition_key).report.building_coverage_min
+    coverage = plan_report.attrs["coverage_by_class"].get("building")
     if coverage is None:
         return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})
-    return dg.AssetCheckResult(
-        passed=bool(coverage >= params.report.building_coverage_min),
-        metadata={"building_coverage": float(coverage), "threshold": params.report.building_coverage_min})
+    return dg.AssetCheckResult(passed=bool(coverage >= threshold),
+                               metadata={"building_coverage": float(coverage), "threshold": threshold})

@@ -12,7 +12,8 @@ from semplan_ops.mission import MissionError, build_missions
 
 
 @site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission", "geodesy"),
-            # eager, and never past a failed blocking check of the route
+            deps=["plan_report"],
+            # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),
             description="Mission files a pilot can fly: mission.waypoints (QGC WPL 110), mission.plan, "
                         "mission.kmz (DJI WPML) per sortie, and route.geojson.")
