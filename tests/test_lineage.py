@@ -77,6 +77,9 @@ DESIGN_EDGES: dict[str, set[str]] = {
     "flight_mission": {"aco_route"},
     "plan_report": {"aco_route", "sky_view_ratios"},
 }
+#: Deliberate deviation from DESIGN.md's table: the mission is written after the measured plan, whose
+#: blocking checks (clearance, battery, building coverage) guard it while the report itself is kept.
+DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"}}
 #: Assets beyond DESIGN.md's table, with their inputs: the comparison baselines of the plan report (§4 of the
 #: paper), flown with the same energy model over the same shell.
 EXTRA_EDGES: dict[str, set[str]] = {
@@ -87,7 +90,7 @@ SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
 #: (plus the baselines, whose routes use the same energy model).
 ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric", "baseline_oblique"}
-#: Coverage on these tiny sites is not what this test is about: the route's blocking coverage check is disabled.
+#: Coverage on these tiny sites is not what this test is about: the report's blocking coverage check is disabled.
 SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
 
 ASSET_GRAPH_QUERY = """
@@ -284,7 +287,7 @@ def test_lineage_staleness_and_automation(env, tmp_path):
             data_deps = served[asset] - params
             assert design <= data_deps, f"{asset}: missing DESIGN.md inputs {design - data_deps}"
             # extra inputs are fine only when DESIGN.md's graph already has them upstream (no new lineage)
-            extra = data_deps - design - set(EXTRA_EDGES)
+            extra = data_deps - design - set(EXTRA_EDGES) - DEVIATION_EDGES.get(asset, set())
             assert extra <= lineage[asset], f"{asset}: inputs {extra} are not upstream of it in DESIGN.md"
             if asset not in SOURCES and asset != "semantic_model":
                 assert served[asset] & params, f"{asset} depends on no parameter section"
@@ -292,6 +295,7 @@ def test_lineage_staleness_and_automation(env, tmp_path):
             # "plan_report | all of the above": every per-site asset but the mission files (a sibling export)
             served_lineage = _closure({a: d - params for a, d in served.items()})["plan_report"]
             assert present - {"plan_report", "flight_mission"} <= served_lineage
+            assert "plan_report" in served["flight_mission"]
         children_of_route = {a for a, deps in served.items() if "route_params" in deps}
         assert children_of_route <= ROUTE_SCOPE
 

@@ -82,4 +82,10 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
     assert "segmented_mesh" in cls.planned
     assert not {"segment_features", "plane_segments", "proxy_mesh"} & set(cls.planned)
 
+    _set_key(toml, "features", "ground_radius_m", "25.0")
+    feat = plan_site(defs, instance, sites["alpha"], until=until)
+    assert feat.success, feat.error
+    assert "segment_features" in feat.planned
+    assert not {"plane_segments", "proxy_mesh", "semantic_model", "dsm_shell"} & set(feat.planned)
+
     assert _mtimes(artifacts, "beta") == beta_before
