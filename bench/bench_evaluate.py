@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import argparse
 import resource
-import statistics
 import time
 from pathlib import Path
 
+from benchlib import timed
 from semplan_ops.aco import solve_route
 from semplan_ops.baselines import geometric_viewpoints, oblique_viewpoints
 from semplan_ops.energy import EnergyModel, build_energy_graph
@@ -27,16 +27,6 @@ from semplan_ops.reconstructability import MeshRaycaster
 from semplan_ops.report import report_figures_png, report_html, report_json
 from semplan_ops.route import home_point, plan_sorties, route_summary, route_table
 from semplan_ops.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-
-
-def timed(fn, repeats: int):
-    """(result of the last run, median seconds over repeats)."""
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return out, statistics.median(times)
 
 
 def peak_rss_mb() -> float:
@@ -61,12 +51,12 @@ def main() -> None:
     home = home_point(v, f, labels, shell)
     model = EnergyModel.from_params(route_params)
 
-    samples, t_samples = timed(lambda: surface_samples(v, f, rep.samples_per_m2), args.repeats)
+    t_samples, samples = timed(lambda: surface_samples(v, f, rep.samples_per_m2), args.repeats)
     print(f"surface samples: {len(samples[0])} at {rep.samples_per_m2} /m^2 in {t_samples * 1e3:.0f} ms")
     plans = {}
     for name, make in (("geometric", lambda: geometric_viewpoints(v, f, vp, cam, face_labels=labels)),
                        ("oblique", lambda: oblique_viewpoints(v, f, rep, vp, cam, labels, raycaster))):
-        views, t_make = timed(make, args.repeats)
+        t_make, views = timed(make, args.repeats)
         adjusted = adjust_viewpoints(views, collider, safety)
         final = adjusted[adjusted["safety_status"] != "dropped"].reset_index(drop=True)
         t = time.perf_counter()
@@ -75,7 +65,7 @@ def main() -> None:
         route = route_table(graph, sorties, model)
         summary = route_summary(route, home, model)
         t_route = time.perf_counter() - t
-        ev, t_eval = timed(lambda: evaluate_plan(v, f, labels, final, route, summary, vp, cam, rep, collider,
+        t_eval, ev = timed(lambda: evaluate_plan(v, f, labels, final, route, summary, vp, cam, rep, collider,
                                                  raycaster, samples), args.repeats)
         plans[name] = (final, route, ev)
         print(f"{name}: {len(views)} views generated in {t_make * 1e3:.0f} ms, {len(final)} after the shell "
@@ -88,8 +78,8 @@ def main() -> None:
     cmp = compare(geo, {"oblique": plans["oblique"][2]})
     print("\n".join(cmp["comparison_lines"]))
     final, route, _ = plans["geometric"]
-    page, t_html = timed(lambda: report_html(geo, cmp, v, f, labels, final, route, "demo"), args.repeats)
-    png, t_png = timed(lambda: report_figures_png(geo, cmp, v, f, labels, final, route), args.repeats)
+    t_html, page = timed(lambda: report_html(geo, cmp, v, f, labels, final, route, "demo"), args.repeats)
+    t_png, png = timed(lambda: report_figures_png(geo, cmp, v, f, labels, final, route), args.repeats)
     report_json(geo, cmp, {"evaluate": 0.0})
     if args.html:
         args.html.write_text(page)
