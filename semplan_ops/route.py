@@ -129,6 +129,14 @@ def _unit_views(graph: EnergyGraph, entry: int) -> np.ndarray:
     return views if graph.strip_nodes[s, 0] == entry else views[::-1]
 
 
+def leg_starts(xyz: np.ndarray, sortie: np.ndarray, home) -> np.ndarray:
+    """Start point (N, 3) of the leg arriving at each route row: the previous row of its sortie, or home
+    for a sortie's first row. xyz (N, 3) row positions, sortie (N,) sortie of each row, home (3,)."""
+    prev = np.vstack([np.asarray(home, dtype=np.float64)[None], xyz[:-1]])
+    prev[np.r_[True, sortie[1:] != sortie[:-1]]] = home
+    return prev
+
+
 def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.DataFrame:
     """The flight order as the `route.parquet` table (LOCAL x, y, z; the exporter adds the origin).
 
@@ -165,9 +173,7 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
     xyz = np.vstack(xyz_parts)
     sortie = np.concatenate(sortie_parts)
     photo = np.concatenate(photo_parts)
-    first = np.r_[True, sortie[1:] != sortie[:-1]]
-    prev = np.vstack([graph.home[None], xyz[:-1]])
-    prev[first] = graph.home
+    prev = leg_starts(xyz, sortie, graph.home)
     leg = model.leg_energy(prev, xyz) + np.where(photo, graph.photo_energy_j, 0.0)
     pitch = np.full(len(vid), np.nan)
     yaw = np.full(len(vid), np.nan)
@@ -188,9 +194,7 @@ def route_summary(table: pd.DataFrame, home, model: EnergyModel) -> dict:
     """Plan figures of a route table: energy_wh, battery_pct (of one battery, as the paper reports),
     n_sorties, n_images, path_length_m (everything flown, home legs included), sortie_energy_wh list."""
     xyz = table[["x", "y", "z"]].to_numpy(np.float64)
-    sortie = table["sortie"].to_numpy()
-    prev = np.vstack([np.asarray(home, dtype=np.float64)[None], xyz[:-1]])
-    prev[np.r_[True, sortie[1:] != sortie[:-1]]] = home
+    prev = leg_starts(xyz, table["sortie"].to_numpy(), home)
     energy = float(table["leg_energy_j"].sum())
     per = table.groupby("sortie")["leg_energy_j"].sum() / 3600.0
     return {

@@ -10,19 +10,11 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_shell
 from semplan_dag.defs.common import site_partitions
 from semplan_dag.sites import SiteStore
+from semplan_ops.route import leg_starts
 from semplan_ops.shell import ShellCollider
 
 #: Legs within this horizontal distance of home at both ends are the vertical take-off / landing.
 _HOME_COLUMN_M = 0.5
-
-
-def _legs(route: pd.DataFrame, home: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(start (N,3), end (N,3), order (N,)) of every leg, the first of each sortie starting at home."""
-    xyz = route[["x", "y", "z"]].to_numpy(np.float64)
-    sortie = route["sortie"].to_numpy()
-    start = np.vstack([home[None], xyz[:-1]])
-    start[np.r_[True, sortie[1:] != sortie[:-1]]] = home
-    return start, xyz, route["order"].to_numpy()
 
 
 @dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
@@ -38,7 +30,9 @@ def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStor
     photos = aco_route[aco_route["view_id"] >= 0]
     clearance = collider.clearance(photos[["x", "y", "z"]].to_numpy())
     bad_views = photos["view_id"].to_numpy()[clearance < d_safe - 1e-6]
-    a, b, order = _legs(aco_route, home)
+    b = aco_route[["x", "y", "z"]].to_numpy(np.float64)
+    a = leg_starts(b, aco_route["sortie"].to_numpy(), home)
+    order = aco_route["order"].to_numpy()
     at_home = (np.linalg.norm(a[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M) | \
               (np.linalg.norm(b[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M)
     blocked = collider.segments_blocked(a[~at_home], b[~at_home], d_safe)

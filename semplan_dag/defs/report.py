@@ -2,6 +2,7 @@
 the mission files."""
 
 import base64
+import json
 
 import dagster as dg
 import numpy as np
@@ -16,7 +17,7 @@ from semplan_ops.energy import EnergyModel
 from semplan_ops.evaluate import compare, evaluate_plan, surface_samples
 from semplan_ops.reconstructability import MeshRaycaster
 from semplan_ops.report import report_figures_png, report_html, report_json, report_markdown
-from semplan_ops.route import route_views
+from semplan_ops.route import route_summary, route_views
 from semplan_ops.shell import ShellCollider, adjust_viewpoints
 
 BASELINE_PARAMS = ("viewpoints", "camera", "safety", "route", "report")
@@ -48,22 +49,23 @@ def _baseline(kind: str, context, sites: SiteStore, proxy_mesh: ArrayBundle, seg
                      **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
 
 
-@site_asset(group="report", params=BASELINE_PARAMS, ops=("baselines", "route", "shell"),
-            description="Geometry-only baseline (like Metashape's Plan Mission): views over the whole proxy "
-                        "surface at the building distance, same overlaps, shell and solver.")
-def baseline_geometric(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
-                       segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
-                       energy_graph: ArrayBundle) -> dg.Output[ArrayBundle]:
-    return _baseline("geometric", context, sites, proxy_mesh, segmented_mesh, dsm_shell, energy_graph)
+def _baseline_asset(kind: str, description: str):
+    @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS, ops=("baselines", "route", "shell"),
+                description=description)
+    def _asset(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
+               energy_graph: ArrayBundle) -> dg.Output[ArrayBundle]:
+        return _baseline(kind, context, sites, proxy_mesh, segmented_mesh, dsm_shell, energy_graph)
+
+    return _asset
 
 
-@site_asset(group="report", params=BASELINE_PARAMS, ops=("baselines", "route", "shell"),
-            description="Oblique photogrammetry baseline: a grid at a fixed altitude with nadir plus four "
-                        "oblique directions (§4.2.2).")
-def baseline_oblique(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
-                     segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
-                     energy_graph: ArrayBundle) -> dg.Output[ArrayBundle]:
-    return _baseline("oblique", context, sites, proxy_mesh, segmented_mesh, dsm_shell, energy_graph)
+baseline_geometric = _baseline_asset(
+    "geometric", "Geometry-only baseline (like Metashape's Plan Mission): views over the whole proxy surface "
+                 "at the building distance, same overlaps, shell and solver.")
+baseline_oblique = _baseline_asset(
+    "oblique", "Oblique photogrammetry baseline: a grid at a fixed altitude with nadir plus four oblique "
+               "directions (§4.2.2).")
 
 
 def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
@@ -103,7 +105,6 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     samples = surface_samples(mesh.vertices, mesh.faces, params.report.samples_per_m2)
     model = EnergyModel.from_params(params.route)
-    from semplan_ops.route import route_summary
 
     def score(views, route, summary):
         return evaluate_plan(mesh.vertices, mesh.faces, labels, views, route, summary, params.viewpoints,
@@ -115,8 +116,6 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     comparison = compare(plan, baselines)
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
-    import json
-
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,
                        site_name=context.partition_key)
     png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route)
