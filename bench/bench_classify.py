@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from benchlib import peak_mb, timed
-from semplan_ops.classify import (build_training_set, face_areas, label_metrics, postprocess_labels,
+from semplan_ops.segmentation.classify import (build_training_set, face_areas, label_metrics, postprocess_labels,
                                   predict_face_labels, train_semantic_model, training_meshes)
-from semplan_ops.features import segment_features
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.params import ModelParams, SynthParams
-from semplan_ops.planes import segment_planes
-from semplan_ops.synthetic import generate_site
+from semplan_ops.segmentation.features import segment_features
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import ModelParams, SynthParams
+from semplan_ops.segmentation.planes import segment_planes
+from semplan_ops.synthetic.generator import generate_site
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "data" / "sites" / "demo" / "mesh.ply"

@@ -32,8 +32,8 @@ def prepare(root: Path, n_sites: int, size_m: float) -> tuple[Path, Path]:
     from semplan_dag.deploy import write_instance_config
     from semplan_dag.planner import plan_site
     from semplan_dag.sites import discover_sites
-    from semplan_ops.params import SynthParams
-    from semplan_ops.synthetic import synth_site_dir
+    from semplan_ops.core.params import SynthParams
+    from semplan_ops.synthetic.generator import synth_site_dir
 
     sites = root / "sites"
     for i in range(n_sites):

@@ -17,16 +17,16 @@ import time
 from pathlib import Path
 
 from benchlib import timed
-from semplan_ops.aco import solve_route
-from semplan_ops.baselines import geometric_viewpoints, oblique_viewpoints
-from semplan_ops.energy import EnergyModel, build_energy_graph
-from semplan_ops.evaluate import compare, evaluate_plan, surface_samples
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.params import CameraParams, ReportParams, RouteParams, SafetyParams, ViewpointParams
-from semplan_ops.reconstructability import MeshRaycaster
-from semplan_ops.report import report_figures_png, report_html, report_json
-from semplan_ops.route import home_point, plan_sorties, route_summary, route_table
-from semplan_ops.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
+from semplan_ops.route.aco import solve_route
+from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_viewpoints
+from semplan_ops.route.energy import EnergyModel, build_energy_graph
+from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, SafetyParams, ViewpointParams
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.evaluation.report import report_figures_png, report_html, report_json
+from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, route_table
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
 
 
 def peak_rss_mb() -> float:

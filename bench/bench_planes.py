@@ -1,7 +1,7 @@
-"""Benchmark of §3.3.1 plane segmentation (`semplan_ops.planes.segment_planes`).
+"""Benchmark of §3.3.1 plane segmentation (`semplan_ops.segmentation.planes.segment_planes`).
 
 Meshes: the bundled demo site (data/sites/demo/mesh.ply read with mesh_io.load_mesh) and a >= 500k-face
-synthetic site (480 m x 480 m, semplan_ops.synthetic.generate_site). Each mesh is measured in a fresh worker process with an empty
+synthetic site (480 m x 480 m, semplan_ops.synthetic.generator.generate_site). Each mesh is measured in a fresh worker process with an empty
 numba cache, so the first call gives the JIT compile time; then the median of 3 timed runs (compile
 excluded) and the peak resident memory above the worker's baseline (arrays loaded, kernels compiled).
 Single-threaded numba/BLAS. Run: `.venv/bin/python bench/bench_planes.py`.
@@ -29,8 +29,8 @@ def _rss_mb() -> float:
 
 
 def _worker(npz: str) -> None:
-    from semplan_ops.params import SegmentationParams
-    from semplan_ops.planes import segment_planes
+    from semplan_ops.core.params import SegmentationParams
+    from semplan_ops.segmentation.planes import segment_planes
 
     data = np.load(npz)
     vertices, faces, colors = data["vertices"], data["faces"], data["face_colors"]
@@ -62,9 +62,9 @@ def _measure(name: str, vertices, faces, colors, tmp: Path) -> dict:
 
 
 def main() -> None:
-    from semplan_ops.mesh_io import load_mesh
-    from semplan_ops.params import SynthParams
-    from semplan_ops.synthetic import generate_site
+    from semplan_ops.core.mesh_io import load_mesh
+    from semplan_ops.core.params import SynthParams
+    from semplan_ops.synthetic.generator import generate_site
 
     demo = load_mesh(Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply")
     large = generate_site(1, SynthParams(size_m=480.0, n_buildings=30, n_trees=230, n_water=3, n_roads=6,

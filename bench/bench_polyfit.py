@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from semplan_ops.labels import fold_sum_labels
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.params import TargetParams
-from semplan_ops.polyfit import model_mesh, reconstruct_buildings
-from semplan_ops.synthetic import generate_site
+from semplan_ops.core.labels import fold_sum_labels
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import TargetParams
+from semplan_ops.targets.polyfit import model_mesh, reconstruct_buildings
+from semplan_ops.synthetic.generator import generate_site
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "data" / "sites" / "demo" / "mesh.ply"

@@ -18,11 +18,11 @@ import time
 import numpy as np
 import pandas as pd
 
-from semplan_ops.aco import solve_aco, solve_lkh
-from semplan_ops.energy import EnergyModel, build_energy_graph
-from semplan_ops.params import RouteParams
-from semplan_ops.route import plan_sorties, route_summary, route_table
-from semplan_ops.shell import DSMShell, ShellCollider
+from semplan_ops.route.aco import solve_aco, solve_lkh
+from semplan_ops.route.energy import EnergyModel, build_energy_graph
+from semplan_ops.core.params import RouteParams
+from semplan_ops.route.sorties import plan_sorties, route_summary, route_table
+from semplan_ops.safety.shell import DSMShell, ShellCollider
 
 D_SAFE = 5.0
 

@@ -20,11 +20,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from semplan_ops.camera import pitch_yaw_from_direction
-from semplan_ops.params import SafetyParams, SkyViewParams
-from semplan_ops.reconstructability import MeshRaycaster
-from semplan_ops.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-from semplan_ops.skyview import HeightBound, sky_view_ratio
+from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
+from semplan_ops.core.params import SafetyParams, SkyViewParams
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
+from semplan_ops.safety.skyview import HeightBound, sky_view_ratio
 
 DEMO = Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply"
 
@@ -32,11 +32,11 @@ DEMO = Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.p
 def load_site():
     """(vertices, faces, name): the demo mesh if present, else synthetic site 1."""
     if DEMO.exists():
-        from semplan_ops.mesh_io import load_mesh
+        from semplan_ops.core.mesh_io import load_mesh
 
         mesh = load_mesh(DEMO)
         return mesh.vertices, mesh.faces, str(DEMO.relative_to(DEMO.parents[3]))
-    from semplan_ops.synthetic import generate_site
+    from semplan_ops.synthetic.generator import generate_site
 
     site = generate_site(1)
     return site.vertices, site.faces, "synthetic.generate_site(1)"

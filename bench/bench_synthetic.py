@@ -17,9 +17,9 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.params import SynthParams
-from semplan_ops.synthetic import generate_site, write_site
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import SynthParams
+from semplan_ops.synthetic.generator import generate_site, write_site
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "data" / "sites" / "demo" / "mesh.ply"

@@ -19,11 +19,11 @@ from pathlib import Path
 import pandas as pd
 
 from benchlib import peak_mb, timed_runs as timed
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.outlines import terrain_polygons
-from semplan_ops.params import TargetParams
-from semplan_ops.planes import segment_planes
-from semplan_ops.targets import photo_targets
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.targets.outlines import terrain_polygons
+from semplan_ops.core.params import TargetParams
+from semplan_ops.segmentation.planes import segment_planes
+from semplan_ops.targets.decomposition import photo_targets
 
 DEMO = Path(__file__).resolve().parents[1] / "data" / "sites" / "demo" / "mesh.ply"
 

@@ -20,12 +20,12 @@ import pandas as pd
 import shapely
 
 from benchlib import peak_mb, timed
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.params import CameraParams, ViewpointParams
-from semplan_ops.reconstructability import MeshRaycaster, reconstructability, visibility
-from semplan_ops.synthetic import generate_site
-from semplan_ops.targets import building_targets
-from semplan_ops.viewpoints import (_d_max, _views_for_plane, class_viewpoints, merge_viewpoints,
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
+from semplan_ops.synthetic.generator import generate_site
+from semplan_ops.targets.decomposition import building_targets
+from semplan_ops.viewpoints.strips import (_d_max, _views_for_plane, class_viewpoints, merge_viewpoints,
                                     polygon_samples)
 
 

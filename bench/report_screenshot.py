@@ -3,7 +3,7 @@
     .venv/bin/python bench/report_screenshot.py out/demo/report.html [--png report.png] [--timeout 120]
 
 Two Chromium runs: `--dump-dom` (after a virtual-time budget, so plotly has drawn) to read the page's
-markers (semplan_ops.report sets data-report-errors on script errors and data-report-ready="1" when
+markers (semplan_ops.evaluation.report sets data-report-errors on script errors and data-report-ready="1" when
 every figure is drawn), and `--screenshot`. Exit status 0 when the page is ready without errors, 1
 otherwise, 2 when no Chromium is installed (Debian: `apt-get install -y chromium`).
 """

@@ -14,8 +14,8 @@ rm -rf "$DEMO"
 mkdir -p "$DEMO/sites"
 for seed in 1 2 3; do
   "$PY" -c "
-from semplan_ops.params import SynthParams
-from semplan_ops.synthetic import synth_site_dir
+from semplan_ops.core.params import SynthParams
+from semplan_ops.synthetic.generator import synth_site_dir
 folder = synth_site_dir($seed, '$DEMO/sites/site$seed', SynthParams(size_m=80.0, n_buildings=2, include_tower=False))
 # small demo sites: the route's blocking building-coverage check is off (the demo shows the engine, not plan quality)
 open(folder / 'site.toml', 'a').write('\\n[report]\\nbuilding_coverage_min = 0.0\\n')

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from semplan_ops.core.errors import InputError, ParameterError
 
 
 def _setup_home() -> None:
@@ -67,8 +68,8 @@ def cmd_plan(args) -> int:
     from semplan_dag.export import export_site, summary_lines
     from semplan_dag.planner import plan_site
     from semplan_dag.sites import discover_sites
-    from semplan_ops.mesh_io import MeshError, load_mesh
-    from semplan_ops.params import ParamError, PlanParams
+    from semplan_ops.core.mesh_io import load_mesh
+    from semplan_ops.core.params import PlanParams
 
     sites_dir = Path(args.sites_dir)
     try:
@@ -81,7 +82,7 @@ def cmd_plan(args) -> int:
         for site in targets:
             params = PlanParams.from_toml(site.params_file)
             load_mesh(site.mesh, params.mesh)
-    except (ParamError, MeshError, FileNotFoundError, ValueError) as exc:
+    except (ParameterError, InputError, FileNotFoundError, ValueError) as exc:
         return _fail(str(exc))
 
     defs = build_definitions(sites_dir=str(sites_dir), artifacts_dir=args.artifacts)
@@ -114,14 +115,14 @@ def cmd_plan(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from semplan_ops.params import ParamError, SynthParams
-    from semplan_ops.synthetic import synth_site_dir
+    from semplan_ops.core.params import SynthParams
+    from semplan_ops.synthetic.generator import synth_site_dir
 
     try:
         overrides = {k: v for k, v in (("size_m", args.size), ("n_buildings", args.buildings)) if v is not None}
         params = SynthParams(**overrides)
         path = synth_site_dir(args.seed, Path(args.out), params)
-    except (ParamError, ValueError, OSError) as exc:
+    except (ParameterError, ValueError, OSError) as exc:
         return _fail(str(exc))
     print(f"wrote synthetic site (seed {args.seed}) to {path}")
     return 0

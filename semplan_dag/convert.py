@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from semplan_dag.artifacts import ArrayBundle
-from semplan_ops.mesh_io import ProxyMesh
+from semplan_ops.core.mesh_io import ProxyMesh
 
 
 def mesh_to_bundle(mesh: ProxyMesh) -> ArrayBundle:
@@ -56,7 +56,7 @@ def shell_to_bundle(shell) -> ArrayBundle:
 
 
 def bundle_to_shell(bundle: ArrayBundle):
-    from semplan_ops.shell import DSMShell
+    from semplan_ops.safety.shell import DSMShell
 
     return DSMShell(elevation=bundle["elevation"], cell_size=float(bundle.attrs["cell_size"]),
                     origin_xy=bundle["origin_xy"], base_z=float(bundle.attrs["base_z"]))

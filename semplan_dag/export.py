@@ -49,7 +49,7 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
 
 def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.mesh_io import write_polygons_ply, write_segmentation_ply
+    from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
 
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
@@ -69,8 +69,8 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     route = artifact(base, "aco_route", site.name)
     views = artifact(base, "sky_view_ratios", site.name)
     if route is not None and views is not None:
-        from semplan_ops.camera import gsd_from_distance
-        from semplan_ops.params import PlanParams
+        from semplan_ops.viewpoints.camera import gsd_from_distance
+        from semplan_ops.core.params import PlanParams
 
         photos = views[views["view_id"].isin(route["view_id"])].copy()
         # the achieved GSD at the final pose (moved and raised views are farther than planned)

@@ -250,7 +250,7 @@ def load_artifact(path: UPath, kind: str) -> Any:
         return read_files(path)
     if kind == "json":
         return json.loads(path.read_text())
-    from semplan_ops.classify import load_model
+    from semplan_ops.segmentation.classify import load_model
 
     if _is_local(path):
         return load_model(path.path)

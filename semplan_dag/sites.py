@@ -16,8 +16,9 @@ from pathlib import Path
 
 import dagster as dg
 
-from semplan_ops.params import SECTIONS, PlanParams, ParamError
-from semplan_ops.labels import PHOTO_CLASSES
+from semplan_ops.core.params import SECTIONS, PlanParams
+from semplan_ops.core.labels import PHOTO_CLASSES
+from semplan_ops.core.errors import ParameterError
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
 SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -110,7 +111,7 @@ def param_versions(params_file: Path) -> dict[str, str]:
     """
     try:
         params = PlanParams.from_toml(params_file)
-    except ParamError:
+    except ParameterError:
         raw = "invalid:" + file_version(params_file)
         return {name: raw for name in param_source_names()}
     versions = {}

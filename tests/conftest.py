@@ -13,7 +13,7 @@ os.environ.setdefault("SEMPLAN_TESTING", "1")
 
 @pytest.fixture(scope="session")
 def small_site_params():
-    from semplan_ops.params import SynthParams
+    from semplan_ops.core.params import SynthParams
 
     return SynthParams(size_m=80.0, n_buildings=2, include_tower=False)
 
@@ -35,7 +35,7 @@ def isolated_state(tmp_path, monkeypatch):
 
 def make_site(root: Path, name: str, seed: int, params, toml_extra: str = "") -> Path:
     """Write a synthetic site folder `<root>/<name>` and return it."""
-    from semplan_ops.synthetic import synth_site_dir
+    from semplan_ops.synthetic.generator import synth_site_dir
 
     folder = synth_site_dir(seed, root / name, params, name=name)
     if toml_extra:

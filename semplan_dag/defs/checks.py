@@ -10,8 +10,8 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_shell
 from semplan_dag.defs.common import site_partitions
 from semplan_dag.sites import SiteStore
-from semplan_ops.route import leg_starts
-from semplan_ops.shell import ShellCollider
+from semplan_ops.route.sorties import leg_starts
+from semplan_ops.safety.shell import ShellCollider
 
 #: Legs within this horizontal distance of home at both ends are the vertical take-off / landing.
 _HOME_COLUMN_M = 0.5

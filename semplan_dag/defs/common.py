@@ -23,7 +23,7 @@ def param_key(name: str) -> dg.AssetKey:
 def ops_code_version(*modules: str) -> str:
     """Code version = hash of the semplan_ops modules an asset runs, so editing them marks it stale."""
     h = hashlib.sha256()
-    for module in ("params", *modules):
+    for module in ("core.params", *modules):
         spec = importlib.util.find_spec(f"semplan_ops.{module}")
         with open(spec.origin, "rb") as fh:
             h.update(fh.read())

@@ -7,11 +7,11 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh, mesh_to_bundle, segments_to_artifacts
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.mesh_io import load_mesh
-from semplan_ops.planes import segment_planes
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.segmentation.planes import segment_planes
 
 
-@site_asset(group="mesh", params=("mesh",), ops=("mesh_io",), deps=["site_mesh"],
+@site_asset(group="mesh", params=("mesh",), ops=("core.mesh_io",), deps=["site_mesh"],
             description="The validated proxy mesh: vertices relative to a float64 origin, faces, colours, labels.")
 def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output[ArrayBundle]:
     site = sites.site(context.partition_key)
@@ -22,7 +22,7 @@ def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output
     return versioned(mesh_to_bundle(mesh), **metadata)
 
 
-@site_asset(group="mesh", params=("segmentation",), ops=("planes",),
+@site_asset(group="mesh", params=("segmentation",), ops=("segmentation.planes",),
             description="Plane segments (§3.3.1): per-face segment id and one row per segment.")
 def plane_segments(context: dg.AssetExecutionContext, sites: SiteStore,
                    proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:

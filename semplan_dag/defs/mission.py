@@ -7,11 +7,12 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.geodesy import GeorefError, LocalGeoref
-from semplan_ops.mission import MissionError, build_missions
+from semplan_ops.core.geodesy import LocalGeoref
+from semplan_ops.mission.export import build_missions
+from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
-@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission", "geodesy"),
+@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission.export", "core.geodesy"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),
@@ -27,7 +28,7 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
             aco_route, energy_graph["home"], georef, params.mission, params.camera,
             speed_m_s=params.route.speed_m_s, site_polygon_local=mesh.vertices[:, :2] if params.mission.geofence else None,
             photo_stop_s=params.route.photo_stop_s)
-    except (GeorefError, MissionError) as exc:
+    except (ParameterError, InfeasiblePlanError) as exc:
         raise dg.Failure(description=f"mission files refused: {exc}") from exc
     report = {k: v for k, v in report.items() if k != "parts_per_sortie"}
     return versioned(FileBundle(files=files, attrs=report), files=sorted(files),

@@ -12,13 +12,13 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.baselines import geometric_viewpoints, oblique_viewpoints
-from semplan_ops.energy import EnergyModel
-from semplan_ops.evaluate import compare, evaluate_plan, surface_samples
-from semplan_ops.reconstructability import MeshRaycaster
-from semplan_ops.report import report_figures_png, report_html, report_json, report_markdown
-from semplan_ops.route import route_summary, route_views
-from semplan_ops.shell import ShellCollider, adjust_viewpoints
+from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_viewpoints
+from semplan_ops.route.energy import EnergyModel
+from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
+from semplan_ops.route.sorties import route_summary, route_views
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
 
 BASELINE_PARAMS = ("viewpoints", "camera", "safety", "route", "report")
 
@@ -50,7 +50,7 @@ def _baseline(kind: str, context, sites: SiteStore, proxy_mesh: ArrayBundle, seg
 
 
 def _baseline_asset(kind: str, description: str):
-    @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS, ops=("baselines", "route", "shell"),
+    @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS, ops=("evaluation.baselines", "route.sorties", "safety.shell"),
                 description=description)
     def _asset(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
@@ -91,7 +91,7 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     return seconds
 
 
-@site_asset(group="report", params=("report", "viewpoints", "camera", "route"), ops=("evaluate", "report"),
+@site_asset(group="report", params=("report", "viewpoints", "camera", "route"), ops=("evaluation.evaluate", "evaluation.report"),
             description="The plan measured against both baselines with one evaluator (coverage by "
                         "reconstructability, GSD, clearance, images, energy): report.json and report.html.")
 def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,

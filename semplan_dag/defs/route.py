@@ -9,13 +9,13 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.aco import solve_route
-from semplan_ops.energy import EnergyGraph, EnergyModel, build_energy_graph, check_home
-from semplan_ops.route import home_point, plan_sorties, route_summary, route_table
-from semplan_ops.shell import ShellCollider
+from semplan_ops.route.aco import solve_route
+from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph, check_home
+from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, route_table
+from semplan_ops.safety.shell import ShellCollider
 
 
-@site_asset(group="route", params=("route", "safety", "site"), ops=("energy",),
+@site_asset(group="route", params=("route", "safety", "site"), ops=("route.energy",),
             description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
@@ -33,7 +33,7 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_r
                      unreachable_legs=int((~finite).sum()), home=[float(v) for v in home])
 
 
-@site_asset(group="route", params=("route",), ops=("aco", "route", "energy"),
+@site_asset(group="route", params=("route",), ops=("route.aco", "route.sorties", "route.energy"),
             description="The route: ACO (or LKH) tour over the energy graph, split into battery sorties.")
 def aco_route(context: dg.AssetExecutionContext, sites: SiteStore, energy_graph: ArrayBundle) -> dg.Output[pd.DataFrame]:
     params = sites.params(context.partition_key).route

@@ -9,12 +9,12 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell, shell_to_bundle
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.reconstructability import MeshRaycaster
-from semplan_ops.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-from semplan_ops.skyview import raise_low_views
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
+from semplan_ops.safety.skyview import raise_low_views
 
 
-@site_asset(group="safety", params=("safety",), ops=("shell",),
+@site_asset(group="safety", params=("safety",), ops=("safety.shell",),
             description="Gridded DSM safety shell: top elevation of the proxy per cell (§3.5.1).")
 def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     mesh = bundle_to_mesh(proxy_mesh)
@@ -24,7 +24,7 @@ def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: A
                      base_m=float(shell.base_z))
 
 
-@site_asset(group="safety", params=("safety",), ops=("shell", "camera"),
+@site_asset(group="safety", params=("safety",), ops=("safety.shell", "viewpoints.camera"),
             description="Viewpoints checked against the shell with a 2 d_safe box and the line of sight; "
                         "colliding ones rotated upwards about their sample, or dropped.")
 def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoints: pd.DataFrame,
@@ -40,7 +40,7 @@ def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoi
                      reasons=dg.MetadataValue.json(table["safety_reason"].value_counts().to_dict()))
 
 
-@site_asset(group="safety", params=("skyview", "safety"), ops=("skyview", "shell"),
+@site_asset(group="safety", params=("skyview", "safety"), ops=("safety.skyview", "safety.shell"),
             description="Sky-view ratio (upward equidistant fisheye) of low building views; views below 0.5 "
                         "raised in 2 m steps, re-checked against the shell (§3.5.2). The final viewpoint set.")
 def sky_view_ratios(context: dg.AssetExecutionContext, sites: SiteStore, safe_viewpoints: pd.DataFrame,

@@ -13,13 +13,13 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import IO_MANAGER_KEY, ops_code_version, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore, file_version
-from semplan_ops.classify import (
+from semplan_ops.segmentation.classify import (
     build_training_set, evaluate_tile, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
     training_meshes, training_tile_params,
 )
-from semplan_ops.features import segment_features as compute_segment_features
-from semplan_ops.labels import CLASS_NAMES
-from semplan_ops.params import ModelParams
+from semplan_ops.segmentation.features import segment_features as compute_segment_features
+from semplan_ops.core.labels import CLASS_NAMES
+from semplan_ops.core.params import ModelParams
 
 
 class ModelConfig(dg.ConfigurableResource):
@@ -49,7 +49,7 @@ def training_data(model_config: ModelConfig) -> dg.DataVersion:
     return dg.DataVersion(model_config.version())
 
 
-@site_asset(group="semantics", params=("features",), ops=("features",),
+@site_asset(group="semantics", params=("features",), ops=("segmentation.features",),
             description="44 handcrafted features per plane segment (SUM random-forest features, §3.3.2).")
 def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle) -> dg.Output[pd.DataFrame]:
@@ -60,7 +60,7 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
 
 
 @dg.asset(group_name="semantics", io_manager_key=IO_MANAGER_KEY, deps=[training_data],
-          code_version=ops_code_version("classify", "features", "planes", "synthetic"),
+          code_version=ops_code_version("segmentation.classify", "segmentation.features", "segmentation.planes", "synthetic.generator"),
           automation_condition=dg.AutomationCondition.eager(),
           description="Random forest (200 trees, depth 50, balanced classes) trained on labelled tiles; "
                       "saved with skops. Metadata: per-class precision/recall/IoU on a held-out tile.")
@@ -92,7 +92,7 @@ def _metrics_md(metrics: dict) -> str:
     return "\n".join(rows) + f"\n\naccuracy (area-weighted): {metrics['accuracy']:.3f}"
 
 
-@site_asset(group="semantics", params=("classification",), ops=("classify",),
+@site_asset(group="semantics", params=("classification",), ops=("segmentation.classify",),
             description="Per-face semantic labels (SUM codes) after the paper's post-processing.")
 def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                    plane_segments: ArrayBundle, segment_features: pd.DataFrame, semantic_model) -> dg.Output[ArrayBundle]:

@@ -9,12 +9,12 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.outlines import terrain_polygons as compute_terrain_polygons
-from semplan_ops.polyfit import reconstruct_buildings
-from semplan_ops.targets import photo_targets as decompose_targets
+from semplan_ops.targets.outlines import terrain_polygons as compute_terrain_polygons
+from semplan_ops.targets.polyfit import reconstruct_buildings
+from semplan_ops.targets.decomposition import photo_targets as decompose_targets
 
 
-@site_asset(group="targets", params=("targets",), ops=("polyfit",),
+@site_asset(group="targets", params=("targets",), ops=("targets.polyfit",),
             description="Lightweight closed polygonal building models (Polyfit, Nan & Wonka 2017), one per building.")
 def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                       segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:
@@ -33,7 +33,7 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
     )
 
 
-@site_asset(group="targets", params=("targets",), ops=("outlines",),
+@site_asset(group="targets", params=("targets",), ops=("targets.outlines",),
             description="Non-building plane segments as simplified polygons (alpha shape + Douglas-Peucker).")
 def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:
@@ -46,7 +46,7 @@ def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
                      area_m2=float(table["area_m2"].sum()) if len(table) else 0.0)
 
 
-@site_asset(group="targets", params=("targets",), ops=("targets",),
+@site_asset(group="targets", params=("targets",), ops=("targets.decomposition",),
             description="Point / line / surface photography targets of every class.")
 def photo_targets(context: dg.AssetExecutionContext, sites: SiteStore, building_polygons: pd.DataFrame,
                   terrain_polygons: pd.DataFrame) -> dg.Output[pd.DataFrame]:

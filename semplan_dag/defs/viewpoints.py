@@ -9,13 +9,13 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.labels import PHOTO_CLASSES
-from semplan_ops.reconstructability import MeshRaycaster
-from semplan_ops.viewpoints import class_viewpoints, merge_viewpoints
+from semplan_ops.core.labels import PHOTO_CLASSES
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
 
 def _class_asset(cls: str):
-    @site_asset(name=f"viewpoints_{cls}", group="viewpoints", ops=("viewpoints", "camera"),
+    @site_asset(name=f"viewpoints_{cls}", group="viewpoints", ops=("viewpoints.strips", "viewpoints.camera"),
                 params=("viewpoints", f"viewpoints_{cls}", "camera"),
                 description=f"Flight-strip viewpoints on the {cls} surface and line targets.")
     def _asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame) -> dg.Output[pd.DataFrame]:
@@ -30,7 +30,7 @@ def _class_asset(cls: str):
 class_assets = [_class_asset(cls) for cls in PHOTO_CLASSES]
 
 
-@site_asset(group="viewpoints", ops=("viewpoints", "reconstructability", "camera"), params=("viewpoints", "camera"),
+@site_asset(group="viewpoints", ops=("viewpoints.strips", "viewpoints.reconstructability", "viewpoints.camera"), params=("viewpoints", "camera"),
             ins={f"viewpoints_{cls}": dg.AssetIn() for cls in PHOTO_CLASSES},
             description="All viewpoints: the class tables merged plus greedy submodular point-target views.")
 def viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,

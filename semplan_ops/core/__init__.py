@@ -1,0 +1,1 @@
+"""Cross-cutting foundations: mesh I/O, geometry, geodesy, labels, parameters, errors."""

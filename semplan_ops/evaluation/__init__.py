@@ -1,0 +1,1 @@
+"""Plan evaluation: baselines, coverage by reconstructability, the plan report."""

@@ -1,0 +1,1 @@
+"""Mission export: MAVLink waypoints, QGroundControl plan, DJI WPML, GeoJSON."""

@@ -1,0 +1,1 @@
+"""Route (paper 3.6): energy-weighted graph, ant colony optimisation, battery sorties."""

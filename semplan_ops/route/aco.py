@@ -1,0 +1,549 @@
+"""§3.6 route connection: ant colony optimisation on the collapsed energy graph, and an LKH reference.
+
+The paper connects the viewpoints with ACO (up to 500 iterations, stopping when the best energy is
+unchanged for several iterations). Here it is a MAX-MIN ant system (Stuetzle & Hoos 2000): pheromone
+bounds tau_min..tau_max, candidate lists (nearest nodes by cost), every ant's tour improved by 2-opt and
+Or-opt local search with neighbour lists and don't-look bits (an ant's search starts only from the
+ends of edges that differ from the best tour), all compiled with numba. The colony's best tour is
+finally polished by iterated local search: segment-local double-bridge kicks (20 per node), each
+followed by the same local search, kept when shorter. On 1,000 point views this takes the transit
+energy from ~1 % to ~0.3 % above LKH for under a second.
+
+Strips: each flight strip is a pair of nodes joined by a forced edge (`EnergyGraph.node_partner`). An ant
+that enters a strip end flies to the other end next; a 2-opt move never removes a forced edge (reversing
+a segment keeps every strip inside it whole and flips its direction); an Or-opt move never cuts one.
+
+Costs: the solvers minimise the symmetric part (c + c.T) / 2 of the transit costs, which is exact for
+closed tours (see `EnergyGraph`); the returned energy is summed with the directed costs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from semplan_ops.route.energy import EnergyGraph
+from semplan_ops.core.params import RouteParams
+
+#: Probability that the MMAS converged colony rebuilds the best tour (Stuetzle & Hoos' p_best).
+_P_BEST = 0.05
+#: Final iterated local search: double-bridge kicks per node, longest run moved by a kick (nodes).
+_KICKS_PER_NODE = 20
+_KICK_MAX_SEG = 30
+#: Minimum energy improvement counted as a move or a new best, J.
+_EPS = 1e-7
+
+
+@dataclass(frozen=True)
+class Route:
+    """A closed tour over the energy graph's nodes.
+
+    node_order (n,) int64: a permutation of the graph nodes starting at node 0 (home); the tour returns
+    to home after the last node; both nodes of each strip are adjacent. energy_j: total energy of the
+    tour (directed transit costs + strip internal legs + photo stops), J, as one sortie. solver: "aco" or
+    "lkh"; iterations: ACO iterations run (LKH runs); seconds: solver wall time.
+    """
+
+    node_order: np.ndarray
+    energy_j: float
+    solver: str
+    iterations: int
+    seconds: float
+
+
+def tour_energy(graph: EnergyGraph, node_order) -> float:
+    """Energy (J) of the closed tour node_order (n,) as one sortie: directed transit legs, strip internal
+    legs in the direction flown, and every photo stop."""
+    t = np.asarray(node_order, dtype=np.int64)
+    a, b = t, np.roll(t, -1)
+    forced = graph.node_partner[a] == b
+    e = graph.cost[a[~forced], b[~forced]].sum()
+    sidx = np.searchsorted(graph.strip_ids, graph.node_strip[a[forced]])
+    forward = graph.strip_nodes[sidx, 0] == a[forced]
+    e += np.where(forward, graph.strip_cost[sidx, 0], graph.strip_cost[sidx, 1]).sum()
+    return float(e + graph.n_photos * graph.photo_energy_j)
+
+
+def check_tour(graph: EnergyGraph, node_order) -> None:
+    """Raise RuntimeError unless node_order is a permutation starting at home with every strip whole."""
+    t = np.asarray(node_order, dtype=np.int64)
+    n = graph.n_nodes
+    if len(t) != n or t[0] != 0 or not np.array_equal(np.sort(t), np.arange(n)):
+        raise RuntimeError("tour is not a permutation of the graph nodes starting at home")
+    pos = np.empty(n, dtype=np.int64)
+    pos[t] = np.arange(n)
+    ends = graph.strip_nodes
+    gap = np.abs(pos[ends[:, 0]] - pos[ends[:, 1]])
+    if np.any((gap != 1) & (gap != n - 1)):
+        raise RuntimeError("tour splits a flight strip")
+
+
+def _solver_matrix(graph: EnergyGraph) -> np.ndarray:
+    """Symmetric transit costs with the forced strip edges at 0 (their cost is a constant of the tour)."""
+    d = graph.symmetric_cost()
+    a = graph.strip_nodes
+    d[a[:, 0], a[:, 1]] = 0.0
+    d[a[:, 1], a[:, 0]] = 0.0
+    if not np.all(np.isfinite(d)):
+        raise RuntimeError("energy graph has infinite legs: some viewpoint has no safe connection")
+    return d
+
+
+def _candidates(d: np.ndarray, k: int) -> np.ndarray:
+    """(n, k') nearest nodes of each node by cost, nearest first, self excluded (k' = min(k, n - 1))."""
+    n = len(d)
+    k = min(k, n - 1)
+    dd = d + np.diag(np.full(n, np.inf))
+    idx = np.argpartition(dd, k - 1, axis=1)[:, :k] if k < n - 1 else np.argsort(dd, axis=1)[:, :k]
+    order = np.argsort(np.take_along_axis(dd, idx, axis=1), axis=1, kind="stable")
+    return np.ascontiguousarray(np.take_along_axis(idx, order, axis=1)).astype(np.int64)
+
+
+# ---------------------------------------------------------------------------------------------------
+# numba kernels
+
+@numba.njit(cache=True)
+def _tour_length(d, t):
+    s = 0.0
+    n = t.shape[0]
+    for i in range(n):
+        s += d[t[i], t[(i + 1) % n]]
+    return s
+
+
+@numba.njit(cache=True)
+def _reverse(t, pos, i, j):
+    """Reverse the cyclic tour segment from position i forward to position j (or, equivalently for a
+    symmetric tour, its complement, whichever is shorter)."""
+    n = t.shape[0]
+    length = (j - i) % n + 1
+    if 2 * length > n:
+        i, j = (j + 1) % n, (i - 1) % n
+        length = n - length
+    for _ in range(length // 2):
+        a, b = t[i], t[j]
+        t[i], t[j] = b, a
+        pos[b], pos[a] = i, j
+        i = (i + 1) % n
+        j = (j - 1) % n
+
+
+@numba.njit(cache=True)
+def _or_move(t, pos, i, seg_len, c, after, reverse):
+    """Move the segment of seg_len nodes starting at position i next to node c (after c if `after`,
+    else before it), reversed if `reverse`; rebuilds the tour array (O(n))."""
+    n = t.shape[0]
+    seg = np.empty(seg_len, dtype=np.int64)
+    for k in range(seg_len):
+        seg[k] = t[(i + k) % n]
+    if reverse:
+        seg = seg[::-1].copy()
+    rest = np.empty(n - seg_len, dtype=np.int64)
+    for k in range(n - seg_len):
+        rest[k] = t[(i + seg_len + k) % n]
+    out = 0
+    for k in range(n - seg_len):
+        node = rest[k]
+        if node == c and not after:
+            for s in range(seg_len):
+                t[out] = seg[s]
+                out += 1
+        t[out] = node
+        out += 1
+        if node == c and after:
+            for s in range(seg_len):
+                t[out] = seg[s]
+                out += 1
+    for k in range(n):
+        pos[t[k]] = k
+
+
+@numba.njit(cache=True)
+def _local_search(d, t, cand, partner, active):
+    """2-opt + Or-opt (segments of 1-3 nodes, both orientations) in place, until no move improves
+    around an active node. Never removes a forced edge (partner[a] == b). Don't-look bits drive the
+    search: `active` (n,) bool marks the nodes to start from (all of them for a full local optimum;
+    an ant's tour only activates the ends of edges not in the best tour). Modifies `active`."""
+    n = t.shape[0]
+    pos = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        pos[t[k]] = k
+    # A node is on the stack only while active, so n slots suffice.
+    stack = np.empty(n + 8, dtype=np.int64)
+    top = 0
+    for k in range(n):
+        if active[t[n - 1 - k]]:
+            stack[top] = t[n - 1 - k]
+            top += 1
+    ncand = cand.shape[1]
+    while top > 0:
+        top -= 1
+        a = stack[top]
+        active[a] = False
+        improved = False
+        # 2-opt, both tour neighbours of a.
+        for direction in range(2):
+            if improved:
+                break
+            ia = pos[a]
+            b = t[(ia + 1) % n] if direction == 0 else t[(ia - 1) % n]
+            if partner[a] == b:
+                continue
+            dab = d[a, b]
+            for k in range(ncand):
+                c = cand[a, k]
+                g1 = dab - d[a, c]
+                if g1 <= _EPS:
+                    break
+                ic = pos[c]
+                e = t[(ic + 1) % n] if direction == 0 else t[(ic - 1) % n]
+                if c == b or e == a or partner[c] == e:
+                    continue
+                gain = g1 + d[c, e] - d[b, e]
+                if gain > _EPS:
+                    if direction == 0:
+                        _reverse(t, pos, (ia + 1) % n, ic)
+                    else:
+                        _reverse(t, pos, ic, (ia - 1) % n)
+                    for x in (a, b, c, e):
+                        if not active[x]:
+                            active[x] = True
+                            stack[top] = x
+                            top += 1
+                    improved = True
+                    break
+        if improved:
+            if not active[a]:
+                active[a] = True
+                stack[top] = a
+                top += 1
+            continue
+        # Or-opt: segments of 1-3 nodes that start or end at a.
+        for seg_len in range(1, 4):
+            if improved or seg_len > n - 3:
+                break
+            for side in range(2):
+                if improved:
+                    break
+                i = pos[a] if side == 0 else (pos[a] - seg_len + 1) % n
+                s1 = t[i]
+                s2 = t[(i + seg_len - 1) % n]
+                p = t[(i - 1) % n]
+                q = t[(i + seg_len) % n]
+                if partner[p] == s1 or partner[s2] == q:
+                    continue
+                g_rem = d[p, s1] + d[s2, q] - d[p, q]
+                if g_rem <= _EPS:
+                    continue
+                for end in range(2):
+                    if improved:
+                        break
+                    x = s1 if end == 0 else s2
+                    for k in range(ncand):
+                        c = cand[x, k]
+                        if d[x, c] >= g_rem:
+                            break
+                        off = (pos[c] - i) % n
+                        if off < seg_len:
+                            continue
+                        for after in range(2):
+                            y = t[(pos[c] + 1) % n] if after == 1 else t[(pos[c] - 1) % n]
+                            if partner[c] == y:
+                                continue
+                            offy = (pos[y] - i) % n
+                            if offy < seg_len:
+                                continue
+                            # x sits next to c, the other segment end next to y.
+                            other = s2 if x == s1 else s1
+                            added = d[c, x] + d[other, y] - d[c, y]
+                            if g_rem - added > _EPS:
+                                # after: c, x..other, y ; before: y, other..x, c
+                                rev = (x == s2) if after == 1 else (x == s1)
+                                _or_move(t, pos, i, seg_len, c, after == 1, rev)
+                                for z in (p, q, s1, s2, c, y):
+                                    if not active[z]:
+                                        active[z] = True
+                                        stack[top] = z
+                                        top += 1
+                                improved = True
+                                break
+                        if improved:
+                            break
+
+
+@numba.njit(cache=True)
+def _construct(total, cand_total, cand, partner, start, t, greedy):
+    """One ant's tour into t (n,). A strip end leads to its partner; otherwise a random-proportional
+    choice among the unvisited candidates by weight total[i, j] = tau^alpha eta^beta (cand_total[i, k]
+    = total[i, cand[i, k]], contiguous), or the best unvisited node of all when no candidate is left.
+    greedy: always the best (nearest neighbour)."""
+    n = t.shape[0]
+    # Unvisited nodes as a swap-remove list, so the fallback scan only sees unvisited ones.
+    left = np.arange(n)
+    where = np.arange(n)
+    ncand = cand.shape[1]
+    w = np.empty(ncand)
+    nxt = start
+    for step in range(n):
+        if step > 0:
+            cur = t[step - 1]
+            nxt = -1
+            p = partner[cur]
+            if p >= 0 and where[p] < n - step:
+                nxt = p
+            else:
+                size = n - step
+                acc = 0.0
+                for k in range(ncand):
+                    j = cand[cur, k]
+                    w[k] = cand_total[cur, k] if where[j] < size else 0.0
+                    acc += w[k]
+                if acc > 0.0 and greedy:
+                    for k in range(ncand):
+                        if w[k] > 0.0:
+                            nxt = cand[cur, k]
+                            break
+                elif acc > 0.0:
+                    r = np.random.random() * acc
+                    run = 0.0
+                    for k in range(ncand):
+                        run += w[k]
+                        if w[k] > 0.0 and run >= r:
+                            nxt = cand[cur, k]
+                            break
+                    if nxt < 0:
+                        for k in range(ncand - 1, -1, -1):
+                            if w[k] > 0.0:
+                                nxt = cand[cur, k]
+                                break
+                else:
+                    best = -1.0
+                    for k in range(size):
+                        j = left[k]
+                        if total[cur, j] > best:
+                            best = total[cur, j]
+                            nxt = j
+        t[step] = nxt
+        # Remove nxt: swap it with the last unvisited entry.
+        last = n - step - 1
+        k = where[nxt]
+        other = left[last]
+        left[k], left[last] = other, nxt
+        where[other], where[nxt] = k, last
+
+
+@numba.njit(cache=True)
+def _neighbours(t, succ, pred):
+    """succ[x], pred[x]: tour neighbours of every node of the cyclic tour t."""
+    n = t.shape[0]
+    for k in range(n):
+        succ[t[k]] = t[(k + 1) % n]
+        pred[t[k]] = t[(k - 1) % n]
+
+
+@numba.njit(cache=True)
+def _changed_ends(t, succ, pred, active):
+    """active[x] = x is an end of an edge of t that is not in the tour with neighbours succ/pred."""
+    n = t.shape[0]
+    active[:] = False
+    for k in range(n):
+        a = t[k]
+        b = t[(k + 1) % n]
+        if not (succ[a] == b or pred[a] == b):
+            active[a] = True
+            active[b] = True
+
+
+@numba.njit(cache=True)
+def _kick_polish(d, t, cand, partner, kicks, max_seg):
+    """Iterated local search on the tour t (in place): `kicks` segment-local double-bridge kicks (swap
+    two adjacent runs of 1..max_seg nodes, never cutting a forced edge), each followed by the local
+    search from the six cut ends, kept when the tour gets shorter. Uses numba's seeded RNG."""
+    n = t.shape[0]
+    if n < 8:
+        return
+    best_len = _tour_length(d, t)
+    trial = np.empty(n, dtype=np.int64)
+    active = np.zeros(n, dtype=np.bool_)
+    seg = min(max_seg, (n - 2) // 3)
+    for _ in range(kicks):
+        i = np.random.randint(n)
+        l1 = 1 + np.random.randint(seg)
+        l2 = 1 + np.random.randint(seg)
+        # Cut after positions i, i + l1, i + l1 + l2: runs B = (i, i + l1], C = (i + l1, i + l1 + l2].
+        a = t[i % n]
+        b1 = t[(i + 1) % n]
+        b2 = t[(i + l1) % n]
+        c1 = t[(i + l1 + 1) % n]
+        c2 = t[(i + l1 + l2) % n]
+        e = t[(i + l1 + l2 + 1) % n]
+        if partner[a] == b1 or partner[b2] == c1 or partner[c2] == e:
+            continue
+        for k in range(n):
+            trial[k] = t[(i + 1 + k) % n]
+        # trial = B C rest (a is last); write C B rest.
+        for k in range(l2):
+            trial[k] = t[(i + l1 + 1 + k) % n]
+        for k in range(l1):
+            trial[l2 + k] = t[(i + 1 + k) % n]
+        active[:] = False
+        for x in (a, b1, b2, c1, c2, e):
+            active[x] = True
+        _local_search(d, trial, cand, partner, active)
+        length = _tour_length(d, trial)
+        if length < best_len - _EPS:
+            best_len = length
+            t[:] = trial
+
+
+@numba.njit(cache=True)
+def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed):
+    """MAX-MIN ant system with local search, then `_kick_polish` of the best tour (_KICKS_PER_NODE x n
+    kicks). Returns (best tour, iterations run)."""
+    np.random.seed(seed)
+    n = d.shape[0]
+    # Start: nearest-neighbour tour (respecting strips) + local search.
+    best = np.empty(n, dtype=np.int64)
+    ncand = cand.shape[1]
+    cand_total = np.empty((n, ncand))
+    for i in range(n):
+        for k in range(ncand):
+            cand_total[i, k] = eta_beta[i, cand[i, k]]
+    _construct(eta_beta, cand_total, cand, partner, 0, best, True)
+    active = np.ones(n, dtype=np.bool_)
+    _local_search(d, best, cand, partner, active)
+    succ = np.empty(n, dtype=np.int64)
+    pred = np.empty(n, dtype=np.int64)
+    _neighbours(best, succ, pred)
+    best_len = _tour_length(d, best)
+    avg = max(n / 2.0, 2.0)
+    root = _P_BEST ** (1.0 / n)
+    tau_max = 1.0 / (rho * max(best_len, 1e-12))
+    tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+    tau = np.full((n, n), tau_max)
+    total = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            total[i, j] = (tau_max if alpha == 1.0 else tau_max ** alpha) * eta_beta[i, j]
+        for k in range(ncand):
+            cand_total[i, k] = total[i, cand[i, k]]
+    t = np.empty(n, dtype=np.int64)
+    it_best = np.empty(n, dtype=np.int64)
+    unchanged = 0
+    it = 0
+    while it < max_iter and unchanged < stall:
+        it += 1
+        it_len = np.inf
+        for _ in range(n_ants):
+            _construct(total, cand_total, cand, partner, 0, t, False)
+            _changed_ends(t, succ, pred, active)
+            _local_search(d, t, cand, partner, active)
+            length = _tour_length(d, t)
+            if length < it_len:
+                it_len = length
+                it_best[:] = t
+        if it_len < best_len - _EPS:
+            best_len = it_len
+            best[:] = it_best
+            _neighbours(best, succ, pred)
+            unchanged = 0
+            tau_max = 1.0 / (rho * best_len)
+            tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+        else:
+            unchanged += 1
+        # Iteration-best deposits early, global-best ever more often (Stuetzle & Hoos' schedule).
+        every = 5 if it < 25 else (3 if it < 75 else (2 if it < 125 else 1))
+        dep = best if it % every == 0 else it_best
+        dep_len = best_len if it % every == 0 else it_len
+        # One pass over the matrix (memory-bound): evaporate, clamp to [tau_min, tau_max], and the choice
+        # weights of the next iteration; then the deposit on the n tour edges.
+        for i in range(n):
+            for j in range(n):
+                v = min(max(tau[i, j] * (1.0 - rho), tau_min), tau_max)
+                tau[i, j] = v
+                total[i, j] = (v if alpha == 1.0 else v ** alpha) * eta_beta[i, j]
+        amount = 1.0 / max(dep_len, 1e-12)
+        for k in range(n):
+            a = dep[k]
+            b = dep[(k + 1) % n]
+            v = min(tau[a, b] + amount, tau_max)
+            tau[a, b] = v
+            tau[b, a] = v
+            w = v if alpha == 1.0 else v ** alpha
+            total[a, b] = w * eta_beta[a, b]
+            total[b, a] = w * eta_beta[b, a]
+        for i in range(n):
+            for k in range(ncand):
+                cand_total[i, k] = total[i, cand[i, k]]
+    _kick_polish(d, best, cand, partner, _KICKS_PER_NODE * n, _KICK_MAX_SEG)
+    return best, it
+
+
+def _rotate_home(t: np.ndarray) -> np.ndarray:
+    """The cyclic tour rotated to start at node 0."""
+    k = int(np.flatnonzero(t == 0)[0])
+    return np.roll(t, -k).astype(np.int64)
+
+
+def solve_aco(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
+    """MAX-MIN ant colony optimisation of the closed tour from home (§3.6).
+
+    Uses params.aco_iterations, aco_stall_iterations, aco_ants, aco_alpha, aco_beta, aco_evaporation,
+    candidate_list_size and seed; the same seed gives the same route.
+    """
+    t0 = time.perf_counter()
+    n = graph.n_nodes
+    if n <= 3:
+        order = np.arange(n, dtype=np.int64)
+        return Route(order, tour_energy(graph, order), "aco", 0, time.perf_counter() - t0)
+    d = _solver_matrix(graph)
+    scale = float(d[d > 0].mean()) if np.any(d > 0) else 1.0
+    eta_beta = (1.0 / (d / scale + 1e-6)) ** params.aco_beta
+    cand = _candidates(d, params.candidate_list_size)
+    partner = graph.node_partner.astype(np.int64)
+    tour, iters = _mmas(d, eta_beta, cand, partner, params.aco_ants, params.aco_iterations,
+                        params.aco_stall_iterations, params.aco_alpha, params.aco_evaporation, params.seed)
+    order = _rotate_home(tour)
+    check_tour(graph, order)
+    return Route(order, tour_energy(graph, order), "aco", int(iters), time.perf_counter() - t0)
+
+
+def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0) -> Route:
+    """Reference tour by LKH (elkai) on the same collapsed graph.
+
+    elkai takes a symmetric integer matrix and cannot take LKH's fixed edges, so strips are forced by
+    a cost transform: costs are scaled to integers <= 100,000 and M = max + 1 is added to every
+    non-strip edge (strip edges cost 0), which makes dropping a strip edge always worse in LKH's moves.
+    The tour is verified to keep every strip whole. `seed` is accepted for API symmetry (elkai fixes
+    LKH's own seed).
+    """
+    import elkai
+
+    t0 = time.perf_counter()
+    n = graph.n_nodes
+    if n <= 3:
+        order = np.arange(n, dtype=np.int64)
+        return Route(order, tour_energy(graph, order), "lkh", 0, time.perf_counter() - t0)
+    d = _solver_matrix(graph)
+    scale = 100_000.0 / max(float(d.max()), 1e-12)
+    w = np.rint(d * scale).astype(np.int64)
+    big = int(w.max()) + 1
+    forced = np.zeros((n, n), dtype=bool)
+    forced[graph.strip_nodes[:, 0], graph.strip_nodes[:, 1]] = True
+    forced |= forced.T
+    w = np.where(forced, 0, w + big)
+    np.fill_diagonal(w, 0)
+    tour = np.asarray(elkai.DistanceMatrix(w.tolist()).solve_tsp(runs=runs)[:-1], dtype=np.int64)
+    order = _rotate_home(tour)
+    check_tour(graph, order)
+    return Route(order, tour_energy(graph, order), "lkh", int(runs), time.perf_counter() - t0)
+
+
+def solve_route(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
+    """The tour of `[route] solver`: "aco" (default) or "lkh"."""
+    if params.solver == "lkh":
+        return solve_lkh(graph)
+    return solve_aco(graph, params)

@@ -1,0 +1,539 @@
+"""§3.6 flight energy model and the collapsed energy graph over the final viewpoints.
+
+Energy of a leg (paper eq. in §3.6, after [55]):
+
+    E_ij = d_ij (m g)^{3/2} / (v sqrt(2 rho A))  +  1/2 C_D rho S v^2 d_ij          [J]
+
+i.e. (induced power + parasitic drag power) x flight time d_ij / v. Three documented additions,
+each an option of `[route]` that is on by default because the paper's form is physically short of a
+real flight:
+
+- `calibrate_hover`: the ideal (momentum-theory) induced power (m g)^{3/2} / sqrt(2 rho A) = 40.6 W for
+  the Mavic 3E is well below its real hover power, 77 Wh / 45 min = 102.7 W (rated endurance). The
+  induced term is divided by the figure of merit eta = P_ideal / P_rated, so hovering costs P_rated.
+- `climb_work`: m g dz for every metre climbed (no recovery when descending: a multirotor does not
+  regenerate).
+- `photo_stop_s`: the vehicle stops for each capture; each photo adds P_hover x photo_stop_s.
+
+Default vehicle (DJI Mavic 3E, DESIGN.md): take-off mass 0.915 kg and 77 Wh battery (DJI spec sheet);
+45 min rated flight time (DJI spec, used as the hover endurance); 9453F propellers, 9.4 in = 0.2388 m
+diameter, so the total rotor swept area is A = 4 pi (0.1194 m)^2 = 0.179 m^2. Estimates, not measured:
+C_D ~ 1.0 (bluff body, typical for small quadcopters) and frontal area S ~ 0.028 m^2 (body about
+0.22 m x 0.10 m plus arms, seen from the front); survey speed 5 m/s; sea-level air 1.225 kg/m^3.
+
+Energy graph: nodes are the home point plus the viewpoints, each flight strip collapsed to its two end
+nodes (a strip is flown whole, in either direction); see `build_energy_graph`.
+"""
+
+from __future__ import annotations
+
+import math
+import dataclasses
+import functools
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import pandas as pd
+from scipy import ndimage
+
+from semplan_ops.core.params import RouteParams
+from semplan_ops.core.errors import InfeasiblePlanError
+
+G_ACC = 9.80665  # standard gravity, m/s^2
+
+#: Height margin added above the dilated shell for an over-the-shell detour, m (numerical slack).
+_DETOUR_MARGIN_M = 0.05
+#: Pairs per chunk for the exact (collider) segment test, to bound memory.
+_CHUNK = 200_000
+#: Encodes a view-id pair (a, b), -1 <= a < b < _KEY_BASE - 1, as one sortable int64.
+_KEY_BASE = np.int64(1 << 31)
+#: A home point whose shell column is this far above it lies under a roof, m.
+_HOME_UNDER_ROOF_M = 2.0
+
+
+@dataclass(frozen=True)
+class EnergyModel:
+    """Leg and photo energies of the survey vehicle (J). Build it with `EnergyModel.from_params`."""
+
+    mass_kg: float
+    speed_m_s: float
+    air_density: float
+    rotor_area_m2: float
+    drag_coefficient: float
+    frontal_area_m2: float
+    battery_wh: float
+    hover_endurance_min: float
+    calibrate_hover: bool = True
+    climb_work: bool = True
+    photo_stop_s: float = 2.0
+
+    def __post_init__(self):
+        checks = {"speed_m_s": self.speed_m_s, "mass_kg": self.mass_kg, "air_density": self.air_density,
+                  "rotor_area_m2": self.rotor_area_m2, "battery_wh": self.battery_wh,
+                  "hover_endurance_min": self.hover_endurance_min}
+        for key, value in checks.items():
+            if not (math.isfinite(value) and value > 0):
+                raise InfeasiblePlanError(f"[route] {key} = {value!r}: must be a finite number > 0")
+        for key in ("drag_coefficient", "frontal_area_m2", "photo_stop_s"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value >= 0):
+                raise InfeasiblePlanError(f"[route] {key} = {value!r}: must be a finite number >= 0")
+
+    @classmethod
+    def from_params(cls, route: RouteParams) -> "EnergyModel":
+        """The energy model of the `[route]` section."""
+        return cls(mass_kg=route.mass_kg, speed_m_s=route.speed_m_s, air_density=route.air_density,
+                   rotor_area_m2=route.rotor_area_m2, drag_coefficient=route.drag_coefficient,
+                   frontal_area_m2=route.frontal_area_m2, battery_wh=route.battery_wh,
+                   hover_endurance_min=route.hover_endurance_min, calibrate_hover=route.calibrate_hover,
+                   climb_work=route.climb_work, photo_stop_s=route.photo_stop_s)
+
+    @property
+    def weight_n(self) -> float:
+        """m g, N."""
+        return self.mass_kg * G_ACC
+
+    @property
+    def ideal_induced_power_w(self) -> float:
+        """Momentum-theory hover power (m g)^{3/2} / sqrt(2 rho A), W (the paper's lift term / time)."""
+        return self.weight_n ** 1.5 / math.sqrt(2.0 * self.air_density * self.rotor_area_m2)
+
+    @property
+    def rated_hover_power_w(self) -> float:
+        """Battery energy over the rated endurance, W (77 Wh / 45 min = 102.7 W for the Mavic 3E)."""
+        return self.battery_wh * 3600.0 / (self.hover_endurance_min * 60.0)
+
+    @property
+    def efficiency(self) -> float:
+        """Figure of merit eta = P_ideal / P_rated when calibrated, else 1 (the paper's ideal rotor)."""
+        return self.ideal_induced_power_w / self.rated_hover_power_w if self.calibrate_hover else 1.0
+
+    @property
+    def hover_power_w(self) -> float:
+        """Power of the induced term, W: P_ideal / eta (= P_rated when calibrated)."""
+        return self.ideal_induced_power_w / self.efficiency
+
+    @property
+    def drag_power_w(self) -> float:
+        """Parasitic drag power 1/2 C_D rho S v^3, W."""
+        return 0.5 * self.drag_coefficient * self.air_density * self.frontal_area_m2 * self.speed_m_s ** 3
+
+    @property
+    def energy_per_metre_j(self) -> float:
+        """(induced + drag power) / v, J/m: the distance term of E_ij."""
+        return (self.hover_power_w + self.drag_power_w) / self.speed_m_s
+
+    @property
+    def photo_energy(self) -> float:
+        """Energy of one photo stop, J: P_hover x photo_stop_s."""
+        return self.hover_power_w * self.photo_stop_s
+
+    def leg_energy(self, a, b) -> np.ndarray:
+        """Energy (J) of the straight legs a -> b; a, b (N, 3) LOCAL metres -> (N,) float64.
+
+        d_ij is the 3D length; with `climb_work` the climb m g max(z_b - z_a, 0) is added.
+        """
+        a = np.atleast_2d(np.asarray(a, dtype=np.float64))
+        b = np.atleast_2d(np.asarray(b, dtype=np.float64))
+        e = np.linalg.norm(b - a, axis=1) * self.energy_per_metre_j
+        if self.climb_work:
+            e = e + self.weight_n * np.maximum(b[:, 2] - a[:, 2], 0.0)
+        return e
+
+    def path_energy(self, points) -> float:
+        """Energy (J) of the polyline through points (k, 3), k >= 1 (0 for a single point)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        return float(self.leg_energy(p[:-1], p[1:]).sum()) if len(p) > 1 else 0.0
+
+    def battery_percent(self, energy_j) -> np.ndarray:
+        """Energy (J, scalar or array) as % of one full battery: J / (battery_wh x 3600) x 100."""
+        return np.asarray(energy_j, dtype=np.float64) / (self.battery_wh * 3600.0) * 100.0
+
+
+@dataclass
+class EnergyGraph:
+    """Complete directed energy graph over home + collapsed strips + point views.
+
+    Node 0 is the home point; each flight strip contributes two nodes (its first and last view by
+    strip_order) joined by a forced edge; every other view is one node.
+
+    - cost (n, n) float64 J: energy of the transit leg node i -> node j (straight, or the shortest safe
+      detour); diagonal 0; inf = no safe leg. Home legs include the vertical take-off / landing.
+      Climb work makes it asymmetric, but only through a potential: c[i, j] - c[j, i] =
+      m g (z_j - z_i) whatever path is flown, so any closed tour costs the same as with the symmetric
+      part (c + c.T) / 2 and the solvers work on that exactly (see `symmetric_cost`).
+    - node_view_ids (n,) int64 (-1 for home), node_xyz (n, 3) LOCAL, node_strip (n,) int64 strip_id or -1,
+      node_partner (n,) int64: the other end of the node's strip or -1.
+    - strips: strip_ids (S,), strip_nodes (S, 2) node indices (first, last end), strip_view_ids
+      concatenated views of each strip in strip_order, strip_offsets (S + 1,), strip_cost (S, 2) J:
+      internal legs flown first -> last [:, 0] and last -> first [:, 1] (photo stops excluded).
+    - over-the-shell detours of the blocked legs (graph legs and strip-internal legs), compact because
+      a site can have ~10^5-10^6 of them: detour_keys (b, 2) int64 view-id pairs (a < b, home = -1),
+      sorted; detour_corners (b, 2, 3) LOCAL: the corner above a and the corner above b of the leg
+      a -> b, NaN where the corner coincides with its end point (no vertical leg there). Use `detour`.
+    - takeoff (3,): the point above home reached by the vertical take-off (first waypoint of every home
+      leg, see `takeoff_point`); views: view_ids, view_xyz, view_pitch_deg, view_yaw_deg (sorted by strip).
+    - photo_energy_j: energy of one photo stop.
+    """
+
+    cost: np.ndarray
+    node_view_ids: np.ndarray
+    node_xyz: np.ndarray
+    node_strip: np.ndarray
+    node_partner: np.ndarray
+    strip_ids: np.ndarray
+    strip_nodes: np.ndarray
+    strip_view_ids: np.ndarray
+    strip_offsets: np.ndarray
+    strip_cost: np.ndarray
+    view_ids: np.ndarray
+    view_xyz: np.ndarray
+    view_pitch_deg: np.ndarray
+    view_yaw_deg: np.ndarray
+    photo_energy_j: float
+    home: np.ndarray
+    takeoff: np.ndarray
+    detour_keys: np.ndarray
+    detour_corners: np.ndarray
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.node_view_ids)
+
+    @property
+    def n_photos(self) -> int:
+        return len(self.view_ids)
+
+    def symmetric_cost(self) -> np.ndarray:
+        """(c + c.T) / 2, (n, n): exact for closed tours (the climb asymmetry is a potential)."""
+        return 0.5 * (self.cost + self.cost.T)
+
+    @functools.cached_property
+    def _encoded_keys(self) -> np.ndarray:
+        return self.detour_keys[:, 0] * _KEY_BASE + self.detour_keys[:, 1]
+
+    @property
+    def n_detours(self) -> int:
+        return len(self.detour_keys)
+
+    def detour(self, view_a: int, view_b: int) -> np.ndarray:
+        """Intermediate waypoints (k, 3) LOCAL of the leg view_a -> view_b (home = -1), k = 0 if straight.
+        Home legs start (end) with the vertical take-off (landing) at `takeoff`."""
+        lo, hi = min(view_a, view_b), max(view_a, view_b)
+        keys = self.detour_keys
+        t = np.searchsorted(self._encoded_keys, lo * _KEY_BASE + hi) if len(keys) else 0
+        if len(keys) and t < len(keys) and keys[t, 0] == lo and keys[t, 1] == hi:
+            mid = self.detour_corners[t]
+            mid = mid[np.isfinite(mid[:, 0])]
+        else:
+            mid = np.zeros((0, 3))
+        if lo == -1:
+            mid = np.vstack([self.takeoff[None], mid]) if not np.allclose(self.takeoff, self.home) else mid
+        return mid if view_a < view_b else mid[::-1]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Flat numpy arrays (for Zarr); `from_arrays` inverts it."""
+        return {
+            "cost": self.cost, "node_view_ids": self.node_view_ids, "node_xyz": self.node_xyz,
+            "node_strip": self.node_strip, "node_partner": self.node_partner, "strip_ids": self.strip_ids,
+            "strip_nodes": self.strip_nodes, "strip_view_ids": self.strip_view_ids,
+            "strip_offsets": self.strip_offsets, "strip_cost": self.strip_cost, "view_ids": self.view_ids,
+            "view_xyz": self.view_xyz, "view_pitch_deg": self.view_pitch_deg, "view_yaw_deg": self.view_yaw_deg,
+            "photo_energy_j": np.array([self.photo_energy_j]), "home": self.home, "takeoff": self.takeoff,
+            "detour_keys": self.detour_keys, "detour_corners": self.detour_corners,
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict) -> "EnergyGraph":
+        """Inverse of `to_arrays` (accepts any mapping of array-likes, e.g. a Zarr group)."""
+        names = [f.name for f in dataclasses.fields(cls)]
+        a = {k: np.asarray(arrays[k]) for k in names}
+        a["photo_energy_j"] = float(a["photo_energy_j"][0])
+        return cls(**a)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Shell access: a dilated top-elevation grid gives a conservative free test and the detour altitude.
+
+@dataclass(frozen=True)
+class _DilatedShell:
+    """Shell top elevations dilated two ways on one padded grid indexed [ix, iy] (i along x, like
+    DSMShell); off the grid there is nothing to avoid. grid: outer dilation (a superset of what the
+    collider tests against), inner: the collider's own footprint (a subset)."""
+
+    grid: np.ndarray
+    inner: np.ndarray
+    origin_xy: np.ndarray
+    cell: float
+    step: float
+
+
+def _dilated_shell(shell, radius: float) -> _DilatedShell:
+    """Grey dilations of the shell top elevations by `radius` m.
+
+    The collider grows each cell over the cells whose box lies within `radius` of it (`inner`, the same
+    footprint); a sample point stands for the segment within step/2 = cell/4, which may lie in a
+    neighbouring cell, so `grid` widens that footprint by one cell: free on `grid` implies free for the
+    collider, and a sample below `inner` + radius in its own cell is blocked for it.
+    """
+    # Empty cells hold base_z (DSMShell), which also floors the collider: keep them as obstacles.
+    elev = np.asarray(shell.elevation, dtype=np.float64)
+    elev = np.where(np.isfinite(elev), elev, shell.base_z)
+    cell = float(shell.cell_size)
+    k = int(math.ceil(radius / cell)) + 2
+    off = np.arange(-k, k + 1)
+    gap = np.maximum(np.abs(off) - 2, 0) * cell
+    footprint = np.hypot(gap[:, None], gap[None, :]) <= radius
+    gap_in = np.maximum(np.abs(off) - 1, 0) * cell
+    # The collider's footprint also stops at ceil(radius / cell) cells (its padding).
+    within = np.abs(off) <= math.ceil(radius / cell)
+    footprint_in = (np.hypot(gap_in[:, None], gap_in[None, :]) <= radius) & within[:, None] & within[None, :]
+    raw = np.pad(elev, k, constant_values=-np.inf)
+    grid = ndimage.maximum_filter(raw, footprint=footprint, mode="constant", cval=-np.inf)
+    inner = ndimage.maximum_filter(raw, footprint=footprint_in, mode="constant", cval=-np.inf)
+    origin = np.asarray(shell.origin_xy, dtype=np.float64) - k * cell
+    return _DilatedShell(grid=grid, inner=inner, origin_xy=origin, cell=cell, step=0.5 * cell)
+
+
+@numba.njit(cache=True)
+def _scan_segments(p, q, grid, inner, ox, oy, cell, step):
+    """Walk segments p->q (m, 3) at `step` m. Per segment: min of z - grid, max of grid under the
+    footprint, min of z - inner (inf / -inf off the grid)."""
+    m = p.shape[0]
+    nx, ny = grid.shape
+    min_gap = np.empty(m)
+    max_elev = np.empty(m)
+    min_raw = np.empty(m)
+    for s in range(m):
+        dx = q[s, 0] - p[s, 0]
+        dy = q[s, 1] - p[s, 1]
+        dz = q[s, 2] - p[s, 2]
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        k = int(math.ceil(length / step)) + 1
+        gap = np.inf
+        top = -np.inf
+        own = np.inf
+        for t in range(k):
+            f = t / (k - 1) if k > 1 else 0.0
+            x = p[s, 0] + f * dx
+            y = p[s, 1] + f * dy
+            z = p[s, 2] + f * dz
+            ix = int(math.floor((x - ox) / cell))
+            iy = int(math.floor((y - oy) / cell))
+            if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+                continue
+            h = grid[ix, iy]
+            top = max(top, h)
+            gap = min(gap, z - h)
+            own = min(own, z - inner[ix, iy])
+        min_gap[s] = gap
+        max_elev[s] = top
+        min_raw[s] = own
+    return min_gap, max_elev, min_raw
+
+
+def _scan(dil: _DilatedShell, p, q):
+    return _scan_segments(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(q, dtype=np.float64),
+                          dil.grid, dil.inner, dil.origin_xy[0], dil.origin_xy[1], dil.cell, dil.step)
+
+
+def _blocked(collider, dil: _DilatedShell, p, q, clearance: float) -> np.ndarray:
+    """(m,) bool: segment p->q comes closer than clearance to the shell (`collider.segments_blocked`).
+
+    Two sure cases are settled on the grid first: free when every sample is clearance + step/2 above the
+    outer dilation; blocked when a sample is less than clearance above the inner one (the collider's
+    grown top of the sample's cell). The collider decides the rest, in chunks.
+    """
+    gap, _, own = _scan(dil, p, q)
+    blocked = own < clearance
+    unsure = np.flatnonzero(~(gap > clearance + 0.5 * dil.step) & ~blocked)
+    for s in range(0, len(unsure), _CHUNK):
+        idx = unsure[s:s + _CHUNK]
+        blocked[idx] = np.asarray(collider.segments_blocked(p[idx], q[idx], clearance), dtype=bool)
+    return blocked
+
+
+def _over_shell(dil: _DilatedShell, p, q, clearance: float):
+    """Over-the-shell detours of the legs p->q (m, 3): climb at p to the safe altitude H over the leg's
+    footprint, fly level, descend at q. Returns H (m,) and the two corner points (m, 3) each; a corner
+    at or below its end point's height is the end point itself (no vertical leg there)."""
+    _, top, _ = _scan(dil, p, q)
+    h = np.where(np.isfinite(top), top, -np.inf) + clearance + 0.5 * dil.step + _DETOUR_MARGIN_M
+    c1 = p.copy()
+    c2 = q.copy()
+    c1[:, 2] = np.maximum(h, p[:, 2])
+    c2[:, 2] = np.maximum(h, q[:, 2])
+    return c1, c2
+
+
+def _legs_with_detours(model: EnergyModel, collider, dil, p, q, clearance):
+    """Energies both ways of the legs p->q (m, 3) and the detour corners of the blocked ones.
+
+    Returns e_pq (m,), e_qp (m,), blocked index array (b,), corners c1 (b, 3), c2 (b, 3) (p side, q side).
+    """
+    e_pq = model.leg_energy(p, q)
+    e_qp = model.leg_energy(q, p)
+    blocked = np.flatnonzero(_blocked(collider, dil, p, q, clearance))
+    c1, c2 = _over_shell(dil, p[blocked], q[blocked], clearance)
+    pb, qb = p[blocked], q[blocked]
+    e_pq[blocked] = model.leg_energy(pb, c1) + model.leg_energy(c1, c2) + model.leg_energy(c2, qb)
+    e_qp[blocked] = model.leg_energy(qb, c2) + model.leg_energy(c2, c1) + model.leg_energy(c1, pb)
+    return e_pq, e_qp, blocked, c1, c2
+
+
+def _corner_pair(c1, c2, p, q) -> np.ndarray:
+    """(b, 2, 3) detour corners, NaN where a corner coincides with its end point (p for c1, q for c2)."""
+    out = np.stack([c1, c2], axis=1)
+    out[c1[:, 2] <= p[:, 2], 0] = np.nan
+    out[c2[:, 2] <= q[:, 2], 1] = np.nan
+    return out
+
+
+_VIEW_COLUMNS = ("view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "strip_id", "strip_order")
+
+
+def takeoff_point(home, collider, d_safe: float) -> np.ndarray:
+    """The point (3,) above home where the vertical take-off has d_safe clearance to the shell around
+    it: the max shell elevation within d_safe of home + d_safe (and at least home itself)."""
+    dil = _dilated_shell(collider.shell, d_safe)
+    h = np.asarray(home, dtype=np.float64)
+    _, top, _ = _scan(dil, h[None], h[None])
+    z = top[0] + d_safe + 0.5 * dil.step + _DETOUR_MARGIN_M if np.isfinite(top[0]) else h[2]
+    return np.array([h[0], h[1], max(z, h[2])])
+
+
+def _dilated_top(shell, point) -> float:
+    """Highest shell top (m) of the cell under point (3,) and its 8 neighbours, -inf off the grid."""
+    dil = _dilated_shell(shell, 0.0)
+    p = np.asarray(point, dtype=np.float64)[None]
+    return float(_scan(dil, p, p)[1][0])
+
+
+def check_home(home, collider) -> np.ndarray:
+    """Validate the home point (3,) LOCAL: finite, not inside a building (shell top > 2 m above it).
+
+    Raises InfeasiblePlanError naming `[site] takeoff`. Returns home as float64 (3,).
+    """
+    h = np.asarray(home, dtype=np.float64).reshape(-1)
+    if h.shape != (3,) or not np.all(np.isfinite(h)):
+        raise InfeasiblePlanError(f"[site] takeoff: home point {h.tolist()} must be 3 finite LOCAL coordinates")
+    # The home point stands on the ground, i.e. on a shell cell's top: test a point just above it, so a
+    # home inside a building (or under a roof) is caught while one on open ground passes.
+    probe = h + np.array([0.0, 0.0, _HOME_UNDER_ROOF_M])
+    if bool(np.asarray(collider.point_inside(probe[None]))[0]):
+        top = _dilated_top(collider.shell, h)
+        raise InfeasiblePlanError(f"[site] takeoff: home point {h.round(2).tolist()} (LOCAL) is inside a building of the "
+                         f"safety shell (shell top at z = {top:.1f} m, {top - h[2]:.1f} m above it); give a take-off "
+                         "point on open ground")
+    return h
+
+
+def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: EnergyModel, home) -> EnergyGraph:
+    """Collapsed complete energy graph over home + views (§3.6).
+
+    views: internal viewpoint table (view_id, x, y, z LOCAL m, pitch_deg, yaw_deg, strip_id (-1 = point
+    view), strip_order); collider: `ShellCollider` (with `.shell`, `.segments_blocked`, `.point_inside`);
+    d_safe: clearance to the safety shell, m; home (3,) LOCAL home point (validated by `check_home`).
+
+    A leg whose straight segment comes closer than d_safe to the shell is flown over the shell (climb at
+    the start to the safe altitude over its footprint, level, descend at the end); with a 2.5D shell and
+    no altitude ceiling that detour always exists, so no cost is infinite. Legs to and from home take off
+    / land vertically at home to `takeoff_point`. Strip-internal legs get the same treatment.
+    """
+    missing = [c for c in _VIEW_COLUMNS if c not in views.columns]
+    if missing:
+        raise InfeasiblePlanError(f"views table lacks columns {missing}; expected {list(_VIEW_COLUMNS)}")
+    if not (math.isfinite(d_safe) and d_safe > 0):
+        raise InfeasiblePlanError(f"[safety] d_safe = {d_safe!r}: must be > 0")
+    xyz_all = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
+    if len(views) == 0:
+        raise InfeasiblePlanError("no viewpoints to connect: the views table is empty")
+    if not np.all(np.isfinite(xyz_all)):
+        raise InfeasiblePlanError("views table has non-finite x/y/z")
+    if views["view_id"].duplicated().any() or (views["view_id"] < 0).any():
+        raise InfeasiblePlanError("views table: view_id must be unique and >= 0")
+    home = check_home(home, collider)
+    dil = _dilated_shell(collider.shell, d_safe)
+    lift = takeoff_point(home, collider, d_safe)
+
+    v = views.sort_values(["strip_id", "strip_order", "view_id"], kind="stable").reset_index(drop=True)
+    vid = v["view_id"].to_numpy(np.int64)
+    sid = v["strip_id"].to_numpy(np.int64)
+    xyz = v[["x", "y", "z"]].to_numpy(np.float64)
+    # Runs of equal strip_id (>= 0) with >= 2 views are strips; the rest are point views.
+    starts = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
+    ends = np.r_[starts[1:], len(v)]
+    is_strip = (sid[starts] >= 0) & (ends - starts >= 2)
+
+    node_rows, node_partner, node_strip = [0], [-1], [-1]
+    strip_ids, strip_nodes, strip_views, strip_offsets = [], [], [], [0]
+    internal_p, internal_q, internal_strip = [], [], []
+    for s, e, strip in zip(starts, ends, is_strip):
+        if not strip:
+            for r in range(s, e):
+                node_rows.append(r + 1)
+                node_partner.append(-1)
+                node_strip.append(-1)
+            continue
+        a = len(node_rows)
+        node_rows += [s + 1, e]
+        node_partner += [a + 1, a]
+        node_strip += [int(sid[s])] * 2
+        strip_ids.append(int(sid[s]))
+        strip_nodes.append((a, a + 1))
+        strip_views.append(vid[s:e])
+        strip_offsets.append(strip_offsets[-1] + e - s)
+        internal_p.append(np.arange(s, e - 1))
+        internal_strip.append(np.full(e - s - 1, len(strip_ids) - 1))
+    # Row 0 of `pts` is home; view row r is pts[r + 1].
+    pts = np.vstack([home[None], xyz])
+    pts_vid = np.r_[-1, vid]
+    rows = np.asarray(node_rows, dtype=np.int64)
+    n = len(rows)
+
+    # Graph legs: all node pairs i < j. Home legs start at the take-off point above home.
+    ii, jj = np.triu_indices(n, k=1)
+    p = pts[rows[ii]].copy()
+    q = pts[rows[jj]]
+    home_leg = ii == 0
+    p[home_leg] = lift
+    e_pq, e_qp, blk, c1, c2 = _legs_with_detours(model, collider, dil, p, q, d_safe)
+    climb = model.leg_energy(home[None], lift[None])[0]
+    descend = model.leg_energy(lift[None], home[None])[0]
+    e_pq[home_leg] += climb
+    e_qp[home_leg] += descend
+    cost = np.zeros((n, n))
+    cost[ii, jj] = e_pq
+    cost[jj, ii] = e_qp
+
+    keys = [np.c_[pts_vid[rows[ii[blk]]], pts_vid[rows[jj[blk]]]]]
+    corners = [_corner_pair(c1, c2, p[blk], q[blk])]
+    n_strips = len(strip_ids)
+    strip_cost = np.zeros((n_strips, 2))
+    if n_strips:
+        ip = np.concatenate(internal_p)
+        ist = np.concatenate(internal_strip)
+        sp, sq = xyz[ip], xyz[ip + 1]
+        f_pq, f_qp, sblk, s1, s2 = _legs_with_detours(model, collider, dil, sp, sq, d_safe)
+        strip_cost[:, 0] = np.bincount(ist, weights=f_pq, minlength=n_strips)
+        strip_cost[:, 1] = np.bincount(ist, weights=f_qp, minlength=n_strips)
+        keys.append(np.c_[vid[ip[sblk]], vid[ip[sblk] + 1]])
+        corners.append(_corner_pair(s1, s2, sp[sblk], sq[sblk]))
+    keys = np.concatenate(keys).astype(np.int64)
+    corners = np.concatenate(corners)
+    # Key order a < b: legs stored b -> a swap their corners.
+    swap = keys[:, 0] > keys[:, 1]
+    keys[swap] = keys[swap][:, ::-1]
+    corners[swap] = corners[swap][:, ::-1]
+    order = np.argsort(keys[:, 0] * _KEY_BASE + keys[:, 1], kind="stable")
+
+    return EnergyGraph(
+        cost=cost, node_view_ids=pts_vid[rows].astype(np.int64), node_xyz=pts[rows],
+        node_strip=np.asarray(node_strip, dtype=np.int64), node_partner=np.asarray(node_partner, dtype=np.int64),
+        strip_ids=np.asarray(strip_ids, dtype=np.int64), strip_nodes=np.asarray(strip_nodes, dtype=np.int64).reshape(-1, 2),
+        strip_view_ids=np.concatenate(strip_views).astype(np.int64) if strip_views else np.zeros(0, np.int64),
+        strip_offsets=np.asarray(strip_offsets, dtype=np.int64), strip_cost=strip_cost,
+        view_ids=vid, view_xyz=xyz, view_pitch_deg=v["pitch_deg"].to_numpy(np.float64),
+        view_yaw_deg=v["yaw_deg"].to_numpy(np.float64), photo_energy_j=float(model.photo_energy),
+        home=home, takeoff=lift, detour_keys=keys[order], detour_corners=corners[order])

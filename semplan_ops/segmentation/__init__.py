@@ -1,0 +1,1 @@
+"""Semantic segmentation of the proxy mesh (paper 3.3): plane segments, features, classification."""

@@ -1,0 +1,284 @@
+"""Per-segment handcrafted features for the semantic random forest (§3.3.2, after Gao et al.'s SUM RF).
+
+One row per plane segment (§3.3.1), 44 float64 columns in this fixed order (`FEATURE_COLUMNS`). All
+lengths in metres, areas in m^2, heights along +z of the LOCAL frame. "Area-weighted" means each face
+counts with its triangle area, so a segment's statistics do not depend on how finely it is meshed.
+
+Basic (5)
+  mean_height           area-weighted mean z of the segment's face centroids, m.
+  medial_radius         interior medial-axis radius, m: the largest distance from a face centroid of the
+                        segment to the nearest midpoint of the segment's boundary edges (edges shared with
+                        another segment or on the mesh border). ~ radius of the largest inscribed disc;
+                        thin strips (walls' edges, kerbs) score low, large roofs and lawns high. A segment
+                        without boundary (a closed surface) gets the radius of the disc of its area.
+  area                  summed triangle area, m^2.
+  relative_elevation    mean_height minus the local ground level, m. Ground level = grey-scale opening
+                        (disc of radius `ground_radius_m` in XY) of the per-cell 10th-percentile vertex
+                        heights on a grid of cell ~ radius/8, read at the segment centroid: objects
+                        narrower than the disc are removed, slopes are followed, single low spikes ignored.
+  triangle_density      faces per m^2 (proxy meshes are denser on detailed, non-planar objects).
+Eigen (4), from the covariance of the segment's surface (its triangles, uniformly), eigenvalues l1 >= l2 >= l3
+  verticality           1 - |n_z| of the eigenvector of l3 (the fitted plane normal): 0 flat, 1 vertical.
+  linearity             (l1 - l2) / l1.
+  sphericity            l3 / l1.
+  curvature             change of curvature l3 / (l1 + l2 + l3).
+Colour (32), from the per-face RGB in [0, 1] converted to HSV (hue, saturation, value all in [0, 1])
+  mean_hue              area-weighted circular mean hue, in [0, 1) (red at 0 and 1 is one colour).
+  mean_saturation       area-weighted mean saturation.
+  mean_value            area-weighted mean value (brightness).
+  greenness             area-weighted mean excess green 2G - R - B, in [-2, 2].
+  var_hue               circular variance of hue, 1 - |mean resultant|, in [0, 1].
+  var_saturation        area-weighted variance of saturation.
+  var_value             area-weighted variance of value.
+  hue_hist_00..14       area fraction of the segment in each of 15 equal hue bins over [0, 1).
+  sat_hist_0..4         area fraction in each of 5 equal saturation bins over [0, 1].
+  val_hist_0..4         area fraction in each of 5 equal value bins over [0, 1].
+Multiscale elevation (3)
+  elevation_rel_10m, elevation_rel_20m, elevation_rel_40m
+                        mean_height minus the area-weighted mean z of all the mesh's face centroids within
+                        10, 20 and 40 m (XY) of the segment centroid, m (grid of cell ~ smallest radius/8).
+
+Bin counts and radii come from `FeatureParams`; with other values the histogram / multiscale column
+names follow them (`feature_columns(params)`), the defaults give exactly the 44 columns above.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy import ndimage, signal
+from scipy.spatial import cKDTree
+
+from semplan_ops.core.params import FeatureParams
+from semplan_ops.core.errors import InputError
+
+#: Ground level = lowest per-cell vertex-height quantile within the ground radius.
+_GROUND_QUANTILE = 0.10
+#: Grid cells per neighbourhood radius (accuracy of the disc neighbourhoods).
+_CELLS_PER_RADIUS = 8
+#: Neighbourhood grids never exceed this many cells per side (20 km sites stay small in memory).
+_MAX_GRID_SIDE = 1500
+
+
+def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
+    """Feature column names in model order for `params` (44 names for the defaults)."""
+    cols = ["mean_height", "medial_radius", "area", "relative_elevation", "triangle_density",
+            "verticality", "linearity", "sphericity", "curvature",
+            "mean_hue", "mean_saturation", "mean_value", "greenness",
+            "var_hue", "var_saturation", "var_value"]
+    cols += [f"hue_hist_{i:02d}" for i in range(params.hue_bins)]
+    cols += [f"sat_hist_{i}" for i in range(params.saturation_bins)]
+    cols += [f"val_hist_{i}" for i in range(params.value_bins)]
+    cols += [f"elevation_rel_{r:g}m" for r in params.multiscale_radii_m]
+    return cols
+
+
+#: The 44 feature names for the default `FeatureParams`, in model order.
+FEATURE_COLUMNS: list[str] = feature_columns()
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """RGB (N, 3) in [0, 1] -> HSV (N, 3) with hue, saturation and value in [0, 1] (hue 0 = red)."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    r, g, b = rgb[:, 0], rgb[:, 1], rgb[:, 2]
+    maxc = rgb.max(axis=1)
+    minc = rgb.min(axis=1)
+    delta = maxc - minc
+    safe = np.where(delta > 0, delta, 1.0)
+    h = np.where(maxc == r, (g - b) / safe,
+                 np.where(maxc == g, 2.0 + (b - r) / safe, 4.0 + (r - g) / safe))
+    h = np.where(delta > 0, (h / 6.0) % 1.0, 0.0)
+    s = np.where(maxc > 0, delta / np.where(maxc > 0, maxc, 1.0), 0.0)
+    return np.column_stack([h, s, maxc])
+
+
+def _group_sum(seg: np.ndarray, values: np.ndarray, k: int) -> np.ndarray:
+    """Sum of values (N,) or (N, m) per segment id (N,) -> (k,) or (k, m)."""
+    if values.ndim == 1:
+        return np.bincount(seg, weights=values, minlength=k)
+    return np.column_stack([np.bincount(seg, weights=values[:, j], minlength=k) for j in range(values.shape[1])])
+
+
+def _weighted_hist(seg: np.ndarray, values: np.ndarray, weights: np.ndarray, bins: int, k: int,
+                   wsum: np.ndarray) -> np.ndarray:
+    """Area-weighted, normalised histogram (k, bins) of values in [0, 1] per segment."""
+    b = np.clip((values * bins).astype(np.int64), 0, bins - 1)
+    h = np.bincount(seg * bins + b, weights=weights, minlength=k * bins).reshape(k, bins)
+    return h / wsum[:, None]
+
+
+def _medial_radius(vertices, faces, centroids, face_segment, k, area) -> np.ndarray:
+    """(k,) largest centroid -> nearest own boundary-edge-midpoint distance per segment, m."""
+    edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+    half_seg = np.repeat(face_segment, 3)
+    # Group the half-edges by edge (1-D key sort): an edge bounds a segment when it is on the mesh border
+    # or its faces belong to different segments.
+    key = edges[:, 0] * len(vertices) + edges[:, 1]
+    order = np.argsort(key)
+    ks, ss = key[order], half_seg[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    n_per = np.diff(np.r_[starts, len(ks)])
+    mixed = (n_per == 1) | (np.minimum.reduceat(ss, starts) != np.maximum.reduceat(ss, starts))
+    boundary = np.empty(len(key), dtype=bool)
+    boundary[order] = np.repeat(mixed, n_per)
+    radius = np.sqrt(area / np.pi)
+    if not boundary.any():
+        return radius
+    e = edges[boundary]
+    mid = 0.5 * (vertices[e[:, 0]] + vertices[e[:, 1]])
+    # A 4th coordinate of segment id x (more than the mesh diameter) keeps each query inside its segment.
+    span = float(np.ptp(vertices, axis=0).max()) + 1.0
+    sep = 4.0 * span
+    tree = cKDTree(np.column_stack([mid, half_seg[boundary] * sep]))
+    dist, _ = tree.query(np.column_stack([centroids, face_segment * sep]), k=1, workers=2)
+    own = dist < 2.0 * span
+    best = np.zeros(k)
+    np.maximum.at(best, face_segment[own], dist[own])
+    has_boundary = np.zeros(k, dtype=bool)
+    has_boundary[half_seg[boundary]] = True
+    return np.where(has_boundary, best, radius)
+
+
+def _grid_index(xy: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
+    return np.floor((xy - lo) / cell).astype(np.int64)
+
+
+def _disc(radius_cells: float) -> np.ndarray:
+    r = int(np.ceil(radius_cells))
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    return (xx ** 2 + yy ** 2) <= radius_cells ** 2 + 1e-9
+
+
+def _neighbourhood_features(vertices, centroids, face_area, seg_centroid_xy, mean_height, params):
+    """Relative elevation (k,) and multiscale elevations (k, len(radii)) from disc neighbourhoods on a grid."""
+    radii = [float(r) for r in params.multiscale_radii_m]
+    lo = vertices[:, :2].min(axis=0)
+    span = float(np.ptp(vertices[:, :2], axis=0).max())
+    cell = max(min(radii + [params.ground_radius_m]) / _CELLS_PER_RADIUS, span / _MAX_GRID_SIDE, 1e-3)
+    shape = tuple(_grid_index(vertices[:, :2].max(axis=0), lo, cell) + 1)
+    seg_cell = np.clip(_grid_index(seg_centroid_xy, lo, cell), 0, np.array(shape) - 1)
+
+    # Per-cell low quantile of vertex z (sort by cell then z, pick the quantile rank within each run).
+    vc = _grid_index(vertices[:, :2], lo, cell)
+    flat = vc[:, 0] * shape[1] + vc[:, 1]
+    order = np.lexsort((vertices[:, 2], flat))
+    flat_sorted = flat[order]
+    starts = np.flatnonzero(np.r_[True, flat_sorted[1:] != flat_sorted[:-1]])
+    n_per = np.diff(np.r_[starts, len(flat_sorted)])
+    pick = order[starts + np.floor(_GROUND_QUANTILE * (n_per - 1)).astype(np.int64)]
+    low = np.full(shape, np.inf)
+    low.flat[flat_sorted[starts]] = vertices[pick, 2]
+    # Grey-scale opening (erosion then dilation with the same disc): removes objects narrower than the
+    # disc and, unlike a plain minimum, follows sloping terrain instead of dropping to its lowest point.
+    disc = _disc(params.ground_radius_m / cell)
+    eroded = ndimage.minimum_filter(low, footprint=disc, mode="constant", cval=np.inf)
+    eroded[~np.isfinite(eroded)] = -np.inf  # no data within the radius: ignored by the dilation
+    ground = ndimage.maximum_filter(eroded, footprint=disc, mode="constant", cval=-np.inf)[seg_cell[:, 0], seg_cell[:, 1]]
+    rel = np.where(np.isfinite(ground), mean_height - ground, 0.0)
+
+    # Area-weighted mean height within each radius: disc convolution of per-cell sums.
+    fc = _grid_index(centroids[:, :2], lo, cell)
+    fc = np.clip(fc, 0, np.array(shape) - 1)
+    fflat = fc[:, 0] * shape[1] + fc[:, 1]
+    n_cells = shape[0] * shape[1]
+    area_grid = np.bincount(fflat, weights=face_area, minlength=n_cells).reshape(shape)
+    z_grid = np.bincount(fflat, weights=face_area * centroids[:, 2], minlength=n_cells).reshape(shape)
+    out = np.empty((len(mean_height), len(radii)))
+    for j, r in enumerate(radii):
+        kern = _disc(r / cell).astype(np.float64)
+        a = signal.fftconvolve(area_grid, kern, mode="same")[seg_cell[:, 0], seg_cell[:, 1]]
+        z = signal.fftconvolve(z_grid, kern, mode="same")[seg_cell[:, 0], seg_cell[:, 1]]
+        # FFT round-off can leave ~1e-12 in empty neighbourhoods; those have no surroundings to compare with.
+        tiny = a <= 1e-9 * max(float(face_area.sum()), 1.0)
+        out[:, j] = np.where(tiny, 0.0, mean_height - z / np.where(tiny, 1.0, a))
+    return rel, out
+
+
+def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndarray,
+                     face_segment: np.ndarray, segments: pd.DataFrame,
+                     params: FeatureParams = FeatureParams()) -> pd.DataFrame:
+    """The §3.3.2 features of every plane segment.
+
+    vertices (V, 3) float64 LOCAL metres; faces (F, 3) int64; face_colors (F, 3) RGB in [0, 1];
+    face_segment (F,) int64 segment id of each face; segments: the plane-segment table with a
+    `segment_id` column (one row per segment, every face's id among them).
+    Returns a DataFrame in the table's row order: `segment_id` (int64) then `feature_columns(params)`
+    (float64; 44 columns for the defaults, documented in the module docstring).
+    Raises InputError on inconsistent shapes, ids or empty segments.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    face_colors = np.asarray(face_colors, dtype=np.float64)
+    face_segment = np.asarray(face_segment, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise InputError(f"segment_features: need vertices (V, 3) and faces (F>0, 3), got {vertices.shape} and {faces.shape}")
+    if face_colors.shape != faces.shape or face_segment.shape != (len(faces),):
+        raise InputError(f"segment_features: face_colors {face_colors.shape} and face_segment {face_segment.shape} "
+                           f"must match faces {faces.shape} / ({len(faces)},)")
+    if "segment_id" not in segments.columns:
+        raise InputError("segment_features: the segment table has no 'segment_id' column")
+    ids = segments["segment_id"].to_numpy(dtype=np.int64)
+    if face_segment.min() < 0 or not np.isin(np.unique(face_segment), ids).all():
+        raise InputError("segment_features: face_segment holds ids that are not in the segment table; "
+                           "pass the face_segment and table of the same segmentation")
+    k = int(max(ids.max(), face_segment.max())) + 1
+    counts = np.bincount(face_segment, minlength=k)
+    if (counts[ids] == 0).any():
+        raise InputError(f"segment_features: segments {ids[counts[ids] == 0][:5].tolist()} have no faces")
+
+    tri = vertices[faces]
+    centroids = tri.mean(axis=1)
+    face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    seg = face_segment
+    area = _group_sum(seg, face_area, k)
+    # Zero-area segments (all faces degenerate) fall back to unweighted statistics.
+    w = np.where(area[seg] > 0, face_area, 1.0)
+    wsum = np.where(area > 0, area, counts.astype(np.float64).clip(min=1))
+
+    centre = _group_sum(seg, centroids * w[:, None], k) / wsum[:, None]
+    mean_height = centre[:, 2]
+    medial = _medial_radius(vertices, faces, centroids, seg, k, area)
+    density = counts / np.where(area > 0, area, np.inf)
+
+    # Eigen features: covariance of the segment surface (uniform density over its triangles, exact second
+    # moment A/12 (sum d_i d_i^T + s s^T) per triangle, so the triangulation does not bias it), taken
+    # about the segment centre (two-pass for precision).
+    d = tri - centre[seg][:, None, :]
+    ssum = d.sum(axis=1)
+    outer = (np.einsum("fci,fcj->fij", d, d) + np.einsum("fi,fj->fij", ssum, ssum)) * (w / 12.0)[:, None, None]
+    cov = _group_sum(seg, outer.reshape(-1, 9), k).reshape(k, 3, 3) / wsum[:, None, None]
+    evals, evecs = np.linalg.eigh(cov)
+    l3, l2, l1 = (np.clip(evals[:, i], 0.0, None) for i in range(3))
+    l1s = np.where(l1 > 0, l1, 1.0)
+    lsum = np.where(l1 + l2 + l3 > 0, l1 + l2 + l3, 1.0)
+    verticality = 1.0 - np.abs(evecs[:, 2, 0])
+    linearity = (l1 - l2) / l1s
+    sphericity = l3 / l1s
+    curvature = l3 / lsum
+
+    hsv = rgb_to_hsv(face_colors)
+    ang = 2.0 * np.pi * hsv[:, 0]
+    cs = _group_sum(seg, np.column_stack([np.cos(ang), np.sin(ang)]) * w[:, None], k) / wsum[:, None]
+    mean_hue = (np.arctan2(cs[:, 1], cs[:, 0]) / (2.0 * np.pi)) % 1.0
+    var_hue = np.clip(1.0 - np.hypot(cs[:, 0], cs[:, 1]), 0.0, 1.0)
+    sv = hsv[:, 1:]
+    mean_sv = _group_sum(seg, sv * w[:, None], k) / wsum[:, None]
+    var_sv = _group_sum(seg, (sv - mean_sv[seg]) ** 2 * w[:, None], k) / wsum[:, None]
+    exg = 2.0 * face_colors[:, 1] - face_colors[:, 0] - face_colors[:, 2]
+    greenness = _group_sum(seg, exg * w, k) / wsum
+
+    hist_h = _weighted_hist(seg, hsv[:, 0], w, params.hue_bins, k, wsum)
+    hist_s = _weighted_hist(seg, hsv[:, 1], w, params.saturation_bins, k, wsum)
+    hist_v = _weighted_hist(seg, hsv[:, 2], w, params.value_bins, k, wsum)
+
+    rel, multi = _neighbourhood_features(vertices, centroids, face_area, centre[:, :2], mean_height, params)
+
+    table = np.column_stack([
+        mean_height, medial, area, rel, density,
+        verticality, linearity, sphericity, curvature,
+        mean_hue, mean_sv[:, 0], mean_sv[:, 1], greenness, var_hue, var_sv[:, 0], var_sv[:, 1],
+        hist_h, hist_s, hist_v, multi,
+    ])[ids]
+    out = pd.DataFrame(table, columns=feature_columns(params))
+    out.insert(0, "segment_id", ids)
+    return out

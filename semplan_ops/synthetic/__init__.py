@@ -1,0 +1,1 @@
+"""Synthetic proxy-mesh sites with ground-truth labels."""

@@ -1,0 +1,114 @@
+"""Camera model: GSD <-> distance, image footprint, angle convention, frustum test.
+
+The one place where the camera-angle convention is written (DESIGN.md "Frames and conventions"):
+
+- `pitch_deg`: gimbal pitch, 0 = horizontal, -90 = straight down, +ve = up (DJI convention);
+- `yaw_deg`: heading, degrees clockwise from north (+y), in [0, 360);
+- roll 0, landscape: the image width runs along the camera's right vector, which is horizontal.
+
+The paper's pitch = acos(n_z), yaw = atan(n_y / n_x) of a target normal n are converted here: a view
+at s + d n looks along -n, so its optical axis is -n and `pitch_yaw_from_direction(-n)` gives the angles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from semplan_ops.core.params import CameraParams
+
+#: Below this horizontal component (of a unit axis) the heading is undefined and the fallback yaw is used.
+_VERTICAL_EPS = 1e-9
+
+
+def gsd_from_distance(distance_m, camera: CameraParams = CameraParams()):
+    """Ground sample distance (m/pixel) at a photography distance (m): GSD = d * pixel_size / f."""
+    return np.asarray(distance_m, dtype=np.float64) * camera.pixel_size_m / camera.focal_length_m
+
+
+def distance_from_gsd(gsd_m, camera: CameraParams = CameraParams()):
+    """Photography distance (m) for a GSD (m/pixel): d = f * GSD / pixel_size (paper §3.4.2)."""
+    return np.asarray(gsd_m, dtype=np.float64) * camera.focal_length_m / camera.pixel_size_m
+
+
+def footprint_m(distance_m, camera: CameraParams = CameraParams()) -> tuple[np.ndarray, np.ndarray]:
+    """Image footprint (width_m, height_m) on a fronto-parallel plane at distance_m."""
+    gsd = gsd_from_distance(distance_m, camera)
+    return gsd * camera.width_px, gsd * camera.height_px
+
+
+def half_fov_tangents(camera: CameraParams = CameraParams()) -> tuple[float, float]:
+    """tan of the horizontal and vertical half fields of view."""
+    return (camera.width_px * camera.pixel_size_m / 2 / camera.focal_length_m,
+            camera.height_px * camera.pixel_size_m / 2 / camera.focal_length_m)
+
+
+def pitch_yaw_from_direction(direction, fallback_yaw_deg=0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Optical-axis directions (N, 3) -> (pitch_deg (N,), yaw_deg (N,)) in the output convention.
+
+    Straight up/down axes have no heading; they take `fallback_yaw_deg` (scalar or (N,)), e.g. the
+    strip heading, which fixes how the landscape image lies on the ground.
+    """
+    d = np.atleast_2d(np.asarray(direction, dtype=np.float64))
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    pitch = np.degrees(np.arcsin(np.clip(d[:, 2], -1.0, 1.0)))
+    horizontal = np.hypot(d[:, 0], d[:, 1])
+    yaw = np.degrees(np.arctan2(d[:, 0], d[:, 1]))
+    yaw = np.where(horizontal > _VERTICAL_EPS, yaw, np.broadcast_to(fallback_yaw_deg, yaw.shape))
+    return pitch, np.mod(yaw, 360.0)
+
+
+def direction_from_pitch_yaw(pitch_deg, yaw_deg) -> np.ndarray:
+    """(pitch_deg (N,), yaw_deg (N,)) -> unit optical axes (N, 3)."""
+    p = np.radians(np.atleast_1d(np.asarray(pitch_deg, dtype=np.float64)))
+    y = np.radians(np.atleast_1d(np.asarray(yaw_deg, dtype=np.float64)))
+    return np.stack([np.cos(p) * np.sin(y), np.cos(p) * np.cos(y), np.sin(p)], axis=1)
+
+
+def camera_basis(pitch_deg, yaw_deg) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera frames for (N,) angles: forward (optical axis), right (image +x, horizontal), up (image -y).
+
+    Each is (N, 3), unit length; right = heading rotated 90 deg clockwise, up = right x forward.
+    """
+    forward = direction_from_pitch_yaw(pitch_deg, yaw_deg)
+    y = np.radians(np.atleast_1d(np.asarray(yaw_deg, dtype=np.float64)))
+    right = np.stack([np.cos(y), -np.sin(y), np.zeros_like(y)], axis=1)
+    up = np.cross(right, forward)
+    return forward, right, up
+
+
+def in_frustum(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams(),
+               max_distance_m=np.inf) -> np.ndarray:
+    """Frustum test of points (S, 3) against views (V,) -> (S, V) bool.
+
+    A point is inside when it lies in front of the camera, within both half fields of view and no
+    farther than max_distance_m (scalar or (V,)).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    forward, right, up = camera_basis(pitch_deg, yaw_deg)
+    rel = points[:, None, :] - positions[None, :, :]
+    z = np.einsum("svk,vk->sv", rel, forward)
+    x = np.einsum("svk,vk->sv", rel, right)
+    y = np.einsum("svk,vk->sv", rel, up)
+    tx, ty = half_fov_tangents(camera)
+    dist = np.linalg.norm(rel, axis=2)
+    return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z) & (dist <= max_distance_m)
+
+
+def in_frustum_pairs(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """Frustum test of matched pairs: point i (N, 3) against view i (positions (N, 3), angles (N,)) -> (N,) bool.
+
+    Same test as `in_frustum` without the range limit, for candidate pairs from a spatial query.
+    """
+    rel = np.asarray(points, dtype=np.float64) - np.asarray(positions, dtype=np.float64)
+    return frustum_contains(rel, *camera_basis(pitch_deg, yaw_deg), camera)
+
+
+def frustum_contains(rel, forward, right, up, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """Frustum test of offsets rel = point - camera position (N, 3) in camera frames (each (N, 3), from
+    `camera_basis`) -> (N,) bool: in front of the camera and within both half fields of view."""
+    z = np.einsum("ij,ij->i", rel, forward)
+    x = np.einsum("ij,ij->i", rel, right)
+    y = np.einsum("ij,ij->i", rel, up)
+    tx, ty = half_fov_tangents(camera)
+    return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z)

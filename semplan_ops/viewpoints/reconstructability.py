@@ -1,0 +1,292 @@
+"""Visibility and reconstructability of sample points (paper §3.4.2, after Smith et al. 2018).
+
+For a sample s with unit normal n and two views V1, V2 that see it, Smith et al.'s pair contribution is
+
+    c(s, V1, V2) = w1(alpha) * w2(d) * w3(alpha) * cos(theta)
+    w1 = 1 / (1 + exp(-k1 (alpha - alpha1)))        parallax large enough for triangulation
+    w2 = 1 - min(d / d_max, 1)                        resolution (farther = worse)
+    w3 = 1 - 1 / (1 + exp(-k3 (alpha - alpha3)))    parallax small enough for matching
+
+with alpha the parallax angle between s->V1 and s->V2, d = max(|sV1|, |sV2|) and theta the larger of
+the two angles between n and the lines (no contribution when theta >= 90 deg). The paper prints the
+same expression with w3 written as exp(-k3(a-a3)) / (1 + exp(-k3(a-a3))), which equals the w3 above.
+H(s, V) is the sum of c over all pairs of views that see s. Visibility = camera frustum, range d_max,
+front side of the sample and an unobstructed line of sight on the proxy mesh (batched ray casting).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import open3d as o3d
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from semplan_ops.viewpoints.camera import camera_basis, frustum_contains, half_fov_tangents
+from semplan_ops.core.params import CameraParams
+from semplan_ops.core.errors import InputError
+
+#: Smith et al. 2018 constants, as set in §3.4.2.
+K1 = 32.0
+ALPHA1 = math.pi / 16
+K3 = 8.0
+ALPHA3 = math.pi / 4
+
+#: Rays per open3d call; bounds the float32 ray buffer (~24 bytes/ray) to ~100 MB.
+_RAY_CHUNK = 4_000_000
+#: Views per KD-tree query block in `visibility`, bounds the candidate-pair buffers.
+_VIEW_BLOCK = 512
+#: Above this many distinct d_max values `visibility` uses one tree with the largest range.
+_MAX_RANGE_GROUPS = 8
+
+
+def _as_points(name: str, a, n: int | None = None) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise InputError(f"{name}: expected an (N, 3) array, got shape {a.shape}")
+    if n is not None and len(a) != n:
+        raise InputError(f"{name}: expected {n} rows to match the other inputs, got {len(a)}")
+    if not np.isfinite(a).all():
+        raise InputError(f"{name}: contains NaN or inf")
+    return a
+
+
+class MeshRaycaster:
+    """First-hit and occlusion queries on a triangle mesh (open3d RaycastingScene, Embree).
+
+    `vertices` (V, 3) float64 LOCAL metres, `faces` (F, 3) int. Stored as float32: LOCAL coordinates keep
+    magnitudes small (a 2 km site has ~0.1 mm float32 resolution).
+    """
+
+    def __init__(self, vertices, faces):
+        vertices = _as_points("vertices", vertices)
+        faces = np.asarray(faces)
+        if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+            raise InputError(f"faces: expected a non-empty (F, 3) integer array, got shape {faces.shape}")
+        if faces.min() < 0 or faces.max() >= len(vertices):
+            raise InputError(f"faces: indices must be in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
+                                 o3d.core.Tensor(faces.astype(np.uint32)))
+        self.n_faces = len(faces)
+
+    def first_hit_distance(self, origins, directions) -> np.ndarray:
+        """Distance (m) along unit `directions` (N, 3) from `origins` (N, 3) to the first hit -> (N,) float64.
+
+        inf where the ray hits nothing.
+        """
+        origins = _as_points("origins", origins)
+        directions = _as_points("directions", directions, len(origins))
+        out = np.empty(len(origins), dtype=np.float64)
+        for lo in range(0, len(origins), _RAY_CHUNK):
+            hi = min(lo + _RAY_CHUNK, len(origins))
+            rays = np.hstack([origins[lo:hi], directions[lo:hi]]).astype(np.float32)
+            out[lo:hi] = self.scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        return out
+
+    def occluded(self, a, b, eps: float = 0.05) -> np.ndarray:
+        """Whether the segment a -> b (each (N, 3), m) hits the mesh before b - eps -> (N,) bool.
+
+        Segments not longer than eps are never occluded.
+        """
+        a = _as_points("a", a)
+        b = _as_points("b", b, len(a))
+        seg = b - a
+        length = np.linalg.norm(seg, axis=1)
+        reach = length - eps
+        out = np.zeros(len(a), dtype=bool)
+        idx = np.flatnonzero(reach > 0)
+        for lo in range(0, len(idx), _RAY_CHUNK):
+            sel = idx[lo:lo + _RAY_CHUNK]
+            # Direction scaled so that t = 1 is the point eps before b: one scalar tfar serves all rays.
+            direction = seg[sel] * (reach[sel] / length[sel])[:, None]
+            rays = np.hstack([a[sel], direction]).astype(np.float32)
+            out[sel] = self.scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
+        return out
+
+
+def _broadcast_dmax(d_max, n: int) -> np.ndarray:
+    d = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (n,)).copy()
+    if not (np.isfinite(d) & (d > 0)).all():
+        raise InputError("d_max: must be positive and finite (scalar or one value per sample)")
+    return d
+
+
+def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshRaycaster | None,
+               camera: CameraParams = CameraParams(), d_max=np.inf, offset_m: float = 0.05) -> sp.csr_matrix:
+    """Visibility indicator v(s, V) of samples (S, 3) with unit normals (S, 3) from views -> (S, V) bool CSR.
+
+    Views: positions (V, 3) m, pitch_deg/yaw_deg (V,) in the camera.py convention. A pair is visible when
+    |sV| <= d_max (scalar or (S,), m), s is inside the view's frustum, V is on the front side of the
+    sample's plane, and the segment from s + offset_m * n to V does not hit the mesh (`raycaster`; None
+    skips the occlusion test). Candidate pairs come from KD-tree range queries per block of views, so the
+    work scales with the visible pairs, not with S x V.
+    """
+    samples = _as_points("samples", samples)
+    normals = _as_points("normals", normals, len(samples))
+    positions = _as_points("positions", positions)
+    n_s, n_v = len(samples), len(positions)
+    pitch = np.broadcast_to(np.asarray(pitch_deg, dtype=np.float64), (n_v,))
+    yaw = np.broadcast_to(np.asarray(yaw_deg, dtype=np.float64), (n_v,))
+    dmax = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (n_s,))
+    if n_s == 0 or n_v == 0:
+        return sp.csr_matrix((n_s, n_v), dtype=bool)
+    # An unbounded range still needs a finite query radius: the diagonal of everything's bounding box.
+    everything = np.vstack([samples, positions])
+    dmax = np.minimum(dmax, np.linalg.norm(np.ptp(everything, axis=0)) + 1.0)
+    forward, right, up = camera_basis(pitch, yaw)
+    # One KD-tree per distinct range (one per class in practice), so short-range samples are not
+    # queried with the longest range.
+    values, group = np.unique(dmax, return_inverse=True)
+    if len(values) > _MAX_RANGE_GROUPS:
+        values, group = values[-1:], np.zeros(n_s, dtype=np.int64)
+    # The frustum cut at range R lies in the ball of radius R / (2 cos phi) centred that far along the
+    # optical axis (phi = half diagonal field of view), ~3x smaller than the ball of radius R.
+    cos_phi = 1.0 / math.sqrt(1.0 + float(np.hypot(*half_fov_tangents(camera))) ** 2)
+    scale = 1.0 / (2.0 * cos_phi) if cos_phi > 0.5 else 0.0
+    rows, cols = [], []
+    for g, range_m in enumerate(values):
+        members = np.flatnonzero(group == g)
+        tree = cKDTree(samples[members])
+        radius = range_m * scale if scale else range_m
+        centres = positions + forward * (range_m * scale)
+        for lo in range(0, n_v, _VIEW_BLOCK):
+            hi = min(lo + _VIEW_BLOCK, n_v)
+            near = tree.sparse_distance_matrix(cKDTree(centres[lo:hi]), radius, output_type="ndarray")
+            s_idx = members[near["i"]]
+            v_idx = near["j"].astype(np.int64) + lo
+            rel = samples[s_idx] - positions[v_idx]
+            keep = np.einsum("ij,ij->i", rel, rel) <= dmax[s_idx] ** 2
+            keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
+            s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
+            keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
+            rows.append(s_idx[keep])
+            cols.append(v_idx[keep])
+    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
+    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+    if raycaster is not None and len(rows):
+        start = samples[rows] + offset_m * normals[rows]
+        clear = ~raycaster.occluded(start, positions[cols])
+        rows, cols = rows[clear], cols[clear]
+    vis = sp.csr_matrix((np.ones(len(rows), dtype=bool), (rows, cols)), shape=(n_s, n_v))
+    vis.sum_duplicates()
+    vis.sort_indices()
+    return vis
+
+
+@numba.njit(cache=True)
+def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
+    """Smith et al. contribution c(s, p, q) for one sample and two view positions p, q (3,)."""
+    ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+    vx, vy, vz = q[0] - sx, q[1] - sy, q[2] - sz
+    du = math.sqrt(ux * ux + uy * uy + uz * uz)
+    dv = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if du == 0.0 or dv == 0.0:
+        return 0.0
+    # theta = the larger observation angle, i.e. the smaller cosine.
+    cos_theta = min((ux * nx + uy * ny + uz * nz) / du, (vx * nx + vy * ny + vz * nz) / dv)
+    if cos_theta <= 0.0:
+        return 0.0
+    d = max(du, dv)
+    w2 = 1.0 - min(d / dmax, 1.0)
+    if w2 <= 0.0:
+        return 0.0
+    cos_a = (ux * vx + uy * vy + uz * vz) / (du * dv)
+    alpha = math.acos(max(-1.0, min(1.0, cos_a)))
+    w1 = 1.0 / (1.0 + math.exp(-k1 * (alpha - a1)))
+    w3 = 1.0 - 1.0 / (1.0 + math.exp(-k3 * (alpha - a3)))
+    return w1 * w2 * w3 * cos_theta
+
+
+@numba.njit(cache=True)
+def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
+    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap."""
+    n = len(indptr) - 1
+    h = np.zeros(n)
+    for s in range(n):
+        lo, hi = indptr[s], indptr[s + 1]
+        sx, sy, sz = samples[s, 0], samples[s, 1], samples[s, 2]
+        nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+        acc = 0.0
+        for i in range(lo, hi):
+            p = positions[indices[i]]
+            for j in range(i + 1, hi):
+                acc += _pair_c(sx, sy, sz, nx, ny, nz, p, positions[indices[j]], dmax[s], k1, a1, k3, a3)
+            if acc >= h_cap:
+                break
+        h[s] = acc
+    return h
+
+
+@numba.njit(cache=True)
+def _gain_rows(rows, view, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
+    """For each sample in `rows`: sum of c(s, view, w) over its visible views w with selected[w]."""
+    out = np.zeros(len(rows))
+    p = positions[view]
+    for k in range(len(rows)):
+        s = rows[k]
+        acc = 0.0
+        for i in range(indptr[s], indptr[s + 1]):
+            w = indices[i]
+            if w != view and selected[w]:
+                acc += _pair_c(samples[s, 0], samples[s, 1], samples[s, 2], normals[s, 0], normals[s, 1],
+                               normals[s, 2], p, positions[w], dmax[s], k1, a1, k3, a3)
+        out[k] = acc
+    return out
+
+
+def pair_contribution(sample, normal, p1, p2, d_max, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> float:
+    """c(s, V1, V2) of one sample (3,), unit normal (3,) and two view positions (3,), d_max in m."""
+    s = np.asarray(sample, dtype=np.float64)
+    n = np.asarray(normal, dtype=np.float64)
+    return float(_pair_c(s[0], s[1], s[2], n[0], n[1], n[2], np.asarray(p1, dtype=np.float64),
+                         np.asarray(p2, dtype=np.float64), float(d_max), k1, alpha1, k3, alpha3))
+
+
+def _check_visible(visible, n_s: int, n_v: int) -> sp.csr_matrix:
+    vis = sp.csr_matrix(visible)
+    if vis.shape != (n_s, n_v):
+        raise InputError(f"visible: expected shape ({n_s}, {n_v}) (samples x views), got {vis.shape}")
+    vis.sort_indices()
+    return vis
+
+
+def reconstructability(samples, normals, positions, visible, d_max, k1=K1, alpha1=ALPHA1, k3=K3,
+                       alpha3=ALPHA3, h_cap: float = np.inf) -> np.ndarray:
+    """H(s, V) for samples (S, 3) m with unit normals (S, 3), views at positions (V, 3) m -> (S,) float64.
+
+    `visible` (S, V) sparse bool is v(s, V_i) (see `visibility`); d_max scalar or (S,) m. With a finite
+    h_cap a sample stops accumulating once H >= h_cap (its value is then >= h_cap, not exact): the
+    threshold test H >= H_T stays exact for h_cap >= H_T and dense view sets cost O(k) instead of O(k^2).
+    """
+    samples = _as_points("samples", samples)
+    normals = _as_points("normals", normals, len(samples))
+    positions = _as_points("positions", positions)
+    vis = _check_visible(visible, len(samples), len(positions))
+    dmax = _broadcast_dmax(d_max, len(samples))
+    return _h_rows(vis.indptr.astype(np.int64), vis.indices.astype(np.int64), samples, normals, positions,
+                   dmax, float(k1), float(alpha1), float(k3), float(alpha3), float(h_cap))
+
+
+def reconstructability_gain(view: int, samples, normals, positions, visible: sp.csr_matrix, selected,
+                            d_max, rows=None, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> tuple[np.ndarray, np.ndarray]:
+    """Increase of H when view `view` joins the selected views: for each sample s that sees it,
+    sum over the selected views w that see s of c(s, view, w).
+
+    `visible` (S, V) CSR bool, `selected` (V,) bool, d_max scalar or (S,) m; `rows` optionally restricts
+    the samples. Returns (sample indices (k,), gains (k,)).
+    """
+    samples = _as_points("samples", samples)
+    normals = _as_points("normals", normals, len(samples))
+    positions = _as_points("positions", positions)
+    vis = _check_visible(visible, len(samples), len(positions))
+    if rows is None:
+        rows = np.flatnonzero(vis[:, view].toarray().ravel())
+    rows = np.asarray(rows, dtype=np.int64)
+    dmax = _broadcast_dmax(d_max, len(samples))
+    gains = _gain_rows(rows, int(view), vis.indptr.astype(np.int64), vis.indices.astype(np.int64),
+                       np.asarray(selected, dtype=np.bool_), samples, normals, positions, dmax,
+                       float(k1), float(alpha1), float(k3), float(alpha3))
+    return rows, gains

@@ -1,0 +1,599 @@
+"""Multi-resolution viewpoints (paper §3.4.2): flight strips on surface and line targets, greedy
+reconstructability-driven views for point targets, and the merged viewpoint table.
+
+Strip geometry (landscape camera, roll 0): the image WIDTH runs across the strips and the image HEIGHT
+along them, so structural lines are (1 - side_overlap) * GSD * width_px apart and samples along a line
+(1 - forward_overlap) * GSD * height_px apart. With roll fixed at 0 the camera's right vector is
+horizontal; on tilted surfaces it therefore fixes the strip direction (lines run along the image's up
+vector projected on the surface). Surfaces within `nadir_tolerance_deg` of horizontal are flown nadir
+(pitch -90) where the heading is free: there the strip direction is chosen among the polygon's edge
+directions and its minimum rotated rectangle's axes to minimise the number of strips, and the yaw is the
+strip heading.
+
+Placement rule (what the analytic counts in the tests use), in the plane frame (a across, t along):
+- across extent W of the polygon: n_lines = ceil(W / strip_spacing) + 1 lines, centred on the extent,
+  so the outer lines lie at most strip_spacing / 2 OUTSIDE the outline and the polygon's edges are
+  imaged by two strips like its interior (with ceil(W / spacing) lines inside the outline, a narrow
+  wall gets a single strip and its H stays below 1.3); a small patch (narrower than strip_spacing / 2
+  and not longer than sample_spacing) gets one centred line, i.e. one view at its centre (two lines
+  would both lie outside it, doubling the images of every small terrain patch);
+- each line flies wherever the polygon comes within strip_spacing / 2 of it across: the line is
+  clipped to the polygon swept by +-strip_spacing / 2 across (exact Minkowski sum with that segment);
+  every piece of the clip (holes and concavities cut a line into pieces) is its own flight strip;
+- a piece of length L gets m = max(1, ceil(L / sample_spacing)) samples, centred on the piece (the
+  first and last lie at most sample_spacing / 2 inside its ends). Samples thus never leave the
+  polygon, so no view is placed below the foot of a wall; with the footprint larger than the spacing
+  every point of the polygon is still inside some image.
+Line targets get one strip of samples along the straight segment between their end points, spaced and
+placed like a strip piece. A view is s + d n looking along -n (Eq. 6).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+import shapely
+
+from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.core.labels import PHOTO_CLASSES
+from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
+                                            reconstructability, visibility)
+from semplan_ops.core.errors import InputError, ParameterError
+
+#: Internal viewpoint table (one row per photo), see the helpers' brief / DESIGN.md viewpoints.parquet.
+VIEW_COLUMNS: tuple[str, ...] = (
+    "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
+    "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
+    "target_id", "building_id", "distance_m",
+)
+TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2",
+                                   "length_m", "building_id")
+#: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
+H_REPORT_CAP = 5.0
+#: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
+_CEIL_EPS = 1e-9
+
+__all__ = ["VIEW_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
+           "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
+           "merge_viewpoints", "surface_reconstructability"]
+
+
+def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: float,
+                   side_overlap: float) -> tuple[float, float]:
+    """(strip_spacing_m, sample_spacing_m) at a photography distance (m): (1 - w_overlap) GSD pixels_w
+    between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
+    gsd = float(gsd_from_distance(distance_m, camera))
+    return (1.0 - side_overlap) * gsd * camera.width_px, (1.0 - forward_overlap) * gsd * camera.height_px
+
+
+def _unit(v, what: str) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64).reshape(3)
+    norm = np.linalg.norm(v)
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise InputError(f"{what}: normal {v.tolist()} is zero or not finite; targets need a unit normal")
+    return v / norm
+
+
+def _plane_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two in-plane unit axes (e1, e2) with e2 = n x e1."""
+    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    e1 = np.cross(ref, n)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _views_for_plane(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
+    """Camera pose class of a target plane: (nadir, pitch_deg, yaw_deg, strip_axis (3,) or None, in_gimbal).
+
+    Non-nadir planes: the strip axis is the camera's up vector (in the plane, since the axis is -n).
+    """
+    if math.degrees(math.acos(min(1.0, n[2]))) <= nadir_tolerance_deg:
+        return True, -90.0, None, None, camera.gimbal_pitch_min_deg <= -90.0
+    pitch, yaw = pitch_yaw_from_direction(-n)
+    _, _, up = camera_basis(pitch, yaw)
+    axis = up[0] - np.dot(up[0], n) * n
+    ok = camera.gimbal_pitch_min_deg <= pitch[0] <= camera.gimbal_pitch_max_deg
+    return False, float(pitch[0]), float(yaw[0]), axis / np.linalg.norm(axis), ok
+
+
+def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
+    """Samples on pieces [start, start + length]: max(1, ceil(L / spacing)), centred -> (piece, pos, order)."""
+    count = np.maximum(1, np.ceil(length / spacing - _CEIL_EPS).astype(np.int64))
+    piece = np.repeat(np.arange(len(start)), count)
+    first = np.cumsum(count) - count
+    order = np.arange(count.sum()) - np.repeat(first, count)
+    pos = start[piece] + (length[piece] - (count[piece] - 1) * spacing) / 2 + order * spacing
+    return piece, pos, order
+
+
+def _empty_strips() -> dict:
+    z3 = np.zeros((0, 3))
+    zi = np.zeros(0, dtype=np.int64)
+    return {"samples": z3, "positions": z3, "pitch_deg": np.zeros(0), "yaw_deg": np.zeros(0), "strip": zi,
+            "order": zi, "n_strips": 0, "strip_direction": np.full(3, np.nan)}
+
+
+def _swept_across(poly, half: float):
+    """Minkowski sum of a (Multi)Polygon in (a, t) coordinates with the segment [-half, half] x {0}:
+    both end translates plus the parallelogram swept by every ring edge."""
+    rings = shapely.get_rings(shapely.get_parts(poly))
+    shift = np.array([half, 0.0])
+    pieces = [shapely.transform(poly, lambda c: c - shift), shapely.transform(poly, lambda c: c + shift)]
+    for ring in rings:
+        c = np.asarray(ring.coords)
+        p, q = c[:-1], c[1:]
+        quads = np.stack([p - shift, q - shift, q + shift, p + shift, p - shift], axis=1)
+        sweep = shapely.polygons(quads)
+        pieces.extend(sweep[shapely.area(sweep) > 0])
+    return shapely.union_all(pieces)
+
+
+def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
+                   forward_overlap: float = 0.65, side_overlap: float = 0.5,
+                   nadir_tolerance_deg: float = 5.0) -> dict:
+    """Flight strips and viewpoints on one planar surface target.
+
+    polygon: shapely Polygon Z (LOCAL m, holes allowed; vertices are projected on the plane through
+    their mean with unit `normal` (3,)); distance_m: photography distance d. Returns a dict with
+    samples (M, 3), positions (M, 3) = samples + d n, pitch_deg (M,), yaw_deg (M,), strip (M,) int
+    (0-based, local to this target), order (M,) int (sample order along its strip), n_strips,
+    strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
+    is outside the gimbal range and no views are made, e.g. the underside of a building model).
+    """
+    n = _unit(normal, "surface target")
+    strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
+    nadir, pitch, yaw, axis, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    out = _empty_strips()
+    out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
+    if not ok or polygon is None or polygon.is_empty:
+        return out
+    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
+    if ext.shape[1] != 3:
+        raise InputError("surface target: polygon must be 3D (Polygon Z)")
+    centre = ext[:-1].mean(axis=0)
+    e1, e2 = _plane_frame(n)
+
+    def to2d(c):
+        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
+        return np.stack([rel @ e1, rel @ e2], axis=1)
+
+    ext2 = to2d(ext)
+    poly2 = shapely.make_valid(shapely.Polygon(ext2, [to2d(r.coords) for r in polygon.interiors]))
+    if poly2.area <= 0:
+        return out
+    if nadir:
+        # Candidate strip directions: every outline edge and the minimum rotated rectangle's axes.
+        rect = np.asarray(shapely.minimum_rotated_rectangle(poly2).exterior.coords)
+        edges = np.vstack([np.diff(ext2, axis=0), np.diff(rect, axis=0)])
+        edges = edges[np.linalg.norm(edges, axis=1) > 1e-6]
+        ang = np.unique(np.round(np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi), 9))
+        t2s = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        a2s = np.stack([-t2s[:, 1], t2s[:, 0]], axis=1)
+        width = np.ptp(ext2 @ a2s.T, axis=0)
+        n_lines = np.maximum(1, np.ceil(width / strip_sp - _CEIL_EPS))
+        best = np.lexsort((ang, width, n_lines))[0]
+        t2 = t2s[best]
+    else:
+        t2 = np.array([axis @ e1, axis @ e2])
+        t2 /= np.linalg.norm(t2)
+    a2 = np.array([-t2[1], t2[0]])
+    rot = shapely.transform(poly2, lambda c: np.stack([c @ a2, c @ t2], axis=1))
+    amin, tmin, amax, tmax = rot.bounds
+    width = amax - amin
+    small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
+    k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
+    a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
+    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
+                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
+    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_sp / 2)),
+                                        return_index=True)
+    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
+    parts, line_idx = parts[keep], line_idx[keep]
+    if len(parts) == 0:
+        return out
+    b = shapely.bounds(parts)
+    srt = np.lexsort((b[:, 1], line_idx))
+    a_piece, t0, t1 = a_lines[line_idx[srt]], b[srt, 1], b[srt, 3]
+    piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
+    t3 = t2[0] * e1 + t2[1] * e2
+    a3 = a2[0] * e1 + a2[1] * e2
+    samples = centre + a_piece[piece, None] * a3 + t_pos[:, None] * t3
+    if nadir:
+        heading = math.degrees(math.atan2(t3[0], t3[1]))
+        p, y = pitch_yaw_from_direction(np.array([[0.0, 0.0, -1.0]]), fallback_yaw_deg=heading)
+        pitch, yaw = float(p[0]), float(y[0])
+    m = len(samples)
+    out.update(samples=samples, positions=samples + distance_m * n, pitch_deg=np.full(m, pitch),
+               yaw_deg=np.full(m, yaw), strip=piece.astype(np.int64), order=order.astype(np.int64),
+               n_strips=len(a_piece), strip_direction=t3)
+    return out
+
+
+def line_strip(line, normal, distance_m: float, camera: CameraParams = CameraParams(),
+               forward_overlap: float = 0.65, nadir_tolerance_deg: float = 5.0) -> dict:
+    """One flight strip along a line target (shapely LineString Z, LOCAL m; a polyline or a closed
+    boundary ring is followed by its 3D arc length) with unit `normal` (3,). Samples are placed along the
+    arc length like a strip piece (ceil(L / sample_spacing), centred); nadir views head along the local
+    segment. Same dict as `surface_strips` (strip all 0; strip_direction = first segment's direction)."""
+    n = _unit(normal, "line target")
+    _, sample_sp = strip_spacings(distance_m, camera, forward_overlap, 0.0)
+    nadir, pitch, yaw, _, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    out = _empty_strips()
+    out.update(strip_spacing_m=np.nan, sample_spacing_m=sample_sp, in_gimbal=ok)
+    coords = np.asarray(line.coords, dtype=np.float64)
+    if not ok or len(coords) < 2 or coords.shape[1] != 3:
+        return out
+    seg = np.diff(coords, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    coords, seg, seg_len = np.vstack([coords[:1], coords[1:][seg_len > 0]]), seg[seg_len > 0], seg_len[seg_len > 0]
+    if len(seg) == 0:
+        return out
+    arc = np.concatenate([[0.0], np.cumsum(seg_len)])
+    _, pos, order = _centred(np.zeros(1), arc[-1:], sample_sp)
+    k = np.clip(np.searchsorted(arc, pos, side="right") - 1, 0, len(seg) - 1)
+    direction = seg[k] / seg_len[k, None]
+    samples = coords[k] + (pos - arc[k])[:, None] * direction
+    m = len(samples)
+    if nadir:
+        heading = np.degrees(np.arctan2(direction[:, 0], direction[:, 1]))
+        p, y = pitch_yaw_from_direction(np.tile([0.0, 0.0, -1.0], (m, 1)), fallback_yaw_deg=heading)
+    else:
+        p, y = np.full(m, pitch), np.full(m, yaw)
+    out.update(samples=samples, positions=samples + distance_m * n, pitch_deg=p, yaw_deg=y,
+               strip=np.zeros(m, dtype=np.int64), order=order.astype(np.int64), n_strips=1,
+               strip_direction=direction[0])
+    return out
+
+
+def point_candidates(samples, normals, distance_m, tilt_deg: float = 20.0,
+                     camera: CameraParams = CameraParams()) -> dict:
+    """Candidate views for point targets: Eq. (6) s + d n along -n, plus (tilt_deg > 0) four views on
+    normals tilted by tilt_deg towards +-e1, +-e2 of the target plane, which give parallax where no
+    other view sees the point.
+
+    samples (P, 3), normals (P, 3) unit, distance_m scalar or (P,). Returns dict positions (C, 3),
+    pitch_deg (C,), yaw_deg (C,), target (C,) index into the samples; candidates outside the gimbal
+    pitch range are left out.
+    """
+    samples = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    dist = np.broadcast_to(np.asarray(distance_m, dtype=np.float64), (len(samples),))
+    dirs, owner = [normals], [np.arange(len(samples))]
+    if tilt_deg > 0 and len(samples):
+        ref = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+        e1 = np.cross(ref, normals)
+        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+        e2 = np.cross(normals, e1)
+        c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
+        for side in (e1, -e1, e2, -e2):
+            dirs.append(c * normals + s * side)
+            owner.append(np.arange(len(samples)))
+    dirs, owner = np.vstack(dirs), np.concatenate(owner)
+    pitch, yaw = pitch_yaw_from_direction(-dirs) if len(dirs) else (np.zeros(0), np.zeros(0))
+    ok = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
+    return {"positions": samples[owner[ok]] + dist[owner[ok], None] * dirs[ok], "pitch_deg": pitch[ok],
+            "yaw_deg": yaw[ok], "target": owner[ok]}
+
+
+def _deficit(h: np.ndarray, h_t: float) -> np.ndarray:
+    """Paper's exp(H_T - H) - 1 clipped at 0: what a sample still lacks (0 once H >= H_T)."""
+    return np.maximum(0.0, np.expm1(h_t - h))
+
+
+def select_point_views(samples, normals, areas, d_max, visible, positions, n_existing: int,
+                       h_threshold: float = 1.3) -> tuple[np.ndarray, np.ndarray]:
+    """Greedy choice of point-target views (Eq. 7) among candidate views.
+
+    samples (S, 3) point-target samples, normals (S, 3), areas (S,) A_s m^2, d_max scalar or (S,) m;
+    positions (E + C, 3): the E views already in the plan (surface/line) followed by C candidates;
+    visible (S, E + C) CSR bool. Objective: the deficit E_H = sum_s A_s max(0, exp(H_T - H(s, V)) - 1);
+    each step adds the candidate with the largest decrease of E_H (exact gains kept in a heap; when a
+    view is chosen only the candidates sharing a sample with it are re-evaluated). H is a sum over view
+    PAIRS, so a sample that no chosen view sees cannot gain from a single view: when the best decrease
+    is 0, the candidate seeing the largest deficit of such samples (each seen by >= 2 remaining
+    candidates) is taken as a seed, as the paper's E_H ranks it. Stops when neither gains (E_H cannot
+    fall further). Returns (chosen candidate indices in [0, C) in order of choice, final H (S,)).
+    """
+    samples = np.asarray(samples, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    positions = np.asarray(positions, dtype=np.float64)
+    areas = np.asarray(areas, dtype=np.float64)
+    n_s, n_all = len(samples), len(positions)
+    dmax = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (n_s,)).copy()
+    vis = sp.csr_matrix(visible, dtype=bool)
+    vis.sort_indices()
+    if vis.shape != (n_s, n_all):
+        raise InputError(f"visible: expected shape ({n_s}, {n_all}), got {vis.shape}")
+    selected = np.zeros(n_all, dtype=np.bool_)
+    selected[:n_existing] = True
+    # The deficit depends on min(H, H_T) only, so H is accumulated up to H_T (exact for the greedy).
+    h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax,
+                           h_cap=h_threshold) if n_existing else np.zeros(n_s)
+    csc = vis.tocsc()
+    indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    n_seen = np.asarray(vis[:, :n_existing].sum(axis=1)).ravel()
+    n_cand = np.asarray(vis[:, n_existing:].sum(axis=1)).ravel()
+    cand_vis = vis[:, n_existing:].tocsr().astype(np.float64)
+
+    def col_rows(v):
+        return csc.indices[csc.indptr[v]:csc.indptr[v + 1]].astype(np.int64)
+
+    def gain(v):
+        rows = col_rows(v)
+        rows = rows[h[rows] < h_threshold]  # satisfied samples gain nothing
+        delta = _gain_rows(rows, v, indptr, indices, selected, samples, normals, positions, dmax,
+                           K1, ALPHA1, K3, ALPHA3)
+        return float(np.sum(areas[rows] * (_deficit(h[rows], h_threshold) - _deficit(h[rows] + delta, h_threshold)))), rows, delta
+
+    def seed_weight(rows):
+        eligible = (n_seen[rows] == 0) & (n_cand[rows] >= 2)
+        return np.where(eligible, areas[rows] * _deficit(h[rows], h_threshold), 0.0)
+
+    version = np.zeros(n_all, dtype=np.int64)
+    heap = []
+    for v in range(n_existing, n_all):
+        heap.append((-gain(v)[0], v, 0))
+    heapq.heapify(heap)
+    seed_w = seed_weight(np.arange(n_s))
+    seed_score = cand_vis.T @ seed_w
+    chosen = []
+    while True:
+        while heap and (selected[heap[0][1]] or heap[0][2] != version[heap[0][1]]):
+            heapq.heappop(heap)
+        best = -heap[0][0] if heap else 0.0
+        if best > 1e-12:
+            v = heap[0][1]
+        else:
+            open_ = ~selected[n_existing:]
+            if not open_.any():
+                break
+            score = np.where(open_, seed_score, -np.inf)
+            c = int(np.argmax(score))
+            if score[c] <= 1e-12:
+                break
+            v = n_existing + c
+        g, rows, delta = gain(v)
+        selected[v] = True
+        chosen.append(v - n_existing)
+        old_w = seed_w[rows].copy()
+        h[rows] += delta
+        n_seen[rows] += 1
+        n_cand[rows] -= 1
+        seed_w[rows] = seed_weight(rows)
+        seed_score += cand_vis[rows].T @ (seed_w[rows] - old_w)
+        # Gains change only for candidates sharing a sample with v: re-evaluate exactly those.
+        touched = np.unique(vis[rows].indices)
+        for u in touched[(touched >= n_existing)]:
+            if not selected[u]:
+                version[u] += 1
+                heapq.heappush(heap, (-gain(u)[0], int(u), int(version[u])))
+    return np.asarray(chosen, dtype=np.int64), h
+
+
+def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
+    """Evaluation samples on a planar polygon (shapely Polygon Z, LOCAL m): a square grid of
+    spacing_m in the plane, points inside the polygon -> (k, 3); polygons too small to hold a grid
+    point get their representative point."""
+    n = _unit(normal, "surface target")
+    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
+    centre = ext[:-1].mean(axis=0)
+    e1, e2 = _plane_frame(n)
+
+    def to2d(c):
+        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
+        return np.stack([rel @ e1, rel @ e2], axis=1)
+
+    poly2 = shapely.make_valid(shapely.Polygon(to2d(ext), [to2d(r.coords) for r in polygon.interiors]))
+    if poly2.is_empty:
+        return np.zeros((0, 3))
+    x0, y0, x1, y1 = poly2.bounds
+    gx, gy = np.meshgrid(np.arange(x0 + spacing_m / 2, x1, spacing_m), np.arange(y0 + spacing_m / 2, y1, spacing_m))
+    gx, gy = gx.ravel(), gy.ravel()
+    inside = shapely.contains_xy(poly2, gx, gy)
+    if not inside.any():
+        rp = shapely.get_coordinates(poly2.representative_point())
+        gx, gy, inside = rp[:, 0], rp[:, 1], np.ones(1, dtype=bool)
+    return centre + gx[inside, None] * e1 + gy[inside, None] * e2
+
+
+def _check_targets(targets: pd.DataFrame) -> None:
+    missing = [c for c in TARGET_COLUMNS if c not in targets.columns]
+    if missing:
+        raise InputError(f"photo targets: missing columns {missing}; expected {list(TARGET_COLUMNS)}")
+    bad = ~targets["kind"].isin(("point", "line", "surface"))
+    if bad.any():
+        raise InputError(f"photo targets: kind must be point|line|surface, got {sorted(set(targets['kind'][bad]))}")
+
+
+def _empty_views() -> pd.DataFrame:
+    dtypes = {c: "float64" for c in VIEW_COLUMNS}
+    dtypes.update({c: "int64" for c in ("view_id", "strip_id", "strip_order", "target_id", "building_id")})
+    dtypes.update({"class": "object", "kind": "object"})
+    return pd.DataFrame({c: pd.Series(dtype=dtypes[c]) for c in VIEW_COLUMNS})
+
+
+def _table(parts: list[dict]) -> pd.DataFrame:
+    if not parts:
+        return _empty_views()
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    df = pd.DataFrame({
+        "view_id": np.arange(len(cat["x"]), dtype=np.int64), **{k: cat[k] for k in VIEW_COLUMNS[1:]}})
+    return df.astype({c: "int64" for c in ("strip_id", "strip_order", "target_id", "building_id")})
+
+
+def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, strip_offset: int,
+          target_id: int, building_id: int) -> dict:
+    m = len(res["samples"])
+    return {"x": res["positions"][:, 0], "y": res["positions"][:, 1], "z": res["positions"][:, 2],
+            "pitch_deg": res["pitch_deg"], "yaw_deg": res["yaw_deg"], "target_x": res["samples"][:, 0],
+            "target_y": res["samples"][:, 1], "target_z": res["samples"][:, 2],
+            "target_nx": np.full(m, n[0]), "target_ny": np.full(m, n[1]), "target_nz": np.full(m, n[2]),
+            "class": np.full(m, cls, dtype=object), "kind": np.full(m, kind, dtype=object),
+            "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
+            "target_id": np.full(m, target_id, dtype=np.int64),
+            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
+
+
+def class_view_settings(params: ViewpointParams, cls: str) -> dict:
+    """The ViewpointParams values `class_viewpoints(..., cls, ...)` depends on (for per-class data
+    versions: changing vegetation_multiplier changes only the vegetation entry). Raises ParameterError for an
+    unknown class."""
+    return {"distance_m": params.class_distance(cls), "forward_overlap": params.forward_overlap,
+            "side_overlap": params.side_overlap, "nadir_tolerance_deg": params.nadir_tolerance_deg,
+            "enabled": cls in params.classes}
+
+
+def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),
+                     camera: CameraParams = CameraParams()) -> pd.DataFrame:
+    """Strip viewpoints of one class's surface and line targets -> viewpoint table (VIEW_COLUMNS).
+
+    targets: the photo_targets table (geometry = WKB, LOCAL m). The class flies at
+    params.class_distance(cls) with GSD = gsd_from_distance of it. view_id and strip_id are local to this
+    table (0-based, in target order). Targets whose view pitch is outside the gimbal range get no views;
+    their count is in `df.attrs["skipped_out_of_gimbal"]`. Raises ParameterError for an unknown class.
+    """
+    d = params.class_distance(cls)
+    _check_targets(targets)
+    df = _empty_views()
+    df.attrs["skipped_out_of_gimbal"] = 0
+    if cls not in params.classes:
+        return df
+    sel = targets[(targets["class"] == cls) & targets["kind"].isin(("surface", "line"))]
+    gsd = float(gsd_from_distance(d, camera))
+    geoms = shapely.from_wkb(sel["geometry"].to_numpy())
+    normals = sel[["nx", "ny", "nz"]].to_numpy(dtype=np.float64)
+    parts, offset, skipped = [], 0, 0
+    for geom, n, kind, tid, bid in zip(geoms, normals, sel["kind"], sel["target_id"], sel["building_id"]):
+        if kind == "surface":
+            res = surface_strips(geom, n, d, camera, params.forward_overlap, params.side_overlap,
+                                 params.nadir_tolerance_deg)
+        else:
+            res = line_strip(geom, n, d, camera, params.forward_overlap, params.nadir_tolerance_deg)
+        skipped += not res["in_gimbal"]
+        if len(res["samples"]) == 0:
+            continue
+        parts.append(_rows(res, _unit(n, f"target {tid}"), cls, kind, gsd, d, offset, int(tid), int(bid)))
+        offset += int(res["strip"].max()) + 1
+    df = _table(parts)
+    df.attrs["skipped_out_of_gimbal"] = skipped
+    return df
+
+
+def _d_max(classes: np.ndarray, params: ViewpointParams) -> np.ndarray:
+    return np.array([params.d_max_factor * params.class_distance(c) for c in classes], dtype=np.float64)
+
+
+def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFrame, raycaster: MeshRaycaster,
+                     params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                     samples_per_m2: float = 1.0) -> tuple[pd.DataFrame, dict]:
+    """Merge the per-class strip tables and add the point-target views chosen by `select_point_views`.
+
+    class_tables: {class name: class_viewpoints table}; they are concatenated in PHOTO_CLASSES order and
+    view_id / strip_id renumbered globally (strip ids stay distinct per strip). Point targets of the
+    classes in params.classes are the samples of Eq. (7) with A_s = area_m2 and d_max = d_max_factor x
+    class distance; H counts all strip views. Visibility uses `raycaster` (the proxy mesh).
+    Returns (viewpoint table, summary) with summary = {"counts": {class: {kind: n}}, "n_views",
+    "reconstructability": {class: {"n_samples", "fraction_h_ok", "median_h_capped"}} over surface-target
+    samples at samples_per_m2 (targets outside the gimbal range excluded), "point_targets":
+    {"n", "candidates", "chosen", "fraction_h_ok"}, "skipped_out_of_gimbal": {class: n}}.
+    """
+    unknown = [c for c in class_tables if c not in PHOTO_CLASSES]
+    if unknown:
+        raise ParameterError(f"merge_viewpoints: unknown class table {unknown[0]!r}; known: {list(PHOTO_CLASSES)}")
+    _check_targets(targets)
+    tables, strip_offset, skipped = [], 0, {}
+    for cls in PHOTO_CLASSES:
+        if cls not in class_tables:
+            continue
+        t = class_tables[cls].copy()
+        skipped[cls] = int(class_tables[cls].attrs.get("skipped_out_of_gimbal", 0))
+        if len(t):
+            t["strip_id"] = t["strip_id"] + strip_offset
+            strip_offset = int(t["strip_id"].max()) + 1
+            tables.append(t)
+    views = pd.concat(tables, ignore_index=True) if tables else _empty_views()
+    views = views[list(VIEW_COLUMNS)]
+
+    pts = targets[(targets["kind"] == "point") & targets["class"].isin(params.classes)]
+    chosen = np.zeros(0, dtype=np.int64)
+    cand = {"positions": np.zeros((0, 3))}
+    h_pts = np.zeros(0)
+    if len(pts):
+        geoms = shapely.from_wkb(pts["geometry"].to_numpy())
+        s_pts = shapely.get_coordinates(geoms, include_z=True)
+        n_pts = pts[["nx", "ny", "nz"]].to_numpy(dtype=np.float64)
+        n_pts /= np.linalg.norm(n_pts, axis=1, keepdims=True)
+        cls_pts = pts["class"].to_numpy()
+        dist = np.array([params.class_distance(c) for c in cls_pts])
+        dmax = _d_max(cls_pts, params)
+        cand = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
+        pos = np.vstack([views[["x", "y", "z"]].to_numpy(), cand["positions"]])
+        pitch = np.concatenate([views["pitch_deg"].to_numpy(), cand["pitch_deg"]])
+        yaw = np.concatenate([views["yaw_deg"].to_numpy(), cand["yaw_deg"]])
+        vis = visibility(s_pts, n_pts, pos, pitch, yaw, raycaster, camera, dmax, params.ray_offset_m)
+        chosen, h_pts = select_point_views(s_pts, n_pts, pts["area_m2"].to_numpy(dtype=np.float64), dmax, vis,
+                                           pos, len(views), params.h_threshold)
+        owner = cand["target"][chosen]
+        pv = {"samples": s_pts[owner], "positions": cand["positions"][chosen],
+              "pitch_deg": cand["pitch_deg"][chosen], "yaw_deg": cand["yaw_deg"][chosen],
+              "strip": np.full(len(chosen), -1, dtype=np.int64), "order": np.full(len(chosen), -1, dtype=np.int64)}
+        rows = _rows(pv, np.zeros(3), "", "point", 0.0, 0.0, 0, 0, 0)
+        rows.update(target_nx=n_pts[owner, 0], target_ny=n_pts[owner, 1], target_nz=n_pts[owner, 2],
+                    **{"class": cls_pts[owner].astype(object)},
+                    gsd_m=gsd_from_distance(dist[owner], camera), distance_m=dist[owner],
+                    target_id=pts["target_id"].to_numpy(dtype=np.int64)[owner],
+                    building_id=pts["building_id"].to_numpy(dtype=np.int64)[owner])
+        views = pd.concat([views, pd.DataFrame(rows)], ignore_index=True) if len(views) else pd.DataFrame(rows)
+    views = views[list(VIEW_COLUMNS)].astype(
+        {c: "int64" for c in ("strip_id", "strip_order", "target_id", "building_id")})
+    views["view_id"] = np.arange(len(views), dtype=np.int64)
+
+    counts = {c: {k: int(n) for k, n in g["kind"].value_counts().items()} for c, g in views.groupby("class")}
+    summary = {"n_views": int(len(views)), "counts": counts, "skipped_out_of_gimbal": skipped,
+               "point_targets": {"n": int(len(pts)), "candidates": int(len(cand["positions"])),
+                                 "chosen": int(len(chosen)),
+                                 "fraction_h_ok": float(np.mean(h_pts >= params.h_threshold)) if len(h_pts) else None},
+               "reconstructability": surface_reconstructability(views, targets, raycaster, params, camera,
+                                                                samples_per_m2)}
+    return views, summary
+
+
+def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
+                               params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                               samples_per_m2: float = 1.0) -> dict:
+    """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
+
+    Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
+    "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
+    accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
+    view sets cheap and the threshold test exact.
+    """
+    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
+    spacing = 1.0 / math.sqrt(samples_per_m2)
+    pts, nrm, cls = [], [], []
+    for geom, n, c in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
+                          surf[["nx", "ny", "nz"]].to_numpy(dtype=np.float64), surf["class"]):
+        n = _unit(n, "surface target")
+        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
+            continue
+        p = polygon_samples(geom, n, spacing)
+        pts.append(p)
+        nrm.append(np.broadcast_to(n, p.shape))
+        cls.append(np.full(len(p), c, dtype=object))
+    if not pts:
+        return {}
+    pts, nrm, cls = np.vstack(pts), np.vstack(nrm), np.concatenate(cls)
+    dmax = _d_max(cls, params)
+    pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
+    vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
+                     camera, dmax, params.ray_offset_m)
+    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
+    return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
+                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
+            for c in np.unique(cls)}

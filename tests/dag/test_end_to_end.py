@@ -1,0 +1,89 @@
+"""One small site planned end to end through Dagster, then the output-folder contract, then targeted
+re-planning: a [mission] change re-materialises only flight_mission; a [route] change only the route and
+what follows it."""
+
+import json
+import zipfile
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pandas as pd
+import pytest
+from pymavlink import mavutil, mavwp
+
+from semplan_dag.definitions import build_definitions
+from semplan_dag.export import ROUTE_COLUMNS, VIEWPOINT_COLUMNS, export_site
+from semplan_dag.planner import plan_site
+from semplan_dag.sites import discover_sites
+from tests.conftest import make_site
+from tests.dag.test_replanning import TEST_MODEL, _set_key
+
+pytestmark = pytest.mark.slow
+
+ROUTE_AND_AFTER = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric",
+                   "baseline_oblique"}
+
+
+def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_params):
+    instance, _ = isolated_state
+    sites_dir = tmp_path / "sites"
+    make_site(sites_dir, "e2e", 31, small_site_params)
+    artifacts = tmp_path / "artifacts"
+    defs = build_definitions(str(sites_dir), str(artifacts), model=TEST_MODEL)
+    site = discover_sites(sites_dir)["e2e"]
+
+    toml = sites_dir / "e2e" / "site.toml"
+    # A coverage requirement the plan cannot meet: the blocking check stops the mission files, names
+    # itself, and keeps doing so on the next plan (the mission is not written just because it is missing).
+    _set_key(toml, "report", "building_coverage_min", "0.999")
+    for _ in range(2):
+        blocked = plan_site(defs, instance, site)
+        assert not blocked.success and "building_coverage" in blocked.error
+        assert not (artifacts / "flight_mission" / "e2e.files").exists()
+    # The small 80 m test site reaches ~0.91 building coverage (the demo ~0.99); require 0.85 here.
+    _set_key(toml, "report", "building_coverage_min", "0.85")
+    run = plan_site(defs, instance, site)
+    assert run.success, run.error
+    assert "flight_mission" in run.planned and "aco_route" not in run.planned
+    out = tmp_path / "out"
+    written = export_site(str(artifacts), site, out)
+    for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
+                 "report.json", "report.html"):
+        assert name in written, name
+
+    views = pd.read_parquet(out / "viewpoints.parquet")
+    route = pd.read_parquet(out / "route.parquet")
+    assert list(views.columns) == VIEWPOINT_COLUMNS and list(route.columns) == ROUTE_COLUMNS
+    assert views["view_id"].is_unique and set(views["view_id"]) == set(route.loc[route.view_id >= 0, "view_id"])
+    assert ((views["yaw_deg"] >= 0) & (views["yaw_deg"] < 360)).all()
+    assert views["pitch_deg"].between(-90, 35).all()
+    report = json.loads((out / "report.json").read_text())
+    for key in ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_length_m", "images_by_class",
+                "coverage_by_class", "min_clearance_m", "stage_seconds"):
+        assert key in report, key
+    assert report["n_images"] == len(views)
+    assert report["min_clearance_m"] >= 5.0 - 1e-6
+
+    stems = sorted({p.name.rsplit(".", 1)[0] for p in out.glob("mission*.waypoints")})
+    assert stems == (["mission"] if report["n_sorties"] == 1 else [f"mission_s{k}" for k in range(1, report["n_sorties"] + 1)])
+    captures = 0
+    for stem in stems:
+        loader = mavwp.MAVWPLoader()
+        loader.load(str(out / f"{stem}.waypoints"))
+        captures += sum(loader.wp(i).command == mavutil.mavlink.MAV_CMD_IMAGE_START_CAPTURE for i in range(loader.count()))
+        plan = json.loads((out / f"{stem}.plan").read_text())
+        assert plan["fileType"] == "Plan"
+        with zipfile.ZipFile(out / f"{stem}.kmz") as kmz:
+            ET.fromstring(kmz.read("wpmz/waylines.wpml"))
+            ET.fromstring(kmz.read("wpmz/template.kml"))
+    assert captures == len(views)
+
+    _set_key(toml, "mission", "geofence_margin_m", "30.0")
+    mission = plan_site(defs, instance, site)
+    assert mission.success, mission.error
+    assert mission.planned == ["flight_mission"]
+
+    _set_key(toml, "route", "speed_m_s", "6.0")
+    rerouted = plan_site(defs, instance, site)
+    assert rerouted.success, rerouted.error
+    assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= ROUTE_AND_AFTER

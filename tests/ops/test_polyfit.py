@@ -1,0 +1,257 @@
+"""Polyfit building models (§3.4.1) on synthetic buildings of known shape and on hand-made edge cases."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from semplan_ops.core.labels import BUILDING, GROUND, fold_sum_labels
+from semplan_ops.core.mesh_io import load_mesh
+from semplan_ops.core.params import TargetParams
+from semplan_ops.targets.polyfit import (COLUMNS, Planes, building_regions, candidate_faces, detect_planes,
+    footprint_walls, merge_planes, model_edges_closed, model_mesh, reconstruct_buildings,
+    region_base_heights, sample_region)
+from semplan_ops.synthetic.generator import building_scene
+from semplan_ops.core.errors import BuildingWarning, InputError
+
+PARAMS = TargetParams(sample_spacing_m=0.7)
+
+
+def _true_facets(surface: trimesh.Trimesh) -> int:
+    """Planar faces of the true surface: coplanar triangle groups plus lone triangles."""
+    groups = surface.facets
+    return len(groups) + len(surface.faces) - sum(len(g) for g in groups)
+
+
+def _hausdorff(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 2000) -> float:
+    """Symmetric Hausdorff distance (m) from exact point-to-surface distances of even samples."""
+    pa, _ = trimesh.sample.sample_surface_even(a, n, seed=1)
+    pb, _ = trimesh.sample.sample_surface_even(b, n, seed=2)
+    return max(np.abs(trimesh.proximity.closest_point(b, pa)[1]).max(),
+               np.abs(trimesh.proximity.closest_point(a, pb)[1]).max())
+
+
+def _as_polygons(table):
+    return [np.asarray(v, dtype=np.float64) for v in table["vertices"]]
+
+
+def _cube_polygons(lo=0.0, hi=1.0):
+    """Outward CCW polygons of an axis-aligned cube."""
+    c = np.array([[lo, lo, lo], [hi, lo, lo], [hi, hi, lo], [lo, hi, lo],
+                  [lo, lo, hi], [hi, lo, hi], [hi, hi, hi], [lo, hi, hi]])
+    quads = [[0, 3, 2, 1], [4, 5, 6, 7], [0, 1, 5, 4], [1, 2, 6, 5], [2, 3, 7, 6], [3, 0, 4, 7]]
+    return [c[q] for q in quads]
+
+
+def _grid(n, step, z_of_xy):
+    """Triangulated height-field grid of n x n vertices, spacing step (m), centred on (0, 0)."""
+    x = (np.arange(n) - (n - 1) / 2) * step
+    gx, gy = np.meshgrid(x, x, indexing="ij")
+    verts = np.column_stack([gx.ravel(), gy.ravel(), z_of_xy(gx.ravel(), gy.ravel())])
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    return verts, faces
+
+
+@pytest.mark.parametrize("kind", ["box", "L", "gable", "tower"])
+def test_synthetic_building_is_closed_close_and_compact(kind):
+    """Acceptance: closed model, Hausdorff <= 0.5 m to the true surface, <= 2x its facet count."""
+    site = building_scene(kind, seed=3)
+    table, reports = reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), PARAMS)
+    assert [r["status"] for r in reports] == ["ok"], reports
+    rep = reports[0]
+    assert rep["closed"] and rep["milp_status"] == "optimal" and not rep["simplified"]
+    assert rep["milp_vars"] > 0 and rep["milp_constraints"] > 0 and rep["n_candidates"] >= len(table)
+    polys = _as_polygons(table)
+    assert model_edges_closed(polys)
+    truth = site.buildings[0].surface
+    model = trimesh.Trimesh(*model_mesh(polys))  # merges the shared vertices
+    assert _hausdorff(model, truth) <= 0.5
+    assert len(table) <= 2 * _true_facets(truth)
+    # outward orientation: positive volume close to the truth, every edge used once in each direction
+    assert model.volume == pytest.approx(truth.volume, rel=0.03)
+    assert model.is_winding_consistent and model.is_watertight
+
+
+def test_output_table_normals_areas_and_ccw_vertices():
+    site = building_scene("gable", seed=1)
+    table, _ = reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), PARAMS)
+    assert list(table.columns) == COLUMNS
+    assert table["building_id"].dtype == np.int64 and table["face_id"].dtype == np.int64
+    assert (table["face_id"].to_numpy() == np.arange(len(table))).all()
+    polys = _as_polygons(table)
+    interior = np.vstack(polys).mean(axis=0)
+    for p, (_, row) in zip(polys, table.iterrows()):
+        n = np.array([row.nx, row.ny, row.nz])
+        newell = np.cross(p, np.roll(p, -1, axis=0)).sum(axis=0)
+        # CCW seen from outside: the vertex order's Newell normal is the stored outward normal
+        assert np.linalg.norm(n) == pytest.approx(1.0)
+        assert newell / np.linalg.norm(newell) == pytest.approx(n, abs=1e-6)
+        assert row.area == pytest.approx(0.5 * np.linalg.norm(newell))
+        # the gable house is convex: its centroid lies behind every face
+        assert n @ (interior - p.mean(axis=0)) < 0
+    # two roof faces sloping up to the ridge, one horizontal bottom facing down
+    assert (table["nz"] < -0.99).sum() == 1
+    assert ((table["nz"] > 0.2) & (table["nz"] < 0.99)).sum() == 2
+
+
+def test_building_regions_filters_by_area_and_height():
+    def z(x, y):
+        tall = (np.abs(x - 8) <= 4) & (np.abs(y) <= 4)     # 8 x 8 m, 6 m high: a building
+        low = (np.abs(x + 8) <= 4) & (np.abs(y) <= 4)      # 8 x 8 m, 1 m high: too low
+        spike = (np.abs(x) < 0.1) & (np.abs(y - 8) < 0.1)  # one vertex 3 m up: 6 faces, ~12 m^2
+        return np.where(tall, 6.0, np.where(low, 1.0, np.where(spike, 3.0, 0.0)))
+    verts, faces = _grid(41, 1.0, z)
+    labels = np.where(verts[faces, 2].max(axis=1) > 0.5, BUILDING, GROUND).astype(np.int8)
+    regions, rejections = building_regions(verts, faces, labels, TargetParams())
+    assert len(regions) == 1
+    assert verts[faces[regions[0]], 0].mean() == pytest.approx(8.0, abs=0.5)
+    reasons = sorted(r["reason"].split()[0] for r in rejections)
+    assert reasons == ["area", "height"]
+    assert region_base_heights(verts, faces, labels, regions) == pytest.approx([0.0])
+    # the stage reports the rejected regions too, with building_id -1 and the reason
+    table, reports = reconstruct_buildings(verts, faces, labels, PARAMS)
+    assert sorted((r["building_id"], r["status"]) for r in reports) == [(-1, "skipped"), (-1, "skipped"), (0, "ok")]
+    assert set(table["building_id"]) == {0}
+
+
+def test_degenerate_region_is_skipped():
+    # a 20 m x 20 m ramp rising 4 m: area and height pass, but every point lies on one plane
+    verts, faces = _grid(21, 1.0, lambda x, y: 0.2 * x)
+    labels = np.full(len(faces), BUILDING, dtype=np.int8)
+    table, reports = reconstruct_buildings(verts, faces, labels, PARAMS)
+    assert table.empty and list(table.columns) == COLUMNS
+    assert len(reports) == 1 and reports[0]["status"] == "skipped"
+    assert "degenerate" in reports[0]["reason"]
+
+
+def test_no_building_faces_gives_empty_table_and_warning():
+    verts, faces = _grid(11, 1.0, lambda x, y: 0.0 * x)
+    labels = np.full(len(faces), GROUND, dtype=np.int8)
+    with pytest.warns(BuildingWarning):
+        table, reports = reconstruct_buildings(verts, faces, labels, PARAMS)
+    assert table.empty and list(table.columns) == COLUMNS and reports == []
+    with pytest.raises(InputError, match="face_labels"):
+        reconstruct_buildings(verts, faces, labels[:-1], PARAMS)
+
+
+def test_oversized_arrangement_is_simplified():
+    site = building_scene("L", seed=0)
+    params = TargetParams(sample_spacing_m=0.7, max_candidate_faces=60)
+    table, reports = reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), params)
+    rep = reports[0]
+    # the L needs 8 planes (104 candidates); dropping the two smallest walls leaves a closed box (54)
+    assert rep["simplified"] and rep["n_planes"] == 6 and rep["n_candidates"] == 54
+    assert rep["status"] == "ok" and rep["closed"] and len(table) == 6
+    assert model_edges_closed(_as_polygons(table))
+
+
+def test_cube_arrangement_has_nine_cells_per_plane():
+    normal = np.array([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]], dtype=float)
+    offset = np.array([0.0, -1.0, 0.0, -1.0, 0.0, -1.0])
+    cand = candidate_faces(normal, offset, np.full(3, -1.0), np.full(3, 2.0))
+    assert len(cand.face_plane) == 54
+    assert (np.bincount(cand.face_plane) == 9).all()
+    sizes = np.array([len(f) for f in cand.edge_faces.values()])
+    # the 12 cube-edge lines, 3 segments each inside the box, carry 4 faces; box-side edges carry 1
+    assert (sizes == 4).sum() == 12 * 3 and set(sizes.tolist()) == {1, 4}
+    # vertices are shared exactly: the cube corner (1, 1, 1) exists once
+    assert (np.abs(cand.vertices - 1.0).max(axis=1) < 1e-9).sum() == 1
+
+
+def test_plane_merging_follows_angle_and_support_rules():
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(-5, 5, (400, 2))
+    flat = np.column_stack([uv, np.zeros(400)])
+    tilt = np.radians(4.0)
+    tilted = np.column_stack([uv[:, 0], uv[:, 1], uv[:, 0] * np.tan(tilt)])        # 4 deg, overlapping
+    parallel = np.column_stack([uv, np.full(400, 3.0)])                            # 0 deg, 3 m away
+    wall = np.column_stack([np.full(400, 5.0), uv[:, 0], uv[:, 1] + 5])            # 90 deg
+    pts = np.vstack([flat, tilted, parallel, wall])
+    planes = Planes(np.array([[0, 0, 1.0], [-np.sin(tilt), 0, np.cos(tilt)], [0, 0, 1.0], [1.0, 0, 0]]),
+                    np.array([0.0, 0.0, -3.0, -5.0]),
+                    [np.arange(400), np.arange(400, 800), np.arange(800, 1200), np.arange(1200, 1600)])
+    merged = merge_planes(pts, planes, TargetParams(ransac_distance_m=0.3))
+    sizes = sorted(len(s) for s in merged.support)
+    assert sizes == [400, 400, 800]
+    big = merged.support[int(np.argmax([len(s) for s in merged.support]))]
+    assert set(big.tolist()) == set(range(800))
+
+
+def test_model_edges_closed():
+    cube = _cube_polygons()
+    assert model_edges_closed(cube)
+    assert not model_edges_closed(cube[:-1])
+    assert not model_edges_closed(cube + [cube[0]])  # bottom edges shared by three faces
+    v, t = model_mesh(cube)
+    mesh = trimesh.Trimesh(v, t)
+    assert mesh.is_watertight and mesh.volume == pytest.approx(1.0)
+
+
+def test_missing_facade_is_closed_by_a_footprint_wall():
+    """A proxy without one facade (nadir imagery): a vertical plane on the footprint outline closes it."""
+    site = building_scene("box", seed=3)
+    labels = fold_sum_labels(site.labels).copy()
+    tri = site.vertices[site.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    labels[(labels == BUILDING) & (n[:, 0] > 0.9 * np.linalg.norm(n, axis=1))] = GROUND   # east facade
+    table, reports = reconstruct_buildings(site.vertices, site.faces, labels, PARAMS)
+    assert reports[0]["status"] == "ok" and reports[0]["n_footprint_walls"] == 1
+    model = trimesh.Trimesh(*model_mesh(_as_polygons(table)))
+    assert model.is_watertight and len(table) == 6
+    assert _hausdorff(model, site.buildings[0].surface) <= 0.5
+
+
+def test_real_sum_tile():
+    """Real SUM tile (Helsinki): the building cut by the tile border gets a closed model that lies on its
+    samples; the two facade fragments (one plane each) are skipped as degenerate."""
+    path = Path(__file__).resolve().parents[3] / "shared" / "data" / "external" / "sum_tiny_test_c.ply"
+    if not path.exists():
+        pytest.skip(f"{path} not present")
+    mesh = load_mesh(path)
+    table, reports = reconstruct_buildings(mesh.vertices, mesh.faces, mesh.gt_labels, TargetParams())
+    status = sorted((r["status"], r["reason"].split(":")[0]) for r in reports if r["building_id"] >= 0)
+    assert status == [("ok", ""), ("skipped", "degenerate region"), ("skipped", "degenerate region")]
+    ok = next(r for r in reports if r["status"] == "ok")
+    model = trimesh.Trimesh(*model_mesh(_as_polygons(table)))
+    assert model.is_watertight and model.volume > 0
+    regions, _ = building_regions(mesh.vertices, mesh.faces, mesh.gt_labels, TargetParams())
+    pts, _ = sample_region(mesh.vertices, mesh.faces, regions[ok["building_id"]], 0.5)
+    dist = np.abs(trimesh.proximity.closest_point(model, pts)[1])
+    assert np.percentile(dist, 90) <= 0.5
+
+
+def test_region_sloping_to_the_ground_needs_the_footprint_wall_fallback():
+    """A noisy dome labelled building (e.g. a misclassified tree) reaches the ground all round: the
+    footprint walls meant for missing facades are not proposed there, nothing closes without walls, and
+    the fallback with a wall on every footprint edge gives a closed model."""
+    rng = np.random.default_rng(0)
+    dome = lambda x, y: np.where(np.hypot(x, y) < 8, 6 * np.cos(np.hypot(x, y) / 16 * np.pi), 0.0)  # noqa: E731
+    verts, faces = _grid(61, 0.5, dome)
+    verts[:, 2] += np.where(verts[:, 2] > 0, rng.normal(0, 0.4, len(verts)), 0.0)
+    labels = np.where(verts[faces, 2].max(axis=1) > 0.3, BUILDING, GROUND).astype(np.int8)
+    params = TargetParams()
+    regions, _ = building_regions(verts, faces, labels, params)
+    pts, nrm = sample_region(verts, faces, regions[0], params.sample_spacing_m)
+    planes = detect_planes(pts, nrm, params)
+    args = (pts, planes.normal, planes.offset, 0.0, max(params.alpha_m, 2 * params.sample_spacing_m), params)
+    assert len(footprint_walls(*args)[1]) == 0
+    assert len(footprint_walls(*args, every_edge=True)[1]) >= 4
+    table, reports = reconstruct_buildings(verts, faces, labels, params)
+    assert reports[0]["status"] == "ok" and reports[0]["n_footprint_walls"] >= 4
+    assert model_edges_closed(_as_polygons(table))
+
+
+def test_unwelded_mesh_gives_the_same_regions():
+    """A mesh split at texture seams (here: every triangle with its own vertices) stays connected."""
+    site = building_scene("box", seed=2)
+    labels = fold_sum_labels(site.labels)
+    welded, _ = building_regions(site.vertices, site.faces, labels, PARAMS)
+    soup_v = site.vertices[site.faces].reshape(-1, 3)
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)
+    soup, _ = building_regions(soup_v, soup_f, labels, PARAMS)
+    assert len(welded) == len(soup) == 1 and np.array_equal(np.sort(welded[0]), np.sort(soup[0]))
+    table, reports = reconstruct_buildings(soup_v, soup_f, labels, PARAMS)
+    assert reports[0]["status"] == "ok" and len(table) == 6
