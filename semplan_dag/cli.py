@@ -8,7 +8,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from semplan_ops.core.errors import InputError, ParameterError
+
+from semplan_ops.core.errors import InputError, SemplanError
 
 
 def _setup_home() -> None:
@@ -27,11 +28,12 @@ def _fail(message: str) -> int:
     return 2
 
 
-def resolve_target(target: str | None, site_name: str | None, params: str | None, sites_dir: Path):
-    """Map the CLI's positional argument to a SiteInputs, registering external meshes."""
-    from semplan_dag.sites import SITE_NAME, SiteInputs, discover_sites, find_mesh, register_site
+def resolve_target(target: str | None, site_name: str | None, params: str | None, sites_dir: Path, instance):
+    """Map the CLI's positional argument to a SiteInputs (a site folder or registered site, a folder, a
+    mesh file). Raises InputError when there is no such site, folder or mesh."""
+    from semplan_dag.sites import SITE_NAME, SiteInputs, discover_sites, find_mesh
 
-    sites = discover_sites(sites_dir)
+    sites = discover_sites(sites_dir, instance)
     if target is None:
         target = site_name or "demo"
     path = Path(target)
@@ -40,53 +42,91 @@ def resolve_target(target: str | None, site_name: str | None, params: str | None
     elif path.is_dir():
         mesh = find_mesh(path)
         if mesh is None:
-            raise FileNotFoundError(f"{path}: no mesh file (mesh.ply/.obj/.off/.glb/.gltf) in this folder")
+            raise InputError(f"{path}: no mesh file (mesh.ply/.obj/.off/.glb/.gltf) in this folder")
         site = SiteInputs(site_name or path.resolve().name, mesh.resolve(), (path / "site.toml").resolve())
     elif path.is_file():
         name = site_name or (path.resolve().parent.name if path.stem == "mesh" else path.stem)
         site = SiteInputs(name, path.resolve(), (path.parent / "site.toml").resolve())
     else:
         known = ", ".join(sorted(sites)) or "none"
-        raise FileNotFoundError(f"{target}: no such site, folder or mesh file (sites under {sites_dir}: {known})")
+        raise InputError(f"{target}: no such site, folder or mesh file (sites under {sites_dir}: {known})")
     if params:
         if not Path(params).is_file():
-            raise FileNotFoundError(f"--params {params}: no such file")
+            raise InputError(f"--params {params}: no such file")
         site = SiteInputs(site.name, site.mesh, Path(params).resolve())
     if not SITE_NAME.match(site.name):
-        raise ValueError(f"site name {site.name!r} must be letters, digits, '_', '-', '.' (use --site NAME)")
-    known = sites.get(site.name)
-    if known is None or known.mesh.resolve() != site.mesh.resolve() or known.params_file.resolve() != site.params_file.resolve():
-        register_site(site.name, site.mesh, site.params_file)
+        raise InputError(f"site name {site.name!r} must be letters, digits, '_', '-', '.' (use --site NAME)")
     return site
+
+
+def check_output_folder(out: Path) -> None:
+    """Refuse an output folder that cannot be written (read-only, or a file) before any planning work;
+    nothing is created here."""
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise InputError(f"--out {out}: {probe} is a file, not a folder; give a folder to write the mission into")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: {probe} is not writable; choose another output folder or fix its permissions")
+
+
+def check_inputs(site, out: Path, instance):
+    """Read what a plan starts from, before any planning work: the parameters (site.toml: UTF-8 TOML,
+    every key known and in range, a geo-reference pyproj knows), the output folder, and the mesh (when it
+    changed since it was last recorded; `load_mesh` refuses truncated or inconsistent files and meshes
+    too small to plan). Returns the site's PlanParams; raises a SemplanError or OSError naming the file
+    and what to do."""
+    import dagster as dg
+    import numpy as np
+    from dagster._core.definitions.data_version import DATA_VERSION_TAG
+
+    from semplan_dag.sites import SITE_MESH, file_version
+    from semplan_ops.core.geodesy import LocalGeoref
+    from semplan_ops.core.mesh_io import load_mesh
+    from semplan_ops.core.params import PlanParams
+
+    params = PlanParams.from_toml(site.params_file)
+    record = instance.get_latest_data_version_record(dg.AssetKey(SITE_MESH), is_source=True, partition_key=site.name)
+    seen = record.asset_observation.tags.get(DATA_VERSION_TAG) if record and record.asset_observation else None
+    if seen is None or seen != file_version(site.mesh):
+        load_mesh(site.mesh, params.mesh)
+    # the CRS / origin are read as the mission step reads them (the mesh origin only shifts coordinates)
+    LocalGeoref.from_site(params.site, np.zeros(3))
+    check_output_folder(out)
+    return params
 
 
 def cmd_plan(args) -> int:
     _setup_home()
     import dagster as dg
 
-    from semplan_dag.definitions import build_definitions
-    from semplan_dag.export import export_site, summary_lines
-    from semplan_dag.planner import plan_site
     from semplan_dag.sites import discover_sites
-    from semplan_ops.core.mesh_io import load_mesh
-    from semplan_ops.core.params import PlanParams
 
     sites_dir = Path(args.sites_dir)
+    instance = dg.DagsterInstance.get()
+
+    def out_of(site) -> Path:
+        return Path(args.out) if args.out and not args.all else Path("out") / site.name
+
     try:
         if args.all:
-            targets = list(discover_sites(sites_dir).values())
+            targets = list(discover_sites(sites_dir, instance).values())
             if not targets:
                 return _fail(f"no sites under {sites_dir}")
         else:
-            targets = [resolve_target(args.target, args.site, args.params, sites_dir)]
-        for site in targets:
-            params = PlanParams.from_toml(site.params_file)
-            load_mesh(site.mesh, params.mesh)
-    except (ParameterError, InputError, FileNotFoundError, ValueError) as exc:
+            targets = [resolve_target(args.target, args.site, args.params, sites_dir, instance)]
+        params = {site.name: check_inputs(site, out_of(site), instance) for site in targets}
+    except (SemplanError, OSError) as exc:
         return _fail(str(exc))
 
+    from semplan_dag.definitions import build_definitions
+    from semplan_dag.export import export_site, summary_lines
+    from semplan_dag.planner import plan_site
+
     defs = build_definitions(sites_dir=str(sites_dir), artifacts_dir=args.artifacts)
-    instance = dg.DagsterInstance.get()
     status = 0
     for site in targets:
         print(f"planning site {site.name} ({site.mesh})")
@@ -102,10 +142,10 @@ def cmd_plan(args) -> int:
             status = _fail(f"site {site.name}: {run.error}")
         elif not run.planned:
             print("  everything up to date; nothing re-materialised")
-        out = Path(args.out) if args.out and not args.all else Path("out") / site.name
+        out = out_of(site)
         try:
-            written = export_site(args.artifacts, site, out)
-        except (OSError, ValueError) as exc:
+            written = export_site(args.artifacts, site, out, params[site.name].camera)
+        except (SemplanError, OSError) as exc:
             status = _fail(f"site {site.name}: export to {out} failed: {exc}")
             continue
         for line in summary_lines(args.artifacts, site, written, out):
@@ -122,7 +162,7 @@ def cmd_synth(args) -> int:
         overrides = {k: v for k, v in (("size_m", args.size), ("n_buildings", args.buildings)) if v is not None}
         params = SynthParams(**overrides)
         path = synth_site_dir(args.seed, Path(args.out), params)
-    except (ParameterError, ValueError, OSError) as exc:
+    except (SemplanError, OSError) as exc:
         return _fail(str(exc))
     print(f"wrote synthetic site (seed {args.seed}) to {path}")
     return 0

@@ -6,7 +6,7 @@ import os
 
 import dagster as dg
 
-from semplan_dag.defs import automation, checks, mesh, mission, report, route, safety, semantics, sources, targets, viewpoints
+from semplan_dag.defs import checks, mesh, mission, report, route, safety, schedules, semantics, sensors, sources, targets, viewpoints
 from semplan_dag.defs.semantics import ModelConfig
 from semplan_dag.defs.common import IO_MANAGER_KEY
 from semplan_dag.io_manager import SemplanIOManager
@@ -46,8 +46,8 @@ def build_definitions(sites_dir: str | None = None, artifacts_dir: str | None = 
     return dg.Definitions(
         assets=assets,
         asset_checks=checks,
-        sensors=[automation.site_sensor, automation.automation_sensor],
-        schedules=[automation.build_replan_schedule(os.environ.get("SEMPLAN_REPLAN_CRON", "0 2 * * *"))],
+        sensors=[sensors.site_sensor, sensors.automation_sensor],
+        schedules=[schedules.build_replan_schedule(os.environ.get("SEMPLAN_REPLAN_CRON", "0 2 * * *"))],
         resources={IO_MANAGER_KEY: SemplanIOManager(base_path=artifacts_dir), "sites": SiteStore(sites_dir=sites_dir),
                    "model_config": model},
     )

@@ -17,6 +17,9 @@ from upath import UPath
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.io_manager import load_artifact, parquet_bytes
 from semplan_dag.sites import SiteInputs
+from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
+from semplan_ops.core.params import CameraParams
+from semplan_ops.evaluation.evaluate import achieved_gsd_m
 
 VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
                      "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id"]
@@ -47,10 +50,9 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
     return df
 
 
-def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
-    """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
-
+def export_site(base: str, site: SiteInputs, out: Path, camera: CameraParams) -> list[str]:
+    """Write every available contract file for a site into `out`; returns the file names written.
+    camera: the site's [camera] (the achieved GSD of each photo)."""
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
     mesh_bundle = artifact(base, "proxy_mesh", site.name)
@@ -69,13 +71,8 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     route = artifact(base, "aco_route", site.name)
     views = artifact(base, "sky_view_ratios", site.name)
     if route is not None and views is not None:
-        from semplan_ops.viewpoints.camera import gsd_from_distance
-        from semplan_ops.core.params import PlanParams
-
         photos = views[views["view_id"].isin(route["view_id"])].copy()
-        # the achieved GSD at the final pose (moved and raised views are farther than planned)
-        distance = np.linalg.norm(photos[["x", "y", "z"]].to_numpy() - photos[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)
-        photos["gsd_m"] = gsd_from_distance(distance, PlanParams.from_toml(site.params_file).camera)
+        photos["gsd_m"] = achieved_gsd_m(photos, camera)
         _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
         _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import os
 import socket
-import threading
-import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -22,9 +20,8 @@ from dagster._core.definitions.temporal_context import TemporalContext
 from dagster._core.events import DagsterEventType
 from dagster._time import get_current_datetime
 
-from semplan_dag.defs.automation import observation_events
 from semplan_dag.defs.common import site_partitions
-from semplan_dag.sites import SiteInputs, site_versions
+from semplan_dag.sites import SITE_MESH, SiteInputs, recorded_paths, site_versions
 
 QUIET = {"loggers": {"console": {"config": {"log_level": "CRITICAL"}}}}
 
@@ -39,10 +36,8 @@ class PlanRun:
     stage_seconds: dict[str, float] = field(default_factory=dict)
     success: bool = True
     error: str = ""
-
-
-class PlanError(RuntimeError):
-    """A stage failed; the message is the underlying error's."""
+    #: asset checks evaluated during this pass
+    checked: set = field(default_factory=set)
 
 
 def _resolver(instance: dg.DagsterInstance, asset_graph) -> CachingStaleStatusResolver:
@@ -52,67 +47,113 @@ def _resolver(instance: dg.DagsterInstance, asset_graph) -> CachingStaleStatusRe
     return CachingStaleStatusResolver(instance=instance, asset_graph=asset_graph, loading_context=view)
 
 
+def observation_events(site: SiteInputs, versions: dict[str, str], previous: dict[str, str],
+                       recorded: dict[str, str] | None = None) -> list[dg.AssetObservation]:
+    """Observations of the source assets of one site whose data version changed. Every `site_mesh`
+    observation records the site's mesh and parameter paths (the registry of the site); it is also
+    made when the version is the same but `recorded` (the paths last recorded) differ."""
+    events = []
+    for key, version in versions.items():
+        moved = key == SITE_MESH and recorded is not None and recorded != site.paths()
+        if previous.get(key) != version or moved:
+            metadata = site.paths() if key == SITE_MESH else None
+            events.append(dg.AssetObservation(asset_key=key, partition=site.name, metadata=metadata,
+                                              tags={DATA_VERSION_TAG: version}))
+    return events
+
+
 def register_site(instance: dg.DagsterInstance, site: str) -> None:
     if not instance.has_dynamic_partition(site_partitions.name, site):
         instance.add_dynamic_partitions(site_partitions.name, [site])
 
 
 def observe_site(instance: dg.DagsterInstance, site: SiteInputs) -> list[str]:
-    """Record new data versions of the site's source assets; returns the sources that changed."""
+    """Record new data versions of the site's source assets (and where its files are); returns the
+    sources that changed."""
     previous = {}
-    for key in site_versions(site):
+    versions = site_versions(site)
+    for key in versions:
         record = instance.get_latest_data_version_record(dg.AssetKey(key), is_source=True, partition_key=site.name)
         if record is not None and record.asset_observation is not None:
             previous[key] = record.asset_observation.tags.get(DATA_VERSION_TAG)
-    events = observation_events(site.name, site_versions(site), previous)
+    events = observation_events(site, versions, previous, recorded_paths(instance, site.name))
     for event in events:
         instance.report_runless_asset_event(event)
     return [e.asset_key.to_user_string() for e in events]
 
 
-def stale_or_missing(graph, instance: dg.DagsterInstance, site: str,
-                     until: Sequence[str] | None = None) -> dict[dg.AssetKey, StaleStatus]:
+@dataclass(frozen=True)
+class Pending:
+    """Why an asset partition needs to run: `status` (STALE or MISSING) and, for a stale one, the parents
+    whose newer data version makes it stale (`parents`) and whether anything else does (`own`: a changed
+    source or parameter section, code version, a parent that is not itself pending)."""
+
+    status: StaleStatus
+    parents: frozenset = frozenset()
+    own: bool = True
+
+
+def stale_or_missing(graph, instance: dg.DagsterInstance, site: str, until: Sequence[str] | None = None,
+                     keys=None) -> dict[dg.AssetKey, Pending]:
     """Materializable assets of the partition (and unpartitioned ones) of an asset graph that are stale
-    or missing, in topological order, with their status; with `until`, only those and their ancestors."""
+    or missing, in topological order, with why; with `until`, only those and their ancestors; with
+    `keys`, only those keys are resolved."""
     resolver = _resolver(instance, graph)
     scope = None
     if until:
         targets = {dg.AssetKey(k) for k in until}
         scope = targets | {a for t in targets for a in graph.get_ancestor_asset_keys(t)}
-    found: dict[dg.AssetKey, StaleStatus] = {}
+    found: dict[dg.AssetKey, Pending] = {}
     for level in graph.toposorted_asset_keys_by_level:
         for key in sorted(level):
             node = graph.get(key)
-            if not node.is_materializable or (scope is not None and key not in scope):
+            if not node.is_materializable or (scope is not None and key not in scope) \
+                    or (keys is not None and key not in keys):
                 continue
-            status = resolver.get_status(key, site if node.is_partitioned else None)
-            if status in (StaleStatus.STALE, StaleStatus.MISSING):
-                found[key] = status
+            partition = site if node.is_partitioned else None
+            status = resolver.get_status(key, partition)
+            if status == StaleStatus.MISSING:
+                found[key] = Pending(status)
+            elif status == StaleStatus.STALE:
+                causes = resolver.get_stale_causes(key, partition)
+                parents = frozenset(c.dependency.asset_key for c in causes if c.dependency is not None
+                                    and graph.has(c.dependency.asset_key)
+                                    and graph.get(c.dependency.asset_key).is_materializable)
+                own = any(c.dependency is None or c.dependency.asset_key not in parents for c in causes)
+                found[key] = Pending(status, parents, own)
     return found
 
 
-def next_wave(graph, pending: dict[dg.AssetKey, StaleStatus]) -> list[dg.AssetKey]:
-    """The pending assets that can run now without wasting work.
+def next_wave(graph, pending: dict[dg.AssetKey, Pending]) -> list[dg.AssetKey]:
+    """The pending assets that can run now without wasting work, in one run, in topological order.
 
-    A stale asset whose ancestor is also pending waits: once the ancestor has run, its new data
-    version decides whether the asset is still stale (identical output leaves it fresh). Everything
-    else runs, in one run, in topological order.
+    A stale asset that is stale only because pending parents will change waits: once they have run,
+    their new data versions decide whether it is still stale (identical output leaves it fresh). One
+    stale for a reason of its own (its parameters, code, a parent already re-run) runs now, together
+    with its pending ancestors; so does a missing one. Whatever depends on a waiting asset waits too.
     """
-    waiting = {k for k, status in pending.items() if status == StaleStatus.STALE
-               and graph.get_ancestor_asset_keys(k) & pending.keys()}
+    waiting = {k for k, p in pending.items()
+               if p.status == StaleStatus.STALE and not p.own and p.parents & pending.keys()}
     return [k for k in pending if k not in waiting and not graph.get_ancestor_asset_keys(k) & waiting]
+
+
+def descendants(graph, keys) -> set[dg.AssetKey]:
+    """Every asset downstream of `keys` (not the keys themselves, unless one is downstream of another)."""
+    found: set[dg.AssetKey] = set()
+    frontier = list(keys)
+    while frontier:
+        for child in graph.get(frontier.pop()).child_keys:
+            if child not in found:
+                found.add(child)
+                frontier.append(child)
+    return found
 
 
 def replan_selection(graph, instance: dg.DagsterInstance, site: str) -> list[dg.AssetKey]:
     """Everything one run must materialise to bring a site up to date: the stale or missing assets and
     all their descendants, in topological order."""
-    selected = set(stale_or_missing(graph, instance, site))
-    frontier = list(selected)
-    while frontier:
-        for child in graph.get(frontier.pop()).child_keys:
-            if child not in selected:
-                selected.add(child)
-                frontier.append(child)
+    pending = set(stale_or_missing(graph, instance, site))
+    selected = pending | descendants(graph, pending)
     order = [k for level in graph.toposorted_asset_keys_by_level for k in sorted(level)]
     return [k for k in order if k in selected and graph.get(k).is_materializable]
 
@@ -146,9 +187,8 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
     register_site(instance, site.name)
     run.observed = observe_site(instance, site)
     graph = defs.resolve_asset_graph()
+    pending = stale_or_missing(graph, instance, site.name, until)
     while run.success:
-        pending = stale_or_missing(graph, instance, site.name, until)
-        pending = {k: v for k, v in pending.items() if k.to_user_string() not in run.planned}
         wave = next_wave(graph, pending)
         if not wave:
             break
@@ -156,7 +196,14 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
         for partitioned in (False, True):
             batch = [k for k in wave if graph.get(k).is_partitioned == partitioned]
             if batch and run.success:
-                _materialize(defs, instance, batch, site.name if partitioned else None, run, progress)
+                # a check already evaluated in this pass (and passed, or the pass would have stopped) is
+                # not run again for a later wave: each check runs, and prints, once per plan
+                checks = guarding_checks(graph, batch) - run.checked
+                _materialize(defs, instance, batch, site.name if partitioned else None, run, progress, checks)
+        # only what was waiting and what depends on this wave can have changed status
+        rest = (pending.keys() - set(wave)) | descendants(graph, wave)
+        done = {dg.AssetKey.from_user_string(k) for k in run.planned}
+        pending = {k: v for k, v in stale_or_missing(graph, instance, site.name, until, keys=rest - done).items()}
     return run
 
 
@@ -172,69 +219,33 @@ def guarding_checks(graph, keys: Sequence[dg.AssetKey]) -> set:
     return checks
 
 
-def _materialize(defs, instance, keys, partition, run: PlanRun, progress) -> None:
-    graph = defs.resolve_asset_graph()
-    job = defs.resolve_implicit_global_asset_job_def().get_subset(
-        asset_selection=set(keys), asset_check_selection=guarding_checks(graph, keys))
-    tag = uuid.uuid4().hex
-    stop = threading.Event()
-    watcher = threading.Thread(target=_watch, args=(instance, tag, run, progress, stop), daemon=True)
-    watcher.start()
-    try:
-        result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET,
-                                        tags={"semplan/plan": tag, "semplan/pid": str(os.getpid()),
-                                              "semplan/host": socket.gethostname()}, raise_on_error=False)
-    finally:
-        stop.set()
-        watcher.join()
-    _report_missed_steps(result, run, progress)
+def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks) -> None:
+    job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys),
+                                                                  asset_check_selection=checks)
+    run_id = str(uuid.uuid4())
+    started: dict[str, float] = {}
+
+    def on_event(record) -> None:
+        """Called by the instance for each event it stores for this run: one progress line per finished step."""
+        ev = record.dagster_event
+        if ev is None:
+            return
+        if ev.event_type == DagsterEventType.STEP_START:
+            started[ev.step_key] = record.timestamp
+        elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
+            seconds = record.timestamp - started.get(ev.step_key, record.timestamp)
+            run.stage_seconds[ev.step_key] = seconds
+            if progress:
+                progress(ev.step_key, seconds, "ok" if ev.event_type == DagsterEventType.STEP_SUCCESS else "FAILED")
+
+    instance.add_event_listener(run_id, on_event)
+    result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET, run_id=run_id,
+                                    tags={"semplan/pid": str(os.getpid()), "semplan/host": socket.gethostname()},
+                                    raise_on_error=False)
+    run.checked |= checks
     if not result.success:
         run.success = False
         run.error = _failure_message(result)
-
-
-def _watch(instance, tag, run: PlanRun, progress, stop: threading.Event) -> None:
-    """Report each finished step as it lands in the event log (one line per stage)."""
-    n_seen = 0
-    started: dict[str, float] = {}
-    run_id = None
-    while True:
-        done = stop.is_set()
-        if run_id is None:
-            runs = instance.get_runs(filters=dg.RunsFilter(tags={"semplan/plan": tag}), limit=1)
-            run_id = runs[0].run_id if runs else None
-        if run_id is not None:
-            records = instance.all_logs(run_id)
-            new, n_seen = records[n_seen:], len(records)
-            for record in new:
-                ev = record.dagster_event
-                if ev is None:
-                    continue
-                step = ev.step_key
-                if ev.event_type == DagsterEventType.STEP_START:
-                    started[step] = record.timestamp
-                elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
-                    seconds = record.timestamp - started.get(step, record.timestamp)
-                    ok = ev.event_type == DagsterEventType.STEP_SUCCESS
-                    run.stage_seconds[step] = seconds
-                    if progress:
-                        progress(step, seconds, "ok" if ok else "FAILED")
-        if done:
-            return
-        time.sleep(0.2)
-
-
-def _report_missed_steps(result, run: PlanRun, progress) -> None:
-    """Report, from the run's own events, any finished step the event-log watcher did not see."""
-    for event in result.all_events:
-        step = event.step_key
-        if event.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE) \
-                and step not in run.stage_seconds:
-            ok = event.event_type == DagsterEventType.STEP_SUCCESS
-            seconds = event.event_specific_data.duration_ms / 1000.0 if ok else 0.0
-            run.stage_seconds[step] = seconds
-            if progress:
-                progress(step, seconds, "ok" if ok else "FAILED")
 
 
 def _failed_checks(result) -> list[str]:

@@ -1,35 +1,33 @@
 """Where sites live and how their inputs are versioned.
 
 A site is a folder `<sites_dir>/<site>/` holding `mesh.<ext>` (PLY, OBJ, OFF, GLB, GLTF) and an optional
-`site.toml`. Sites planned from a mesh elsewhere (`semplan plan path/to/mesh.ply`) are recorded in a small
-registry `<state_dir>/sites.json` mapping the site name to its mesh and parameter file.
+`site.toml`. A site planned from a mesh elsewhere (`semplan plan path/to/mesh.ply`) is registered in
+Dagster itself: a `site` dynamic partition, and its mesh and parameter file paths recorded as metadata
+of the `site_mesh` observation of that partition (the one registry; no file of our own beside it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
-import json
-import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import dagster as dg
 
-from semplan_ops.core.params import SECTIONS, PlanParams
-from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.errors import ParameterError
+from semplan_ops.core.labels import PHOTO_CLASSES
+from semplan_ops.core.params import SECTIONS, PlanParams, ViewpointParams
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
 SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-
-#: Keys of [viewpoints] that belong to one class only: a change to one of them must not
-#: invalidate the other classes' viewpoint tables, so each class gets a parameter source of its own.
-CLASS_KEYS = {cls: (f"{cls}_multiplier",) for cls in PHOTO_CLASSES}
-
-
-def state_dir() -> Path:
-    return Path(os.environ.get("SEMPLAN_STATE_DIR", ".semplan"))
+#: The source asset whose observations carry a site's file paths, and its dynamic partitions' name.
+SITE_MESH = "site_mesh"
+PARTITIONS = "site"
+MESH_PATH, PARAMS_PATH = "mesh_path", "params_path"
+#: How many of a partition's newest `site_mesh` observations are searched for its recorded paths.
+RECORDS_SCANNED = 50
 
 
 @dataclass(frozen=True)
@@ -38,27 +36,9 @@ class SiteInputs:
     mesh: Path
     params_file: Path
 
-
-def _registry_path() -> Path:
-    return state_dir() / "sites.json"
-
-
-def read_registry() -> dict[str, dict[str, str]]:
-    path = _registry_path()
-    if not path.exists():
-        return {}
-    return json.loads(path.read_text())
-
-
-def register_site(name: str, mesh: Path, params_file: Path) -> None:
-    """Record a site whose mesh lives outside the sites directory (atomic write)."""
-    reg = read_registry()
-    reg[name] = {"mesh": str(Path(mesh).resolve()), "params": str(Path(params_file).resolve())}
-    path = _registry_path()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(reg, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    def paths(self) -> dict[str, str]:
+        """The metadata recording this site's files on its `site_mesh` observations."""
+        return {MESH_PATH: str(Path(self.mesh).resolve()), PARAMS_PATH: str(Path(self.params_file).resolve())}
 
 
 def find_mesh(folder: Path) -> Path | None:
@@ -71,17 +51,51 @@ def find_mesh(folder: Path) -> Path | None:
     return meshes[0] if len(meshes) == 1 else None
 
 
-def discover_sites(sites_dir: str | Path) -> dict[str, SiteInputs]:
-    """All sites: folders under sites_dir holding a mesh, plus registered external sites."""
+def folder_site(sites_dir: str | Path, name: str) -> SiteInputs | None:
+    """The site folder `<sites_dir>/<name>` when it holds a mesh, else None."""
+    folder = Path(sites_dir) / name
+    if not SITE_NAME.match(name) or not folder.is_dir():
+        return None
+    mesh = find_mesh(folder)
+    return SiteInputs(name, mesh, folder / "site.toml") if mesh is not None else None
+
+
+def recorded_paths(instance: dg.DagsterInstance, name: str) -> dict[str, str]:
+    """The mesh and parameter paths last recorded for a site partition (empty when none)."""
+    # the newest observation that records paths (one from the UI's "observe" carries only a data version)
+    result = instance.fetch_observations(dg.AssetRecordsFilter(asset_key=dg.AssetKey(SITE_MESH),
+                                                               asset_partitions=[name]), limit=RECORDS_SCANNED)
+    for record in result.records:
+        metadata = record.event_log_entry.asset_observation.metadata
+        if MESH_PATH in metadata:
+            return {k: metadata[k].value for k in (MESH_PATH, PARAMS_PATH) if k in metadata}
+    return {}
+
+
+def registered_site(instance: dg.DagsterInstance, name: str) -> SiteInputs | None:
+    """A site registered in the instance (a partition whose `site_mesh` observation records its files)."""
+    paths = recorded_paths(instance, name)
+    if MESH_PATH not in paths:
+        return None
+    return SiteInputs(name, Path(paths[MESH_PATH]), Path(paths[PARAMS_PATH]))
+
+
+def discover_sites(sites_dir: str | Path, instance: dg.DagsterInstance | None = None) -> dict[str, SiteInputs]:
+    """All sites: folders under sites_dir holding a mesh, plus (with an instance) the site partitions
+    registered from a mesh elsewhere."""
     found: dict[str, SiteInputs] = {}
     base = Path(sites_dir)
     if base.is_dir():
         for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-            mesh = find_mesh(folder)
-            if mesh is not None and SITE_NAME.match(folder.name):
-                found[folder.name] = SiteInputs(folder.name, mesh, folder / "site.toml")
-    for name, entry in read_registry().items():
-        found.setdefault(name, SiteInputs(name, Path(entry["mesh"]), Path(entry["params"])))
+            site = folder_site(base, folder.name)
+            if site is not None:
+                found[folder.name] = site
+    if instance is not None:
+        for name in instance.get_dynamic_partitions(PARTITIONS):
+            if name not in found:
+                site = registered_site(instance, name)
+                if site is not None:
+                    found[name] = site
     return found
 
 
@@ -96,6 +110,13 @@ def file_version(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
+def class_keys(cls: str) -> tuple[str, ...]:
+    """Keys of [viewpoints] that belong to one class only (`<class>_...`, e.g. `vegetation_multiplier`):
+    a change to one of them must not invalidate the other classes' viewpoint tables, so each class
+    gets a parameter source of its own."""
+    return tuple(f.name for f in dataclasses.fields(ViewpointParams) if f.name.startswith(f"{cls}_"))
+
+
 def param_source_names() -> list[str]:
     """Names of the parameter source assets: one per section, plus one per class for [viewpoints]."""
     names = [f"{section}_params" for section in SECTIONS]
@@ -104,50 +125,52 @@ def param_source_names() -> list[str]:
 
 
 def param_versions(params_file: Path) -> dict[str, str]:
-    """Data version of each parameter source for one site.toml.
+    """Data version of each parameter source for one site.toml: the section's `fingerprint()` (its
+    effective values, defaults filled in); [viewpoints] is split into the class keys of each class
+    (fingerprinted with every other key at its default) and the rest (class keys at their defaults).
 
-    Versions hash the effective values (defaults filled in). An invalid file versions every source by
-    its raw bytes, so the next run re-executes and reports the error instead of silently using defaults.
+    An invalid file versions every source by its raw bytes, so the next run re-executes and reports
+    the error instead of silently using defaults.
     """
     try:
         params = PlanParams.from_toml(params_file)
     except ParameterError:
         raw = "invalid:" + file_version(params_file)
         return {name: raw for name in param_source_names()}
-    versions = {}
-    for section in SECTIONS:
-        values = params.group(section).to_dict()
-        if section == "viewpoints":
-            for cls, keys in CLASS_KEYS.items():
-                versions[f"viewpoints_{cls}_params"] = _hash({k: values.pop(k) for k in keys})
-        versions[f"{section}_params"] = _hash(values)
+    versions = {f"{section}_params": params.group(section).fingerprint() for section in SECTIONS}
+    views, default = params.viewpoints, ViewpointParams()
+    own = {cls: class_keys(cls) for cls in PHOTO_CLASSES}
+    for cls, keys in own.items():
+        versions[f"viewpoints_{cls}_params"] = dataclasses.replace(
+            default, **{k: getattr(views, k) for k in keys}).fingerprint()
+    shared = dataclasses.replace(views, **{k: getattr(default, k) for keys in own.values() for k in keys})
+    versions["viewpoints_params"] = shared.fingerprint()
     return versions
-
-
-def _hash(values: dict) -> str:
-    return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def site_versions(site: SiteInputs) -> dict[str, str]:
     """Data versions of all source assets of one site (mesh + parameter sources)."""
-    return {"site_mesh": file_version(site.mesh), **param_versions(site.params_file)}
+    return {SITE_MESH: file_version(site.mesh), **param_versions(site.params_file)}
 
 
 class SiteStore(dg.ConfigurableResource):
-    """Resolves a site partition to its mesh and parameters."""
+    """Resolves a site partition to its mesh and parameters: a folder under `sites_dir`, else the files
+    registered for that partition in the Dagster instance."""
 
     sites_dir: str = "data/sites"
 
-    def sites(self) -> dict[str, SiteInputs]:
-        return discover_sites(self.sites_dir)
+    def sites(self, instance: dg.DagsterInstance | None = None) -> dict[str, SiteInputs]:
+        return discover_sites(self.sites_dir, instance)
 
-    def site(self, name: str) -> SiteInputs:
-        sites = self.sites()
-        if name not in sites:
-            raise dg.Failure(f"site {name!r} not found under {self.sites_dir} or in {_registry_path()}; "
-                             "add a folder with a mesh file or run `semplan plan MESH --site NAME`")
-        return sites[name]
+    def site(self, context) -> SiteInputs:
+        """The site of an asset's (or check's) partition; context: its execution context."""
+        name = context.partition_key
+        site = folder_site(self.sites_dir, name) or registered_site(context.instance, name)
+        if site is None:
+            raise dg.Failure(f"site {name!r}: no folder with a mesh under {self.sites_dir} and no mesh registered "
+                             "for this partition; add the folder or run `semplan plan MESH --site NAME`")
+        return site
 
-    def params(self, name: str) -> PlanParams:
-        return PlanParams.from_toml(self.site(name).params_file)
-
+    def params(self, context) -> PlanParams:
+        """The parameters of an asset's (or check's) partition."""
+        return PlanParams.from_toml(self.site(context).params_file)

@@ -1,4 +1,8 @@
-"""Shared fixtures: small synthetic sites and an isolated Dagster instance per test module."""
+"""Shared fixtures: small synthetic sites and an isolated Dagster instance per test.
+
+Test modules never import each other (nor this file): every shared helper is a fixture here or in
+tests/dag/conftest.py, so a plain `pytest` call collects every module without `tests` on the path.
+"""
 
 from __future__ import annotations
 
@@ -33,12 +37,32 @@ def isolated_state(tmp_path, monkeypatch):
         yield instance, state
 
 
-def make_site(root: Path, name: str, seed: int, params, toml_extra: str = "") -> Path:
-    """Write a synthetic site folder `<root>/<name>` and return it."""
+@pytest.fixture(scope="session")
+def make_site():
+    """make_site(root, name, seed, synth_params, toml_extra="") writes a synthetic site folder
+    `<root>/<name>` (mesh.ply + site.toml, `toml_extra` appended to the toml) and returns it."""
     from semplan_ops.synthetic.generator import synth_site_dir
 
-    folder = synth_site_dir(seed, root / name, params, name=name)
-    if toml_extra:
-        with open(Path(folder) / "site.toml", "a") as fh:
-            fh.write("\n" + toml_extra + "\n")
-    return Path(folder)
+    def make(root: Path, name: str, seed: int, params, toml_extra: str = "") -> Path:
+        folder = synth_site_dir(seed, root / name, params, name=name)
+        if toml_extra:
+            with open(Path(folder) / "site.toml", "a") as fh:
+                fh.write("\n" + toml_extra + "\n")
+        return Path(folder)
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def set_key():
+    """set_key(toml, section, key, value) sets `[section] key = value` (value as TOML source) in a site.toml."""
+    import tomllib
+
+    import tomli_w
+
+    def put(toml: Path, section: str, key: str, value: str) -> None:
+        data = tomllib.loads(toml.read_text())
+        data.setdefault(section, {})[key] = tomllib.loads(f"v = {value}")["v"]
+        toml.write_text(tomli_w.dumps(data))
+
+    return put

@@ -3,19 +3,14 @@
 The metadata names the failing views, legs or sorties."""
 
 import dagster as dg
-import numpy as np
 import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_shell
 from semplan_dag.defs.common import site_partitions
 from semplan_dag.sites import SiteStore
-from semplan_ops.route.sorties import leg_starts
+from semplan_ops.route.sorties import shell_violations
 from semplan_ops.safety.shell import ShellCollider
-
-#: Legs within this horizontal distance of home at both ends are the vertical take-off / landing.
-_HOME_COLUMN_M = 0.5
-
 
 @dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
                 additional_ins={"aco_route": dg.AssetIn(), "dsm_shell": dg.AssetIn(), "energy_graph": dg.AssetIn()},
@@ -24,24 +19,13 @@ _HOME_COLUMN_M = 0.5
 def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStore, plan_report,
                          aco_route: pd.DataFrame, dsm_shell: ArrayBundle, energy_graph: ArrayBundle
                          ) -> dg.AssetCheckResult:
-    d_safe = sites.params(context.partition_key).safety.d_safe
-    collider = ShellCollider(bundle_to_shell(dsm_shell))
-    home = np.asarray(energy_graph["home"], dtype=np.float64)
-    photos = aco_route[aco_route["view_id"] >= 0]
-    clearance = collider.clearance(photos[["x", "y", "z"]].to_numpy())
-    bad_views = photos["view_id"].to_numpy()[clearance < d_safe - 1e-6]
-    b = aco_route[["x", "y", "z"]].to_numpy(np.float64)
-    a = leg_starts(b, aco_route["sortie"].to_numpy(), home)
-    order = aco_route["order"].to_numpy()
-    at_home = (np.linalg.norm(a[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M) | \
-              (np.linalg.norm(b[:, :2] - home[:2], axis=1) < _HOME_COLUMN_M)
-    blocked = collider.segments_blocked(a[~at_home], b[~at_home], d_safe)
-    bad_legs = order[~at_home][blocked]
+    d_safe = sites.params(context).safety.d_safe
+    found = shell_violations(aco_route, energy_graph["home"], ShellCollider(bundle_to_shell(dsm_shell)), d_safe)
     return dg.AssetCheckResult(
-        passed=bool(len(bad_views) == 0 and len(bad_legs) == 0),
-        metadata={"min_view_clearance_m": float(clearance.min()) if len(clearance) else float("inf"),
-                  "views_too_close": [int(v) for v in bad_views[:20]],
-                  "legs_too_close (route order)": [int(o) for o in bad_legs[:20]],
+        passed=bool(len(found["views_too_close"]) == 0 and len(found["legs_too_close"]) == 0),
+        metadata={"min_view_clearance_m": found["min_view_clearance_m"],
+                  "views_too_close": [int(v) for v in found["views_too_close"][:20]],
+                  "legs_too_close (route order)": [int(o) for o in found["legs_too_close"][:20]],
                   "d_safe_m": d_safe})
 
 
@@ -50,7 +34,7 @@ def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStor
                 description="Every sortie's energy is within the usable battery.")
 def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteStore, plan_report,
                            aco_route: pd.DataFrame) -> dg.AssetCheckResult:
-    route = sites.params(context.partition_key).route
+    route = sites.params(context).route
     usable_j = route.usable_battery_fraction * route.battery_wh * 3600.0
     per_sortie = aco_route.groupby("sortie")["leg_energy_j"].sum()
     over = per_sortie[per_sortie > usable_j * (1 + 1e-9)]
@@ -66,7 +50,7 @@ def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteSt
                             "the evaluator from the final poses) reaches [report] building_coverage_min.")
 def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                       plan_report: FileBundle) -> dg.AssetCheckResult:
-    threshold = sites.params(context.partition_key).report.building_coverage_min
+    threshold = sites.params(context).report.building_coverage_min
     coverage = plan_report.attrs["coverage_by_class"].get("building")
     if coverage is None:
         return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
 import importlib.util
 from collections.abc import Sequence
+from pathlib import Path
 
 import dagster as dg
 
@@ -20,13 +23,62 @@ def param_key(name: str) -> dg.AssetKey:
     return dg.AssetKey(f"{name}_params")
 
 
+def _module_file(module: str) -> Path | None:
+    """The source file of a semplan_ops module (a package -> its __init__.py), found on disk without
+    importing anything; None when `module` is not a semplan_ops module (e.g. a function name)."""
+    root = Path(importlib.util.find_spec("semplan_ops").origin).parent
+    parts = module.split(".")
+    if parts[0] != "semplan_ops":
+        return None
+    base = root.joinpath(*parts[1:])
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@functools.cache
+def ops_imports(module: str) -> frozenset[str]:
+    """The semplan_ops modules `module` imports directly, function-level imports included (from its source)."""
+    path = _module_file(module)
+    if path is None:
+        return frozenset()
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
+            found.add(base)
+            # `from semplan_ops.core import labels` imports the submodule labels
+            found |= {f"{base}.{alias.name}" for alias in node.names}
+    return frozenset(m for m in found if _module_file(m) is not None)
+
+
+def ops_closure(*modules: str) -> list[str]:
+    """Sorted transitive closure of the semplan_ops modules imported by `modules` (names relative to
+    semplan_ops, e.g. "segmentation.classify"), the modules themselves included."""
+    seen: set[str] = set()
+    frontier = [f"semplan_ops.{m}" for m in modules]
+    while frontier:
+        module = frontier.pop()
+        if module not in seen:
+            seen.add(module)
+            frontier.extend(ops_imports(module) - seen)
+    return sorted(seen)
+
+
 def ops_code_version(*modules: str) -> str:
-    """Code version = hash of the semplan_ops modules an asset runs, so editing them marks it stale."""
+    """Code version = hash of the semplan_ops modules an asset runs and of everything they import,
+    transitively (so editing core/labels.py marks every asset whose ops use the labels stale)."""
     h = hashlib.sha256()
-    for module in ("core.params", *modules):
-        spec = importlib.util.find_spec(f"semplan_ops.{module}")
-        with open(spec.origin, "rb") as fh:
-            h.update(fh.read())
+    for module in ops_closure("core.params", *modules):
+        h.update(module.encode())
+        h.update(_module_file(module).read_bytes())
     return h.hexdigest()[:12]
 
 

@@ -14,8 +14,8 @@ from semplan_ops.segmentation.planes import segment_planes
 @site_asset(group="mesh", params=("mesh",), ops=("core.mesh_io",), deps=["site_mesh"],
             description="The validated proxy mesh: vertices relative to a float64 origin, faces, colours, labels.")
 def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output[ArrayBundle]:
-    site = sites.site(context.partition_key)
-    mesh = load_mesh(site.mesh, sites.params(context.partition_key).mesh)
+    site = sites.site(context)
+    mesh = load_mesh(site.mesh, sites.params(context).mesh)
     metadata = {k: v for k, v in mesh.report.items() if isinstance(v, (int, float, str))}
     metadata.update(source=str(site.mesh), n_vertices=len(mesh.vertices), n_faces=len(mesh.faces),
                     origin=[float(v) for v in mesh.origin], has_ground_truth=mesh.gt_labels is not None)
@@ -28,7 +28,7 @@ def plane_segments(context: dg.AssetExecutionContext, sites: SiteStore,
                    proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     mesh = bundle_to_mesh(proxy_mesh)
     segments = segment_planes(mesh.vertices, mesh.faces, mesh.face_colors,
-                              sites.params(context.partition_key).segmentation)
+                              sites.params(context).segmentation)
     bundle = segments_to_artifacts(segments)
     table = segments.table()
     return versioned(bundle, n_segments=int(segments.n_segments), n_faces=len(mesh.faces),

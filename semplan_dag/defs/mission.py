@@ -20,7 +20,7 @@ from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
                         "mission.kmz (DJI WPML) per sortie, and route.geojson.")
 def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
                    energy_graph: ArrayBundle, proxy_mesh: ArrayBundle) -> dg.Output[FileBundle]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     try:
         georef = LocalGeoref.from_site(params.site, mesh.origin)

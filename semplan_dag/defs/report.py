@@ -1,5 +1,6 @@
-"""Plan evaluation (§4, measured): the two baselines, the report, and the blocking checks that guard
-the mission files."""
+"""Plan evaluation (§4, measured): the two baselines, the evaluation of each plan's views (cached:
+coverage depends on the photo poses, not on the flight order), the baselines' routes, and the report.
+The blocking checks that guard the mission files are in `checks.py`."""
 
 import base64
 import json
@@ -12,15 +13,20 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_viewpoints
-from semplan_ops.route.energy import EnergyModel
-from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_views
+from semplan_ops.evaluation.evaluate import (
+    combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
+)
 from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
-from semplan_ops.route.sorties import route_summary, route_views
-from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
+from semplan_ops.route.energy import EnergyModel, check_home
+from semplan_ops.route.sorties import home_point, route_summary, route_views
+from semplan_ops.safety.shell import ShellCollider
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
-BASELINE_PARAMS = ("viewpoints", "camera", "safety", "route", "report")
+#: Parameter groups the evaluation of a set of views reads.
+EVALUATION_PARAMS = ("report", "viewpoints", "camera")
+#: Parameter groups a baseline's views read: never [route], so a route change keeps them.
+BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report")
 
 
 def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
@@ -29,43 +35,73 @@ def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
     return mesh.gt_labels if mesh.gt_labels is not None else segmented_mesh["face_labels"]
 
 
-def _baseline(kind: str, context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle,
-              dsm_shell: ArrayBundle, energy_graph: ArrayBundle) -> dg.Output[ArrayBundle]:
-    params = sites.params(context.partition_key)
+def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle,
+              dsm_shell: ArrayBundle, photos: pd.DataFrame) -> dg.Output[dict]:
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
-    labels = evaluation_labels(mesh, segmented_mesh)
-    if kind == "geometric":
-        views = geometric_viewpoints(mesh.vertices, mesh.faces, params.viewpoints, params.camera, face_labels=labels)
-    else:
-        views = oblique_viewpoints(mesh.vertices, mesh.faces, params.report, params.viewpoints, params.camera,
-                                   face_labels=labels, raycaster=MeshRaycaster(mesh.vertices, mesh.faces))
-    collider = ShellCollider(bundle_to_shell(dsm_shell))
-    safe = adjust_viewpoints(views, collider, params.safety)
-    kept = safe[safe["safety_status"] != "dropped"].reset_index(drop=True)
-    planned = route_views(kept, collider, energy_graph["home"], params.safety.d_safe, params.route)
-    summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
-    bundle = ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"viewpoints": kept, "route": planned.table})
-    return versioned(bundle, views_generated=len(views), views_kept=len(kept),
-                     **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
+    figures = evaluate_views(mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh), photos,
+                             params.viewpoints, params.camera, params.report,
+                             ShellCollider(bundle_to_shell(dsm_shell)), MeshRaycaster(mesh.vertices, mesh.faces),
+                             surface_samples(mesh.vertices, mesh.faces, params.report.samples_per_m2))
+    return versioned(figures, n_images=figures["n_images"],
+                     **{f"coverage_{k}": float(v) for k, v in figures["coverage_by_class"].items()})
 
 
-def _baseline_asset(kind: str, description: str):
-    @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS, ops=("evaluation.baselines", "route.sorties", "safety.shell"),
-                description=description)
-    def _asset(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
-               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
-               energy_graph: ArrayBundle) -> dg.Output[ArrayBundle]:
-        return _baseline(kind, context, sites, proxy_mesh, segmented_mesh, dsm_shell, energy_graph)
+@site_asset(group="report", params=EVALUATION_PARAMS, ops=("evaluation.evaluate",),
+            description="Coverage (reconstructability), GSD and clearance of the plan's final views, measured "
+                        "by the evaluator from the poses; independent of the flight order, so a route change "
+                        "keeps it.")
+def plan_coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+                  segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
+                  sky_view_ratios: pd.DataFrame) -> dg.Output[dict]:
+    return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, sky_view_ratios)
 
-    return _asset
+
+def _site_home(params, mesh, face_labels, collider) -> np.ndarray:
+    return check_home(home_point(mesh.vertices, mesh.faces, face_labels, collider.shell, params.site.takeoff,
+                                 mesh.origin), collider)
 
 
-baseline_geometric = _baseline_asset(
-    "geometric", "Geometry-only baseline (like Metashape's Plan Mission): views over the whole proxy surface "
-                 "at the building distance, same overlaps, shell and solver.")
-baseline_oblique = _baseline_asset(
-    "oblique", "Oblique photogrammetry baseline: a grid at a fixed altitude with nadir plus four oblique "
-               "directions (§4.2.2).")
+def _baseline_assets(kind: str, description: str):
+    @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS,
+                ops=("evaluation.baselines",), description=description)
+    def views(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+              segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+        mesh = bundle_to_mesh(proxy_mesh)
+        kept, generated = baseline_views(kind, mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh),
+                                         sites.params(context), ShellCollider(bundle_to_shell(dsm_shell)))
+        return versioned(kept, views_generated=generated, views_kept=len(kept))
+
+    @site_asset(name=f"baseline_{kind}_coverage", group="report", params=EVALUATION_PARAMS,
+                ops=("evaluation.evaluate",), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
+                description=f"The {kind} baseline's views measured by the same evaluator as the plan.")
+    def coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[dict]:
+        return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline)
+
+    @site_asset(name=f"baseline_{kind}_route", group="report", params=("route", "safety", "site"),
+                ops=("route.sorties", "route.energy", "route.aco"), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
+                description=f"The {kind} baseline flown like the plan: same home, energy model, shell and solver.")
+    def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
+              segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
+        params = sites.params(context)
+        mesh = bundle_to_mesh(proxy_mesh)
+        collider = ShellCollider(bundle_to_shell(dsm_shell))
+        home = _site_home(params, mesh, segmented_mesh["face_labels"], collider)
+        planned = route_views(baseline, collider, home, params.safety.d_safe, params.route)
+        summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
+        return versioned(ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"route": planned.table}),
+                         **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
+
+    return [views, coverage, route]
+
+
+baseline_assets = [
+    *_baseline_assets("geometric", "Geometry-only baseline (like Metashape's Plan Mission): views over the whole "
+                                   "proxy surface at the building distance, same overlaps and shell."),
+    *_baseline_assets("oblique", "Oblique photogrammetry baseline: a grid at a fixed altitude with nadir plus four "
+                                 "oblique directions (§4.2.2)."),
+]
 
 
 def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
@@ -91,29 +127,36 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     return seconds
 
 
-@site_asset(group="report", params=("report", "viewpoints", "camera", "route"), ops=("evaluation.evaluate", "evaluation.report"),
+@site_asset(group="report", params=("report", "route"), ops=("evaluation.evaluate", "evaluation.report"),
+            ins={**{f"baseline_{k}_coverage": dg.AssetIn() for k in BASELINE_KINDS},
+                 **{f"baseline_{k}_route": dg.AssetIn() for k in BASELINE_KINDS}},
             description="The plan measured against both baselines with one evaluator (coverage by "
-                        "reconstructability, GSD, clearance, images, energy): report.json and report.html.")
+                        "reconstructability, GSD, clearance, images, energy): report.json and report.html. "
+                        "Coverage comes from the cached view evaluations; only the routes are measured here.")
 def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, sky_view_ratios: pd.DataFrame,
-                aco_route: pd.DataFrame, energy_graph: ArrayBundle, baseline_geometric: ArrayBundle,
-                baseline_oblique: ArrayBundle) -> dg.Output[FileBundle]:
-    params = sites.params(context.partition_key)
+                aco_route: pd.DataFrame, energy_graph: ArrayBundle, plan_coverage: dict,
+                **baselines) -> dg.Output[FileBundle]:
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     labels = evaluation_labels(mesh, segmented_mesh)
     raycaster = MeshRaycaster(mesh.vertices, mesh.faces)
     collider = ShellCollider(bundle_to_shell(dsm_shell))
-    samples = surface_samples(mesh.vertices, mesh.faces, params.report.samples_per_m2)
-    model = EnergyModel.from_params(params.route)
-
-    def score(views, route, summary):
-        return evaluate_plan(mesh.vertices, mesh.faces, labels, views, route, summary, params.viewpoints,
-                             params.camera, params.report, collider, raycaster, samples)
-
-    plan = score(sky_view_ratios, aco_route, route_summary(aco_route, energy_graph["home"], model))
-    baselines = {name: score(b.tables["viewpoints"], b.tables["route"], b.attrs["summary"])
-                 for name, b in (("geometric", baseline_geometric), ("oblique", baseline_oblique))}
-    comparison = compare(plan, baselines)
+    flown = route_photo_ids(aco_route)
+    if flown != plan_coverage["view_ids"]:
+        # the route photographs a different set than the final views: measure the flown set
+        context.log.warning(f"the route flies {len(flown)} photos of {len(plan_coverage['view_ids'])} final views: "
+                            "coverage re-measured for the flown photos")
+        plan_coverage = _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell,
+                                  sky_view_ratios[sky_view_ratios["view_id"].isin(flown)]).value
+    summary = route_summary(aco_route, energy_graph["home"], EnergyModel.from_params(params.route))
+    plan = combine_figures(plan_coverage, evaluate_route(aco_route, summary, raycaster, collider))
+    compared = {}
+    for kind in BASELINE_KINDS:
+        flight = baselines[f"baseline_{kind}_route"]
+        compared[kind] = combine_figures(baselines[f"baseline_{kind}_coverage"],
+                                         evaluate_route(flight.tables["route"], flight.attrs["summary"], raycaster, collider))
+    comparison = compare(plan, compared)
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,

@@ -20,7 +20,7 @@ from semplan_ops.safety.shell import ShellCollider
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
                  dsm_shell: ArrayBundle, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
@@ -36,7 +36,7 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_r
 @site_asset(group="route", params=("route",), ops=("route.aco", "route.sorties", "route.energy"),
             description="The route: ACO (or LKH) tour over the energy graph, split into battery sorties.")
 def aco_route(context: dg.AssetExecutionContext, sites: SiteStore, energy_graph: ArrayBundle) -> dg.Output[pd.DataFrame]:
-    params = sites.params(context.partition_key).route
+    params = sites.params(context).route
     graph = EnergyGraph.from_arrays(energy_graph.arrays)
     model = EnergyModel.from_params(params)
     tour = solve_route(graph, params)

@@ -18,7 +18,7 @@ from semplan_ops.safety.skyview import raise_low_views
             description="Gridded DSM safety shell: top elevation of the proxy per cell (§3.5.1).")
 def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     mesh = bundle_to_mesh(proxy_mesh)
-    shell = build_dsm_shell(mesh.vertices, mesh.faces, sites.params(context.partition_key).safety.cell_size_m)
+    shell = build_dsm_shell(mesh.vertices, mesh.faces, sites.params(context).safety.cell_size_m)
     return versioned(shell_to_bundle(shell), rows=int(shell.shape[0]), columns=int(shell.shape[1]),
                      cell_size_m=float(shell.cell_size), top_m=float(shell.elevation.max()),
                      base_m=float(shell.base_z))
@@ -29,7 +29,7 @@ def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: A
                         "colliding ones rotated upwards about their sample, or dropped.")
 def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoints: pd.DataFrame,
                     dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
-    safety = sites.params(context.partition_key).safety
+    safety = sites.params(context).safety
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     table = adjust_viewpoints(viewpoints, collider, safety)
     counts = table["safety_status"].value_counts().to_dict()
@@ -46,7 +46,7 @@ def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoi
 def sky_view_ratios(context: dg.AssetExecutionContext, sites: SiteStore, safe_viewpoints: pd.DataFrame,
                     proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
                     building_polygons: pd.DataFrame) -> dg.Output[pd.DataFrame]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     views = safe_viewpoints[safe_viewpoints["safety_status"] != "dropped"].reset_index(drop=True)
     table = raise_low_views(views, building_heights(building_polygons), MeshRaycaster(mesh.vertices, mesh.faces),

@@ -55,7 +55,7 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
                      plane_segments: ArrayBundle) -> dg.Output[pd.DataFrame]:
     mesh = bundle_to_mesh(proxy_mesh)
     table = compute_segment_features(mesh.vertices, mesh.faces, mesh.face_colors, plane_segments["face_segment"],
-                                     plane_segments.tables["segments"], sites.params(context.partition_key).features)
+                                     plane_segments.tables["segments"], sites.params(context).features)
     return versioned(table, rows=len(table), columns=len(table.columns) - 1)
 
 
@@ -98,7 +98,7 @@ def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_me
                    plane_segments: ArrayBundle, segment_features: pd.DataFrame, semantic_model) -> dg.Output[ArrayBundle]:
     mesh = bundle_to_mesh(proxy_mesh)
     raw, segment_labels, proba = predict_face_labels(semantic_model, segment_features, plane_segments["face_segment"])
-    labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context.partition_key).classification)
+    labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context).classification)
     areas = mesh.face_areas()
     table = pd.DataFrame({"segment_id": segment_features["segment_id"].to_numpy(np.int64),
                           "label": segment_labels.astype(np.int8),

@@ -13,16 +13,16 @@ from semplan_dag.sites import SiteStore, file_version, param_source_names, param
 
 @dg.observable_source_asset(partitions_def=site_partitions, group_name="inputs",
                             description="The site's proxy mesh file (data version = hash of its bytes).")
-def site_mesh(sites: SiteStore) -> dg.DataVersionsByPartition:
-    return dg.DataVersionsByPartition({name: file_version(s.mesh) for name, s in sites.sites().items()})
+def site_mesh(context, sites: SiteStore) -> dg.DataVersionsByPartition:
+    return dg.DataVersionsByPartition({name: file_version(s.mesh) for name, s in sites.sites(context.instance).items()})
 
 
 def _param_source(name: str) -> dg.SourceAsset:
     @dg.observable_source_asset(name=name, partitions_def=site_partitions, group_name="inputs",
                                 description=f"Parameters `{name}` of each site's site.toml (hash of the values).")
-    def _observe(sites: SiteStore) -> dg.DataVersionsByPartition:
+    def _observe(context, sites: SiteStore) -> dg.DataVersionsByPartition:
         return dg.DataVersionsByPartition(
-            {site: param_versions(s.params_file)[name] for site, s in sites.sites().items()})
+            {site: param_versions(s.params_file)[name] for site, s in sites.sites(context.instance).items()})
 
     return _observe
 

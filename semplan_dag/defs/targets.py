@@ -20,7 +20,7 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
                       segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:
     mesh = bundle_to_mesh(proxy_mesh)
     table, reports = reconstruct_buildings(mesh.vertices, mesh.faces, segmented_mesh["face_labels"],
-                                           sites.params(context.partition_key).targets)
+                                           sites.params(context).targets)
     status = pd.DataFrame(reports)
     if not len(status):
         context.log.warning("no building regions: the site plans without building targets")
@@ -40,7 +40,7 @@ def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
     mesh = bundle_to_mesh(proxy_mesh)
     table = compute_terrain_polygons(mesh.vertices, mesh.faces, plane_segments["face_segment"],
                                      plane_segments.tables["segments"], segmented_mesh["face_labels"],
-                                     sites.params(context.partition_key).targets)
+                                     sites.params(context).targets)
     counts = table["class"].value_counts().to_dict() if len(table) else {}
     return versioned(table, polygons=len(table), **{f"polygons_{k}": int(v) for k, v in counts.items()},
                      area_m2=float(table["area_m2"].sum()) if len(table) else 0.0)
@@ -50,7 +50,7 @@ def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
             description="Point / line / surface photography targets of every class.")
 def photo_targets(context: dg.AssetExecutionContext, sites: SiteStore, building_polygons: pd.DataFrame,
                   terrain_polygons: pd.DataFrame) -> dg.Output[pd.DataFrame]:
-    table = decompose_targets(building_polygons, terrain_polygons, sites.params(context.partition_key).targets)
+    table = decompose_targets(building_polygons, terrain_polygons, sites.params(context).targets)
     counts = table.groupby(["class", "kind"]).size() if len(table) else pd.Series(dtype=int)
     return versioned(table, targets=len(table),
                      **{f"{c}_{k}": int(n) for (c, k), n in counts.items()},

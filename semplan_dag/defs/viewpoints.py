@@ -19,7 +19,7 @@ def _class_asset(cls: str):
                 params=("viewpoints", f"viewpoints_{cls}", "camera"),
                 description=f"Flight-strip viewpoints on the {cls} surface and line targets.")
     def _asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame) -> dg.Output[pd.DataFrame]:
-        params = sites.params(context.partition_key)
+        params = sites.params(context)
         table = class_viewpoints(photo_targets, cls, params.viewpoints, params.camera)
         return versioned(table, views=len(table), strips=int(table["strip_id"].nunique()) if len(table) else 0,
                          distance_m=params.viewpoints.class_distance(cls))
@@ -35,7 +35,7 @@ class_assets = [_class_asset(cls) for cls in PHOTO_CLASSES]
             description="All viewpoints: the class tables merged plus greedy submodular point-target views.")
 def viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
                proxy_mesh: ArrayBundle, **class_tables: pd.DataFrame) -> dg.Output[pd.DataFrame]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     tables = {name.removeprefix("viewpoints_"): t for name, t in class_tables.items()}
     table, summary = merge_viewpoints(tables, photo_targets, MeshRaycaster(mesh.vertices, mesh.faces),

@@ -36,6 +36,7 @@ from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_spacings
 from semplan_ops.core.errors import InputError
 
@@ -338,3 +339,29 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
         "strip_order": strip_order.astype(np.int64), "target_id": np.full(m, -1, dtype=np.int64),
         "building_id": np.full(m, -1, dtype=np.int64), "distance_m": np.full(m, alt),
     })[list(VIEW_COLUMNS)]
+
+
+#: The comparison baselines by name, as `baseline_views` builds them.
+BASELINE_KINDS = ("geometric", "oblique")
+
+
+def baseline_views(kind: str, vertices, faces, face_labels, params, collider,
+                   raycaster: MeshRaycaster | None = None) -> tuple[pd.DataFrame, int]:
+    """The final views of a comparison baseline: its viewpoints (`geometric_viewpoints` or
+    `oblique_viewpoints`) checked against the safety shell like the plan's (§3.5.1), dropped ones removed.
+
+    kind: one of BASELINE_KINDS; vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,) evaluation
+    labels; params: `PlanParams` (viewpoints, camera, report, safety are used — never the route, so
+    a route change leaves a baseline's views and their evaluation as they are); collider: the
+    `ShellCollider` of the site. Returns (views kept, number of views generated).
+    """
+    if kind == "geometric":
+        views = geometric_viewpoints(vertices, faces, params.viewpoints, params.camera, face_labels=face_labels)
+    elif kind == "oblique":
+        views = oblique_viewpoints(vertices, faces, params.report, params.viewpoints, params.camera,
+                                   face_labels=face_labels,
+                                   raycaster=raycaster if raycaster is not None else MeshRaycaster(vertices, faces))
+    else:
+        raise InputError(f"baseline {kind!r}: expected one of {list(BASELINE_KINDS)}")
+    safe = adjust_viewpoints(views, collider, params.safety)
+    return safe[safe["safety_status"] != "dropped"].reset_index(drop=True), len(views)

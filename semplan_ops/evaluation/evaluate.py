@@ -57,6 +57,15 @@ def surface_samples(vertices, faces, samples_per_m2: float = 1.0, seed: int = SA
     return points, normals, face
 
 
+def achieved_gsd_m(views: pd.DataFrame, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """GSD (m/px) each view achieves at its final pose: the distance from (x, y, z) to its target
+    (target_x, target_y, target_z) times pixel / focal (moved and raised views are farther than planned).
+    views: internal viewpoint table (N rows). Returns (N,) float64."""
+    distance = np.linalg.norm(views[["x", "y", "z"]].to_numpy(np.float64)
+                              - views[["target_x", "target_y", "target_z"]].to_numpy(np.float64), axis=1)
+    return np.asarray(gsd_from_distance(distance, camera), dtype=np.float64)
+
+
 def class_distance_any(params: ViewpointParams, cls: str) -> float:
     """Photography distance (m) of a class; unclassified surfaces use the building distance."""
     return params.class_distance(cls) if cls in PHOTO_CLASSES else params.distance_m
@@ -133,40 +142,29 @@ def mesh_distance(raycaster: MeshRaycaster, points) -> np.ndarray:
     return out
 
 
-def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.DataFrame, summary: dict,
-                  params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
-                  report: ReportParams = ReportParams(), collider=None,
-                  raycaster: MeshRaycaster | None = None, samples=None) -> dict:
-    """Figures of one plan on the proxy mesh (vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,)
-    planner codes).
+def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
+                   params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                   report: ReportParams = ReportParams(), collider=None,
+                   raycaster: MeshRaycaster | None = None, samples=None) -> dict:
+    """The figures of a plan that depend on its photo poses only, not on the flight order: images,
+    coverage, GSD and view clearances (cache them: a route change does not change them).
 
-    views: final viewpoint table (internal schema; the rows whose view_id is a photo of `route` are
-    the images); route: route table (route.parquet columns); summary: `route.route_summary` of it
-    (energy_wh, battery_pct, n_sorties, n_images, path_length_m, sortie_energy_wh). collider: the
-    `ShellCollider` (optional) for the shell clearances; raycaster: `MeshRaycaster` of the mesh (built
-    when None); samples: `surface_samples` output to reuse across plans (drawn at
-    report.samples_per_m2 when None).
-
-    Returns a dict: n_images, images_by_class {class: n}, energy_wh, battery_pct, n_sorties,
-    path_length_m, sortie_energy_wh, coverage_by_class {class: fraction of area with H >= h_threshold},
-    area_by_class_m2, samples_by_class, median_h_by_class, gsd_by_class {class: {target_m, median_m,
-    p95_m, seen_fraction}} (best = nearest view that sees the sample at any range, GSD = distance x
-    pixel / focal; seen_fraction = share of the class's samples some view sees),
-    min_clearance_m (views and en-route legs to the mesh surface; vertical take-off/landing legs at home
-    excluded), min_clearance_views_m, min_clearance_legs_m, worst_view_id, worst_leg_order (route
-    `order` of the row the closest leg arrives at), and with a collider the same to the safety shell:
-    min_shell_clearance_views_m, min_shell_clearance_legs_m, worst_shell_view_id, worst_shell_leg_order.
+    vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,) planner codes; photos: the photo views
+    (internal viewpoint table: view_id, x, y, z, pitch_deg, yaw_deg, class), one row per image;
+    collider, raycaster, samples as in `evaluate_plan`. Returns n_images, images_by_class,
+    coverage_by_class, area_by_class_m2, samples_by_class, median_h_by_class, gsd_by_class,
+    min_clearance_views_m, worst_view_id, (with a collider) min_shell_clearance_views_m and
+    worst_shell_view_id, and view_ids (sorted list of the photos' view_id).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     labels = np.asarray(face_labels, dtype=np.int64)
     if labels.shape != (len(faces),):
         raise InputError(f"face_labels: expected ({len(faces)},) planner codes, got shape {labels.shape}")
-    missing = [c for c in ("order", "view_id", "x", "y", "z", "sortie") if c not in route.columns]
+    missing = [c for c in ("view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "class") if c not in photos.columns]
     if missing:
-        raise InputError(f"route: missing columns {missing}; expected the route table")
+        raise InputError(f"views: missing columns {missing}; expected the internal viewpoint table")
     rc = raycaster if raycaster is not None else MeshRaycaster(vertices, faces)
-    photos = _photo_views(views, route)
     pts, nrm, face = samples if samples is not None else surface_samples(vertices, faces, report.samples_per_m2)
     sample_cls = np.array([CLASS_NAMES.get(int(c), "unclassified") for c in range(max(CLASS_NAMES) + 1)],
                           dtype=object)[np.clip(labels[face], 0, max(CLASS_NAMES))]
@@ -205,36 +203,102 @@ def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.D
                   "seen_fraction": float(seen.sum() / max(sel.sum(), 1))}
 
     view_clear = mesh_distance(rc, pos) if len(pos) else np.zeros(0)
-    lp, leg = leg_points(route)
-    leg_clear = mesh_distance(rc, lp) if len(lp) else np.zeros(0)
     out = {
         "n_images": int(len(photos)),
         "images_by_class": {str(k): int(v) for k, v in photos["class"].value_counts().sort_index().items()},
-        "energy_wh": float(summary["energy_wh"]),
-        "battery_pct": float(summary["battery_pct"]),
-        "n_sorties": int(summary["n_sorties"]),
-        "path_length_m": float(summary["path_length_m"]),
-        "sortie_energy_wh": [float(x) for x in summary.get("sortie_energy_wh", [])],
         "coverage_by_class": coverage,
         "area_by_class_m2": area,
         "samples_by_class": n_samples,
         "median_h_by_class": median_h,
         "gsd_by_class": gsd,
         "min_clearance_views_m": float(view_clear.min()) if len(view_clear) else None,
-        "min_clearance_legs_m": float(leg_clear.min()) if len(leg_clear) else None,
         "worst_view_id": int(photos["view_id"].iloc[int(np.argmin(view_clear))]) if len(view_clear) else None,
-        "worst_leg_order": int(route["order"].iloc[leg[int(np.argmin(leg_clear))]]) if len(leg_clear) else None,
+        "view_ids": sorted(int(v) for v in photos["view_id"]),
     }
-    both = [v for v in (out["min_clearance_views_m"], out["min_clearance_legs_m"]) if v is not None]
-    out["min_clearance_m"] = float(min(both)) if both else None
     if collider is not None:
         shell_views = collider.clearance(pos) if len(pos) else np.zeros(0)
-        shell_legs = collider.clearance(lp) if len(lp) else np.zeros(0)
         out["min_shell_clearance_views_m"] = float(shell_views.min()) if len(pos) else None
-        out["min_shell_clearance_legs_m"] = float(shell_legs.min()) if len(lp) else None
         out["worst_shell_view_id"] = int(photos["view_id"].iloc[int(np.argmin(shell_views))]) if len(pos) else None
+    return out
+
+
+def route_photo_ids(route: pd.DataFrame) -> list[int]:
+    """Sorted view_id of the route's photo rows (view_id >= 0)."""
+    return sorted(int(v) for v in route.loc[route["view_id"] >= 0, "view_id"])
+
+
+def evaluate_route(route: pd.DataFrame, summary: dict, raycaster: MeshRaycaster, collider=None) -> dict:
+    """The figures of a plan that depend on its flight: energy, sorties, path and leg clearances.
+
+    route: route table (order, view_id, x, y, z, sortie); summary: `route.route_summary` of it;
+    raycaster: `MeshRaycaster` of the proxy mesh; collider: `ShellCollider` for the shell clearance of
+    the legs (optional). Returns energy_wh, battery_pct, n_sorties, path_length_m, sortie_energy_wh,
+    min_clearance_legs_m, worst_leg_order, (with a collider) min_shell_clearance_legs_m and
+    worst_shell_leg_order.
+    """
+    missing = [c for c in ("order", "view_id", "x", "y", "z", "sortie") if c not in route.columns]
+    if missing:
+        raise InputError(f"route: missing columns {missing}; expected the route table")
+    lp, leg = leg_points(route)
+    leg_clear = mesh_distance(raycaster, lp) if len(lp) else np.zeros(0)
+    out = {
+        "energy_wh": float(summary["energy_wh"]),
+        "battery_pct": float(summary["battery_pct"]),
+        "n_sorties": int(summary["n_sorties"]),
+        "path_length_m": float(summary["path_length_m"]),
+        "sortie_energy_wh": [float(x) for x in summary.get("sortie_energy_wh", [])],
+        "min_clearance_legs_m": float(leg_clear.min()) if len(leg_clear) else None,
+        "worst_leg_order": int(route["order"].iloc[leg[int(np.argmin(leg_clear))]]) if len(leg_clear) else None,
+    }
+    if collider is not None:
+        shell_legs = collider.clearance(lp) if len(lp) else np.zeros(0)
+        out["min_shell_clearance_legs_m"] = float(shell_legs.min()) if len(lp) else None
         out["worst_shell_leg_order"] = int(route["order"].iloc[leg[int(np.argmin(shell_legs))]]) if len(lp) else None
     return out
+
+
+def combine_figures(view_figures: dict, route_figures: dict) -> dict:
+    """One plan's figures from `evaluate_views` and `evaluate_route` of the same plan, with
+    min_clearance_m = the smaller of the view and leg clearances to the mesh."""
+    out = {k: v for k, v in view_figures.items() if k != "view_ids"}
+    out.update(route_figures)
+    both = [v for v in (out["min_clearance_views_m"], out["min_clearance_legs_m"]) if v is not None]
+    out["min_clearance_m"] = float(min(both)) if both else None
+    return out
+
+
+def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.DataFrame, summary: dict,
+                  params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                  report: ReportParams = ReportParams(), collider=None,
+                  raycaster: MeshRaycaster | None = None, samples=None) -> dict:
+    """Figures of one plan on the proxy mesh (vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,)
+    planner codes): `evaluate_views` of the route's photos combined with `evaluate_route`.
+
+    views: final viewpoint table (internal schema; the rows whose view_id is a photo of `route` are
+    the images); route: route table (route.parquet columns); summary: `route.route_summary` of it
+    (energy_wh, battery_pct, n_sorties, n_images, path_length_m, sortie_energy_wh). collider: the
+    `ShellCollider` (optional) for the shell clearances; raycaster: `MeshRaycaster` of the mesh (built
+    when None); samples: `surface_samples` output to reuse across plans (drawn at
+    report.samples_per_m2 when None).
+
+    Returns a dict: n_images, images_by_class {class: n}, energy_wh, battery_pct, n_sorties,
+    path_length_m, sortie_energy_wh, coverage_by_class {class: fraction of area with H >= h_threshold},
+    area_by_class_m2, samples_by_class, median_h_by_class, gsd_by_class {class: {target_m, median_m,
+    p95_m, seen_fraction}} (best = nearest view that sees the sample at any range, GSD = distance x
+    pixel / focal; seen_fraction = share of the class's samples some view sees),
+    min_clearance_m (views and en-route legs to the mesh surface; vertical take-off/landing legs at home
+    excluded), min_clearance_views_m, min_clearance_legs_m, worst_view_id, worst_leg_order (route
+    `order` of the row the closest leg arrives at), and with a collider the same to the safety shell:
+    min_shell_clearance_views_m, min_shell_clearance_legs_m, worst_shell_view_id, worst_shell_leg_order.
+    """
+    missing = [c for c in ("order", "view_id", "x", "y", "z", "sortie") if c not in route.columns]
+    if missing:
+        raise InputError(f"route: missing columns {missing}; expected the route table")
+    rc = raycaster if raycaster is not None else MeshRaycaster(np.asarray(vertices, np.float64),
+                                                               np.asarray(faces, np.int64))
+    photos = _photo_views(views, route)
+    seen = evaluate_views(vertices, faces, face_labels, photos, params, camera, report, collider, rc, samples)
+    return combine_figures(seen, evaluate_route(route, summary, rc, collider))
 
 
 #: Figures of a baseline repeated in the comparison (so a report needs only plan + comparison).

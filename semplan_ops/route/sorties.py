@@ -295,3 +295,34 @@ def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: Rout
     sorties = plan_sorties(graph, tour, params)
     table = route_table(graph, sorties, model)
     return PlannedRoute(graph, tour, sorties, table, route_summary(table, graph.home, model))
+
+
+#: Legs within this horizontal distance (m) of home at either end are the vertical take-off / landing.
+HOME_COLUMN_M = 0.5
+
+
+def home_legs(a: np.ndarray, b: np.ndarray, home) -> np.ndarray:
+    """Which legs a (N, 3) -> b (N, 3) are home legs: the vertical take-off or landing column, i.e. one
+    end within HOME_COLUMN_M horizontally of home (3,). Returns (N,) bool."""
+    home = np.asarray(home, dtype=np.float64)
+    return (np.linalg.norm(a[:, :2] - home[:2], axis=1) < HOME_COLUMN_M) | \
+           (np.linalg.norm(b[:, :2] - home[:2], axis=1) < HOME_COLUMN_M)
+
+
+def shell_violations(route: pd.DataFrame, home, collider, d_safe: float) -> dict:
+    """Where a route comes within d_safe (m) of the safety shell (`ShellCollider`): photo views (view_id
+    >= 0) whose clearance is below d_safe, and legs (home legs excepted) that pass closer.
+
+    route: route table (order, view_id, x, y, z, sortie); home (3,). Returns min_view_clearance_m
+    (inf without photos), views_too_close (view_id array), legs_too_close (route `order` of the row each
+    such leg arrives at).
+    """
+    photos = route[route["view_id"] >= 0]
+    clearance = collider.clearance(photos[["x", "y", "z"]].to_numpy(np.float64))
+    b = route[["x", "y", "z"]].to_numpy(np.float64)
+    a = leg_starts(b, route["sortie"].to_numpy(), home)
+    flown = ~home_legs(a, b, home)
+    blocked = collider.segments_blocked(a[flown], b[flown], d_safe)
+    return {"min_view_clearance_m": float(clearance.min()) if len(clearance) else float("inf"),
+            "views_too_close": photos["view_id"].to_numpy()[clearance < d_safe - 1e-6],
+            "legs_too_close": route["order"].to_numpy()[flown][blocked]}

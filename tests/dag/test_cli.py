@@ -8,7 +8,6 @@ from upath import UPath
 
 from semplan_dag.cli import main
 from semplan_dag.io_manager import read_bundle
-from tests.conftest import make_site
 
 
 def _plan(capsys, *args):
@@ -18,7 +17,7 @@ def _plan(capsys, *args):
 
 
 @pytest.fixture()
-def site(tmp_path, isolated_state, small_site_params):
+def site(tmp_path, isolated_state, small_site_params, make_site):
     sites = tmp_path / "sites"
     folder = make_site(sites, "tiny", 21, small_site_params)
     return sites, folder, tmp_path / "artifacts"

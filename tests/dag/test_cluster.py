@@ -20,7 +20,6 @@ import pytest
 from upath import UPath
 
 from semplan_dag.io_manager import load_artifact
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.cluster
 
@@ -37,7 +36,7 @@ def _missing_services() -> str:
 
 
 @pytest.fixture()
-def cluster(tmp_path, small_site_params):
+def cluster(tmp_path, small_site_params, make_site):
     reason = _missing_services()
     if reason:
         pytest.skip(f"cluster services unavailable: {reason}")

@@ -53,3 +53,44 @@ def test_sensors_run_by_default():
     statuses = {s.name: s.default_status for s in defs.sensors}
     assert statuses["site_sensor"] == dg.DefaultSensorStatus.RUNNING
     assert statuses["semplan_automation"] == dg.DefaultSensorStatus.RUNNING
+
+
+def test_code_versions_follow_the_import_graph():
+    from semplan_dag.defs.common import ops_closure, ops_code_version, ops_imports
+
+    # classify imports labels at module level; the semantic model's code version covers it
+    assert "semplan_ops.core.labels" in ops_closure("segmentation.classify")
+    assert "semplan_ops.core.labels" in ops_imports("semplan_ops.segmentation.classify")
+    assert ops_code_version("segmentation.classify") != ops_code_version("segmentation.features")
+    graph = build_definitions().resolve_asset_graph()
+    assert graph.get(dg.AssetKey("semantic_model")).code_version == ops_code_version(
+        "segmentation.classify", "segmentation.features", "segmentation.planes", "synthetic.generator")
+
+
+def test_no_import_cycle_function_level_imports_included():
+    """semplan_dag and semplan_ops modules import each other without a cycle, counting imports inside
+    functions (read from the sources with ast)."""
+    import ast
+    from pathlib import Path
+
+    import networkx as nx
+
+    root = Path(__file__).resolve().parents[2]
+    modules = {}
+    for package in ("semplan_dag", "semplan_ops"):
+        for path in (root / package).rglob("*.py"):
+            parts = path.relative_to(root).with_suffix("").parts
+            modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = nx.DiGraph()
+    for name, path in modules.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                targets = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            for target in targets:
+                if target in modules and target != name and not name.startswith(f"{target}."):
+                    graph.add_edge(name, target)
+    cycles = list(nx.simple_cycles(graph))
+    assert not cycles, cycles[:5]

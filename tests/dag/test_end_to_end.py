@@ -15,38 +15,34 @@ from semplan_dag.definitions import build_definitions
 from semplan_dag.export import ROUTE_COLUMNS, VIEWPOINT_COLUMNS, export_site
 from semplan_dag.planner import plan_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
-from tests.dag.test_replanning import TEST_MODEL, _set_key
+from semplan_ops.core.params import PlanParams
 
 pytestmark = pytest.mark.slow
 
-ROUTE_AND_AFTER = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric",
-                   "baseline_oblique"}
-
-
-def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_params):
+def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_params, make_site, set_key,
+                                          test_model, route_and_after):
     instance, _ = isolated_state
     sites_dir = tmp_path / "sites"
     make_site(sites_dir, "e2e", 31, small_site_params)
     artifacts = tmp_path / "artifacts"
-    defs = build_definitions(str(sites_dir), str(artifacts), model=TEST_MODEL)
+    defs = build_definitions(str(sites_dir), str(artifacts), model=test_model)
     site = discover_sites(sites_dir)["e2e"]
 
     toml = sites_dir / "e2e" / "site.toml"
     # A coverage requirement the plan cannot meet: the blocking check stops the mission files, names
     # itself, and keeps doing so on the next plan (the mission is not written just because it is missing).
-    _set_key(toml, "report", "building_coverage_min", "0.999")
+    set_key(toml, "report", "building_coverage_min", "0.999")
     for _ in range(2):
         blocked = plan_site(defs, instance, site)
         assert not blocked.success and "building_coverage" in blocked.error
         assert not (artifacts / "flight_mission" / "e2e.files").exists()
     # The small 80 m test site reaches ~0.91 building coverage (the demo ~0.99); require 0.85 here.
-    _set_key(toml, "report", "building_coverage_min", "0.85")
+    set_key(toml, "report", "building_coverage_min", "0.85")
     run = plan_site(defs, instance, site)
     assert run.success, run.error
     assert "flight_mission" in run.planned and "aco_route" not in run.planned
     out = tmp_path / "out"
-    written = export_site(str(artifacts), site, out)
+    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera)
     for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
                  "report.json", "report.html"):
         assert name in written, name
@@ -78,12 +74,12 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
             ET.fromstring(kmz.read("wpmz/template.kml"))
     assert captures == len(views)
 
-    _set_key(toml, "mission", "geofence_margin_m", "30.0")
+    set_key(toml, "mission", "geofence_margin_m", "30.0")
     mission = plan_site(defs, instance, site)
     assert mission.success, mission.error
     assert mission.planned == ["flight_mission"]
 
-    _set_key(toml, "route", "speed_m_s", "6.0")
+    set_key(toml, "route", "speed_m_s", "6.0")
     rerouted = plan_site(defs, instance, site)
     assert rerouted.success, rerouted.error
-    assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= ROUTE_AND_AFTER
+    assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= route_and_after

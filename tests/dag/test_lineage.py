@@ -35,7 +35,6 @@ from semplan_dag.definitions import build_definitions
 from semplan_dag.deploy import write_instance_config
 from semplan_dag.planner import observe_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
@@ -186,7 +185,7 @@ def snapshot_code(dest: Path) -> Path:
 
 
 @pytest.fixture()
-def env(tmp_path, monkeypatch):
+def env(tmp_path, monkeypatch, make_site):
     """Two small sites, a DAGSTER_HOME with the deployment's dagster.yaml, a code snapshot, and the
     environment the planner, the webserver and the daemon load the code location with."""
     code = snapshot_code(tmp_path / "code")

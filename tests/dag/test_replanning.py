@@ -10,15 +10,10 @@ from pathlib import Path
 import pytest
 
 from semplan_dag.definitions import build_definitions
-from semplan_dag.defs.semantics import ModelConfig
 from semplan_dag.planner import plan_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
-
-TEST_MODEL = ModelConfig(n_estimators=60, training_seeds=[9101, 9102], tile_size_m=200.0)
-
 
 def _mtimes(artifacts: Path, site: str) -> dict[str, float]:
     out = {}
@@ -28,24 +23,13 @@ def _mtimes(artifacts: Path, site: str) -> dict[str, float]:
     return out
 
 
-def _set_key(toml: Path, section: str, key: str, value: str) -> None:
-    """Set `[section] key = value` (value as TOML source) in a site.toml."""
-    import tomllib
-
-    import tomli_w
-
-    data = tomllib.loads(toml.read_text())
-    data.setdefault(section, {})[key] = tomllib.loads(f"v = {value}")["v"]
-    toml.write_text(tomli_w.dumps(data))
-
-
-def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
+def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params, make_site, set_key, test_model):
     instance, state = isolated_state
     sites_dir = tmp_path / "sites"
     make_site(sites_dir, "alpha", 11, small_site_params)
     make_site(sites_dir, "beta", 12, small_site_params)
     artifacts = tmp_path / "artifacts"
-    defs = build_definitions(str(sites_dir), str(artifacts), model=TEST_MODEL)
+    defs = build_definitions(str(sites_dir), str(artifacts), model=test_model)
     sites = discover_sites(sites_dir)
     until = ("sky_view_ratios",)
 
@@ -60,7 +44,7 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
     assert again.success and again.planned == [], again.planned
 
     toml = sites_dir / "alpha" / "site.toml"
-    _set_key(toml, "segmentation", "tau_d", "0.4")
+    set_key(toml, "segmentation", "tau_d", "0.4")
     changed = plan_site(defs, instance, sites["alpha"], until=until)
     assert changed.success, changed.error
     assert "plane_segments" in changed.planned and "proxy_mesh" not in changed.planned
@@ -68,7 +52,7 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
 
     veg_table = artifacts / "viewpoints_vegetation" / "alpha.parquet"
     veg_before = veg_table.read_bytes()
-    _set_key(toml, "viewpoints", "vegetation_multiplier", "2.5")
+    set_key(toml, "viewpoints", "vegetation_multiplier", "2.5")
     veg = plan_site(defs, instance, sites["alpha"], until=until)
     assert veg.success, veg.error
     assert "viewpoints_vegetation" in veg.planned
@@ -76,13 +60,13 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params):
     assert ("viewpoints" in veg.planned) == (veg_table.read_bytes() != veg_before)
     assert not {"viewpoints_building", "viewpoints_ground", "viewpoints_water", "photo_targets"} & set(veg.planned)
 
-    _set_key(toml, "classification", "min_region_area_m2", "3.0")
+    set_key(toml, "classification", "min_region_area_m2", "3.0")
     cls = plan_site(defs, instance, sites["alpha"], until=until)
     assert cls.success, cls.error
     assert "segmented_mesh" in cls.planned
     assert not {"segment_features", "plane_segments", "proxy_mesh"} & set(cls.planned)
 
-    _set_key(toml, "features", "ground_radius_m", "25.0")
+    set_key(toml, "features", "ground_radius_m", "25.0")
     feat = plan_site(defs, instance, sites["alpha"], until=until)
     assert feat.success, feat.error
     assert "segment_features" in feat.planned

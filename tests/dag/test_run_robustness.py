@@ -26,7 +26,6 @@ from upath import UPath
 from semplan_dag.definitions import build_definitions
 from semplan_dag.deploy import write_instance_config
 from semplan_dag.io_manager import load_artifact
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +63,7 @@ def snapshot_code(dest: Path) -> Path:
 
 
 @pytest.fixture()
-def workspace(tmp_path, small_site_params, monkeypatch):
+def workspace(tmp_path, small_site_params, monkeypatch, make_site):
     """Sites folder, artifact store, DAGSTER_HOME (with the deployment's dagster.yaml), a code snapshot
     and a trained model."""
     code = snapshot_code(tmp_path / "code")

@@ -10,9 +10,6 @@ import pytest
 from semplan_dag.definitions import build_definitions
 from semplan_dag.planner import plan_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
-from tests.dag.test_end_to_end import ROUTE_AND_AFTER
-from tests.dag.test_replanning import TEST_MODEL, _set_key
 
 pytestmark = pytest.mark.slow
 
@@ -25,13 +22,14 @@ def _tick(defs, instance):
         return schedule.evaluate_tick(context)
 
 
-def test_schedule_requests_one_run_for_the_changed_site(tmp_path, isolated_state, small_site_params):
+def test_schedule_requests_one_run_for_the_changed_site(tmp_path, isolated_state, small_site_params, make_site,
+                                                        set_key, test_model, route_and_after):
     instance, _ = isolated_state
     sites_dir = tmp_path / "sites"
     for i, name in enumerate(("north", "south", "west")):
         make_site(sites_dir, name, 41 + i, small_site_params,
                   toml_extra="[report]\nbuilding_coverage_min = 0.5")
-    defs = build_definitions(str(sites_dir), str(tmp_path / "artifacts"), model=TEST_MODEL)
+    defs = build_definitions(str(sites_dir), str(tmp_path / "artifacts"), model=test_model)
     sites = discover_sites(sites_dir)
     for site in sites.values():
         run = plan_site(defs, instance, site)
@@ -40,13 +38,13 @@ def test_schedule_requests_one_run_for_the_changed_site(tmp_path, isolated_state
     quiet = _tick(defs, instance)
     assert not quiet.run_requests and quiet.skip_message
 
-    _set_key(sites_dir / "south" / "site.toml", "route", "speed_m_s", "6.5")
+    set_key(sites_dir / "south" / "site.toml", "route", "speed_m_s", "6.5")
     tick = _tick(defs, instance)
     assert len(tick.run_requests) == 1
     request = tick.run_requests[0]
     assert request.partition_key == "south"
     selected = {k.to_user_string() for k in request.asset_selection}
-    assert "energy_graph" in selected and selected <= ROUTE_AND_AFTER
+    assert "energy_graph" in selected and selected <= route_and_after
 
     job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(request.asset_selection))
     result = job.execute_in_process(instance=instance, partition_key="south", raise_on_error=False)
