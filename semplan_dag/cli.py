@@ -122,26 +122,35 @@ def cmd_plan(args) -> int:
     except (SemplanError, OSError) as exc:
         return _fail(str(exc))
 
-    from semplan_dag.definitions import build_definitions
     from semplan_dag.export import export_site, summary_lines
-    from semplan_dag.planner import plan_site
+    from semplan_dag.uptodate import is_up_to_date, plan_stamp, record_plan
 
-    defs = build_definitions(sites_dir=str(sites_dir), artifacts_dir=args.artifacts)
-    status = 0
+    status, defs = 0, None
     for site in targets:
         print(f"planning site {site.name} ({site.mesh})")
         t0 = time.perf_counter()
-
-        def progress(step: str, seconds: float, state: str) -> None:
-            print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
-
-        run = plan_site(defs, instance, site, progress, until=args.until)
-        if not run.success:
-            # what did materialise (e.g. the plan and report when only the mission files were refused)
-            # is still exported below; the exit status says the plan is incomplete
-            status = _fail(f"site {site.name}: {run.error}")
-        elif not run.planned:
+        stamp = plan_stamp(site, args.artifacts, str(sites_dir)) if not args.until else None
+        if stamp is not None and is_up_to_date(instance, site, stamp):
             print("  everything up to date; nothing re-materialised")
+        else:
+            if defs is None:
+                from semplan_dag.definitions import build_definitions
+
+                defs = build_definitions(sites_dir=str(sites_dir), artifacts_dir=args.artifacts)
+            from semplan_dag.planner import plan_site
+
+            def progress(step: str, seconds: float, state: str) -> None:
+                print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
+
+            run = plan_site(defs, instance, site, progress, until=args.until)
+            if not run.success:
+                # what did materialise (e.g. the plan and report when only the mission files were refused)
+                # is still exported below; the exit status says the plan is incomplete
+                status = _fail(f"site {site.name}: {run.error}")
+            elif not run.planned:
+                print("  everything up to date; nothing re-materialised")
+            if stamp is not None:
+                record_plan(instance, site, stamp if run.success else None)
         out = out_of(site)
         try:
             written = export_site(args.artifacts, site, out, params[site.name].camera)

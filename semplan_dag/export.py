@@ -19,7 +19,7 @@ from semplan_dag.io_manager import load_artifact, parquet_bytes
 from semplan_dag.sites import SiteInputs
 from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
 from semplan_ops.core.params import CameraParams
-from semplan_ops.evaluation.evaluate import achieved_gsd_m
+from semplan_ops.viewpoints.camera import achieved_gsd_m
 
 VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
                      "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id"]

@@ -18,6 +18,7 @@ from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
 from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
+from semplan_ops.core.params import RouteParams
 from semplan_ops.route.energy import EnergyModel, check_home
 from semplan_ops.route.sorties import home_point, route_summary, route_views
 from semplan_ops.safety.shell import ShellCollider
@@ -27,6 +28,8 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 EVALUATION_PARAMS = ("report", "viewpoints", "camera")
 #: Parameter groups a baseline's views read: never [route], so a route change keeps them.
 BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report")
+#: The baselines are flown with the paper's vehicle and route settings, whatever the site's [route] says.
+BASELINE_ROUTE = RouteParams()
 
 
 def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
@@ -79,16 +82,18 @@ def _baseline_assets(kind: str, description: str):
                  segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[dict]:
         return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline)
 
-    @site_asset(name=f"baseline_{kind}_route", group="report", params=("route", "safety", "site"),
+    @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site"),
                 ops=("route.sorties", "route.energy", "route.aco"), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
-                description=f"The {kind} baseline flown like the plan: same home, energy model, shell and solver.")
+                description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
+                            "vehicle and route settings (RouteParams defaults): a fixed reference that a [route] "
+                            "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
         params = sites.params(context)
         mesh = bundle_to_mesh(proxy_mesh)
         collider = ShellCollider(bundle_to_shell(dsm_shell))
         home = _site_home(params, mesh, segmented_mesh["face_labels"], collider)
-        planned = route_views(baseline, collider, home, params.safety.d_safe, params.route)
+        planned = route_views(baseline, collider, home, params.safety.d_safe, BASELINE_ROUTE)
         summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
         return versioned(ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"route": planned.table}),
                          **{k: v for k, v in summary.items() if isinstance(v, (int, float))})

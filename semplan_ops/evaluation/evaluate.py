@@ -57,15 +57,6 @@ def surface_samples(vertices, faces, samples_per_m2: float = 1.0, seed: int = SA
     return points, normals, face
 
 
-def achieved_gsd_m(views: pd.DataFrame, camera: CameraParams = CameraParams()) -> np.ndarray:
-    """GSD (m/px) each view achieves at its final pose: the distance from (x, y, z) to its target
-    (target_x, target_y, target_z) times pixel / focal (moved and raised views are farther than planned).
-    views: internal viewpoint table (N rows). Returns (N,) float64."""
-    distance = np.linalg.norm(views[["x", "y", "z"]].to_numpy(np.float64)
-                              - views[["target_x", "target_y", "target_z"]].to_numpy(np.float64), axis=1)
-    return np.asarray(gsd_from_distance(distance, camera), dtype=np.float64)
-
-
 def class_distance_any(params: ViewpointParams, cls: str) -> float:
     """Photography distance (m) of a class; unclassified surfaces use the building distance."""
     return params.class_distance(cls) if cls in PHOTO_CLASSES else params.distance_m

@@ -19,7 +19,6 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 import pandas as pd
-import skops.io as sio
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from sklearn.ensemble import RandomForestClassifier
@@ -180,6 +179,8 @@ def train_semantic_model(X: pd.DataFrame, y: np.ndarray, sample_weight: np.ndarr
 
 def save_model(model: RandomForestClassifier, path: str | Path) -> None:
     """Write the model to `path` with skops (no pickle)."""
+    import skops.io as sio  # ~2 s to import (its trusted-type registry): paid only when a model is written
+
     sio.dump(model, Path(path))
 
 
@@ -189,6 +190,8 @@ def load_model(path: str | Path) -> RandomForestClassifier:
     Raises InputError when the file is missing, is not a skops file, contains any other type, or
     does not hold a RandomForestClassifier.
     """
+    import skops.io as sio  # ~2 s to import: paid only when a model is read, not by every plan
+
     path = Path(path)
     if not path.is_file():
         raise InputError(f"model file {path} does not exist")

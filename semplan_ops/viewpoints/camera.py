@@ -112,3 +112,12 @@ def frustum_contains(rel, forward, right, up, camera: CameraParams = CameraParam
     y = np.einsum("ij,ij->i", rel, up)
     tx, ty = half_fov_tangents(camera)
     return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z)
+
+
+def achieved_gsd_m(views, camera: CameraParams = CameraParams()) -> np.ndarray:
+    """GSD (m/px) each view achieves at its final pose: the distance from (x, y, z) to its target
+    (target_x, target_y, target_z) times pixel / focal (moved and raised views are farther than planned).
+    views: internal viewpoint table (N rows, a DataFrame). Returns (N,) float64."""
+    distance = np.linalg.norm(views[["x", "y", "z"]].to_numpy(np.float64)
+                              - views[["target_x", "target_y", "target_z"]].to_numpy(np.float64), axis=1)
+    return np.asarray(gsd_from_distance(distance, camera), dtype=np.float64)

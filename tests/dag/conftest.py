@@ -15,6 +15,6 @@ def test_model():
 
 @pytest.fixture(scope="session")
 def route_and_after():
-    """Assets a [route] change may re-run: the route, what is computed from it, and the report."""
-    return frozenset({"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric_route",
-                      "baseline_oblique_route"})
+    """Assets a [route] change may re-run: the route, the mission and the report (not the view evaluations,
+    not the baselines)."""
+    return frozenset({"energy_graph", "aco_route", "flight_mission", "plan_report"})

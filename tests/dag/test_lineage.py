@@ -80,15 +80,20 @@ DESIGN_EDGES: dict[str, set[str]] = {
 #: blocking checks (clearance, battery, building coverage) guard it while the report itself is kept.
 DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"}}
 #: Assets beyond DESIGN.md's table, with their inputs: the comparison baselines of the plan report (§4 of the
-#: paper), flown with the same energy model over the same shell.
+#: paper) flown over the same shell from the same home, and the cached evaluations of each plan's views
+#: (coverage depends on the poses, not on the flight order).
 EXTRA_EDGES: dict[str, set[str]] = {
-    "baseline_geometric": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
-    "baseline_oblique": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
+    **{f"baseline_{k}": {"segmented_mesh", "dsm_shell", "proxy_mesh"} for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_coverage": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_route": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    "plan_coverage": {"sky_view_ratios", "segmented_mesh", "dsm_shell", "proxy_mesh"},
 }
 SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
-#: (plus the baselines, whose routes use the same energy model).
-ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric", "baseline_oblique"}
+#: (the baselines are flown with the paper's route settings and are not re-flown).
+ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report"}
 #: Coverage on these tiny sites is not what this test is about: the report's blocking coverage check is disabled.
 SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
 
