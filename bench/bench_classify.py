@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from benchlib import peak_mb, timed
-from semplan_ops.segmentation.classify import (build_training_set, face_areas, label_metrics, postprocess_labels,
+from semplan_ops.core.geometry import face_areas
+from semplan_ops.segmentation.classify import (build_training_set, label_metrics, postprocess_labels,
                                   predict_face_labels, train_semantic_model, training_meshes)
 from semplan_ops.segmentation.features import segment_features
 from semplan_ops.core.mesh_io import load_mesh

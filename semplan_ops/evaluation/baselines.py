@@ -33,6 +33,8 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.core.geometry import (check_mesh_arrays, check_per_face, face_areas, face_areas_normals,
+                                       face_centroids, face_cross)
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
@@ -53,18 +55,11 @@ _INT_COLUMNS = ("view_id", "strip_id", "strip_order", "target_id", "building_id"
 
 
 def _check_mesh(vertices, faces, face_labels):
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise InputError(f"vertices: expected (V, 3), got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise InputError(f"faces: expected a non-empty (F, 3) array, got shape {faces.shape}")
+    vertices, faces = check_mesh_arrays(vertices, faces, "baseline", allow_empty=False)
     if face_labels is None:
         labels = np.full(len(faces), UNCLASSIFIED, dtype=np.int64)
     else:
-        labels = np.asarray(face_labels, dtype=np.int64)
-        if labels.shape != (len(faces),):
-            raise InputError(f"face_labels: expected ({len(faces)},), got shape {labels.shape}")
+        labels = check_per_face(face_labels, len(faces), "baseline", "face_labels", dtype=np.int64)
     return vertices, faces, labels
 
 
@@ -166,13 +161,10 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     vertices, faces, labels = _check_mesh(vertices, faces, face_labels)
     d = params.distance_m
     strip_sp, sample_sp = strip_spacings(d, camera, params.forward_overlap, params.side_overlap)
-    tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
+    area, normal = face_areas_normals(vertices, faces)
     ok = area > 1e-12
-    normal = np.zeros_like(cross)
-    normal[ok] = cross[ok] / (2.0 * area[ok, None])
-    centroid = tri.mean(axis=1)
+    normal[~ok] = 0.0
+    centroid = face_centroids(vertices, faces)
     bins = np.where(ok, orientation_bins(normal, sector_offset(normal[ok], area[ok])), -1)
     n_bins = int(np.sum(_RING_HEADINGS))
 
@@ -267,9 +259,8 @@ def site_ground_z(vertices, faces, face_labels=None) -> float:
     ground = labels == GROUND
     if not ground.any():
         return float(np.percentile(vertices[:, 2], 5.0))
-    tri = vertices[faces[ground]]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    z = tri[:, :, 2].mean(axis=1)
+    area = face_areas(vertices, faces[ground])
+    z = face_centroids(vertices, faces[ground])[:, 2]
     srt = np.argsort(z)
     cum = np.cumsum(area[srt])
     return float(z[srt][np.searchsorted(cum, 0.5 * cum[-1])])
@@ -324,8 +315,7 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
     prim = hit["primitive_ids"].numpy().astype(np.int64)
     seen = np.isfinite(t)
     target = np.where(seen[:, None], pos + np.where(seen, t, 0.0)[:, None] * axis, pos)
-    tri = vertices[faces[np.where(seen, prim, 0)]]
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm = face_cross(vertices, faces[np.where(seen, prim, 0)])
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     nrm = np.where(seen[:, None], nrm, -axis)
     code = np.where(seen, labels[np.where(seen, prim, 0)], UNCLASSIFIED)

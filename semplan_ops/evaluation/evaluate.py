@@ -17,6 +17,7 @@ import open3d as o3d
 import pandas as pd
 
 from semplan_ops.viewpoints.camera import gsd_from_distance
+from semplan_ops.core.geometry import face_areas, face_cross
 from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
@@ -41,7 +42,7 @@ def surface_samples(vertices, faces, samples_per_m2: float = 1.0, seed: int = SA
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cross = face_cross(vertices, faces)
     area2 = np.linalg.norm(cross, axis=1)
     rng = np.random.default_rng(seed)
     count = np.floor(0.5 * area2 * samples_per_m2 + rng.random(len(faces))).astype(np.int64)
@@ -187,8 +188,7 @@ def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.D
                              photos["yaw_deg"].to_numpy(np.float64), rc, camera, np.inf, params.ray_offset_m)
         nearest[far] = _nearest_view(vis_far, pts[far], pos)
 
-    tri = vertices[faces]
-    face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    face_area = face_areas(vertices, faces)
     coverage, area, n_samples, median_h, gsd = {}, {}, {}, {}, {}
     for c in classes:
         sel = sample_cls == c

@@ -23,6 +23,7 @@ import pandas as pd
 from scipy import ndimage
 
 from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
+from semplan_ops.core.geometry import check_mesh_arrays
 from semplan_ops.core.params import SafetyParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.core.errors import InputError
@@ -113,12 +114,7 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     elevation of the nearest observed cell: unknown space is not free space.
     """
     cell_size = _check_cell_size(cell_size)
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
-        raise InputError(f"vertices: expected a non-empty (V, 3) array, got shape {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise InputError(f"faces: expected a non-empty (F, 3) array, got shape {faces.shape}")
+    vertices, faces = check_mesh_arrays(vertices, faces, "build_dsm_shell", allow_empty=False)
     used = vertices[np.unique(faces)]
     lo, hi = used.min(axis=0), used.max(axis=0)
     extent = hi[:2] - lo[:2]

@@ -25,6 +25,7 @@ from scipy.sparse.csgraph import connected_components
 from sklearn.ensemble import RandomForestClassifier
 
 from semplan_ops.segmentation.features import segment_features
+from semplan_ops.core.geometry import face_adjacency_pairs, face_areas
 from semplan_ops.core.labels import BUILDING, CLASS_CODES, CLASS_NAMES, GROUND, UNCLASSIFIED, fold_sum_labels
 from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import (ClassificationParams, FeatureParams, ModelParams, SegmentationParams,
@@ -59,12 +60,6 @@ class TrainingSet(NamedTuple):
     y: np.ndarray
     sample_weight: np.ndarray
     tile: np.ndarray
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Triangle areas (F,) m^2 of faces (F, 3) over vertices (V, 3)."""
-    tri = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
 def segment_labels_from_faces(face_segment: np.ndarray, face_labels: np.ndarray, face_areas: np.ndarray,
@@ -249,17 +244,6 @@ def evaluate_tile(model: RandomForestClassifier, tile: LabelledTile,
     metrics = label_metrics(final, tile.face_labels, areas)
     metrics["raw_accuracy"] = label_metrics(raw, tile.face_labels, areas)["accuracy"]
     return metrics
-
-
-def face_adjacency_pairs(faces: np.ndarray) -> np.ndarray:
-    """Pairs (P, 2) int64 of faces that share an edge (faces (F, 3)); a non-manifold edge chains its faces."""
-    faces = np.asarray(faces, dtype=np.int64)
-    edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
-    owner = np.repeat(np.arange(len(faces)), 3)
-    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
-    order = np.argsort(key)
-    same = key[order][1:] == key[order][:-1]
-    return np.column_stack([owner[order[:-1][same]], owner[order[1:][same]]])
 
 
 def _regions(n_faces: int, pairs: np.ndarray, keep: np.ndarray) -> np.ndarray:

@@ -49,6 +49,7 @@ import pandas as pd
 from scipy import ndimage, signal
 from scipy.spatial import cKDTree
 
+from semplan_ops.core.geometry import check_mesh_arrays, check_per_face, face_areas
 from semplan_ops.core.params import FeatureParams
 from semplan_ops.core.errors import InputError
 
@@ -206,15 +207,10 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     (float64; 44 columns for the defaults, documented in the module docstring).
     Raises InputError on inconsistent shapes, ids or empty segments.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    face_colors = np.asarray(face_colors, dtype=np.float64)
-    face_segment = np.asarray(face_segment, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise InputError(f"segment_features: need vertices (V, 3) and faces (F>0, 3), got {vertices.shape} and {faces.shape}")
-    if face_colors.shape != faces.shape or face_segment.shape != (len(faces),):
-        raise InputError(f"segment_features: face_colors {face_colors.shape} and face_segment {face_segment.shape} "
-                           f"must match faces {faces.shape} / ({len(faces)},)")
+    where = "segment_features"
+    vertices, faces = check_mesh_arrays(vertices, faces, where, allow_empty=False)
+    face_colors = check_per_face(face_colors, len(faces), where, "face_colors", width=3, dtype=np.float64)
+    face_segment = check_per_face(face_segment, len(faces), where, "face_segment", dtype=np.int64)
     if "segment_id" not in segments.columns:
         raise InputError("segment_features: the segment table has no 'segment_id' column")
     ids = segments["segment_id"].to_numpy(dtype=np.int64)
@@ -228,7 +224,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
 
     tri = vertices[faces]
     centroids = tri.mean(axis=1)
-    face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    face_area = face_areas(vertices, faces)
     seg = face_segment
     area = _group_sum(seg, face_area, k)
     # Zero-area segments (all faces degenerate) fall back to unweighted statistics.

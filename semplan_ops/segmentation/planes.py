@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
+from semplan_ops.core.geometry import check_faces, check_per_face, check_vertices, face_adjacency_csr
 from semplan_ops.core.params import SegmentationParams
 from semplan_ops.core.errors import InputError
 
@@ -75,49 +76,6 @@ class PlaneSegments:
 
 # ----------------------------------------------------------------------------------------------------
 # Mesh topology (numpy, vectorised)
-
-
-def face_adjacency(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Edge-sharing face adjacency in CSR form.
-
-    faces (F,3) int64 vertex indices; n_vertices = V.
-    Returns indptr (F+1,) int64, neighbor (E,) int64 and opposite (E,) int64: the neighbours of face f
-    are neighbor[indptr[f]:indptr[f+1]], and opposite[j] is the vertex of neighbor[j] that is not on the
-    edge it shares with f (the paper's "non-shared vertex"). Non-manifold edges (k > 2 faces) connect
-    every pair of their faces.
-    """
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    n_faces = faces.shape[0]
-    flat = faces.ravel()
-    # directed edge e = 3 f + i runs from corner i to corner i+1 of face f; corner i+2 is opposite it
-    nxt = faces[:, [1, 2, 0]].ravel()
-    key = np.minimum(flat, nxt) * np.int64(n_vertices) + np.maximum(flat, nxt)
-    del nxt
-    order = np.argsort(key, kind="stable")
-    key = key[order]
-    run_starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1], True])
-    longest = int(np.diff(run_starts).max())
-    del run_starts
-    src, dst, dst_opp = [], [], []
-    # pair every edge with the ones 1..k-1 places later in its run of k equal keys (k > 2: non-manifold)
-    for shift in range(1, longest):
-        same = np.flatnonzero(key[:-shift] == key[shift:])
-        e_i, e_j = order[same], order[same + shift]
-        opp_i, opp_j = flat[e_i + (e_i % 3 + 2) % 3 - e_i % 3], flat[e_j + (e_j % 3 + 2) % 3 - e_j % 3]
-        f_i, f_j = e_i // 3, e_j // 3
-        keep = f_i != f_j  # a face listing the same edge twice is not its own neighbour
-        src += [f_i[keep], f_j[keep]]
-        dst += [f_j[keep], f_i[keep]]
-        dst_opp += [opp_j[keep], opp_i[keep]]
-    del key, order
-    src_a = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
-    dst_a = np.concatenate(dst) if dst else np.zeros(0, dtype=np.int64)
-    opp_a = np.concatenate(dst_opp) if dst_opp else np.zeros(0, dtype=np.int64)
-    del src, dst, dst_opp
-    order = np.argsort(src_a, kind="stable")
-    indptr = np.zeros(n_faces + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src_a, minlength=n_faces), out=indptr[1:])
-    return indptr, dst_a[order], opp_a[order]
 
 
 def vertex_faces(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
@@ -463,32 +421,13 @@ def _summarize(seg, n_seg, area, normal, centroid, moment, color):
 
 
 def _check_inputs(vertices, faces, face_colors):
-    vertices = np.asarray(vertices)
-    faces = np.asarray(faces)
-    face_colors = np.asarray(face_colors)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise InputError(f"segment_planes: vertices must have shape (V, 3), got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise InputError(f"segment_planes: faces must have shape (F, 3) (triangulate first), got {faces.shape}")
-    if faces.shape[0] == 0:
-        raise InputError("segment_planes: the mesh has no faces; nothing to segment")
-    if not np.issubdtype(faces.dtype, np.integer):
-        raise InputError(f"segment_planes: faces must hold integer vertex indices, got dtype {faces.dtype}")
-    if face_colors.shape != (faces.shape[0], 3):
-        raise InputError(
-            f"segment_planes: face_colors must have shape (F, 3) = ({faces.shape[0]}, 3), got {face_colors.shape}")
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    face_colors = np.ascontiguousarray(face_colors, dtype=np.float64)
-    if not np.isfinite(vertices).all():
-        bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])
-        raise InputError(f"segment_planes: vertex {bad} has a NaN/inf coordinate; clean the mesh (mesh_io.load_mesh rejects it)")
-    lo, hi = int(faces.min()), int(faces.max())
-    if lo < 0 or hi >= vertices.shape[0]:
-        raise InputError(
-            f"segment_planes: face vertex indices span [{lo}, {hi}] but there are {vertices.shape[0]} vertices")
+    where = "segment_planes"
+    vertices = check_vertices(vertices, where)
+    faces = check_faces(faces, len(vertices), where, allow_empty=False)
+    face_colors = np.ascontiguousarray(check_per_face(face_colors, len(faces), where, "face_colors", width=3),
+                                       dtype=np.float64)
     if not np.isfinite(face_colors).all() or face_colors.min() < 0.0 or face_colors.max() > 1.0:
-        raise InputError("segment_planes: face_colors must be finite RGB in [0, 1] (divide 8-bit colours by 255)")
+        raise InputError(f"{where}: face_colors must be finite RGB in [0, 1] (divide 8-bit colours by 255)")
     return vertices, faces, face_colors
 
 
@@ -510,7 +449,7 @@ def segment_planes(vertices: np.ndarray, faces: np.ndarray, face_colors: np.ndar
     n_v = vertices.shape[0]
     area, normal, centroid, moment = _face_geometry(vertices, faces)
     v_ptr, v_idx = vertex_faces(faces, n_v)
-    adj_ptr, adj_nbr, adj_opp = face_adjacency(faces, n_v)
+    adj_ptr, adj_nbr, adj_opp = face_adjacency_csr(faces, n_v)
 
     # seeds: most planar vertices first (the paper sorts vertices by local planarity)
     variation = _surface_variation(vertices, v_ptr, v_idx, centroid, area, moment)

@@ -21,7 +21,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from semplan_ops.targets.outlines import plane_frame
+from semplan_ops.core.geometry import plane_axes
 from semplan_ops.core.params import TargetParams
 from semplan_ops.core.errors import InputError
 
@@ -67,11 +67,11 @@ def lengths_3d(geoms) -> np.ndarray:
 def planar_areas_centroids(polys, normals: np.ndarray, d: np.ndarray | None = None):
     """Area (N,) m^2 and 3D centroid (N, 3) of planar Polygon Z (N,) with unit normals (N, 3).
 
-    Each polygon is projected into its plane frame (outlines.plane_frame); the centroid is lifted
+    Each polygon is projected into its plane frame (core.geometry.plane_axes); the centroid is lifted
     back onto the plane n.p + d = 0 (d (N,) m; when None, the plane through the polygon's mean vertex).
     """
     polys = np.asarray(polys, dtype=object)
-    u, v = plane_frame(normals)
+    u, v = plane_axes(normals)
     xyz, idx = shapely.get_coordinates(polys, include_z=True, return_index=True)
     xy = np.stack([np.einsum("ij,ij->i", xyz, u[idx]), np.einsum("ij,ij->i", xyz, v[idx])], axis=1)
     flat = shapely.set_coordinates(shapely.force_2d(polys), xy)

@@ -8,8 +8,8 @@ triangulated (Delaunay) and its metric alpha shape (triangles with circumradius 
 kept) is taken as the region's polygon; Douglas–Peucker then removes the jagged contour and the
 polygon is lifted back to 3D on the plane. All coordinates are in the LOCAL metric frame (metres).
 
-Plane frame convention (shared with `targets`): for a unit normal n, `plane_frame` gives in-plane unit
-axes u, v with (u, v, n) right-handed; a 2D point (x, y) of a plane n.p + d = 0 lifts to
+Plane frame convention (the package's one, core.geometry.plane_axes): for a unit normal n, `plane_axes`
+gives in-plane unit axes u, v with (u, v, n) right-handed; a 2D point (x, y) of a plane n.p + d = 0 lifts to
 p = o + x u + y v with o a point of the plane. A ring that is counter-clockwise in (x, y) is therefore
 counter-clockwise seen from the side n points to.
 """
@@ -27,7 +27,7 @@ from scipy.spatial import Delaunay, QhullError
 
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED, VEGETATION, WATER
 from semplan_ops.core.params import TargetParams
-from semplan_ops.segmentation.planes import face_adjacency
+from semplan_ops.core.geometry import check_faces, check_per_face, check_vertices, face_adjacency_csr, face_areas, face_cross, plane_axes
 from semplan_ops.core.errors import InputError
 
 #: Classes that get an outline here (buildings go through Polyfit, unclassified gets no target).
@@ -51,23 +51,6 @@ _SEGMENT_COLUMNS = ("segment_id", "nx", "ny", "nz", "d", "area", "cx", "cy", "cz
 
 
 _CLASS_NAME_ARRAY = np.array([CLASS_NAMES.get(c, "unclassified") for c in range(max(CLASS_NAMES) + 1)], dtype=object)
-
-
-def plane_frame(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """In-plane unit axes (u, v), each (K, 3), for unit normals (K, 3), with (u, v, n) right-handed.
-
-    u is horizontal (ez x n) unless the plane is within ~25 degrees of horizontal, where u is the
-    projection of ex (east) onto the plane, so ground outlines keep x ~ east, y ~ north.
-    """
-    n = np.atleast_2d(np.asarray(normals, dtype=np.float64))
-    flat = np.abs(n[:, 2]) > 0.9
-    ex = np.array([1.0, 0.0, 0.0])
-    u_flat = ex - n[:, [0]] * n
-    u_steep = np.cross(np.array([0.0, 0.0, 1.0]), n)
-    u = np.where(flat[:, None], u_flat, u_steep)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    v = np.cross(n, u)
-    return u, v
 
 
 def circumradii(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -388,7 +371,7 @@ def merge_photo_regions(vertices: np.ndarray, faces: np.ndarray, face_row: np.nd
     # Moments about the vertex mean keep the covariance subtraction well conditioned.
     ref = vertices.mean(axis=0) if len(vertices) else np.zeros(3)
     tri = vertices[fv] - ref
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = face_areas(vertices - ref, fv)
     cen = tri.mean(axis=1)
     # Exact triangle second moment: A/12 (sum_i v_i v_i^T + 9 c c^T).
     second = (area / 12.0)[:, None, None] * (np.einsum("fci,fcj->fij", tri, tri) + 9.0 * np.einsum("fi,fj->fij", cen, cen))
@@ -403,7 +386,7 @@ def merge_photo_regions(vertices: np.ndarray, faces: np.ndarray, face_row: np.nd
     dist = np.einsum("ij,ij->i", vertices[pv], seg_normal[pr]) + seg_d[pr]
     thick = np.zeros(k)
     np.maximum.at(thick, pr, np.abs(dist))
-    u, v = plane_frame(seg_normal)
+    u, v = plane_axes(seg_normal)
     rel = vertices[pv] - ref
     hull_rows, hull_index = np.unique(pr, return_inverse=True)
     xy = np.stack([np.einsum("ij,ij->i", rel, u[pr]), np.einsum("ij,ij->i", rel, v[pr])], axis=1)
@@ -417,7 +400,7 @@ def merge_photo_regions(vertices: np.ndarray, faces: np.ndarray, face_row: np.nd
     np.cumsum(np.bincount(hrow, minlength=k), out=hull_ptr[1:])
 
     # Segment adjacency from the edge-sharing face adjacency; only same-class pairs can merge.
-    indptr, nbr, _ = face_adjacency(fv, len(vertices))
+    indptr, nbr, _ = face_adjacency_csr(fv, len(vertices))
     ra = fr[np.repeat(np.arange(len(fv)), np.diff(indptr))]
     rb = fr[nbr]
     pair = (ra != rb) & (seg_class[ra] == seg_class[rb])
@@ -444,20 +427,11 @@ def merge_photo_regions(vertices: np.ndarray, faces: np.ndarray, face_row: np.nd
 
 
 def _check_inputs(vertices, faces, face_segment, segments, face_labels):
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise InputError(f"terrain_polygons: vertices must be (V, 3), got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise InputError(f"terrain_polygons: faces must be (F, 3), got {faces.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise InputError(f"terrain_polygons: face indices must be in [0, {len(vertices)}), "
-                           f"got [{faces.min()}, {faces.max()}]")
-    face_segment = np.asarray(face_segment, dtype=np.int64)
-    face_labels = np.asarray(face_labels, dtype=np.int64)
-    for name, arr in (("face_segment", face_segment), ("face_labels", face_labels)):
-        if arr.shape != (len(faces),):
-            raise InputError(f"terrain_polygons: {name} must be ({len(faces)},) like faces, got {arr.shape}")
+    where = "terrain_polygons"
+    vertices = check_vertices(vertices, where)
+    faces = check_faces(faces, len(vertices), where)
+    face_segment = check_per_face(face_segment, len(faces), where, "face_segment", dtype=np.int64)
+    face_labels = check_per_face(face_labels, len(faces), where, "face_labels", dtype=np.int64)
     missing = [c for c in _SEGMENT_COLUMNS if c not in segments.columns]
     if missing:
         raise InputError(f"terrain_polygons: segments table lacks columns {missing}; "
@@ -545,7 +519,7 @@ def terrain_polygons(vertices, faces, face_segment, segments: pd.DataFrame, face
     row = np.searchsorted(seg_ids, face_segment)
 
     tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cross = face_cross(vertices, faces)
     face_area = 0.5 * np.linalg.norm(cross, axis=1)
     n_codes = max(CLASS_NAMES) + 1
     votes = np.bincount(row * n_codes + face_labels, weights=face_area, minlength=k * n_codes)
@@ -583,7 +557,7 @@ def terrain_polygons(vertices, faces, face_segment, segments: pd.DataFrame, face
     rn[merged] = fn[merged]
     rd[merged] = -np.einsum("ij,ij->i", fn, fit_centroid)[merged]
     r_origin[merged] = fit_centroid[merged]
-    u, v = plane_frame(rn)
+    u, v = plane_axes(rn)
     r_class = seg_class[seed]
     r_area = np.bincount(region[wrow], weights=seg["area"].to_numpy(np.float64)[wrow], minlength=n_reg)
     face_region = region[row]

@@ -25,6 +25,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from semplan_ops.viewpoints.camera import camera_basis, frustum_contains, half_fov_tangents
+from semplan_ops.core.geometry import check_mesh_arrays
 from semplan_ops.core.params import CameraParams
 from semplan_ops.core.errors import InputError
 
@@ -61,12 +62,7 @@ class MeshRaycaster:
     """
 
     def __init__(self, vertices, faces):
-        vertices = _as_points("vertices", vertices)
-        faces = np.asarray(faces)
-        if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-            raise InputError(f"faces: expected a non-empty (F, 3) integer array, got shape {faces.shape}")
-        if faces.min() < 0 or faces.max() >= len(vertices):
-            raise InputError(f"faces: indices must be in [0, {len(vertices)}), got [{faces.min()}, {faces.max()}]")
+        vertices, faces = check_mesh_arrays(vertices, faces, "MeshRaycaster", allow_empty=False)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
                                  o3d.core.Tensor(faces.astype(np.uint32)))

@@ -39,6 +39,7 @@ import scipy.sparse as sp
 import shapely
 
 from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.core.geometry import plane_axes
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
@@ -77,14 +78,6 @@ def _unit(v, what: str) -> np.ndarray:
     if not np.isfinite(norm) or norm < 1e-9:
         raise InputError(f"{what}: normal {v.tolist()} is zero or not finite; targets need a unit normal")
     return v / norm
-
-
-def _plane_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two in-plane unit axes (e1, e2) with e2 = n x e1."""
-    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(ref, n)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
 
 
 def _views_for_plane(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
@@ -156,7 +149,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     if ext.shape[1] != 3:
         raise InputError("surface target: polygon must be 3D (Polygon Z)")
     centre = ext[:-1].mean(axis=0)
-    e1, e2 = _plane_frame(n)
+    e1, e2 = plane_axes(n)
 
     def to2d(c):
         rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
@@ -266,10 +259,7 @@ def point_candidates(samples, normals, distance_m, tilt_deg: float = 20.0,
     dist = np.broadcast_to(np.asarray(distance_m, dtype=np.float64), (len(samples),))
     dirs, owner = [normals], [np.arange(len(samples))]
     if tilt_deg > 0 and len(samples):
-        ref = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        e1 = np.cross(ref, normals)
-        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-        e2 = np.cross(normals, e1)
+        e1, e2 = plane_axes(normals)
         c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
         for side in (e1, -e1, e2, -e2):
             dirs.append(c * normals + s * side)
@@ -383,7 +373,7 @@ def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
     n = _unit(normal, "surface target")
     ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
     centre = ext[:-1].mean(axis=0)
-    e1, e2 = _plane_frame(n)
+    e1, e2 = plane_axes(n)
 
     def to2d(c):
         rel = np.asarray(c, dtype=np.float64)[:, :3] - centre

@@ -7,7 +7,7 @@ import shapely
 import trimesh
 
 from semplan_ops.core.labels import BUILDING, GROUND, VEGETATION, WATER
-from semplan_ops.targets.outlines import (TERRAIN_POLYGON_COLUMNS, alpha_shape, plane_frame,
+from semplan_ops.targets.outlines import (TERRAIN_POLYGON_COLUMNS, alpha_shape,
     simplify_outlines, terrain_polygons)
 from semplan_ops.core.params import TargetParams
 from semplan_ops.core.errors import InputError
@@ -127,14 +127,6 @@ def test_simplify_outlines_drops_small_holes_and_pieces():
     parts, owner = simplify_outlines([shapely.MultiPolygon([big, crumb])], 0.0, 0.25)
     assert len(parts) == 1 and owner.tolist() == [0]
     assert len(parts[0].interiors) == 1 and parts[0].area == pytest.approx(400 - 16)
-
-
-def test_plane_frame_right_handed():
-    n = np.array([[0, 0, 1.0], [1.0, 0, 0], [0.6, 0, 0.8], [0, 0, -1.0]])
-    u, v = plane_frame(n)
-    assert np.allclose(np.einsum("ij,ij->i", u, n), 0) and np.allclose(np.einsum("ij,ij->i", v, n), 0)
-    assert np.allclose(np.linalg.norm(u, axis=1), 1) and np.allclose(np.cross(u, v), n)
-    assert np.allclose(u[0], [1, 0, 0]) and np.allclose(v[0], [0, 1, 0])
 
 
 def test_terrain_polygons_classes_normals_and_dtypes():

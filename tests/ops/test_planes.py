@@ -11,7 +11,7 @@ import trimesh
 
 from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import SegmentationParams
-from semplan_ops.segmentation.planes import (PlaneSegments, face_adjacency, segment_planes,
+from semplan_ops.segmentation.planes import (PlaneSegments, segment_planes,
     vertex_surface_variation)
 from semplan_ops.synthetic.generator import building_scene
 from semplan_ops.core.errors import InputError
@@ -187,27 +187,6 @@ def test_seed_quantile_and_refit_interval_keep_a_full_partition():
         assert np.bincount(seg.face_segment[ground]).max() >= 0.9 * ground.sum()
 
 
-def test_face_adjacency_matches_trimesh_and_names_the_opposite_vertex():
-    site = building_scene("gable", 0)
-    vertices, faces = site.vertices, site.faces
-    indptr, nbr, opp = face_adjacency(faces, len(vertices))
-    src = np.repeat(np.arange(len(faces)), np.diff(indptr))
-    mine = {tuple(sorted(p)) for p in zip(src.tolist(), nbr.tolist())}
-    ref = {tuple(sorted(p)) for p in trimesh.Trimesh(vertices, faces, process=False).face_adjacency.tolist()}
-    assert mine == ref and len(src) == 2 * len(ref)
-    # the opposite vertex belongs to the neighbour and not to the face itself
-    assert (faces[nbr] == opp[:, None]).any(1).all()
-    assert not (faces[src] == opp[:, None]).any(1).any()
-
-
-def test_non_manifold_edge_connects_all_its_faces():
-    vertices = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]], float)
-    faces = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
-    indptr, nbr, opp = face_adjacency(faces, 5)
-    assert np.diff(indptr).tolist() == [2, 2, 2]
-    assert sorted(nbr[indptr[0]:indptr[1]].tolist()) == [1, 2] and sorted(opp[indptr[0]:indptr[1]].tolist()) == [3, 4]
-
-
 def test_surface_variation_is_zero_on_flat_and_positive_on_a_ridge():
     vertices, faces = _grid(6, 6, lambda x, y: -np.abs(x - 3.0))
     var = vertex_surface_variation(vertices, faces)
@@ -224,7 +203,7 @@ def test_surface_variation_is_zero_on_flat_and_positive_on_a_ridge():
         (lambda v, f, c: (v, f[:0], c[:0]), "no faces"),
         (lambda v, f, c: (v, f.astype(float), c), "integer vertex indices"),
         (lambda v, f, c: (v, f, c[:-1]), "face_colors must have shape"),
-        (lambda v, f, c: (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f, c), "vertex 3 has a NaN"),
+        (lambda v, f, c: (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f, c), "vertex 3 of vertices has a NaN"),
         (lambda v, f, c: (v, np.where(f == 0, len(v), f), c), "indices span"),
         (lambda v, f, c: (v, f, c * 255), r"in \[0, 1\]"),
     ],
