@@ -350,6 +350,11 @@ class RouteParams(ParamGroup):
     candidate_list_size: int = _p(15, 2)
     seed: int = _p(0, 0)
 
+    @property
+    def usable_battery_j(self) -> float:
+        """The one definition of the usable battery: usable_battery_fraction x battery_wh x 3600 J per sortie."""
+        return self.usable_battery_fraction * self.battery_wh * 3600.0
+
 
 @dataclass(frozen=True)
 class MissionParams(ParamGroup):

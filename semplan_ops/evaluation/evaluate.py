@@ -20,6 +20,7 @@ from semplan_ops.viewpoints.camera import gsd_from_distance
 from semplan_ops.core.geometry import face_areas, face_cross
 from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
+from semplan_ops.route.sorties import home_legs, leg_starts
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 
@@ -97,22 +98,20 @@ def leg_points(route: pd.DataFrame, home=None, step_m: float = LEG_SAMPLE_STEP_M
     """Points along the route legs every <= step_m m, end points included.
 
     route: route table (order, x, y, z, sortie ...). A leg arrives at each row from the previous row of
-    its sortie. The first leg of a sortie (from home) and the last (landing on home) are vertical
-    take-off / landing at the home point; they are included only with include_home_legs (needs home
-    (3,)). Returns (points (P, 3), leg (P,) int64 = route row index of the leg's arrival row).
+    its sortie. The home legs (`route.sorties.home_legs`: vertical take-off / landing at the home point)
+    are included only with include_home_legs (needs home (3,)). Returns (points (P, 3), leg (P,) int64 = route row index of the leg's arrival row).
     """
     xyz = route[["x", "y", "z"]].to_numpy(np.float64)
     sortie = route["sortie"].to_numpy()
-    first = np.r_[True, sortie[1:] != sortie[:-1]]
-    last = np.r_[sortie[1:] != sortie[:-1], True]
-    a = np.vstack([xyz[:1], xyz[:-1]])
-    b = xyz.copy()
-    use = ~first & ~last
     if include_home_legs:
         if home is None:
             raise InputError("leg_points: include_home_legs needs the home point")
-        a[first] = np.asarray(home, dtype=np.float64)
+        a = leg_starts(xyz, sortie, home)
         use = np.ones(len(xyz), bool)
+    else:
+        a = np.vstack([xyz[:1], xyz[:-1]])
+        use = ~home_legs(sortie)
+    b = xyz.copy()
     rows = np.flatnonzero(use)
     a, b = a[rows], b[rows]
     length = np.linalg.norm(b - a, axis=1)

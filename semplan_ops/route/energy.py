@@ -35,9 +35,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import pandas as pd
-from scipy import ndimage
 
 from semplan_ops.core.params import RouteParams
+from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
 
 G_ACC = 9.80665  # standard gravity, m/s^2
@@ -282,16 +282,10 @@ def _dilated_shell(shell, radius: float) -> _DilatedShell:
     elev = np.where(np.isfinite(elev), elev, shell.base_z)
     cell = float(shell.cell_size)
     k = int(math.ceil(radius / cell)) + 2
-    off = np.arange(-k, k + 1)
-    gap = np.maximum(np.abs(off) - 2, 0) * cell
-    footprint = np.hypot(gap[:, None], gap[None, :]) <= radius
-    gap_in = np.maximum(np.abs(off) - 1, 0) * cell
-    # The collider's footprint also stops at ceil(radius / cell) cells (its padding).
-    within = np.abs(off) <= math.ceil(radius / cell)
-    footprint_in = (np.hypot(gap_in[:, None], gap_in[None, :]) <= radius) & within[:, None] & within[None, :]
-    raw = np.pad(elev, k, constant_values=-np.inf)
-    grid = ndimage.maximum_filter(raw, footprint=footprint, mode="constant", cval=-np.inf)
-    inner = ndimage.maximum_filter(raw, footprint=footprint_in, mode="constant", cval=-np.inf)
+    grid = grow_dsm(elev, dsm_footprint(radius, cell, slack_cells=2, reach_cells=k), pad_cells=k)
+    # The collider's footprint: box-to-box within radius, stopping at ceil(radius / cell) cells (its padding).
+    inner = grow_dsm(elev, dsm_footprint(radius, cell, slack_cells=1, reach_cells=math.ceil(radius / cell)),
+                     pad_cells=k)
     origin = np.asarray(shell.origin_xy, dtype=np.float64) - k * cell
     return _DilatedShell(grid=grid, inner=inner, origin_xy=origin, cell=cell, step=0.5 * cell)
 

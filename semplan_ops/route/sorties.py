@@ -17,6 +17,7 @@ import pandas as pd
 from semplan_ops.route.aco import Route
 from semplan_ops.route.energy import EnergyGraph, EnergyModel
 from semplan_ops.core.params import RouteParams
+from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
 
 #: route.parquet columns, in order (DESIGN.md output contract).
@@ -85,7 +86,7 @@ def plan_sorties(graph: EnergyGraph, route: Route, params: RouteParams = RoutePa
     `[route] battery_wh` / `usable_battery_fraction` if some unit cannot be flown even alone.
     """
     entry, exit_ = tour_units(graph, route.node_order)
-    cap = params.usable_battery_fraction * params.battery_wh * 3600.0
+    cap = params.usable_battery_j
     k = len(entry)
     internal = _unit_internal(graph, entry, exit_)
     transit = graph.cost[exit_[:-1], entry[1:]]
@@ -130,11 +131,30 @@ def _unit_views(graph: EnergyGraph, entry: int) -> np.ndarray:
     return views if graph.strip_nodes[s, 0] == entry else views[::-1]
 
 
+def sortie_ends(sortie: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(first (N,) bool, last (N,) bool): rows that open / close their sortie. sortie (N,) per route row,
+    in flight order (consecutive rows of one sortie)."""
+    sortie = np.asarray(sortie)
+    change = sortie[1:] != sortie[:-1]
+    return np.r_[True, change], np.r_[change, True]
+
+
+def home_legs(sortie: np.ndarray) -> np.ndarray:
+    """The one definition of home legs: (N,) bool, True where the leg arriving at a route row is a vertical
+    take-off or landing at home, i.e. the row is its sortie's first (the leg climbs from home to the
+    take-off point above it) or last (the leg lands on home). A route table (`route_table`) opens every
+    sortie at the take-off point and closes it at home, so these are exactly the legs in home's column;
+    everything else is en route. sortie (N,) per row, in flight order. The rows where the drone is at home
+    (mission export replaces them by return-to-launch) are the `last` rows of `sortie_ends`."""
+    first, last = sortie_ends(sortie)
+    return first | last
+
+
 def leg_starts(xyz: np.ndarray, sortie: np.ndarray, home) -> np.ndarray:
     """Start point (N, 3) of the leg arriving at each route row: the previous row of its sortie, or home
     for a sortie's first row. xyz (N, 3) row positions, sortie (N,) sortie of each row, home (3,)."""
     prev = np.vstack([np.asarray(home, dtype=np.float64)[None], xyz[:-1]])
-    prev[np.r_[True, sortie[1:] != sortie[:-1]]] = home
+    prev[sortie_ends(sortie)[0]] = home
     return prev
 
 
@@ -219,8 +239,6 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
     vertices (V, 3), faces (F, 3), face_labels (F,) planner codes; shell: `DSMShell`.
     Raises InfeasiblePlanError naming `[site] takeoff` when no such point exists.
     """
-    from scipy import ndimage
-
     from semplan_ops.core.labels import BUILDING, GROUND
 
     origin = np.asarray(origin, dtype=np.float64)
@@ -254,8 +272,8 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
                 continue
             centroids = centroids_all[allowed]
             r = max(0, int(np.ceil(radius / d)))
-            yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-            top = ndimage.maximum_filter(elev, footprint=(xx ** 2 + yy ** 2) <= r * r, mode="nearest")
+            # centre-to-centre within r cells (cell units, exact integers)
+            top = grow_dsm(elev, dsm_footprint(float(r), 1.0, slack_cells=0, reach_cells=r), edge="nearest")
             i, j = cell(centroids[:, :2])
             open_ground = top[i, j] <= centroids[:, 2] + 0.5
             if open_ground.any():

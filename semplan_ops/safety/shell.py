@@ -78,6 +78,39 @@ class DSMShell:
         return lo, hi
 
 
+def dsm_footprint(radius_m: float, cell_size: float, slack_cells: int = 1,
+                  reach_cells: int | None = None) -> np.ndarray:
+    """Disc footprint (2r+1, 2r+1) bool of the DSM cells within radius_m of the centre cell, r = reach_cells
+    (default ceil(radius_m / cell_size) + slack_cells).
+
+    Cell (i, j) is in when the gap between it and the centre cell, measured (max(|i| - slack, 0) d,
+    max(|j| - slack, 0) d), is at most radius_m: slack 1 = box-to-box distance (the cells a box of the
+    centre cell comes within radius_m of), slack 2 = one more cell of margin, slack 0 = centre-to-centre."""
+    d = float(cell_size)
+    r = int(np.ceil(radius_m / d)) + slack_cells if reach_cells is None else int(reach_cells)
+    gap = np.maximum(np.abs(np.arange(-r, r + 1)) - slack_cells, 0) * d
+    return np.hypot(gap[:, None], gap[None, :]) <= radius_m
+
+
+def grow_dsm(elevation: np.ndarray, footprint: np.ndarray, pad_cells: int = 0, edge: str = "empty") -> np.ndarray:
+    """The one horizontal growth of a DSM top-elevation grid: every cell takes the max of the cells under
+    `footprint` (`dsm_footprint`) centred on it (scipy grey dilation).
+
+    elevation (m, n) float64 (m, LOCAL z), i along x like DSMShell; pad_cells: cells of -inf added on every
+    side first (the result is (m + 2p, n + 2p), its origin p cells lower-left of the input's); edge:
+    "empty" = nothing beyond the (padded) grid, "nearest" = the border cells continue outwards."""
+    if edge not in ("empty", "nearest"):
+        raise ValueError(f"grow_dsm: edge must be 'empty' or 'nearest', got {edge!r}")
+    top = np.asarray(elevation, dtype=np.float64)
+    if pad_cells > 0:
+        top = np.pad(top, pad_cells, mode="constant", constant_values=-np.inf)
+    if footprint.shape == (1, 1) and footprint.all():
+        return top.copy()
+    if edge == "nearest":
+        return ndimage.maximum_filter(top, footprint=footprint, mode="nearest")
+    return ndimage.maximum_filter(top, footprint=footprint, mode="constant", cval=-np.inf)
+
+
 def _check_cell_size(cell_size: float) -> float:
     lo, hi = CELL_SIZE_RANGE_M
     if not np.isfinite(cell_size) or not lo <= cell_size <= hi:
@@ -144,8 +177,6 @@ def build_dsm_shell(vertices, faces, cell_size: float = 1.0, raycaster=None) -> 
     observed = observed.any(axis=(2, 3))
     observed[ij[:, 0], ij[:, 1]] = True
     if not observed.all():
-        from scipy import ndimage
-
         nearest = ndimage.distance_transform_edt(~observed, return_distances=False, return_indices=True)
         elevation = elevation[nearest[0], nearest[1]]
     return DSMShell(elevation=np.maximum(elevation, base_z), cell_size=cell_size,
@@ -266,12 +297,7 @@ class ShellCollider:
             return self._blocking_cache[key]
         d = self.shell.cell_size
         p = int(np.ceil(clearance / d))
-        top = np.pad(self.shell.elevation, p, mode="constant", constant_values=-np.inf)
-        if p > 0:
-            off = np.arange(-p, p + 1)
-            gap = np.maximum(np.abs(off) - 1, 0) * d
-            disc = np.hypot(gap[:, None], gap[None, :]) <= clearance
-            top = ndimage.maximum_filter(top, footprint=disc, mode="constant", cval=-np.inf)
+        top = grow_dsm(self.shell.elevation, dsm_footprint(clearance, d, reach_cells=p), pad_cells=p)
         grown = (top + clearance, self.shell.origin_xy - p * d)
         self._blocking_cache[key] = grown
         return grown

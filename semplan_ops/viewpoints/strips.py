@@ -40,6 +40,7 @@ import shapely
 
 from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.core.geometry import plane_axes
+from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
@@ -52,14 +53,16 @@ VIEW_COLUMNS: tuple[str, ...] = (
     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
     "target_id", "building_id", "distance_m",
 )
-TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2",
-                                   "length_m", "building_id")
+#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16, in this order.
+VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1]
+#: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
+TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
 #: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
 H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
            "merge_viewpoints", "surface_reconstructability"]
 

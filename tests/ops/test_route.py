@@ -9,7 +9,8 @@ import pytest
 from semplan_ops.route.aco import solve_aco
 from semplan_ops.route.energy import EnergyModel, build_energy_graph
 from semplan_ops.core.params import RouteParams
-from semplan_ops.route.sorties import ROUTE_COLUMNS, plan_sorties, route_summary, route_table, tour_units
+from semplan_ops.route.sorties import (ROUTE_COLUMNS, home_legs, leg_starts, plan_sorties, route_summary, route_table,
+                                      sortie_ends, tour_units)
 from semplan_ops.safety.shell import DSMShell, ShellCollider
 from semplan_ops.core.errors import InfeasiblePlanError
 
@@ -141,3 +142,18 @@ def test_battery_smaller_than_one_out_and_back_names_the_parameter(scene):
     _, _, _, graph, route = scene
     with pytest.raises(InfeasiblePlanError, match=r"\[route\] battery_wh"):
         plan_sorties(graph, route, RouteParams(battery_wh=0.5))
+
+
+def test_home_legs_are_each_sorties_take_off_and_landing():
+    sortie = np.array([1, 1, 1, 1, 2, 2, 2])
+    first, last = sortie_ends(sortie)
+    assert np.flatnonzero(first).tolist() == [0, 4] and np.flatnonzero(last).tolist() == [3, 6]
+    assert np.flatnonzero(home_legs(sortie)).tolist() == [0, 3, 4, 6]
+    xyz = np.arange(21.0).reshape(7, 3)
+    home = np.array([-1.0, -1.0, -1.0])
+    starts = leg_starts(xyz, sortie, home)
+    assert (starts[[0, 4]] == home).all() and (starts[5] == xyz[4]).all()
+
+
+def test_usable_battery_is_fraction_of_capacity():
+    assert RouteParams(battery_wh=100.0, usable_battery_fraction=0.5).usable_battery_j == pytest.approx(180000.0)

@@ -9,7 +9,8 @@ import trimesh
 from semplan_ops.viewpoints.camera import direction_from_pitch_yaw, pitch_yaw_from_direction
 from semplan_ops.core.params import SafetyParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
-from semplan_ops.safety.shell import (ShellCollider, adjust_viewpoints, build_dsm_shell, sight_lines_blocked)
+from semplan_ops.safety.shell import (ShellCollider, adjust_viewpoints, build_dsm_shell, dsm_footprint, grow_dsm,
+                                      sight_lines_blocked)
 from semplan_ops.core.errors import InputError, ParameterError
 
 
@@ -277,3 +278,22 @@ def test_courtyard_facade_view_moves_closer_instead_of_being_dropped():
     assert np.linalg.norm(p[0] - sample) == pytest.approx(15.0 * out.distance_factor.iloc[0])
     paper = adjust_viewpoints(views, collider, SafetyParams(d_safe=3.0, closer_distance_factors=()))
     assert paper.safety_status.iloc[0] == "dropped"
+
+
+def test_dsm_footprint_slack_and_growth():
+    # box-to-box within 1 m on 1 m cells: the 5x5 block but its corners (1.41 m away)
+    fp = dsm_footprint(1.0, 1.0)
+    assert fp.shape == (5, 5) and fp.sum() == 21 and fp[2, 0] and fp[0, 1] and not fp[0, 0]
+    # centre-to-centre (slack 0) within 1 cell: the plus sign
+    assert dsm_footprint(1.0, 1.0, slack_cells=0).sum() == 5
+    elev = np.zeros((5, 5))
+    elev[2, 2] = 10.0
+    grown = grow_dsm(elev, dsm_footprint(1.0, 1.0, reach_cells=1), pad_cells=2)
+    assert grown.shape == (9, 9)
+    assert grown[4, 4] == 10 and grown[3, 3] == 10 and grown[2, 2] == 0 and grown[1, 1] == 0
+    assert grown[0, 0] == -np.inf  # padding beyond the footprint's reach stays empty
+    # "nearest": the border continues outwards, so an edge maximum is not diluted by -inf
+    edge = grow_dsm(np.arange(9.0).reshape(3, 3), np.ones((3, 3), bool), edge="nearest")
+    assert edge[2, 2] == 8 and edge[0, 0] == 4
+    with pytest.raises(ValueError, match="edge"):
+        grow_dsm(elev, fp, edge="wrap")
