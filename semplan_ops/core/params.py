@@ -3,8 +3,8 @@
 Every group is a frozen dataclass. Fields carry their bounds in `metadata`; `__post_init__` checks
 types and bounds and raises `ParameterError` with the section, the key, the value and what is allowed.
 `PlanParams.from_toml(path)` reads a whole `site.toml`; unknown sections or keys are rejected (a typo
-must not silently fall back to a default). `group.fingerprint()` hashes the effective values (defaults
-filled in), so writing a default explicitly does not change a data version.
+must not silently fall back to a default). `values_fingerprint(group.to_dict())` hashes the effective values
+(defaults filled in), so writing a default explicitly does not change a data version.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def _type_ok(value, default) -> bool:
 
 @dataclass(frozen=True)
 class ParamGroup:
-    """Base class: validation, TOML mapping and fingerprint for one section."""
+    """Base class: validation and TOML mapping for one section."""
 
     section: ClassVar[str] = ""
 
@@ -102,10 +102,12 @@ class ParamGroup:
     def to_dict(self) -> dict[str, Any]:
         return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-    def fingerprint(self) -> str:
-        """sha256 (hex, 16 chars) of the effective values of this section."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(f"{self.section}:{blob}".encode()).hexdigest()[:16]
+
+
+def values_fingerprint(values: dict) -> str:
+    """The one parameter hash: sha256 (hex, 16 chars) of JSON-able values with sorted keys, e.g. a group's
+    `to_dict()` (the data version of a parameter source)."""
+    return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _doc(m) -> str:
@@ -286,6 +288,13 @@ class ViewpointParams(ParamGroup):
         if unknown:
             raise ParameterError(f"[viewpoints] classes = {list(self.classes)}: unknown class {unknown[0]!r}; "
                              f"known: {list(PHOTO_CLASSES)}")
+
+    @staticmethod
+    def class_keys(cls: str) -> tuple[str, ...]:
+        """The keys only class `cls`'s views depend on (its per-class data version): (f"{cls}_multiplier",)."""
+        if cls not in PHOTO_CLASSES:
+            raise ParameterError(f"[viewpoints] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
+        return (f"{cls}_multiplier",)
 
     def multiplier(self, cls: str) -> float:
         if cls not in PHOTO_CLASSES:

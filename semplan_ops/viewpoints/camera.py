@@ -1,4 +1,4 @@
-"""Camera model: GSD <-> distance, image footprint, angle convention, frustum test.
+"""Camera model: GSD of a distance, image footprint, angle convention, frustum test.
 
 The one place where the camera-angle convention is written (DESIGN.md "Frames and conventions"):
 
@@ -23,11 +23,6 @@ _VERTICAL_EPS = 1e-9
 def gsd_from_distance(distance_m, camera: CameraParams = CameraParams()):
     """Ground sample distance (m/pixel) at a photography distance (m): GSD = d * pixel_size / f."""
     return np.asarray(distance_m, dtype=np.float64) * camera.pixel_size_m / camera.focal_length_m
-
-
-def distance_from_gsd(gsd_m, camera: CameraParams = CameraParams()):
-    """Photography distance (m) for a GSD (m/pixel): d = f * GSD / pixel_size (paper §3.4.2)."""
-    return np.asarray(gsd_m, dtype=np.float64) * camera.focal_length_m / camera.pixel_size_m
 
 
 def footprint_m(distance_m, camera: CameraParams = CameraParams()) -> tuple[np.ndarray, np.ndarray]:
@@ -76,29 +71,10 @@ def camera_basis(pitch_deg, yaw_deg) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return forward, right, up
 
 
-def in_frustum(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams(),
-               max_distance_m=np.inf) -> np.ndarray:
-    """Frustum test of points (S, 3) against views (V,) -> (S, V) bool.
-
-    A point is inside when it lies in front of the camera, within both half fields of view and no
-    farther than max_distance_m (scalar or (V,)).
-    """
-    points = np.asarray(points, dtype=np.float64)
-    positions = np.asarray(positions, dtype=np.float64)
-    forward, right, up = camera_basis(pitch_deg, yaw_deg)
-    rel = points[:, None, :] - positions[None, :, :]
-    z = np.einsum("svk,vk->sv", rel, forward)
-    x = np.einsum("svk,vk->sv", rel, right)
-    y = np.einsum("svk,vk->sv", rel, up)
-    tx, ty = half_fov_tangents(camera)
-    dist = np.linalg.norm(rel, axis=2)
-    return (z > 0) & (np.abs(x) <= tx * z) & (np.abs(y) <= ty * z) & (dist <= max_distance_m)
-
-
 def in_frustum_pairs(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams()) -> np.ndarray:
     """Frustum test of matched pairs: point i (N, 3) against view i (positions (N, 3), angles (N,)) -> (N,) bool.
 
-    Same test as `in_frustum` without the range limit, for candidate pairs from a spatial query.
+    For candidate pairs from a spatial query (no range limit).
     """
     rel = np.asarray(points, dtype=np.float64) - np.asarray(positions, dtype=np.float64)
     return frustum_contains(rel, *camera_basis(pitch_deg, yaw_deg), camera)

@@ -38,7 +38,7 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
-from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.viewpoints.camera import camera_basis, footprint_m, gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.core.geometry import plane_axes
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
@@ -62,7 +62,7 @@ H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "InputError", "strip_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
            "merge_viewpoints", "surface_reconstructability"]
 
@@ -71,8 +71,8 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
                    side_overlap: float) -> tuple[float, float]:
     """(strip_spacing_m, sample_spacing_m) at a photography distance (m): (1 - w_overlap) GSD pixels_w
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
-    gsd = float(gsd_from_distance(distance_m, camera))
-    return (1.0 - side_overlap) * gsd * camera.width_px, (1.0 - forward_overlap) * gsd * camera.height_px
+    width_m, height_m = footprint_m(float(distance_m), camera)
+    return float((1.0 - side_overlap) * width_m), float((1.0 - forward_overlap) * height_m)
 
 
 def _unit(v, what: str) -> np.ndarray:
@@ -431,15 +431,6 @@ def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, s
             "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
             "target_id": np.full(m, target_id, dtype=np.int64),
             "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
-
-
-def class_view_settings(params: ViewpointParams, cls: str) -> dict:
-    """The ViewpointParams values `class_viewpoints(..., cls, ...)` depends on (for per-class data
-    versions: changing vegetation_multiplier changes only the vegetation entry). Raises ParameterError for an
-    unknown class."""
-    return {"distance_m": params.class_distance(cls), "forward_overlap": params.forward_overlap,
-            "side_overlap": params.side_overlap, "nadir_tolerance_deg": params.nadir_tolerance_deg,
-            "enabled": cls in params.classes}
 
 
 def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),

@@ -1,11 +1,10 @@
-"""Camera model: GSD <-> distance, footprint, pitch/yaw convention, camera basis, frustum."""
+"""Camera model: GSD of a distance, footprint, pitch/yaw convention, camera basis, frustum."""
 
 import numpy as np
 import pytest
 
-from semplan_ops.viewpoints.camera import (camera_basis, direction_from_pitch_yaw, distance_from_gsd, footprint_m,
-                                gsd_from_distance, half_fov_tangents, in_frustum, in_frustum_pairs,
-                                pitch_yaw_from_direction)
+from semplan_ops.viewpoints.camera import (camera_basis, direction_from_pitch_yaw, footprint_m, gsd_from_distance,
+                                           half_fov_tangents, in_frustum_pairs, pitch_yaw_from_direction)
 from semplan_ops.core.params import CameraParams
 
 CAM = CameraParams()
@@ -14,9 +13,7 @@ CAM = CameraParams()
 def test_gsd_distance_mavic3e():
     # DESIGN.md: 15 m <-> 0.4125 cm with 3.3 um pixels and a 12 mm lens.
     assert gsd_from_distance(15.0, CAM) == pytest.approx(0.004125, abs=1e-12)
-    assert distance_from_gsd(0.004125, CAM) == pytest.approx(15.0, abs=1e-9)
-    d = np.array([15.0, 30.0, 45.0])
-    np.testing.assert_allclose(distance_from_gsd(gsd_from_distance(d, CAM), CAM), d)
+    np.testing.assert_allclose(gsd_from_distance(np.array([15.0, 30.0]), CAM), [0.004125, 0.00825], rtol=1e-12)
 
 
 def test_footprint_at_15m():
@@ -56,8 +53,5 @@ def test_frustum_excludes_points_outside_fov():
     # nadir, heading north: image x (right) = east, image up = north.
     pts = np.array([[15 * tx * 0.99, 0, 0], [15 * tx * 1.01, 0, 0], [0, 15 * ty * 0.99, 0],
                     [0, 15 * ty * 1.01, 0], [0, 0, 20.0]])
-    inside = in_frustum(pts, pos, [-90.0], [0.0], CAM)[:, 0]
-    np.testing.assert_array_equal(inside, [True, False, True, False, False])
     pairs = in_frustum_pairs(pts, np.repeat(pos, len(pts), 0), np.full(len(pts), -90.0), np.zeros(len(pts)), CAM)
-    np.testing.assert_array_equal(pairs, inside)
-    assert not in_frustum(pts[:1], pos, [-90.0], [0.0], CAM, max_distance_m=10.0)[0, 0]
+    np.testing.assert_array_equal(pairs, [True, False, True, False, False])

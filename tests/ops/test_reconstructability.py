@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 import trimesh
 
-from semplan_ops.viewpoints.camera import in_frustum, pitch_yaw_from_direction
+from semplan_ops.viewpoints.camera import in_frustum_pairs, pitch_yaw_from_direction
 from semplan_ops.core.params import CameraParams
 from semplan_ops.viewpoints.reconstructability import (MeshRaycaster, pair_contribution, reconstructability,
     reconstructability_gain, visibility)
@@ -106,7 +106,9 @@ def test_visibility_matches_dense_frustum():
     pos = np.column_stack([rng.uniform(-30, 30, (60, 2)), rng.uniform(5, 25, 60)])
     pitch, yaw = rng.uniform(-90, -30, 60), rng.uniform(0, 360, 60)
     vis = visibility(s, n, pos, pitch, yaw, None, CAM, d_max=25.0).toarray()
-    dense = in_frustum(s, pos, pitch, yaw, CAM, max_distance_m=25.0)
+    si, vi = (g.ravel() for g in np.meshgrid(np.arange(len(s)), np.arange(len(pos)), indexing="ij"))
+    near = np.linalg.norm(s[si] - pos[vi], axis=1) <= 25.0
+    dense = (in_frustum_pairs(s[si], pos[vi], pitch[vi], yaw[vi], CAM) & near).reshape(len(s), len(pos))
     assert vis.sum() > 100
     np.testing.assert_array_equal(vis, dense)
 

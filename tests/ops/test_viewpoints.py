@@ -12,7 +12,7 @@ import trimesh
 from semplan_ops.viewpoints.camera import footprint_m
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, visibility
-from semplan_ops.viewpoints.strips import (VIEW_COLUMNS, class_view_settings, class_viewpoints, line_strip, merge_viewpoints,
+from semplan_ops.viewpoints.strips import (VIEW_COLUMNS, class_viewpoints, line_strip, merge_viewpoints,
                                     point_candidates, select_point_views, strip_spacings, surface_strips)
 from semplan_ops.core.errors import ParameterError
 
@@ -230,12 +230,14 @@ def test_bad_parameters_rejected_before_work():
     assert strip_spacings(15.0, CAM, 0.65, 0.5) == pytest.approx((0.5 * GSD15 * 5280, 0.35 * GSD15 * 3956))
 
 
-def test_vegetation_multiplier_only_changes_vegetation_settings():
-    base, changed = ViewpointParams(), ViewpointParams(vegetation_multiplier=4.0)
-    for cls in ("building", "ground", "water"):
-        assert class_view_settings(base, cls) == class_view_settings(changed, cls)
-    assert class_view_settings(changed, "vegetation")["distance_m"] == 60.0
-    assert class_view_settings(base, "vegetation") != class_view_settings(changed, "vegetation")
+def test_class_keys_are_the_per_class_fields():
+    changed = ViewpointParams(vegetation_multiplier=4.0)
+    assert ViewpointParams.class_keys("vegetation") == ("vegetation_multiplier",)
+    assert changed.class_distance("vegetation") == 60.0 and changed.class_distance("ground") == 30.0
+    for cls in ("building", "ground", "water", "vegetation"):
+        assert all(hasattr(changed, k) for k in ViewpointParams.class_keys(cls))
+    with pytest.raises(ParameterError, match="unknown class"):
+        ViewpointParams.class_keys("roof")
 
 
 def test_line_strip_follows_a_closed_boundary():
