@@ -9,7 +9,10 @@ After each admission the area, the cumulative colour and the least-squares plane
 
 The least-squares plane is fitted to the region's *surface* (area-weighted, exact second moments of
 the triangles), so a single triangle already defines its own plane and large faces weigh more than
-slivers. Running moments make each refit O(1): one 3x3 symmetric eigenproblem.
+slivers. Running moments make each refit O(1): one 3x3 symmetric eigenproblem, solved in closed form
+inside the numba growth loop (bench/bench_planes.py: numpy.linalg.eigh called from the numba kernels
+takes 0.74 s instead of 0.40 s on the demo mesh and 4.6 s instead of 1.65 s on the 521k-face site, so
+the closed form stays).
 
 All coordinates are in the LOCAL metric frame (metres); the growth loop runs in numba.
 """

@@ -104,10 +104,11 @@ def _union(tris: np.ndarray):
     return region
 
 
-def alpha_shape(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = None):
-    """Metric alpha shape of 2D points (N, 2), metres: union of the Delaunay triangles whose
-    circumradius is <= alpha_m (holes kept). Returns a shapely Polygon or MultiPolygon (empty
-    Polygon when no triangle survives).
+def alpha_triangles(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = None) -> np.ndarray:
+    """The cells of the metric alpha shape of 2D points (N, 2), metres: the Delaunay triangles (T, 3, 2)
+    whose circumradius is <= alpha_m (flat ones left out; none when the points are fewer than 3 or
+    collinear). They form a coverage (edge-matched, no overlaps), so `shapely.coverage_union_all` of
+    `shapely.polygons(...)` of them is the alpha shape.
 
     cover: optional (M, 3, 2) triangles known to belong to the region (the projected faces); a
     Delaunay triangle whose centroid lies inside one of them is kept whatever its circumradius, so
@@ -120,11 +121,17 @@ def alpha_shape(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = N
         raise InputError(f"alpha_shape: alpha_m = {alpha_m} must be a positive number of metres")
     pts = np.unique(pts, axis=0)
     if len(pts) < 3:
-        return shapely.Polygon()
+        return np.empty((0, 3, 2))
     cover = None if cover is None else np.asarray(cover, dtype=np.float64).reshape(-1, 3, 2)
     tris, _ = _kept_triangles(pts, np.zeros(len(pts), np.int64), alpha_m, cover,
                               None if cover is None else np.zeros(len(cover), np.int64))
-    return _union(tris)
+    return tris
+
+
+def alpha_shape(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = None):
+    """Metric alpha shape of 2D points (N, 2), metres: the union of `alpha_triangles` (holes kept).
+    Returns a shapely Polygon or MultiPolygon (empty Polygon when no triangle survives)."""
+    return _union(alpha_triangles(points, alpha_m, cover))
 
 
 def _densify_edges(p2: np.ndarray, edges: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -470,10 +477,7 @@ def simplify_outlines(geoms, tolerance_m: float, min_area_m2: float):
         return parts, idx
     rings, ring_part = shapely.get_rings(parts, return_index=True)
     first = np.r_[True, ring_part[1:] != ring_part[:-1]]
-    xy, ring_of = shapely.get_coordinates(rings, return_index=True)
-    same = ring_of[1:] == ring_of[:-1]
-    shoelace = xy[:-1, 0] * xy[1:, 1] - xy[1:, 0] * xy[:-1, 1]
-    ring_area = 0.5 * np.abs(np.bincount(ring_of[1:][same], weights=shoelace[same], minlength=len(rings)))
+    ring_area = shapely.area(shapely.polygons(rings))
     keep_ring = first | (ring_area >= min_area_m2)
     # Every part keeps its shell, so the rebuilt array lines up with `parts`.
     parts = shapely.polygons(rings[keep_ring], indices=ring_part[keep_ring])
