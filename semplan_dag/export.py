@@ -49,7 +49,8 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
 
 def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
+    from semplan_ops.core.mesh_io import write_segmentation_ply
+    from semplan_ops.mission.buildings_ply import buildings_ply_bytes
 
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
@@ -64,7 +65,7 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     buildings = artifact(base, "building_polygons", site.name)
     if buildings is not None:
         polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
-        write_polygons_ply(out / "buildings.ply", polygons, mesh.origin)
+        _write(out / "buildings.ply", buildings_ply_bytes(polygons, mesh.origin))
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
     views = artifact(base, "sky_view_ratios", site.name)

@@ -8,11 +8,12 @@ from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.mission.export import build_missions
+from semplan_ops.mission.build import build_missions
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
-@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission.export", "core.geodesy"),
+@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
+                 "mission.wpml", "mission.geojson", "core.geodesy"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),

@@ -17,7 +17,7 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.mission.export import build_missions
+from semplan_ops.mission.build import build_missions
 from semplan_ops.core.params import CameraParams, MissionParams, SiteParams
 
 ML = mavutil.mavlink

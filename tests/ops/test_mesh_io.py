@@ -10,7 +10,7 @@ import trimesh
 from trimesh.exchange.ply import load_ply
 
 from semplan_ops.core.labels import BUILDING, GROUND, VEGETATION, WATER, class_colors
-from semplan_ops.core.mesh_io import load_mesh, write_polygons_ply, write_segmentation_ply
+from semplan_ops.core.mesh_io import load_mesh, write_segmentation_ply
 from semplan_ops.core.params import MeshParams
 from semplan_ops.core.errors import InputError
 
@@ -212,22 +212,6 @@ def test_segmentation_writer_rejects_wrong_label_count_and_keeps_old_file(tmp_pa
         write_segmentation_ply(out, m, np.array([GROUND, GROUND]))
     assert out.read_bytes() == before
     assert list(tmp_path.glob(".seg.ply.*")) == []
-
-
-def test_polygons_ply_writes_polygonal_faces_in_the_input_frame(tmp_path):
-    origin = np.array([500000.0, 6700000.0, 10.0])
-    quad = np.array([[0, 0, 0], [8, 0, 0], [8, 6, 0], [0, 6, 0]], dtype=np.float64)
-    pent = np.array([[0, 0, 0], [8, 0, 0], [8, 0, 5], [4, 0, 8], [0, 0, 5]], dtype=np.float64)
-    out = write_polygons_ply(tmp_path / "b.ply", [quad, pent], origin)
-    with open(out, "rb") as fh:
-        raw = load_ply(fh)["metadata"]["_ply_raw"]
-    sizes = [len(f) for f in raw["face"]["data"]["vertex_indices"]]
-    assert sizes == [4, 5]
-    back = load_mesh(out)
-    assert back.report["triangulated"] == 2 and len(back.faces) == 2 + 3
-    assert np.allclose(back.vertices + back.origin, np.concatenate([quad, pent]) + origin)
-    assert (back.gt_labels == BUILDING).all()
-    assert back.face_areas().sum() == pytest.approx(48.0 + 8 * 5 + 0.5 * 8 * 3)
 
 
 def test_textured_obj_gets_colours_from_its_texture(tmp_path):

@@ -15,7 +15,8 @@ import shapely
 from pymavlink import mavutil, mavwp
 
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.mission.export import (KML_NS, WPML_NS, build_missions, write_missions)
+from semplan_ops.mission.build import build_missions, write_missions
+from semplan_ops.mission.wpml import KML_NS, WPML_NS
 from semplan_ops.core.params import CameraParams, MissionParams, SiteParams
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
