@@ -65,7 +65,7 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     buildings = artifact(base, "building_polygons", site.name)
     if buildings is not None:
         polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
-        _write(out / "buildings.ply", buildings_ply_bytes(polygons, mesh.origin))
+        _write(out / "buildings.ply", buildings_ply_bytes(polygons, buildings["building_id"].to_numpy(), mesh.origin))
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
     views = artifact(base, "sky_view_ratios", site.name)

@@ -8,7 +8,7 @@ from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.mission.build import build_missions
+from semplan_ops.mission.build import build_missions, mission_files_markdown
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
@@ -20,18 +20,22 @@ from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
             description="Mission files a pilot can fly: mission.waypoints (QGC WPL 110), mission.plan, "
                         "mission.kmz (DJI WPML) per sortie, and route.geojson.")
 def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
-                   energy_graph: ArrayBundle, proxy_mesh: ArrayBundle) -> dg.Output[FileBundle]:
+                   energy_graph: ArrayBundle, proxy_mesh: ArrayBundle,
+                   sky_view_ratios: pd.DataFrame) -> dg.Output[FileBundle]:
     params = sites.params(context.partition_key)
     mesh = bundle_to_mesh(proxy_mesh)
+    # the views' targets, for the heading (region of interest) of each photo
+    targets = sky_view_ratios[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
+    route = aco_route.drop(columns=[c for c in ("target_x", "target_y", "target_z") if c in aco_route])
+    route = route.merge(targets, on="view_id", how="left", validate="many_to_one")
     try:
         georef = LocalGeoref.from_site(params.site, mesh.origin)
-        files, report = build_missions(
-            aco_route, energy_graph["home"], georef, params.mission, params.camera,
-            speed_m_s=params.route.speed_m_s, site_polygon_local=mesh.vertices[:, :2] if params.mission.geofence else None,
-            photo_stop_s=params.route.photo_stop_s)
+        files, report = build_missions(route, energy_graph["home"], georef, params.mission, params.camera,
+                                       speed_m_s=params.route.speed_m_s, photo_stop_s=params.route.photo_stop_s)
     except (ParameterError, InfeasiblePlanError) as exc:
         raise dg.Failure(description=f"mission files refused: {exc}") from exc
     report = {k: v for k, v in report.items() if k != "parts_per_sortie"}
     return versioned(FileBundle(files=files, attrs=report), files=sorted(files),
                      capture_items=dg.MetadataValue.json(report.get("n_capture_items", {})),
+                     items_per_file=dg.MetadataValue.md(mission_files_markdown(report)),
                      pitch_clamped=int(report.get("n_pitch_clamped", 0)), georef=georef.kind)

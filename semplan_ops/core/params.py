@@ -353,15 +353,19 @@ class RouteParams(ParamGroup):
 
 @dataclass(frozen=True)
 class MissionParams(ParamGroup):
-    """`[mission]`: exported flight files."""
+    """`[mission]`: exported flight files (`semplan_ops.mission`)."""
 
     section: ClassVar[str] = "mission"
-    # A battery sortie holds a few hundred photos; 1000 keeps one file per sortie (the output contract's
-    # mission_s<k>.*) while still splitting a file before controllers that cap mission size choke on it.
-    max_waypoints_per_file: int = _p(1000, 1, doc="longer sorties are split into <stem>_part<p> files")
+    autopilot: str = _p("ardupilot", choices=("ardupilot", "px4"),
+                        doc="MAVLink files' firmware; sets the default item budget and the .plan firmwareType")
+    max_mission_items: int = _p(0, 0, doc="mission items per MAVLink file (home item included); 0 = the "
+                                          "autopilot's budget (ArduPilot 700, PX4 500); longer sorties are "
+                                          "split into <stem>_part<p> files")
     geofence: bool = True
-    geofence_margin_m: float = _p(20.0, 0.0)
-    rtl_at_end: bool = True
+    fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
+                                              "fence (built around the route), m")
+    settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
+                                       "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")

@@ -1,5 +1,5 @@
-"""Shared pieces of the mission writers: the route input columns, MAVLink constants, georeferencing of
-route rows, and the split of a long sortie into file parts.
+"""Shared pieces of the mission writers: the route input columns, MAVLink constants, the autopilots'
+item budgets, distance-triggered strips, and the georeferencing of route rows.
 
 Conventions in every format: gimbal pitch = the route's `pitch_deg` (0 horizontal, -90 down) clamped only
 to the camera's gimbal limits (clamped views are counted in the report); heading = the route's yaw turned
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+import pyproj
 from pymavlink import mavutil
 
 from semplan_ops.core.errors import InfeasiblePlanError
@@ -23,25 +24,43 @@ from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams
 
 ML = mavutil.mavlink
+#: WGS84 ellipsoid for ground distances.
+GEOD = pyproj.Geod(ellps="WGS84")
 
-#: route.parquet columns the exporter reads.
+#: route.parquet columns the exporter needs.
 ROUTE_INPUT_COLUMNS = ("order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie")
+#: Optional route columns and the value an absent column means: `capture`, `strip_id` (energy stage,
+#: PLAN.md) and the view's target point (LOCAL m; the flight_mission asset joins them from the views).
+ROUTE_OPTIONAL_COLUMNS = {"capture": "stop", "strip_id": -1, "target_x": np.nan, "target_y": np.nan,
+                          "target_z": np.nan}
 
-#: QGC plan firmwareType (MAV_AUTOPILOT_ARDUPILOTMEGA) and vehicleType (MAV_TYPE_QUADROTOR).
-FIRMWARE_TYPE = ML.MAV_AUTOPILOT_ARDUPILOTMEGA
+#: Mission item budget per file when `[mission] max_mission_items = 0`: ArduPilot boards without an SD
+#: card store about 700 items, PX4 about 500.
+AUTOPILOT_ITEM_BUDGET = {"ardupilot": 700, "px4": 500}
+#: QGC plan firmwareType per autopilot (MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4).
+FIRMWARE_TYPE = {"ardupilot": ML.MAV_AUTOPILOT_ARDUPILOTMEGA, "px4": ML.MAV_AUTOPILOT_PX4}
 VEHICLE_TYPE = ML.MAV_TYPE_QUADROTOR
 GIMBAL_COMMAND = ML.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
 CAPTURE_COMMAND = ML.MAV_CMD_IMAGE_START_CAPTURE
+TRIGGER_COMMAND = ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST
+ROI_COMMAND = ML.MAV_CMD_DO_SET_ROI_LOCATION
 
-#: Route rows closer than this (m) to home are the sortie's return leg, replaced by RTL / goHome.
+#: Route rows closer than this (m, 3D) to home are the sortie's return: the mission lands at home instead.
 HOME_TOLERANCE_M = 0.5
+#: A target closer than this (m, horizontally) to its view is (nearly) below it: the ROI goes ahead instead.
+ROI_MIN_OFFSET_M = 1.0
+#: Horizontal distance (m) of the ROI ahead of a view along its heading when the target is not usable.
+ROI_NEAR_M = 5.0
+#: Relative shortening of a strip's trigger spacing (see `trigger_spacing`): covers the 1 mm rounding of
+#: written coordinates; a strip of up to 1000 views still counts exactly its views.
+TRIGGER_SPACING_SLACK = 1e-3
 
 
 @dataclass(frozen=True)
 class MissionFormat:
     """A mission file format (listed in `registry`). suffix: file name suffix of a per-part format
     (`<stem>.<suffix>`) or the whole file name of a per-plan format; app: the application that opens it;
-    write: per part `write(MissionPart) -> (bytes, n_capture_items)`; per plan the module's signature."""
+    write: per part `write(MissionPart) -> (bytes, n_images)`; per plan the module's own signature."""
 
     suffix: str
     app: str
@@ -50,12 +69,14 @@ class MissionFormat:
 
 @dataclass(frozen=True)
 class MissionPart:
-    """One mission file set (a sortie, or a part of a split sortie) as every per-part writer sees it.
+    """One mission file set (a sortie, or a part of a sortie split to fit the item budget), as every
+    per-part writer sees it.
 
-    rows: the part's georeferenced route rows (`georeferenced` columns); items: its MAVLink mission items
-    (`waypoints.mission_items`, item 0 = home); home: (3,) LOCAL take-off point, m; home_wgs: (lat, lon,
-    alt AMSL); fence: inclusion polygons [[[lat, lon], ...]]; speed_m_s: cruise speed, m/s; photo_stop_s:
-    hold at photo waypoints, s; created_ms: WPML create time (ms since the epoch).
+    rows: the part's route rows with the `georeferenced` columns plus `run` (`distance_runs`), transfer
+    rows included; items: its MAVLink mission items (`waypoints.mission_items`, item 0 = home); home: (3,)
+    LOCAL take-off point, m; home_wgs: (lat, lon, alt AMSL); fence: inclusion polygons [[[lat, lon], ...]]
+    (empty = no fence); speed_m_s: cruise speed, m/s; photo_stop_s: hover at a photo stop, s (the first
+    settle_s of it before the shot); created_ms: WPML create time (ms since the epoch).
     """
 
     rows: pd.DataFrame
@@ -70,12 +91,21 @@ class MissionPart:
 
 
 def route_rows(route: pd.DataFrame) -> pd.DataFrame:
-    """Validated copy of the route columns, in flight order."""
+    """Validated copy of the route columns (optional ones filled with their defaults), in flight order."""
     missing = [c for c in ROUTE_INPUT_COLUMNS if c not in route.columns]
     if missing:
         raise InfeasiblePlanError(f"route table lacks columns {missing}; expected the route.parquet columns "
-                           f"{list(ROUTE_INPUT_COLUMNS)}")
-    rows = route[list(ROUTE_INPUT_COLUMNS)].sort_values("order", kind="stable").reset_index(drop=True)
+                                  f"{list(ROUTE_INPUT_COLUMNS)}")
+    cols = list(ROUTE_INPUT_COLUMNS) + [c for c in ROUTE_OPTIONAL_COLUMNS if c in route.columns]
+    rows = route[cols].sort_values("order", kind="stable").reset_index(drop=True)
+    for c, default in ROUTE_OPTIONAL_COLUMNS.items():
+        if c not in rows:
+            rows[c] = default
+    rows["capture"] = rows["capture"].fillna("stop").astype(str)
+    bad_capture = sorted(set(rows["capture"]) - {"stop", "distance"})
+    if bad_capture:
+        raise InfeasiblePlanError(f"route column capture has values {bad_capture}; allowed: 'stop', 'distance'")
+    rows["strip_id"] = rows["strip_id"].fillna(-1).astype(np.int64)
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
     if not np.isfinite(xyz).all():
         bad = rows["order"].to_numpy()[~np.isfinite(xyz).all(axis=1)][:5].tolist()
@@ -83,55 +113,84 @@ def route_rows(route: pd.DataFrame) -> pd.DataFrame:
     return rows
 
 
-def split_sortie(rows: pd.DataFrame, max_waypoints: int) -> list[pd.DataFrame]:
-    """One sortie's route rows (LOCAL) as consecutive files of at most max_waypoints navigation waypoints.
+def item_budget(params: MissionParams) -> int:
+    """Mission items one file may hold: `[mission] max_mission_items`, or the autopilot's when 0."""
+    return params.max_mission_items or AUTOPILOT_ITEM_BUDGET[params.autopilot]
 
-    A sortie that fits is one part, unchanged. Otherwise every part is a complete flight whose legs to and
-    from home were not planned by the route stage, so they are flown at the sortie's highest route height
-    (its detours clear the safety shell there): a part after the first starts with a transit row at that
-    height above its first row, a part before the last ends with one above its last row. These transfer
-    rows (view_id -1) count toward max_waypoints, so each part has at most max_waypoints - 2 route rows.
-    """
+
+def distance_runs(rows: pd.DataFrame) -> np.ndarray:
+    """(N,) int64 strip run per route row: rows of one distance-triggered strip share a run number >= 0
+    (consecutive photo rows with capture = 'distance' and one strip_id, at least 2 of them); every other
+    row is -1 (a lone 'distance' row is photographed as a stop)."""
     n = len(rows)
-    if n <= max_waypoints:
-        return [rows.reset_index(drop=True)]
-    if max_waypoints < 3:
-        raise InfeasiblePlanError(f"[mission] max_waypoints_per_file = {max_waypoints}: a sortie of {n} waypoints must "
-                           "be split, and split files need room for 2 transfer waypoints besides route rows; "
-                           "set max_waypoints_per_file >= 3")
-    per_part = max_waypoints - 2
-    z_transit = float(rows["z"].max())
-    bounds = list(range(0, n, per_part))
-    parts = []
-    for i, start in enumerate(bounds):
-        part = rows.iloc[start:start + per_part]
-        pieces = [part]
-        if i > 0:
-            pieces.insert(0, transfer_row(part.iloc[[0]], z_transit))
-        if i < len(bounds) - 1:
-            pieces.append(transfer_row(part.iloc[[-1]], z_transit))
-        parts.append(pd.concat(pieces, ignore_index=True))
-    return parts
+    dist = (rows["capture"].to_numpy() == "distance") & (rows["view_id"].to_numpy() >= 0)
+    sid = rows["strip_id"].to_numpy(np.int64)
+    same = np.zeros(n, dtype=bool)
+    same[1:] = dist[1:] & dist[:-1] & (sid[1:] == sid[:-1])
+    start = dist & ~same
+    run = np.where(dist, np.cumsum(start) - 1, -1)
+    if not dist.any():
+        return np.full(n, -1, dtype=np.int64)
+    sizes = np.bincount(run[run >= 0])
+    return np.where((run >= 0) & (sizes[np.maximum(run, 0)] >= 2), run, -1).astype(np.int64)
+
+
+def trigger_spacing(strip: pd.DataFrame) -> tuple[float, float]:
+    """(spacing, length) in m of a distance-triggered strip through its n >= 2 georeferenced rows (lat, lon,
+    alt_amsl): length = the flown path through them on the WGS84 ellipsoid (what the vehicle measures; a
+    map grid's scale differs by up to ~1e-3); spacing = the mean distance between consecutive views
+    (PLAN.md), shortened by `TRIGGER_SPACING_SLACK` so that the camera's count 1 + floor(length / spacing)
+    (one photo at the start, one per spacing flown) is the strip's n views despite rounding."""
+    lat, lon = strip["lat"].to_numpy(np.float64), strip["lon"].to_numpy(np.float64)
+    _, _, horizontal = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+    length = float(np.hypot(horizontal, np.diff(strip["alt_amsl"].to_numpy(np.float64))).sum())
+    return length / (len(strip) - 1) * (1.0 - TRIGGER_SPACING_SLACK), length
 
 
 def transfer_row(row: pd.DataFrame, z: float) -> pd.DataFrame:
-    """A transit row (view_id -1) above the given one-row frame at height z (LOCAL m), same angles."""
+    """A transfer row (transit, view_id -1, not a photo) above the given one-row frame at height z (LOCAL m)."""
     out = row.copy()
     out["view_id"] = -1
+    out["capture"] = "stop"
+    out["strip_id"] = -1
+    out["run"] = -1
     out["z"] = z
+    for c in ("target_x", "target_y", "target_z"):
+        out[c] = np.nan
     return out
 
 
 def georeferenced(rows: pd.DataFrame, georef: LocalGeoref, camera: CameraParams, home_alt: float) -> pd.DataFrame:
-    """rows plus lat, lon, alt_amsl, rel_alt (m above home), heading_deg (true) and gimbal_pitch_deg (clamped)."""
+    """rows plus lat, lon, alt_amsl, rel_alt (m above home), heading_deg (true), gimbal_pitch_deg (clamped)
+    and the region of interest each photo row aims at: roi_x, roi_y, roi_z (LOCAL m) and roi_lat,
+    roi_lon, roi_rel_alt. The ROI is the view's target when it lies at least `ROI_MIN_OFFSET_M` away
+    horizontally; for a view looking (nearly) straight down, or without a target, it is the point
+    `ROI_NEAR_M` ahead along the view's heading at the target's (else the view's) height, so that a
+    vehicle turning to face the ROI takes the view's heading. Transit rows have NaN ROI."""
     rows = rows.reset_index(drop=True).copy()
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
     lat, lon, alt = georef.to_wgs84(xyz)
     rows["lat"], rows["lon"], rows["alt_amsl"] = lat, lon, alt
     rows["rel_alt"] = alt - home_alt
-    rows["heading_deg"] = georef.true_heading(xyz, rows["yaw_deg"].to_numpy(np.float64))
+    yaw = rows["yaw_deg"].to_numpy(np.float64)
+    rows["heading_deg"] = georef.true_heading(xyz, yaw)
     rows["gimbal_pitch_deg"] = np.clip(rows["pitch_deg"].to_numpy(np.float64), camera.gimbal_pitch_min_deg,
                                        camera.gimbal_pitch_max_deg)
+    target = rows[["target_x", "target_y", "target_z"]].to_numpy(np.float64)
+    has_target = np.isfinite(target).all(axis=1)
+    offset = np.linalg.norm(np.where(has_target[:, None], target[:, :2] - xyz[:, :2], 0.0), axis=1)
+    use_target = has_target & (offset >= ROI_MIN_OFFSET_M)
+    y = np.radians(np.nan_to_num(yaw))
+    ahead = xyz + ROI_NEAR_M * np.column_stack([np.sin(y), np.cos(y), np.zeros(len(y))])
+    ahead[:, 2] = np.where(has_target, target[:, 2], xyz[:, 2])
+    roi = np.where(use_target[:, None], target, ahead)
+    roi[rows["view_id"].to_numpy() < 0] = np.nan
+    rows["roi_x"], rows["roi_y"], rows["roi_z"] = roi[:, 0], roi[:, 1], roi[:, 2]
+    ok = np.isfinite(roi).all(axis=1)
+    r_lat, r_lon, r_alt = np.full(len(rows), np.nan), np.full(len(rows), np.nan), np.full(len(rows), np.nan)
+    if ok.any():
+        r_lat[ok], r_lon[ok], r_alt[ok] = georef.to_wgs84(roi[ok])
+    rows["roi_lat"], rows["roi_lon"], rows["roi_rel_alt"] = r_lat, r_lon, r_alt - home_alt
     return rows
 
 

@@ -10,10 +10,9 @@ import pandas as pd
 from semplan_ops.mission.common import MissionFormat
 
 
-def route_geojson(rows: pd.DataFrame, home_wgs, stems_per_sortie: dict[int, list[str]], sorties,
-                  rtl_at_end: bool) -> str:
-    """`route.geojson` (RFC 7946, WGS84 lon/lat/alt): home, one LineString per sortie (home -> rows -> home
-    when RTL) and one Point per photo row with view_id, order, sortie, pitch_deg (written gimbal pitch),
+def route_geojson(rows: pd.DataFrame, home_wgs, stems_per_sortie: dict[int, list[str]], sorties) -> str:
+    """`route.geojson` (RFC 7946, WGS84 lon/lat/alt): home, one LineString per sortie (home -> rows -> home,
+    where it lands) and one Point per photo row with view_id, order, sortie, pitch_deg (written gimbal pitch),
     route_pitch_deg, yaw_deg (true heading, [0, 360)), alt (m above home) and alt_amsl.
     """
     h_lat, h_lon, h_alt = home_wgs
@@ -24,8 +23,7 @@ def route_geojson(rows: pd.DataFrame, home_wgs, stems_per_sortie: dict[int, list
         sub = rows[rows["sortie"].to_numpy() == s]
         coords = [home_coord] + [[float(a), float(b), float(c)] for a, b, c in
                                  zip(sub["lon"], sub["lat"], sub["alt_amsl"])]
-        if rtl_at_end:
-            coords.append(home_coord)
+        coords.append(home_coord)
         features.append({"type": "Feature", "geometry": {"type": "LineString", "coordinates": coords},
                          "properties": {"kind": "route", "sortie": int(k), "n_waypoints": int(len(sub)),
                                         "files": stems_per_sortie[k]}})

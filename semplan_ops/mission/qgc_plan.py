@@ -8,17 +8,20 @@ import math
 import numpy as np
 import shapely
 
-from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.core.params import MissionParams
 from semplan_ops.mission.common import CAPTURE_COMMAND, FIRMWARE_TYPE, ML, VEHICLE_TYPE, MissionFormat, MissionPart
 
+#: Extra fence growth (m) beyond the margin: absorbs the difference between map projections.
+FENCE_SLACK_M = 0.5
 
-def plan_json(items: list[tuple], home_wgs, speed_m_s: float, fence: list[list[list[float]]]) -> str:
+
+def plan_json(items: list[tuple], home_wgs, speed_m_s: float, fence: list[list[list[float]]],
+              firmware_type: int) -> str:
     """QGroundControl `.plan` JSON of the items (item 0 = home goes to plannedHomePosition).
 
     Navigation items carry Altitude (m above home, AltitudeMode 1 = relative); NaN parameters are
-    written as null, as QGC does. fence: inclusion polygons as [[lat, lon], ...].
+    written as null, as QGC does. fence: inclusion polygons as [[lat, lon], ...]; firmware_type:
+    MAV_AUTOPILOT of the vehicle (`common.FIRMWARE_TYPE`).
     """
     plan_items = []
     for jump_id, (frame, command, *prm) in enumerate(items[1:], start=1):
@@ -33,7 +36,7 @@ def plan_json(items: list[tuple], home_wgs, speed_m_s: float, fence: list[list[l
         "groundStation": "QGroundControl",
         "mission": {
             "version": 2,
-            "firmwareType": int(FIRMWARE_TYPE),
+            "firmwareType": int(firmware_type),
             "vehicleType": int(VEHICLE_TYPE),
             "cruiseSpeed": float(speed_m_s),
             "hoverSpeed": float(speed_m_s),
@@ -48,30 +51,29 @@ def plan_json(items: list[tuple], home_wgs, speed_m_s: float, fence: list[list[l
     return json.dumps(plan, allow_nan=False)
 
 
-def geofence(site_polygon_local, params: MissionParams, georef: LocalGeoref, home) -> list[list[list[float]]]:
-    """Inclusion fence: the convex hull of the site points (k, 2) LOCAL (an outline or e.g. the mesh vertices'
-    x, y; one simple polygon a GCS accepts, never cutting into a concave site) grown by geofence_margin_m
-    with mitred corners, as [[[lat, lon], ...]]."""
-    if site_polygon_local is None:
-        return []
-    ring = np.asarray(site_polygon_local, dtype=np.float64)
-    if ring.ndim != 2 or ring.shape[1] != 2 or len(ring) < 3 or not np.isfinite(ring).all():
-        raise InfeasiblePlanError(f"site_polygon_local must be (k >= 3, 2) finite LOCAL x, y, got shape {ring.shape}")
-    poly = shapely.MultiPoint(ring).convex_hull
-    if poly.area <= 0.0:
-        raise InfeasiblePlanError("site_polygon_local points are collinear: no area to fence")
-    grown = shapely.buffer(poly, params.geofence_margin_m, quad_segs=4, join_style="mitre")
+def route_fence(rows, home, margin_m: float, georef: LocalGeoref) -> list[list[list[float]]]:
+    """Inclusion fence of one file built from its route: the convex hull of the file's waypoints, regions of
+    interest and home (LOCAL x, y; one simple polygon every GCS accepts) grown by margin_m +
+    `FENCE_SLACK_M` with mitred corners, so every waypoint lies at least margin_m inside it even when a
+    consumer measures in its own map projection. rows: the part's `common.georeferenced` rows. The route
+    wins: the fence is drawn around what the route flies, never the route cut to a fence.
+    Returns [[[lat, lon], ...]] (one ring, not closed)."""
+    pts = [rows[["x", "y"]].to_numpy(np.float64), np.asarray(home, dtype=np.float64)[None, :2]]
+    roi = rows[["roi_x", "roi_y"]].to_numpy(np.float64)
+    pts.append(roi[np.isfinite(roi).all(axis=1)])
+    hull = shapely.MultiPoint(np.vstack(pts)).convex_hull
+    grown = shapely.buffer(hull, margin_m + FENCE_SLACK_M, quad_segs=4, join_style="mitre")
     xy = np.asarray(grown.exterior.coords)[:-1]
-    pts = np.column_stack([xy, np.full(len(xy), home[2])])
-    lat, lon, _ = georef.to_wgs84(pts)
+    lat, lon, _ = georef.to_wgs84(np.column_stack([xy, np.full(len(xy), float(home[2]))]))
     return [[[float(a), float(b)] for a, b in zip(lat, lon)]]
 
 
-
 def part_file(part: MissionPart) -> tuple[bytes, int]:
-    """The part's `.plan` bytes and its number of capture items."""
-    data = plan_json(part.items, part.home_wgs, part.speed_m_s, part.fence).encode()
-    return data, sum(1 for it in part.items if it[1] == CAPTURE_COMMAND)
+    """The part's `.plan` bytes and its number of images (stop captures + strip views)."""
+    data = plan_json(part.items, part.home_wgs, part.speed_m_s, part.fence,
+                     FIRMWARE_TYPE[part.params.autopilot]).encode()
+    n_images = sum(1 for it in part.items if it[1] == CAPTURE_COMMAND) + int((part.rows["run"] >= 0).sum())
+    return data, n_images
 
 
 FORMAT = MissionFormat("plan", "QGroundControl", part_file)

@@ -12,13 +12,15 @@ import pandas as pd
 
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.params import MissionParams
-from semplan_ops.mission.common import MissionFormat, MissionPart, wrap180
+from semplan_ops.mission.common import MissionFormat, MissionPart, trigger_spacing, wrap180
 
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"
 KML_NS = "http://www.opengis.net/kml/2.2"
 ET.register_namespace("", KML_NS)
 ET.register_namespace("wpml", WPML_NS)
 
+#: DJI's shortest distance between adjacent waypoints, m.
+DJI_MIN_SPACING_M = 0.5
 #: DJI limits: takeOffSecurityHeight range (m), maximum transitional speed (m/s), lowest RTH height (m).
 _DJI_TAKEOFF_HEIGHT = (1.2, 1500.0)
 _DJI_MAX_SPEED = 15.0
@@ -28,21 +30,50 @@ _DJI_MIN_RTH_M = 20.0
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
-def wpml_kmz(rows: pd.DataFrame, home, params: MissionParams, speed_m_s: float, photo_stop_s: float,
-             created_ms: int = 0) -> tuple[bytes, int]:
+def placemark_groups(xyz: np.ndarray) -> list[list[int]]:
+    """Route rows (N, 3) LOCAL m -> placemarks as lists of row indices, in order. A row closer than
+    `DJI_MIN_SPACING_M` (3D) to the current placemark's first row joins that placemark, so adjacent
+    placemarks are always >= DJI_MIN_SPACING_M apart (DJI's 0.5-2000 m rule) and co-located views are one
+    placemark with several actions (each photo then taken < 0.5 m from its planned position)."""
+    groups: list[list[int]] = []
+    anchor = None
+    for k in range(len(xyz)):
+        if anchor is not None and np.linalg.norm(xyz[k] - xyz[anchor]) < DJI_MIN_SPACING_M:
+            groups[-1].append(k)
+        else:
+            groups.append([k])
+            anchor = k
+    return groups
+
+
+def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_s: float,
+             photo_stop_s: float, created_ms: int = 0) -> tuple[bytes, int]:
     """DJI WPML `.kmz` (zip with wpmz/template.kml and wpmz/waylines.wpml) of one file's route rows.
 
-    rows need lat, lon, rel_alt (m above the take-off point), heading_deg, gimbal_pitch_deg, view_id.
-    One placemark per row; photo rows get an actionGroup on reachPoint: gimbalRotate (absolute pitch)
-    then takePhoto (file suffix `view<view_id>`). The aircraft stops at every point
-    (toPointAndStopWithDiscontinuityCurvature) and turns to the heading while flying there.
-    Returns (kmz bytes, number of takePhoto actions).
+    rows: the part's `common.georeferenced` rows with `run`; home: (3,) LOCAL take-off point, m;
+    home_wgs: its (lat, lon, alt AMSL); photo_stop_s: hover per stop view, s (for the duration estimate).
+    Placemarks follow `placemark_groups`, plus a last one above home at the last row's height: the
+    mission ends there with finishAction autoLand (a land at home; goHome would climb to the RTH height
+    first). Every placemark sets wpml:gimbalPitchAngle (gimbalPitchMode usePointSetting) and its heading.
+    Stop views: an actionGroup on reachPoint, per view in sequence [rotateYaw to its heading when it is
+    not the placemark's first view], gimbalRotate (absolute pitch), hover settle_s, takePhoto (file suffix
+    `view<view_id>`); the aircraft stops at these points (toPointAndStopWithDiscontinuityCurvature).
+    A distance-triggered strip: gimbalRotate on reaching its first placemark, then one actionGroup over
+    the strip's placemarks with actionTrigger multipleDistance (the trigger spacing) and takePhoto; the
+    aircraft passes through the strip's inner placemarks (toPointAndPassWithContinuityCurvature).
+    Returns (kmz bytes, number of images: takePhoto actions of stops + views of the strips).
     """
     speed = min(float(speed_m_s), _DJI_MAX_SPEED)
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
-    path = np.vstack([home[None], xyz] + ([home[None]] if params.rtl_at_end else []))
+    groups = placemark_groups(xyz)
+    end_xyz = np.array([home[0], home[1], xyz[-1, 2]])
+    above_home = np.linalg.norm(end_xyz - xyz[groups[-1][0]]) >= DJI_MIN_SPACING_M
+    run = rows["run"].to_numpy()
+    pitch = pd.Series(rows["gimbal_pitch_deg"].to_numpy(np.float64)).ffill().bfill().fillna(0.0).to_numpy()
+    path = np.vstack([home[None], xyz[[g[0] for g in groups]], end_xyz[None], home[None]])
     distance = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
-    duration = distance / speed + photo_stop_s * int((rows["view_id"] >= 0).sum())
+    n_stops = int(((rows["view_id"].to_numpy() >= 0) & (run < 0)).sum())
+    duration = distance / speed + photo_stop_s * n_stops
     template_root, template = _kml_document(created_ms)
     waylines_root, waylines = _kml_document(None)
     for doc in (template, waylines):
@@ -71,35 +102,44 @@ def wpml_kmz(rows: pd.DataFrame, home, params: MissionParams, speed_m_s: float, 
     _w(w_folder, "distance", _num(distance))
     _w(w_folder, "duration", _num(duration))
     _w(w_folder, "autoFlightSpeed", _num(speed))
-    n_photos = 0
-    for i, r in enumerate(rows.itertuples(index=False)):
-        n_photos += int(r.view_id >= 0)
+    recs = list(rows.itertuples(index=False))
+    group_of_row = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    last = recs[-1]
+    for index, g in enumerate(groups):
+        r = recs[g[0]]
+        k0 = g[0]
+        inner = (run[k0] >= 0 and k0 > 0 and run[k0 - 1] == run[k0] and g[-1] + 1 < len(recs)
+                 and run[g[-1] + 1] == run[k0])
         for folder, height_tag in ((t_folder, "height"), (w_folder, "executeHeight")):
-            pm = _sub(folder, "Placemark")
-            point = _sub(pm, "Point")
-            _sub(point, "coordinates").text = f"{r.lon:.9f},{r.lat:.9f}"
-            _w(pm, "index", i)
-            _w(pm, height_tag, _num(r.rel_alt))
-            if folder is t_folder:
-                _w(pm, "useGlobalHeight", 0)
-                _w(pm, "useGlobalSpeed", 0)
-                _w(pm, "useGlobalHeadingParam", 0)
-                _w(pm, "useGlobalTurnParam", 0)
-            _w(pm, "waypointSpeed", _num(speed))
-            _heading_param(pm, r.heading_deg)
-            turn = _w(pm, "waypointTurnParam")
-            _w(turn, "waypointTurnMode", "toPointAndStopWithDiscontinuityCurvature")
-            _w(turn, "waypointTurnDampingDist", 0)
-            _w(pm, "useStraightLine", 1)
-            if r.view_id >= 0:
-                _photo_actions(pm, i, int(r.view_id), float(r.gimbal_pitch_deg))
+            pm = _placemark(folder, height_tag, folder is t_folder, index, r.lon, r.lat, r.rel_alt, speed,
+                            r.heading_deg, pitch[g[0]],
+                            "toPointAndPassWithContinuityCurvature" if inner else
+                            "toPointAndStopWithDiscontinuityCurvature")
+            stops = [recs[k] for k in g if recs[k].view_id >= 0 and run[k] < 0]
+            strip_start = [k for k in g if run[k] >= 0 and (k == 0 or run[k - 1] != run[k])]
+            if stops:
+                _stop_actions(pm, 3 * index, index, stops, params.settle_s)
+            if strip_start:
+                k0 = strip_start[0]
+                k1 = k0
+                while k1 + 1 < len(recs) and run[k1 + 1] == run[k0]:
+                    k1 += 1
+                spacing, _ = trigger_spacing(rows.iloc[k0:k1 + 1])
+                _strip_actions(pm, 3 * index + 1, index, int(group_of_row[k1]), float(recs[k0].gimbal_pitch_deg),
+                               spacing, int(recs[k0].strip_id), params.settle_s)
+    n_images = int((rows["view_id"].to_numpy() >= 0).sum())
+    if above_home:
+        h_lat, h_lon = home_wgs[0], home_wgs[1]
+        for folder, height_tag in ((t_folder, "height"), (w_folder, "executeHeight")):
+            _placemark(folder, height_tag, folder is t_folder, len(groups), h_lon, h_lat, last.rel_alt, speed,
+                       last.heading_deg, pitch[-1], "toPointAndStopWithDiscontinuityCurvature")
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as zf:
         for name, root in (("wpmz/template.kml", template_root), ("wpmz/waylines.wpml", waylines_root)):
             info = zipfile.ZipInfo(name, date_time=_ZIP_TIME)
             info.compress_type = zipfile.ZIP_DEFLATED
             zf.writestr(info, _xml_bytes(root))
-    return buf.getvalue(), n_photos
+    return buf.getvalue(), n_images
 
 
 def _kml_document(created_ms: int | None) -> tuple[ET.Element, ET.Element]:
@@ -114,10 +154,11 @@ def _kml_document(created_ms: int | None) -> tuple[ET.Element, ET.Element]:
 
 
 def _mission_config(doc: ET.Element, rows: pd.DataFrame, params: MissionParams, speed: float) -> None:
-    """wpml:missionConfig: safe fly-to, go home at the end and on RC loss, Mavic 3E drone and payload."""
+    """wpml:missionConfig: safe fly-to, land at the end (at the last placemark, above home), go home on RC
+    loss, Mavic 3E drone and payload."""
     cfg = _w(doc, "missionConfig")
     _w(cfg, "flyToWaylineMode", "safely")
-    _w(cfg, "finishAction", "goHome" if params.rtl_at_end else "noAction")
+    _w(cfg, "finishAction", "autoLand")
     _w(cfg, "exitOnRCLost", "executeLostAction")
     _w(cfg, "executeRCLostAction", "goBack")
     _w(cfg, "takeOffSecurityHeight", _num(np.clip(rows["rel_alt"].iloc[0], *_DJI_TAKEOFF_HEIGHT)))
@@ -132,6 +173,29 @@ def _mission_config(doc: ET.Element, rows: pd.DataFrame, params: MissionParams, 
     _w(payload, "payloadPositionIndex", 0)
 
 
+def _placemark(folder: ET.Element, height_tag: str, template: bool, index: int, lon: float, lat: float,
+               rel_alt: float, speed: float, heading_deg: float, pitch_deg: float, turn_mode: str) -> ET.Element:
+    """One Placemark: point, index, height, speed, heading, turn mode and (template.kml) gimbalPitchAngle."""
+    pm = _sub(folder, "Placemark")
+    point = _sub(pm, "Point")
+    _sub(point, "coordinates").text = f"{lon:.9f},{lat:.9f}"
+    _w(pm, "index", index)
+    _w(pm, height_tag, _num(rel_alt))
+    if template:
+        _w(pm, "useGlobalHeight", 0)
+        _w(pm, "useGlobalSpeed", 0)
+        _w(pm, "useGlobalHeadingParam", 0)
+        _w(pm, "useGlobalTurnParam", 0)
+        _w(pm, "gimbalPitchAngle", _num(pitch_deg))
+    _w(pm, "waypointSpeed", _num(speed))
+    _heading_param(pm, heading_deg)
+    turn = _w(pm, "waypointTurnParam")
+    _w(turn, "waypointTurnMode", turn_mode)
+    _w(turn, "waypointTurnDampingDist", 0)
+    _w(pm, "useStraightLine", 1)
+    return pm
+
+
 def _heading_param(pm: ET.Element, heading_deg: float) -> None:
     """waypointHeadingParam: turn smoothly to the true heading (in [-180, 180]); follow the line if unknown."""
     hp = _w(pm, "waypointHeadingParam")
@@ -144,33 +208,67 @@ def _heading_param(pm: ET.Element, heading_deg: float) -> None:
     _w(hp, "waypointHeadingPoiIndex", 0)
 
 
-def _photo_actions(pm: ET.Element, index: int, view_id: int, pitch_deg: float) -> None:
-    """actionGroup on reachPoint: gimbalRotate to the absolute pitch, then takePhoto, in sequence."""
+def _action_group(pm: ET.Element, group_id: int, start: int, end: int, trigger_type: str,
+                  trigger_param: float | None = None) -> ET.Element:
     group = _w(pm, "actionGroup")
-    _w(group, "actionGroupId", index)
-    _w(group, "actionGroupStartIndex", index)
-    _w(group, "actionGroupEndIndex", index)
+    _w(group, "actionGroupId", group_id)
+    _w(group, "actionGroupStartIndex", start)
+    _w(group, "actionGroupEndIndex", end)
     _w(group, "actionGroupMode", "sequence")
     trigger = _w(group, "actionTrigger")
-    _w(trigger, "actionTriggerType", "reachPoint")
-    rotate = _w(group, "action")
-    _w(rotate, "actionId", 0)
-    _w(rotate, "actionActuatorFunc", "gimbalRotate")
-    rp = _w(rotate, "actionActuatorFuncParam")
-    for tag, value in (("gimbalHeadingYawBase", "aircraft"), ("gimbalRotateMode", "absoluteAngle"),
-                       ("gimbalPitchRotateEnable", 1), ("gimbalPitchRotateAngle", _num(pitch_deg)),
-                       ("gimbalRollRotateEnable", 0), ("gimbalRollRotateAngle", 0),
-                       ("gimbalYawRotateEnable", 0), ("gimbalYawRotateAngle", 0),
-                       ("gimbalRotateTimeEnable", 0), ("gimbalRotateTime", 0), ("payloadPositionIndex", 0)):
-        _w(rp, tag, value)
-    photo = _w(group, "action")
-    _w(photo, "actionId", 1)
-    _w(photo, "actionActuatorFunc", "takePhoto")
-    pp = _w(photo, "actionActuatorFuncParam")
-    _w(pp, "payloadPositionIndex", 0)
-    _w(pp, "fileSuffix", f"view{view_id}")
-    _w(pp, "payloadLensIndex", "wide")
-    _w(pp, "useGlobalPayloadLensIndex", 0)
+    _w(trigger, "actionTriggerType", trigger_type)
+    if trigger_param is not None:
+        _w(trigger, "actionTriggerParam", _num(trigger_param))
+    return group
+
+
+def _action(group: ET.Element, func: str, params: tuple) -> None:
+    action = _w(group, "action")
+    _w(action, "actionId", sum(1 for _ in group.iterfind(f"{{{WPML_NS}}}action")) - 1)
+    _w(action, "actionActuatorFunc", func)
+    fp = _w(action, "actionActuatorFuncParam")
+    for tag, value in params:
+        _w(fp, tag, value)
+
+
+def _gimbal_rotate(group: ET.Element, pitch_deg: float) -> None:
+    _action(group, "gimbalRotate", (
+        ("gimbalHeadingYawBase", "aircraft"), ("gimbalRotateMode", "absoluteAngle"),
+        ("gimbalPitchRotateEnable", 1), ("gimbalPitchRotateAngle", _num(pitch_deg)),
+        ("gimbalRollRotateEnable", 0), ("gimbalRollRotateAngle", 0), ("gimbalYawRotateEnable", 0),
+        ("gimbalYawRotateAngle", 0), ("gimbalRotateTimeEnable", 0), ("gimbalRotateTime", 0),
+        ("payloadPositionIndex", 0)))
+
+
+def _take_photo(group: ET.Element, suffix: str) -> None:
+    _action(group, "takePhoto", (("payloadPositionIndex", 0), ("fileSuffix", suffix), ("payloadLensIndex", "wide"),
+                                 ("useGlobalPayloadLensIndex", 0)))
+
+
+def _stop_actions(pm: ET.Element, group_id: int, index: int, views: list, settle_s: float) -> None:
+    """actionGroup on reachPoint: per view [rotateYaw], gimbalRotate, hover settle_s, takePhoto, in sequence."""
+    group = _action_group(pm, group_id, index, index, "reachPoint")
+    for n, r in enumerate(views):
+        if n and math.isfinite(r.heading_deg):
+            _action(group, "rotateYaw", (("aircraftHeading", _num(wrap180(r.heading_deg))),
+                                         ("aircraftPathMode", "counterClockwise" if
+                                          wrap180(r.heading_deg - views[n - 1].heading_deg) < 0 else "clockwise")))
+        _gimbal_rotate(group, float(r.gimbal_pitch_deg))
+        if settle_s > 0:
+            _action(group, "hover", (("hoverTime", _num(settle_s)),))
+        _take_photo(group, f"view{int(r.view_id)}")
+
+
+def _strip_actions(pm: ET.Element, group_id: int, start: int, end: int, pitch_deg: float, spacing_m: float,
+                   strip_id: int, settle_s: float) -> None:
+    """A distance-triggered strip from placemark start to end: gimbalRotate (+ hover settle_s) on reaching
+    the start, then takePhoto every spacing_m (multipleDistance) over the strip."""
+    aim = _action_group(pm, group_id, start, start, "reachPoint")
+    _gimbal_rotate(aim, pitch_deg)
+    if settle_s > 0:
+        _action(aim, "hover", (("hoverTime", _num(settle_s)),))
+    shoot = _action_group(pm, group_id + 1, start, end, "multipleDistance", spacing_m)
+    _take_photo(shoot, f"strip{strip_id}")
 
 
 def _sub(parent: ET.Element, tag: str) -> ET.Element:
@@ -201,8 +299,9 @@ def _xml_bytes(root: ET.Element) -> bytes:
 
 
 def part_file(part: MissionPart) -> tuple[bytes, int]:
-    """The part's DJI `.kmz` bytes and its number of takePhoto actions."""
-    return wpml_kmz(part.rows, part.home, part.params, part.speed_m_s, part.photo_stop_s, part.created_ms)
+    """The part's DJI `.kmz` bytes and its number of images."""
+    return wpml_kmz(part.rows, part.home, part.home_wgs, part.params, part.speed_m_s, part.photo_stop_s,
+                    part.created_ms)
 
 
 FORMAT = MissionFormat("kmz", "DJI Pilot 2 (WPML)", part_file)

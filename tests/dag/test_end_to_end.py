@@ -78,7 +78,7 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
             ET.fromstring(kmz.read("wpmz/template.kml"))
     assert captures == len(views)
 
-    _set_key(toml, "mission", "geofence_margin_m", "30.0")
+    _set_key(toml, "mission", "fence_margin_m", "30.0")
     mission = plan_site(defs, instance, site)
     assert mission.success, mission.error
     assert mission.planned == ["flight_mission"]

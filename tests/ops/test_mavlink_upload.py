@@ -39,10 +39,12 @@ def _to_int(v: float, frame: int) -> int:
 
 
 class Vehicle(threading.Thread):
-    """A minimal vehicle: accepts one mission upload, requesting every item with MISSION_REQUEST_INT."""
+    """A minimal vehicle: accepts one mission upload, requesting every item with MISSION_REQUEST_INT; a
+    mission longer than its item storage (budget) is refused with MAV_MISSION_NO_SPACE, as ArduPilot does."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, budget: int = 700):
         super().__init__(daemon=True)
+        self.budget = budget
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=VEHICLE[0],
                                                source_component=VEHICLE[1])
         self.items: dict[int, object] = {}
@@ -56,6 +58,9 @@ class Vehicle(threading.Thread):
                 msg = self.conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=0.5)
                 if msg is not None and (msg.target_system, msg.target_component) == VEHICLE:
                     self.count = msg.count
+            if self.count is not None and self.count > self.budget:
+                self.conn.mav.mission_ack_send(GCS[0], GCS[1], ML.MAV_MISSION_NO_SPACE)
+                return
             seq = 0
             while self.count is not None and seq < self.count and time.monotonic() < deadline:
                 self.conn.mav.mission_request_int_send(GCS[0], GCS[1], seq)
@@ -115,6 +120,7 @@ def _f32(v: float) -> float:
 def test_mission_upload_over_mavlink_protocol(tmp_path):
     georef = LocalGeoref.from_site(SiteParams(crs="EPSG:3067"), np.array([385000.0, 6672000.0, 20.0]))
     files, report = build_missions(_route(), np.zeros(3), georef, MissionParams(), CameraParams(), 5.0)
+    assert report["item_budget"] == 700
     path = tmp_path / "mission.waypoints"
     path.write_bytes(files["mission.waypoints"])
     loader = mavwp.MAVWPLoader()
@@ -146,8 +152,52 @@ def test_mission_upload_over_mavlink_protocol(tmp_path):
     lon = np.array([m.y for m in nav]) * 1e-7
     local = georef.from_wgs84(lat, lon, np.array([m.z for m in nav]) + 20.0)
     flown = _route().iloc[:-1]
+    assert vehicle.items[len(items) - 1].command == ML.MAV_CMD_NAV_LAND
     assert np.abs(local[:, :2] - flown[["x", "y"]].to_numpy()).max() < 0.01
     np.testing.assert_allclose(local[:, 2], flown["z"].to_numpy(), atol=1e-4)
     pitches = [vehicle.items[s].param1 for s in sorted(vehicle.items)
                if vehicle.items[s].command == ML.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW]
     assert pitches == pytest.approx([-90.0, -30.0, 10.0])
+
+
+def _upload_file(data: bytes, tmp_path, name: str, budget: int):
+    path = tmp_path / name
+    path.write_bytes(data)
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(path))
+    port = _free_udp_port()
+    vehicle = Vehicle(port, budget)
+    vehicle.start()
+    ack = _upload(loader.wpoints, port)
+    vehicle.join(timeout=TIMEOUT_S)
+    assert vehicle.error is None and not vehicle.is_alive()
+    return ack, loader.wpoints
+
+
+def _long_route(n_views: int) -> pd.DataFrame:
+    data = [(-1, 0, 0, 30, -90, 0)] + [(k, 5.0 + 3.0 * (k % 10), 5.0 + 6.0 * (k // 10), 30, -60, 90)
+                                       for k in range(n_views)] + [(-1, 0, 0, 0, -60, 90)]
+    df = pd.DataFrame(data, columns=["view_id", "x", "y", "z", "pitch_deg", "yaw_deg"]).astype(float)
+    df["view_id"] = df["view_id"].astype(int)
+    df.insert(0, "order", np.arange(len(df)))
+    df["sortie"] = 1
+    return df
+
+
+def test_vehicle_refuses_a_mission_over_its_budget_and_accepts_every_part(tmp_path):
+    georef = LocalGeoref.from_site(SiteParams(crs="EPSG:3067"), np.array([385000.0, 6672000.0, 20.0]))
+    route = _long_route(60)  # 60 stop photos: about 300 items
+    whole, _ = build_missions(route, np.zeros(3), georef, MissionParams(max_mission_items=1000), CameraParams(), 5.0)
+    ack, items = _upload_file(whole["mission.waypoints"], tmp_path, "whole.waypoints", budget=120)
+    assert len(items) > 120 and ack == ML.MAV_MISSION_NO_SPACE
+    files, report = build_missions(route, np.zeros(3), georef, MissionParams(max_mission_items=120),
+                                   CameraParams(), 5.0)
+    parts = sorted(n for n in files if n.endswith(".waypoints"))
+    assert len(parts) == report["parts_per_sortie"][1] > 1
+    captures = 0
+    for name in parts:
+        ack, items = _upload_file(files[name], tmp_path, name, budget=120)
+        assert ack == ML.MAV_MISSION_ACCEPTED and len(items) <= 120
+        assert items[-1].command == ML.MAV_CMD_NAV_LAND
+        captures += sum(w.command == ML.MAV_CMD_IMAGE_START_CAPTURE for w in items)
+    assert captures == 60

@@ -1,0 +1,181 @@
+"""Consumer-side checks of written mission files: what a vehicle or ground station does with them.
+
+Each check takes the file as its consumer parsed it (pymavlink MAVWPLoader items, the `.plan` JSON, the
+WPML XML documents, a trimesh mesh) and returns (problems, figures): a list of one-line problems (empty =
+the file flies as planned) and the figures it measured. Used by the tests and by the mission asset check.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyproj
+import shapely
+import trimesh
+from pymavlink import mavutil
+
+ML = mavutil.mavlink
+_NAV_COMMANDS = {ML.MAV_CMD_NAV_WAYPOINT, ML.MAV_CMD_NAV_TAKEOFF, ML.MAV_CMD_NAV_LAND, ML.MAV_CMD_NAV_DELAY,
+                 ML.MAV_CMD_NAV_LOITER_TIME, ML.MAV_CMD_NAV_RETURN_TO_LAUNCH}
+_WPML = "{http://www.dji.com/wpmz/1.0.2}"
+_KML = "{http://www.opengis.net/kml/2.2}"
+
+
+def _local_xy(lat, lon, lat0: float, lon0: float) -> np.ndarray:
+    """(N, 2) metres east/north of (lat0, lon0) on the WGS84 ellipsoid (azimuthal equidistant: true
+    ground distances within mm over a site)."""
+    aeqd = pyproj.Transformer.from_crs("EPSG:4326", pyproj.CRS.from_proj4(
+        f"+proj=aeqd +lat_0={float(lat0)!r} +lon_0={float(lon0)!r} +ellps=WGS84 +units=m"), always_xy=True)
+    x, y = aeqd.transform(np.asarray(lon, dtype=np.float64), np.asarray(lat, dtype=np.float64))
+    return np.column_stack([x, y])
+
+
+def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str], dict]:
+    """MAVLink mission items (objects with seq, command, param1..4, x, y, z; item 0 = home) against the
+    vehicle's item budget and the photo timing rules: every IMAGE_START_CAPTURE follows a gimbal command
+    and a navigation item that holds >= settle_s (waypoint hold or NAV_DELAY) with no movement in between,
+    and the next navigation item after it is a NAV_DELAY (the vehicle is still at rest when the shutter
+    fires); DO_SET_CAM_TRIGG_DIST strips are opened and closed; the mission ends with NAV_LAND at home.
+    figures: n_items, n_images (captures + 1 + floor(strip length / spacing) per strip)."""
+    problems = []
+    if len(items) > budget:
+        problems.append(f"{len(items)} mission items exceed the vehicle's budget of {budget}")
+    cmds = [w.command for w in items]
+    n_images = 0
+    last_nav = None
+    for i, w in enumerate(items):
+        if w.command in _NAV_COMMANDS:
+            last_nav = w
+        if w.command != ML.MAV_CMD_IMAGE_START_CAPTURE:
+            continue
+        n_images += 1
+        prev_gimbal = max((j for j in range(i) if cmds[j] == ML.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW), default=-1)
+        prev_nav = max((j for j in range(i) if cmds[j] in _NAV_COMMANDS), default=-1)
+        if not 0 <= prev_gimbal < prev_nav:
+            problems.append(f"item {i}: capture without a gimbal command before its waypoint")
+        elif last_nav is None or last_nav.param1 < settle_s - 1e-6:
+            problems.append(f"item {i}: capture after a hold of {getattr(last_nav, 'param1', 0):.2f} s "
+                            f"< settle {settle_s} s")
+        nxt = next((j for j in range(i + 1, len(items)) if cmds[j] in _NAV_COMMANDS), None)
+        if nxt is None or cmds[nxt] != ML.MAV_CMD_NAV_DELAY or items[nxt].param1 <= 0:
+            problems.append(f"item {i}: the next navigation item after the capture moves the vehicle "
+                            "(no NAV_DELAY at rest)")
+    # distance-triggered strips: length flown between trigger on and off
+    lat0, lon0 = items[0].x, items[0].y
+    on = None
+    for i, w in enumerate(items):
+        if w.command != ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST:
+            continue
+        if w.param1 > 0:
+            if on is not None:
+                problems.append(f"item {i}: distance trigger opened twice")
+            on = (i, w.param1, w.param3)
+            continue
+        if on is None:
+            problems.append(f"item {i}: distance trigger closed without being opened")
+            continue
+        start, spacing, at_once = on
+        nav = [items[j] for j in range(start, i) if cmds[j] == ML.MAV_CMD_NAV_WAYPOINT]
+        prev = max(j for j in range(start) if cmds[j] == ML.MAV_CMD_NAV_WAYPOINT)
+        pts = [items[prev]] + nav
+        xy = _local_xy([p.x for p in pts], [p.y for p in pts], lat0, lon0)
+        xyz = np.column_stack([xy, [p.z for p in pts]])
+        length = float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
+        n_images += int(at_once >= 1) + int(math.floor(length / spacing + 1e-9))
+        on = None
+    if on is not None:
+        problems.append(f"item {on[0]}: distance trigger never closed")
+    end = items[-1]
+    if end.command != ML.MAV_CMD_NAV_LAND:
+        problems.append(f"the mission ends with command {end.command}, not NAV_LAND")
+    elif np.hypot(*_local_xy([end.x], [end.y], items[0].x, items[0].y)[0]) > 0.5:
+        problems.append("the final NAV_LAND is not at home")
+    if ML.MAV_CMD_NAV_RETURN_TO_LAUNCH in cmds:
+        problems.append("the mission uses RTL (climbs to RTL_ALT) instead of landing at home")
+    return problems, {"n_items": len(items), "n_images": n_images}
+
+
+def check_plan_fence(plan: dict, margin_m: float) -> tuple[list[str], dict]:
+    """Every navigation item with a position (and the planned home) of a QGC `.plan` lies inside one of its
+    inclusion fences by at least margin_m. figures: min_inside_m."""
+    fences = [f["polygon"] for f in plan["geoFence"]["polygons"] if f["inclusion"]]
+    home = plan["mission"]["plannedHomePosition"]
+    pts = [(home[0], home[1])] + [(it["params"][4], it["params"][5]) for it in plan["mission"]["items"]
+                                  if it["frame"] in (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+                                  and it["params"][4] is not None]
+    if not fences:
+        return ["the plan has no inclusion fence"], {"min_inside_m": None}
+    lat = np.array([p[0] for p in pts])
+    lon = np.array([p[1] for p in pts])
+    best = np.full(len(pts), -np.inf)
+    for ring in fences:
+        poly = shapely.Polygon(_local_xy([q[0] for q in ring], [q[1] for q in ring], home[0], home[1]))
+        xy = _local_xy(lat, lon, home[0], home[1])
+        d = shapely.distance(poly.exterior, shapely.points(xy))
+        best = np.maximum(best, np.where(shapely.contains_xy(poly, xy[:, 0], xy[:, 1]), d, -d))
+    problems = [f"point {k} ({lat[k]:.7f}, {lon[k]:.7f}) is {best[k]:.2f} m inside the fence, < margin {margin_m} m"
+                for k in np.flatnonzero(best < margin_m)]
+    return problems, {"min_inside_m": float(best.min())}
+
+
+def check_wpml(template, waylines) -> tuple[list[str], dict]:
+    """DJI WPML documents (ElementTree roots of template.kml and waylines.wpml): adjacent placemarks >=
+    0.5 m apart (3D), every template placemark sets gimbalPitchAngle when gimbalPitchMode is
+    usePointSetting, the mission lands (finishAction autoLand) above home. figures: n_placemarks,
+    min_spacing_m, n_images (takePhoto on reachPoint + 1 + floor(length / spacing) per multipleDistance)."""
+    problems = []
+    folder = template.find(f"{_KML}Document/{_KML}Folder")
+    mode = folder.find(f"{_WPML}gimbalPitchMode").text
+    pms = folder.findall(f"{_KML}Placemark")
+    coords = np.array([[float(v) for v in pm.find(f"{_KML}Point/{_KML}coordinates").text.split(",")[:2]]
+                       for pm in pms])
+    height = np.array([float(pm.find(f"{_WPML}height").text) for pm in pms])
+    xy = _local_xy(coords[:, 1], coords[:, 0], coords[0, 1], coords[0, 0])
+    xyz = np.column_stack([xy, height])
+    gaps = np.linalg.norm(np.diff(xyz, axis=0), axis=1)
+    for k in np.flatnonzero(gaps < 0.5):
+        problems.append(f"placemarks {k} and {k + 1} are {gaps[k]:.3f} m apart (< 0.5 m)")
+    if mode == "usePointSetting":
+        for k, pm in enumerate(pms):
+            if pm.find(f"{_WPML}gimbalPitchAngle") is None:
+                problems.append(f"placemark {k} sets no gimbalPitchAngle (gimbalPitchMode usePointSetting)")
+    finish = template.find(f"{_KML}Document/{_WPML}missionConfig/{_WPML}finishAction").text
+    if finish != "autoLand":
+        problems.append(f"finishAction {finish}: the mission does not land where it ends")
+    n_images = 0
+    w_pms = waylines.find(f"{_KML}Document/{_KML}Folder").findall(f"{_KML}Placemark")
+    if len(w_pms) != len(pms):
+        problems.append(f"waylines.wpml has {len(w_pms)} placemarks, template.kml {len(pms)}")
+    cum = np.r_[0.0, np.cumsum(gaps)]
+    for pm in w_pms:
+        for group in pm.findall(f"{_WPML}actionGroup"):
+            kind = group.find(f"{_WPML}actionTrigger/{_WPML}actionTriggerType").text
+            photos = sum(a.find(f"{_WPML}actionActuatorFunc").text == "takePhoto"
+                         for a in group.findall(f"{_WPML}action"))
+            if kind == "reachPoint":
+                n_images += photos
+            elif kind == "multipleDistance" and photos:
+                spacing = float(group.find(f"{_WPML}actionTrigger/{_WPML}actionTriggerParam").text)
+                a = int(group.find(f"{_WPML}actionGroupStartIndex").text)
+                b = int(group.find(f"{_WPML}actionGroupEndIndex").text)
+                n_images += 1 + int(math.floor((cum[b] - cum[a]) / spacing + 1e-9))
+    return problems, {"n_placemarks": len(pms), "min_spacing_m": float(gaps.min()) if len(gaps) else None,
+                      "n_images": n_images}
+
+
+def check_buildings_mesh(mesh: trimesh.Trimesh, building_id: np.ndarray) -> tuple[list[str], dict]:
+    """A loaded buildings.ply (trimesh, process=False) with its per-face building_id (F,): every building
+    id is one watertight body (split() on its faces gives exactly one piece, watertight).
+    figures: n_buildings, n_watertight."""
+    problems = []
+    ids = np.unique(building_id)
+    n_ok = 0
+    for b in ids:
+        sub = mesh.submesh([np.flatnonzero(building_id == b)], append=True)
+        bodies = sub.split(only_watertight=False)
+        if len(bodies) != 1 or not sub.is_watertight:
+            problems.append(f"building {int(b)}: {len(bodies)} connected bodies, watertight {bool(sub.is_watertight)}")
+        else:
+            n_ok += 1
+    return problems, {"n_buildings": int(len(ids)), "n_watertight": n_ok}
