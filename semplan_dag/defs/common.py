@@ -33,10 +33,17 @@ def ops_code_version(*modules: str) -> str:
 def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (), deps=(),
                automation: dg.AutomationCondition | None = None, **kwargs):
     """Decorator for a per-site asset: site partitions, eager automation (or `automation`), Parquet/Zarr
-    IO manager, parameter-source dependencies and a code version derived from the ops it calls."""
+    IO manager, parameter-source dependencies and a code version derived from the ops it calls. Every
+    asset gets kinds shown in the UI (`asset_kinds`: its stage and its storage) and needs a description
+    (the `description` argument or the function's docstring)."""
 
     def decorate(fn):
+        description = kwargs.pop("description", None) or (fn.__doc__ or "").strip()
+        if not description:
+            raise TypeError(f"asset {fn.__name__} has no description: pass description= or write a docstring")
         return dg.asset(
+            description=description,
+            kinds=asset_kinds(group, fn),
             partitions_def=site_partitions,
             deps=[*(param_key(p) for p in params), *deps],
             automation_condition=automation or dg.AutomationCondition.eager(),
@@ -47,6 +54,24 @@ def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (
         )(fn)
 
     return decorate
+
+
+#: Dagster UI kind of each stored value type (the IO manager's format).
+_STORAGE_KINDS = {"DataFrame": ("pandas", "parquet"), "ArrayBundle": ("numpy", "zarr"), "FileBundle": ("file",),
+                  "dict": ("json",)}
+
+
+def asset_kinds(group: str, fn) -> set[str]:
+    """Kinds of an asset for the UI: "semplan", its stage (group) and its storage, read from the return
+    annotation `dg.Output[<type>]`."""
+    ret = str(fn.__annotations__.get("return", ""))
+    storage = next((k for name, k in _STORAGE_KINDS.items() if name in ret), ())
+    return {"semplan", group, *storage}
+
+
+def kind_tags(*kinds: str) -> dict[str, str]:
+    """Kinds as tags, for the source-asset decorators that take no `kinds` argument."""
+    return {f"dagster/kind/{k}": "" for k in ("semplan", *kinds)}
 
 
 def versioned(value, **metadata) -> dg.Output:

@@ -16,6 +16,7 @@ from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_viewp
 from semplan_ops.route.energy import EnergyModel
 from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
 from semplan_ops.route.sorties import route_summary, route_views
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
@@ -117,7 +118,9 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,
-                       site_name=context.partition_key)
+                       site_name=context.partition_key, home=energy_graph["home"],
+                       georef=LocalGeoref.from_site(params.site, mesh.origin), speed_m_s=params.route.speed_m_s,
+                       photo_stop_s=params.route.photo_stop_s)
     png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"

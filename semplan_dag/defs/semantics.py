@@ -11,7 +11,7 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
-from semplan_dag.defs.common import IO_MANAGER_KEY, ops_code_version, site_asset, table_preview, versioned
+from semplan_dag.defs.common import IO_MANAGER_KEY, kind_tags, ops_code_version, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore, file_version
 from semplan_ops.segmentation.classify import (
     build_training_set, evaluate_tile, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
@@ -43,7 +43,7 @@ class ModelConfig(dg.ConfigurableResource):
         return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()[:16]
 
 
-@dg.observable_source_asset(group_name="inputs",
+@dg.observable_source_asset(group_name="inputs", tags=kind_tags("inputs", "mesh"),
                             description="Training tiles and settings of the semantic model (hash).")
 def training_data(model_config: ModelConfig) -> dg.DataVersion:
     return dg.DataVersion(model_config.version())
@@ -60,6 +60,7 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
 
 
 @dg.asset(group_name="semantics", io_manager_key=IO_MANAGER_KEY, deps=[training_data],
+          kinds={"semplan", "semantics", "scikitlearn", "skops"},
           code_version=ops_code_version("segmentation.classify", "segmentation.features", "segmentation.planes", "synthetic.generator"),
           automation_condition=dg.AutomationCondition.eager(),
           description="Random forest (200 trees, depth 50, balanced classes) trained on labelled tiles; "

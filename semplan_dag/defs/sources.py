@@ -7,11 +7,11 @@ parameters the hash of the section's effective values (see `semplan_dag.sites.pa
 
 import dagster as dg
 
-from semplan_dag.defs.common import site_partitions
+from semplan_dag.defs.common import kind_tags, site_partitions
 from semplan_dag.sites import SiteStore, file_version, param_source_names, param_versions
 
 
-@dg.observable_source_asset(partitions_def=site_partitions, group_name="inputs",
+@dg.observable_source_asset(partitions_def=site_partitions, group_name="inputs", tags=kind_tags("inputs", "mesh"),
                             description="The site's proxy mesh file (data version = hash of its bytes).")
 def site_mesh(sites: SiteStore) -> dg.DataVersionsByPartition:
     return dg.DataVersionsByPartition({name: file_version(s.mesh) for name, s in sites.sites().items()})
@@ -19,6 +19,7 @@ def site_mesh(sites: SiteStore) -> dg.DataVersionsByPartition:
 
 def _param_source(name: str) -> dg.SourceAsset:
     @dg.observable_source_asset(name=name, partitions_def=site_partitions, group_name="inputs",
+                                tags=kind_tags("inputs", "toml"),
                                 description=f"Parameters `{name}` of each site's site.toml (hash of the values).")
     def _observe(sites: SiteStore) -> dg.DataVersionsByPartition:
         return dg.DataVersionsByPartition(

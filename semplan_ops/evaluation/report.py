@@ -10,10 +10,10 @@ figure is drawn, so a headless browser can check it (bench/report_screenshot.py)
 
 from __future__ import annotations
 
-import html
 import io
 import json
 
+import jinja2
 import numpy as np
 import open3d as o3d
 import pandas as pd
@@ -23,6 +23,7 @@ import plotly.offline
 from matplotlib.figure import Figure
 
 from semplan_ops.core.labels import CLASS_COLORS, CLASS_NAMES, PHOTO_CLASSES
+from semplan_ops.mission.registry import CONTRACT_FILES
 
 #: report.json keys (DESIGN.md), in order, before "comparison".
 REPORT_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_length_m", "images_by_class",
@@ -117,7 +118,10 @@ def _signed(v) -> str:
 
 
 def _finer(v) -> str:
-    return "n/a" if v is None else f"{v:.2f}x finer"
+    """gsd_median_ratio (baseline median / plan median) in words: > 1 = the plan's pixels are finer."""
+    if v is None or not v > 0:
+        return "n/a"
+    return f"{v:.2f}x finer" if v >= 1.0 else f"{1.0 / v:.2f}x coarser"
 
 
 def _mm(v):
@@ -183,7 +187,7 @@ def _photo_views(views: pd.DataFrame, route: pd.DataFrame) -> pd.DataFrame:
     return views[views["view_id"].isin(ids)]
 
 
-def _map_figure(vertices, faces, face_labels, views, route) -> go.Figure:
+def _map_figure(vertices, faces, face_labels, views, route, home=None) -> go.Figure:
     grid, x0, y0, cell = class_map(vertices, faces, face_labels)
     codes = sorted(CLASS_COLORS)
     # Discrete colour scale: code k maps to the band [k, k+1) / n; empty cells white.
@@ -206,6 +210,10 @@ def _map_figure(vertices, faces, face_labels, views, route) -> go.Figure:
                                      marker={"size": 5, "color": _CLASS_HEX[c],
                                              "line": {"color": _CLASS_EDGE[c], "width": 1}},
                                      text=v["view_id"].astype(str), hovertemplate="view %{text}<extra></extra>"))
+    if home is not None:
+        fig.add_trace(go.Scatter(x=[home[0]], y=[home[1]], mode="markers+text", name="home (take-off, landing)",
+                                 text=["H"], textposition="top center",
+                                 marker={"size": 14, "symbol": "star", "color": "black"}))
     fig.update_layout(title="Top view: route by sortie, views by class", height=700,
                       xaxis={"title": "x east (m)", "scaleanchor": "y"}, yaxis={"title": "y north (m)"},
                       margin={"l": 50, "r": 10, "t": 40, "b": 40}, legend={"orientation": "h"})
@@ -249,22 +257,6 @@ def _bar_figures(evaluation: dict, comparison: dict) -> tuple[go.Figure, go.Figu
     return cov, gsd
 
 
-def _table_html(evaluation: dict, comparison: dict) -> str:
-    header, rows = comparison_rows(evaluation, comparison)
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
-    table = f'<table id="comparison-table"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
-    acc = comparison.get("acceptance", {})
-    if not acc:
-        return table
-    cells = "".join(
-        f"<tr><td>{html.escape(k)}</td><td>{_num(a['value'], '.3f')}</td><td>{a['limit']:g}</td>"
-        f"<td class=\"{'ok' if a['ok'] else 'missed'}\">{'met' if a['ok'] else 'missed'}</td></tr>"
-        for k, a in acc.items())
-    return (table + '<table id="acceptance-table"><thead><tr><th>target</th><th>value</th><th>limit</th>'
-            f"<th>status</th></tr></thead><tbody>{cells}</tbody></table>")
-
-
 _HEAD_SCRIPT = """<script>
 (function () {
   var errors = [];
@@ -294,14 +286,119 @@ td.ok { color: #070; } td.missed { color: #b00; font-weight: bold; }
 </style>"""
 
 
+_TEMPLATE = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined).from_string("""\
+<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>{{ title }}</title>
+{{ head_script | safe }}
+{{ style | safe }}
+<script>{{ plotly_js | safe }}</script>
+</head>
+<body>
+<h1>{{ title }}</h1>
+<p id="summary">{{ summary }}</p>
+{% if home %}<p id="home">Take-off and landing (home): {{ home.lat }}, {{ home.lon }} (WGS84 lat, lon),
+{{ home.alt }} m above sea level; LOCAL x {{ home.x }} m, y {{ home.y }} m.</p>{% endif %}
+<h2>Sorties</h2>
+<table id="sortie-table"><thead><tr>{% for h in sortie_header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
+<tbody>{% for r in sortie_rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
+<h2>Comparison with the baselines</h2>
+<table id="comparison-table"><thead><tr>{% for h in header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
+<tbody>{% for r in rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
+{% if acceptance %}<table id="acceptance-table"><thead><tr><th>target</th><th>value</th><th>limit</th><th>status</th></tr></thead>
+<tbody>{% for a in acceptance %}<tr><td>{{ a.name }}</td><td>{{ a.value }}</td><td>{{ a.limit }}</td>
+<td class="{{ 'ok' if a.ok else 'missed' }}">{{ 'met' if a.ok else 'missed' }}</td></tr>{% endfor %}</tbody></table>{% endif %}
+<div class="lines">{{ lines }}</div>
+{% for section in extra %}<h2>{{ section.title }}</h2>
+<table class="extra"><thead><tr>{% for h in section.header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
+<tbody>{% for r in section.rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
+{% endfor %}
+<h2>Route map</h2>
+{{ divs["route-map"] | safe }}
+<h2>Coverage and GSD per class</h2>
+{{ divs["coverage-bars"] | safe }}
+{{ divs["gsd-bars"] | safe }}
+<h2>3D view</h2>
+{{ divs["scene-3d"] | safe }}
+<h2>Files</h2>
+<table id="file-table"><thead><tr><th>file</th><th>open with</th></tr></thead>
+<tbody>{% for name, app in files %}<tr><td>{{ name }}</td><td>{{ app }}</td></tr>{% endfor %}</tbody></table>
+{{ ready_script | safe }}
+</body>
+</html>
+""")
+
+
+def sortie_rows(evaluation: dict, route: pd.DataFrame, speed_m_s: float | None = None,
+                photo_stop_s: float = 0.0, home=None, home_wgs=None) -> tuple[list[str], list[list[str]]]:
+    """Per-sortie table for planning a field day: (header, rows of str). route: the route table (LOCAL;
+    optional `capture`: only 'stop' views hover); evaluation: `evaluate_plan` dict (sortie_energy_wh,
+    energy_wh, battery_pct). Battery % of a sortie = its share of the plan's energy times the plan's
+    battery_pct; flight time = path (home -> rows -> home) / speed_m_s + photo stops x photo_stop_s (s);
+    take-off = home lat, lon when home_wgs is given; home: (3,) LOCAL, m (the path then starts and ends
+    there). Missing inputs print "n/a"."""
+    energy = list(evaluation.get("sortie_energy_wh") or [])
+    total = evaluation.get("energy_wh") or 0.0
+    pct = evaluation.get("battery_pct")
+    header = ["sortie", "photos", "energy (Wh)", "battery (%)", "flight time (min)", "path (m)", "take-off"]
+    rows = []
+    for k, (s, g) in enumerate(route.groupby("sortie", sort=True)):
+        photos = g["view_id"].to_numpy() >= 0
+        stops = photos & (g["capture"].to_numpy() != "distance") if "capture" in g else photos
+        xyz = g[["x", "y", "z"]].to_numpy(np.float64)
+        ends = [] if home is None else [np.asarray(home, dtype=np.float64).reshape(1, 3)]
+        path = float(np.linalg.norm(np.diff(np.vstack(ends + [xyz] + ends), axis=0), axis=1).sum())
+        e = energy[k] if k < len(energy) else None
+        share = None if e is None or not total or pct is None else e / total * pct
+        minutes = None if not speed_m_s else (path / speed_m_s + photo_stop_s * int(stops.sum())) / 60.0
+        take_off = "n/a" if home_wgs is None else f"{home_wgs[0]:.7f}, {home_wgs[1]:.7f}"
+        rows.append([str(int(s)), str(int(photos.sum())), _num(e, ".1f"), _num(share, ".0f"), _num(minutes, ".1f"),
+                     f"{path:.0f}", take_off])
+    return header, rows
+
+
+def _extra_sections(evaluation: dict, comparison: dict) -> list[dict]:
+    """Tables of what other stages add to the evaluation dict when present (closure: per-building model
+    kinds and uncovered patches; energy: baseline ratios), rendered generically: a list of dicts is a
+    table with their keys as columns, a dict of scalars a two-column table."""
+    out = []
+    for key, title in (("buildings", "Building models"), ("uncovered_patches", "Uncovered patches"),
+                       ("closure", "Coverage closure"), ("energy_baselines", "Energy against the baselines")):
+        value = evaluation.get(key, comparison.get(key))
+        if isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
+            cols = list(dict.fromkeys(c for r in value for c in r))
+            out.append({"title": title, "header": cols,
+                        "rows": [[_cell(r.get(c)) for c in cols] for r in value]})
+        elif isinstance(value, dict) and value:
+            out.append({"title": title, "header": ["item", "value"],
+                        "rows": [[str(k), _cell(v)] for k, v in value.items()]})
+    return out
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return format(v, ".3g")
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v, default=str)[:200]
+    return "n/a" if v is None else str(v)
+
+
 def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels, views: pd.DataFrame,
-                route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = 20000) -> str:
-    """Self-contained report.html (str): summary and comparison table (id "comparison-table"), top-view
-    route map by class and sortie (id "route-map"), 3D scene of the decimated mesh (about
-    max_mesh_faces faces), views and route (id "scene-3d"), coverage and GSD bars per class for the plan
-    and the baselines. vertices (V, 3) / faces (F, 3) / face_labels (F,) LOCAL m; views: final
-    viewpoint table; route: route table."""
-    figs = [("route-map", _map_figure(vertices, faces, face_labels, views, route)),
+                route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = 20000, *, home=None,
+                georef=None, speed_m_s: float | None = None, photo_stop_s: float = 0.0) -> str:
+    """Self-contained report.html (str, rendered with jinja2): summary, take-off point in WGS84, per-sortie
+    table (id "sortie-table", `sortie_rows`), comparison table (id "comparison-table"), what other stages
+    added (`_extra_sections`), top-view route map by class and sortie with home (id "route-map"), 3D scene
+    of the decimated mesh (about max_mesh_faces faces), views and route (id "scene-3d"), coverage and GSD
+    bars per class for the plan and the baselines, and the output files with the app that opens each
+    (id "file-table"). vertices (V, 3) / faces (F, 3) / face_labels (F,) LOCAL m; views: final viewpoint
+    table; route: route table; home: (3,) LOCAL take-off point; georef: `LocalGeoref` for lat/lon;
+    speed_m_s, photo_stop_s: [route] figures for the flight times."""
+    home = None if home is None else np.asarray(home, dtype=np.float64).reshape(3)
+    home_wgs = None if home is None or georef is None else tuple(float(v[0]) for v in georef.to_wgs84(home[None]))
+    figs = [("route-map", _map_figure(vertices, faces, face_labels, views, route, home)),
             ("scene-3d", _scene_figure(vertices, faces, face_labels, views, route, max_mesh_faces))]
     cov, gsd = _bar_figures(evaluation, comparison)
     figs += [("coverage-bars", cov), ("gsd-bars", gsd)]
@@ -311,16 +408,21 @@ def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels
     summary = (f"{e['n_images']} images, {e['energy_wh']:.1f} Wh ({e['battery_pct']:.1f} % of one battery), "
                f"{e['n_sorties']} sortie(s), {e['path_length_m']:.0f} m flown, minimum clearance to the mesh "
                f"{_num(e['min_clearance_m'], '.2f')} m")
-    lines = html.escape("\n".join(comparison.get("comparison_lines", [])))
-    title = html.escape(f"semplan report {site_name}".strip())
-    return "\n".join([
-        "<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">', f"<title>{title}</title>",
-        _HEAD_SCRIPT, _STYLE, f"<script>{plotly.offline.get_plotlyjs()}</script>", "</head>", "<body>",
-        f"<h1>{title}</h1>", f"<p id=\"summary\">{html.escape(summary)}</p>",
-        "<h2>Comparison with the baselines</h2>", _table_html(evaluation, comparison),
-        f'<div class="lines">{lines}</div>',
-        "<h2>Route map</h2>", divs["route-map"], "<h2>Coverage and GSD per class</h2>", divs["coverage-bars"],
-        divs["gsd-bars"], "<h2>3D view</h2>", divs["scene-3d"], _READY_SCRIPT, "</body>", "</html>"])
+    header, rows = comparison_rows(evaluation, comparison)
+    s_header, s_rows = sortie_rows(evaluation, route, speed_m_s, photo_stop_s, home, home_wgs)
+    acceptance = [{"name": k, "value": _num(a["value"], ".3f"), "limit": format(a["limit"], "g"), "ok": a["ok"]}
+                  for k, a in comparison.get("acceptance", {}).items()]
+    home_ctx = None if home is None else {
+        "x": f"{home[0]:.1f}", "y": f"{home[1]:.1f}",
+        "lat": "n/a" if home_wgs is None else f"{home_wgs[0]:.7f}",
+        "lon": "n/a" if home_wgs is None else f"{home_wgs[1]:.7f}",
+        "alt": "n/a" if home_wgs is None else f"{home_wgs[2]:.1f}"}
+    return _TEMPLATE.render(
+        title=f"semplan report {site_name}".strip(), head_script=_HEAD_SCRIPT, style=_STYLE,
+        plotly_js=plotly.offline.get_plotlyjs(), summary=summary, home=home_ctx, sortie_header=s_header,
+        sortie_rows=s_rows, header=header, rows=rows, acceptance=acceptance,
+        lines="\n".join(comparison.get("comparison_lines", [])), extra=_extra_sections(evaluation, comparison),
+        divs=divs, files=CONTRACT_FILES, ready_script=_READY_SCRIPT)
 
 
 def _num(v, f) -> str:

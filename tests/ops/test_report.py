@@ -14,7 +14,9 @@ import pytest
 from semplan_ops.evaluation.evaluate import compare, evaluate_plan
 from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
-from semplan_ops.evaluation.report import (REPORT_KEYS, class_map, decimate_by_class, report_figures_png, report_html,
+from semplan_ops.core.geodesy import LocalGeoref
+from semplan_ops.core.params import SiteParams
+from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, class_map, decimate_by_class, report_figures_png, report_html,
                                 report_json, report_markdown)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -83,8 +85,30 @@ def test_report_html_is_self_contained_with_map_and_table(reports):
     # plotly.js inlined: no external scripts or stylesheets.
     assert not re.search(r"<script[^>]+src=", page) and "<link" not in page
     assert len(page) > 3_000_000
-    table = page[page.index('id="comparison-table"'):page.index("</table>")]
+    start = page.index('id="comparison-table"')
+    table = page[start:page.index("</table>", start)]
     assert "plan vs geometric" in table and "plan vs oblique" in table and "coverage building" in table
+
+
+def test_report_html_plans_a_field_day(reports):
+    v, f, labels, ev, views, route, cmp = reports
+    georef = LocalGeoref.from_site(SiteParams(origin_lat=60.17, origin_lon=24.94, origin_alt=12.0), np.zeros(3))
+    ev = dict(ev, buildings=[{"building_id": 0, "model": "polyfit", "uncovered_patches": 2}])
+    page = report_html(ev, cmp, v, f, labels, views, route, site_name="unit", home=np.zeros(3), georef=georef,
+                       speed_m_s=5.0, photo_stop_s=2.0)
+    start = page.index('id="sortie-table"')
+    sorties = page[start:page.index("</table>", start)]
+    rows = re.findall(r"<tr><td>(\d+)</td><td>(\d+)</td>", sorties)
+    assert [int(n) for _, n in rows] == [int((g["view_id"] >= 0).sum()) for _, g in route.groupby("sortie")]
+    assert "battery (%)" in sorties and "flight time (min)" in sorties and "60.1700000, 24.9400000" in sorties
+    assert 'id="home"' in page and "home (take-off, landing)" in page
+    start = page.index('id="file-table"')
+    files = page[start:page.index("</table>", start)]
+    assert "mission*.kmz" in files and "DJI Pilot 2" in files and "buildings.ply" in files
+    assert "Building models" in page and "polyfit" in page
+    # GSD wording follows the ratio's direction (baseline median / plan median)
+    assert _finer(2.0) == "2.00x finer" and _finer(0.5) == "2.00x coarser" and _finer(None) == "n/a"
+    assert "<script>alert" not in report_html(ev, cmp, v, f, labels, views, route, site_name="<script>alert(1)")
 
 
 def test_png_and_markdown(reports):
