@@ -1,0 +1,185 @@
+"""Polyfit model of one building and of all buildings of a labelled proxy mesh (Nan & Wonka 2017,
+§3.4.1): samples -> planes (+ footprint walls) -> candidate faces -> binary program -> a closed,
+outward-oriented polygonal surface.
+
+All coordinates are LOCAL metres (x east, y north, z up).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+import pandas as pd
+
+from semplan_ops.core.errors import BuildingWarning
+from semplan_ops.core.labels import BUILDING
+from semplan_ops.core.params import TargetParams
+from semplan_ops.targets.polyfit.arrangement import candidate_faces
+from semplan_ops.targets.polyfit.assembly import (_drop_degree2_vertices, _merge_coplanar, _newell,
+                                                  _orient_outward, model_edges_closed)
+from semplan_ops.targets.polyfit.planes import Planes, detect_planes, footprint_walls, merge_planes
+from semplan_ops.targets.polyfit.regions import _check_mesh, building_regions, region_base_heights, sample_region
+from semplan_ops.targets.polyfit.selection import face_terms, select_faces
+
+#: Columns of the building polygon table.
+COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area"]
+
+
+
+def _select_model(all_pts, normal, offset, support, base_support, base_z, lo, hi, box_area, alpha_radius,
+                  params: TargetParams, report: dict):
+    """Arrangement, face terms and binary program for one plane set (the ground plane z = base_z with
+    support base_support is appended). Planes are dropped smallest-support first until the arrangement
+    has at most `max_candidate_faces` faces. Updates report; returns (candidates, planes, selected (N,)
+    bool, info) or a failure reason (str)."""
+    up = np.array([0.0, 0.0, 1.0])
+    order = np.argsort([-len(sp) for sp in support], kind="stable")
+    n_use = len(order)
+    report["simplified"] = False
+    while True:
+        use = order[:n_use]
+        allp = Planes(np.vstack([normal[use], up]), np.append(offset[use], -base_z),
+                      [support[k] for k in use] + [base_support])
+        cand = candidate_faces(allp.normal, allp.offset, lo, hi, params.max_candidate_faces)
+        if cand is not None:
+            break
+        if n_use <= 3:
+            return (f"more than max_candidate_faces = {params.max_candidate_faces} candidates even with the "
+                    f"3 largest planes")
+        # the face count grows about cubically with the plane count: shrink by at least one plane, more
+        # when far over the limit
+        n_use = max(3, min(n_use - 1, int(0.8 * n_use)))
+        report["simplified"] = True
+    report.update(n_planes=len(allp), n_candidates=len(cand.face_plane))
+    count, area, covered = face_terms(cand, all_pts, allp, alpha_radius)
+    selected, info = select_faces(cand, count, area, covered, len(all_pts), box_area, params)
+    report.update(milp_vars=info["milp_vars"], milp_constraints=info["milp_constraints"],
+                  milp_status=info["milp_status"])
+    return cand, allp, selected, info
+
+
+def _empty_report() -> dict:
+    """Report of one building region before reconstruction (every key always present)."""
+    return {"n_points": 0, "n_planes": 0, "n_footprint_walls": 0, "n_candidates": 0, "milp_vars": 0,
+            "milp_constraints": 0, "seconds": 0.0, "simplified": False, "status": "ok", "reason": "",
+            "base_z": float("nan"), "milp_status": "", "closed": False}
+
+
+def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
+                         params: TargetParams = TargetParams(), seed: int = 0) -> tuple[list, list, dict]:
+    """Polyfit model of one building from its samples points (N, 3), normals (N, 3) (LOCAL m) and base
+    height base_z (m; a horizontal plane closing the 2.5D region from below).
+
+    Returns (polygons: list of (k, 3) float64 vertex arrays CCW seen from outside, normals: list of (3,)
+    outward unit normals, report dict). Detected planes are completed by `footprint_walls` where the
+    proxy lacks a facade; when no closed surface is selected that way, the program is solved once more
+    with a wall on every long footprint edge. status "skipped" for a degenerate region (all points on
+    one plane, or fewer than three planes besides the ground), "failed" when even three planes give
+    more than `max_candidate_faces` candidates or the program selects no closed surface.
+    """
+    t0 = time.perf_counter()
+    report = {**_empty_report(), "n_points": int(len(points)), "base_z": float(base_z)}
+
+    def done(status, reason, polys=(), norms=()):
+        report.update(status=status, reason=reason, seconds=time.perf_counter() - t0)
+        return list(polys), list(norms), report
+
+    if len(points) < params.ransac_min_points:
+        return done("skipped", f"degenerate region: {len(points)} samples < ransac_min_points = "
+                               f"{params.ransac_min_points}")
+    planes = merge_planes(points, detect_planes(points, normals, params, seed), params)
+    # the ground plane replaces any detected plane that duplicates it (a strip of wall feet or ground)
+    up = np.array([0.0, 0.0, 1.0])
+    dup = (np.abs(planes.normal @ up) > np.cos(np.radians(params.merge_angle_deg))) & \
+          (np.abs(-planes.offset / np.where(np.abs(planes.normal[:, 2]) > 0, planes.normal[:, 2], 1.0) - base_z)
+           <= params.ransac_distance_m)
+    keep = np.flatnonzero(~dup)
+    if len(keep) < 2:
+        return done("skipped", f"degenerate region: all points on one plane ({len(keep)} plane(s) found "
+                               f"besides the ground); no volume to enclose")
+    alpha_radius = max(params.alpha_m, 2.0 * params.sample_spacing_m)
+    detected = (planes.normal[keep], planes.offset[keep], [planes.support[k] for k in keep])
+    # footprint samples on the base plane: the 2.5D region's xy projection is the building's footprint
+    base_pts = np.column_stack([points[:, :2], np.full(len(points), base_z)])
+    all_pts = np.vstack([points, base_pts])
+    lo = np.minimum(points.min(axis=0), [np.inf, np.inf, base_z])
+    hi = points.max(axis=0)
+    margin = max(1.0, 0.05 * float(np.linalg.norm(hi - lo)))
+    lo, hi = lo - margin, hi + margin
+    box_area = 2.0 * float(np.prod(hi - lo) * np.sum(1.0 / (hi - lo)))
+    # first with footprint walls only where the region is cut off high; when nothing closes that way
+    # (e.g. a dome reaching the ground), once more with a wall on every long footprint edge
+    result, tried = None, set()
+    for every_edge in (False, True):
+        walls_n, walls_d = footprint_walls(points, detected[0], detected[1], base_z, alpha_radius, params,
+                                           every_edge)
+        if len(walls_d) in tried:
+            break
+        tried.add(len(walls_d))
+        if len(detected[1]) + len(walls_d) < 3:
+            continue
+        report["n_footprint_walls"] = int(len(walls_d))
+        result = _select_model(all_pts, np.vstack([detected[0], walls_n]), np.concatenate([detected[1], walls_d]),
+                               detected[2] + [np.zeros(0, dtype=np.int64)] * len(walls_d),
+                               np.arange(len(points), len(all_pts)), base_z, lo, hi, box_area, alpha_radius,
+                               params, report)
+        if isinstance(result, str) or result[2].any():
+            break
+    if result is None:
+        return done("skipped", f"degenerate region: {len(detected[1])} plane(s) besides the ground and no "
+                               f"footprint walls; need >= 3 to enclose a volume")
+    if isinstance(result, str):
+        return done("failed", result)
+    cand, allp, selected, info = result
+    if not selected.any():
+        return done("failed", f"optimisation selected no faces (HiGHS: {info['milp_status']})")
+    sel = np.flatnonzero(selected)
+    polys, pl = _merge_coplanar([cand.face_vertices[f] for f in sel], cand.face_plane[sel])
+    polys = _drop_degree2_vertices(polys)
+    flip = _orient_outward(polys, cand.vertices)
+    out_p, out_n = [], []
+    for ids, i, f in zip(polys, pl, flip):
+        p = cand.vertices[ids[::-1] if f else ids]
+        out_p.append(p)
+        out_n.append(-allp.normal[i] if f else allp.normal[i].copy())
+    report["closed"] = model_edges_closed(out_p)
+    if not report["closed"]:
+        return done("failed", "selected faces do not form a closed surface", out_p, out_n)
+    return done("ok", "", out_p, out_n)
+
+
+def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray,
+                          params: TargetParams = TargetParams()) -> tuple[pd.DataFrame, list[dict]]:
+    """Polyfit models of all building regions of a labelled proxy mesh.
+
+    vertices (V, 3) float64 LOCAL m, faces (F, 3) int64, face_labels (F,) planner codes (3 = building).
+    Returns (table, reports). table columns: building_id int64, face_id int64, vertices (list of [x, y, z]
+    LOCAL m, CCW seen from outside), nx, ny, nz (outward unit normal), area (m^2). reports: one dict per
+    connected building region: building_id, n_region_faces, n_points (samples), n_planes (incl. the
+    ground plane and footprint walls), n_footprint_walls, n_candidates, milp_vars, milp_constraints,
+    seconds, simplified (planes dropped to meet max_candidate_faces), status "ok" | "skipped" | "failed",
+    reason, base_z (m), milp_status ("optimal" | "limit" = time limit, best solution used), closed.
+    Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
+    without building faces gives an empty table and a BuildingWarning.
+    """
+    vertices, faces, face_labels = _check_mesh(vertices, faces, face_labels)
+    regions, rejections = building_regions(vertices, faces, face_labels, params)
+    reports = [{"building_id": -1, "n_region_faces": r["faces"], **_empty_report(), "status": "skipped",
+                "reason": r["reason"]} for r in rejections]
+    if not (face_labels == BUILDING).any():
+        warnings.warn("no building faces in the mesh: no building models", BuildingWarning, stacklevel=2)
+    base = region_base_heights(vertices, faces, face_labels, regions) if regions else np.zeros(0)
+    rows = []
+    for b, (region, base_z) in enumerate(zip(regions, base)):
+        pts, nrm = sample_region(vertices, faces, region, params.sample_spacing_m, seed=b)
+        polys, norms, rep = reconstruct_building(pts, nrm, base_z, params, seed=b)
+        reports.append({"building_id": b, "n_region_faces": int(len(region)), **rep})
+        if rep["status"] != "ok":
+            continue
+        for k, (p, n) in enumerate(zip(polys, norms)):
+            rows.append((b, k, p.tolist(), n[0], n[1], n[2], _newell(p)[1]))
+    table = pd.DataFrame(rows, columns=COLUMNS)
+    return table.astype({"building_id": "int64", "face_id": "int64", "nx": "float64", "ny": "float64",
+                         "nz": "float64", "area": "float64"}), reports
