@@ -6,13 +6,13 @@ import os
 
 import dagster as dg
 
-from semplan_dag.defs import automation, checks, mesh, mission, report, route, safety, semantics, sources, targets, viewpoints
+from semplan_dag.defs import automation, checks, closure, mesh, mission, report, route, safety, semantics, sources, targets, viewpoints
 from semplan_dag.defs.semantics import ModelConfig
 from semplan_dag.defs.common import IO_MANAGER_KEY
 from semplan_dag.io_manager import SemplanIOManager
 from semplan_dag.sites import SiteStore
 
-ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety, route, mission, report, checks]
+ASSET_MODULES = [mesh, semantics, targets, viewpoints, safety, closure, route, mission, report, checks]
 
 
 def model_config_from_env() -> ModelConfig:

@@ -67,7 +67,8 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
         write_polygons_ply(out / "buildings.ply", polygons, mesh.origin)
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
-    views = artifact(base, "sky_view_ratios", site.name)
+    closure = artifact(base, "coverage_closure", site.name)
+    views = closure.tables["views"] if closure is not None else None
     if route is not None and views is not None:
         from semplan_ops.viewpoints.camera import gsd_from_distance
         from semplan_ops.core.params import PlanParams
@@ -104,6 +105,8 @@ def summary_lines(base: str, site: SiteInputs, written: list[str], out: Path) ->
                      f"({report['battery_pct']:.0f} % battery)  sorties {report['n_sorties']}  "
                      f"path {report['path_length_m']:.0f} m  min clearance {report['min_clearance_m']:.1f} m")
         for line in report.get("comparison_lines", []):
+            lines.append(f"  {line}")
+        for line in report.get("plan_lines", []):
             lines.append(f"  {line}")
     missions = [w for w in written if w.startswith("mission")]
     others = [w for w in written if not w.startswith("mission")]

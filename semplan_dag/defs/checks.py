@@ -1,6 +1,8 @@
-"""Blocking asset checks on the measured plan (`plan_report`): a failing check stops `flight_mission`
-(which depends on the report) from being written, while the report itself, which says why, is kept.
-The metadata names the failing views, legs or sorties."""
+"""Blocking asset checks on the measured plan (`plan_report`): a failing safety check (clearance, legs,
+battery) stops `flight_mission` (which depends on the report) from being written, while the report
+itself, which says why, is kept. The coverage check fails with WARN severity (the mission is still
+written) unless `[checks] require_coverage = true`. The metadata names the failing views, legs,
+sorties, buildings or patches."""
 
 import dagster as dg
 import numpy as np
@@ -63,12 +65,21 @@ def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteSt
 
 @dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
                 description="Building coverage (area share with reconstructability H >= 1.3, measured by "
-                            "the evaluator from the final poses) reaches [report] building_coverage_min.")
+                            "the evaluator from the final poses, after coverage closure) reaches [report] "
+                            "building_coverage_min. A shortfall is a warning (the mission is written and the "
+                            "report names the buildings and patches under target) unless [checks] "
+                            "require_coverage = true makes it block the mission.")
 def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                       plan_report: FileBundle) -> dg.AssetCheckResult:
-    threshold = sites.params(context.partition_key).report.building_coverage_min
+    params = sites.params(context.partition_key)
+    threshold = params.report.building_coverage_min
     coverage = plan_report.attrs["coverage_by_class"].get("building")
     if coverage is None:
         return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})
-    return dg.AssetCheckResult(passed=bool(coverage >= threshold),
-                               metadata={"building_coverage": float(coverage), "threshold": threshold})
+    under = plan_report.attrs.get("under_target", [])
+    passed = bool(coverage >= threshold and not (params.checks.require_coverage and under))
+    severity = dg.AssetCheckSeverity.ERROR if params.checks.require_coverage else dg.AssetCheckSeverity.WARN
+    return dg.AssetCheckResult(passed=passed, severity=severity,
+                               metadata={"building_coverage": float(coverage), "threshold": threshold,
+                                         "require_coverage": params.checks.require_coverage,
+                                         "under_target": dg.MetadataValue.json(under[:20])})

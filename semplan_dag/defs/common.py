@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
+from pathlib import Path
 from collections.abc import Sequence
 
 import dagster as dg
@@ -25,8 +26,11 @@ def ops_code_version(*modules: str) -> str:
     h = hashlib.sha256()
     for module in ("core.params", *modules):
         spec = importlib.util.find_spec(f"semplan_ops.{module}")
-        with open(spec.origin, "rb") as fh:
-            h.update(fh.read())
+        # a package (e.g. targets.polyfit) is all of its modules
+        files = sorted(Path(spec.origin).parent.glob("*.py")) if spec.submodule_search_locations else [spec.origin]
+        for name in files:
+            with open(name, "rb") as fh:
+                h.update(fh.read())
     return h.hexdigest()[:12]
 
 

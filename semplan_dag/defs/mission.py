@@ -12,7 +12,7 @@ from semplan_ops.mission.export import build_missions
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
-@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission.export", "core.geodesy"),
+@site_asset(group="mission", params=("mission", "site", "camera", "route", "checks"), ops=("mission.export", "core.geodesy"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),

@@ -17,6 +17,7 @@ from semplan_ops.route.energy import EnergyModel
 from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
+from semplan_ops.evaluation.completeness import completeness_html, plan_completeness
 from semplan_ops.route.sorties import route_summary, route_views
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
 
@@ -95,8 +96,8 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
             description="The plan measured against both baselines with one evaluator (coverage by "
                         "reconstructability, GSD, clearance, images, energy): report.json and report.html.")
 def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
-                segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, sky_view_ratios: pd.DataFrame,
-                aco_route: pd.DataFrame, energy_graph: ArrayBundle, baseline_geometric: ArrayBundle,
+                segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
+                building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle, baseline_geometric: ArrayBundle,
                 baseline_oblique: ArrayBundle) -> dg.Output[FileBundle]:
     params = sites.params(context.partition_key)
     mesh = bundle_to_mesh(proxy_mesh)
@@ -110,18 +111,24 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
         return evaluate_plan(mesh.vertices, mesh.faces, labels, views, route, summary, params.viewpoints,
                              params.camera, params.report, collider, raycaster, samples)
 
-    plan = score(sky_view_ratios, aco_route, route_summary(aco_route, energy_graph["home"], model))
+    final_views = coverage_closure.tables["views"]
+    plan = score(final_views, aco_route, route_summary(aco_route, energy_graph["home"], model))
     baselines = {name: score(b.tables["viewpoints"], b.tables["route"], b.attrs["summary"])
                  for name, b in (("geometric", baseline_geometric), ("oblique", baseline_oblique))}
     comparison = compare(plan, baselines)
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
-    html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,
+    report.update(plan_completeness(building_polygons, coverage_closure.attrs["summary"],
+                                    coverage_closure.tables["patches"], mesh.origin,
+                                    params.report.building_coverage_min))
+    html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route,
                        site_name=context.partition_key)
-    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route)
+    html = html.replace("</body>", completeness_html(report) + "</body>", 1)
+    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"
-    return versioned(FileBundle(files=files, attrs={"coverage_by_class": plan["coverage_by_class"]}),
+    return versioned(FileBundle(files=files, attrs={"coverage_by_class": plan["coverage_by_class"],
+                                                    "under_target": report["under_target"]}),
                      comparison=dg.MetadataValue.md(report_markdown(plan, comparison)),
                      figures=dg.MetadataValue.md(image), n_images=int(plan["n_images"]),
                      energy_wh=float(plan["energy_wh"]),

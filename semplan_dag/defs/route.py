@@ -18,7 +18,7 @@ from semplan_ops.safety.shell import ShellCollider
 @site_asset(group="route", params=("route", "safety", "site"), ops=("route.energy",),
             description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
                         "blocked legs replaced by their cheapest safe detour.")
-def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
+def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_closure: ArrayBundle,
                  dsm_shell: ArrayBundle, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     params = sites.params(context.partition_key)
     mesh = bundle_to_mesh(proxy_mesh)
@@ -26,7 +26,7 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_r
     home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
                                  params.site.takeoff, mesh.origin), collider)
     model = EnergyModel.from_params(params.route)
-    graph = build_energy_graph(sky_view_ratios, collider, params.safety.d_safe, model, home)
+    graph = build_energy_graph(coverage_closure.tables["views"], collider, params.safety.d_safe, model, home)
     finite = np.isfinite(graph.cost)
     return versioned(ArrayBundle(arrays=graph.to_arrays()), nodes=int(graph.n_nodes), photos=int(graph.n_photos),
                      strips=len(graph.strip_ids), detoured_legs=int(graph.n_detours),

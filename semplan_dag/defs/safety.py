@@ -37,7 +37,10 @@ def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoi
     clearance = collider.clearance(kept[["x", "y", "z"]].to_numpy()) if len(kept) else np.array([np.inf])
     return versioned(table, **{f"views_{k}": int(v) for k, v in counts.items()},
                      min_clearance_to_shell_m=float(clearance.min()),
-                     reasons=dg.MetadataValue.json(table["safety_reason"].value_counts().to_dict()))
+                     reasons=dg.MetadataValue.json(table["safety_reason"].value_counts().to_dict()),
+                     by_class=dg.MetadataValue.json(
+                         {c: {k: int(v) for k, v in g["safety_status"].value_counts().items()}
+                          for c, g in table.groupby("class")}))
 
 
 @site_asset(group="safety", params=("skyview", "safety"), ops=("safety.skyview", "safety.shell"),

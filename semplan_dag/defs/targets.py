@@ -10,7 +10,7 @@ from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.targets.outlines import terrain_polygons as compute_terrain_polygons
-from semplan_ops.targets.polyfit import reconstruct_buildings
+from semplan_ops.targets.polyfit import building_summary, buildings_line, reconstruct_buildings
 from semplan_ops.targets.decomposition import photo_targets as decompose_targets
 
 
@@ -28,6 +28,9 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
         table, buildings=int(table["building_id"].nunique()) if len(table) else 0, faces=len(table),
         regions=len(status),
         skipped=int((status["status"] != "ok").sum()) if len(status) else 0,
+        models=dg.MetadataValue.json(table.groupby("building_id")["model"].first().value_counts().to_dict()
+                                     if len(table) else {}),
+        summary=buildings_line(building_summary(table), mesh.origin),
         simplified=int(status["simplified"].sum()) if len(status) and "simplified" in status else 0,
         per_building=dg.MetadataValue.md(status.to_markdown(index=False) if len(status) else "(no building regions)"),
     )

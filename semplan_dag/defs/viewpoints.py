@@ -16,12 +16,14 @@ from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
 def _class_asset(cls: str):
     @site_asset(name=f"viewpoints_{cls}", group="viewpoints", ops=("viewpoints.strips", "viewpoints.camera"),
-                params=("viewpoints", f"viewpoints_{cls}", "camera"),
+                params=("viewpoints", f"viewpoints_{cls}", "camera", *(("safety",) if cls == "building" else ())),
                 description=f"Flight-strip viewpoints on the {cls} surface and line targets.")
     def _asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame) -> dg.Output[pd.DataFrame]:
         params = sites.params(context.partition_key)
-        table = class_viewpoints(photo_targets, cls, params.viewpoints, params.camera)
+        table = class_viewpoints(photo_targets, cls, params.viewpoints, params.camera,
+                                 params.safety if cls == "building" else None)
         return versioned(table, views=len(table), strips=int(table["strip_id"].nunique()) if len(table) else 0,
+                         raised_low_views=int(table.attrs.get("raised_low_views", 0)),
                          distance_m=params.viewpoints.class_distance(cls))
 
     return _asset

@@ -246,6 +246,10 @@ class TargetParams(ParamGroup):
     ground_flatness_m: float = _p(1.0, 0.0, doc="max |distance| of a ground region's faces to its plane, m")
     vegetation_flatness_m: float = _p(3.0, 0.0, doc="same for vegetation, m")
     water_flatness_m: float = _p(0.5, 0.0, doc="same for water, m")
+    # Beyond the paper (no building left behind): a Polyfit model whose 90th-percentile distance to its
+    # region's samples exceeds this is poor (e.g. a courtyard block closed into a solid box); the 2.5D
+    # fallback replaces it when that fits better.
+    fallback_max_distance_m: float = _p(1.0, 0.0, lo_open=True, doc="poor Polyfit model beyond this p90 distance, m")
 
 
 @dataclass(frozen=True)
@@ -380,6 +384,45 @@ class ReportParams(ParamGroup):
 
 
 @dataclass(frozen=True)
+class ClosureParams(ParamGroup):
+    """`[closure]`: coverage closure after the sky-view step (beyond the paper; issue 14). The final safe
+    views are scored on area samples of every class's surface targets; samples with H < H_T are holes,
+    clustered into patches, and views around each patch's normal are added greedily (coverage gain per
+    cost) until each class's target is met or no safe candidate helps. Targets are fractions of the
+    target area with H >= H_T, per building for the building class, per class otherwise; 0 = no closure."""
+
+    section: ClassVar[str] = "closure"
+    building_target: float = _p(0.97, 0.0, 1.0, doc="per building")
+    ground_target: float = _p(0.90, 0.0, 1.0)
+    vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
+    water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
+    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the target samples")
+    patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
+    patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
+    distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
+    turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
+    image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
+    min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
+    min_gain_m2: float = _p(0.05, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+
+    def target(self, cls: str) -> float:
+        """Coverage target of a class (fraction of its target area with H >= H_T)."""
+        if cls not in PHOTO_CLASSES:
+            raise ParameterError(f"[closure] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
+        return getattr(self, f"{cls}_target")
+
+
+@dataclass(frozen=True)
+class ChecksParams(ParamGroup):
+    """`[checks]`: which plan checks veto the mission. Safety checks (clearance, legs, battery) always do;
+    a coverage shortfall after closure is a warning unless require_coverage."""
+
+    section: ClassVar[str] = "checks"
+    require_coverage: bool = False
+
+
+@dataclass(frozen=True)
 class SynthParams(ParamGroup):
     """`[synth]`: synthetic proxy-mesh generator (`semplan_ops.synthetic.generator`); not part of a site's plan.
     Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1])."""
@@ -401,6 +444,7 @@ class SynthParams(ParamGroup):
 GROUPS: tuple[type[ParamGroup], ...] = (
     SiteParams, MeshParams, SegmentationParams, FeatureParams, ClassificationParams, TargetParams,
     CameraParams, ViewpointParams, SafetyParams, SkyViewParams, RouteParams, MissionParams, ReportParams,
+    ClosureParams, ChecksParams,
 )
 SECTIONS: dict[str, type[ParamGroup]] = {g.section: g for g in GROUPS}
 
@@ -422,6 +466,8 @@ class PlanParams:
     route: RouteParams = field(default_factory=RouteParams)
     mission: MissionParams = field(default_factory=MissionParams)
     report: ReportParams = field(default_factory=ReportParams)
+    closure: ClosureParams = field(default_factory=ClosureParams)
+    checks: ChecksParams = field(default_factory=ChecksParams)
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any]) -> "PlanParams":

@@ -40,7 +40,7 @@ import shapely
 
 from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
                                             reconstructability, visibility)
 from semplan_ops.core.errors import InputError, ParameterError
@@ -450,13 +450,15 @@ def class_view_settings(params: ViewpointParams, cls: str) -> dict:
 
 
 def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),
-                     camera: CameraParams = CameraParams()) -> pd.DataFrame:
+                     camera: CameraParams = CameraParams(), safety: SafetyParams | None = None) -> pd.DataFrame:
     """Strip viewpoints of one class's surface and line targets -> viewpoint table (VIEW_COLUMNS).
 
     targets: the photo_targets table (geometry = WKB, LOCAL m). The class flies at
     params.class_distance(cls) with GSD = gsd_from_distance of it. view_id and strip_id are local to this
     table (0-based, in target order). Targets whose view pitch is outside the gimbal range get no views;
-    their count is in `df.attrs["skipped_out_of_gimbal"]`. Raises ParameterError for an unknown class.
+    their count is in `df.attrs["skipped_out_of_gimbal"]`. With `safety`, building views are made where
+    the safety shell can hold them (`hold_low_views`; count in `df.attrs["raised_low_views"]`). Raises
+    ParameterError for an unknown class.
     """
     d = params.class_distance(cls)
     _check_targets(targets)
@@ -482,7 +484,54 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
         offset += int(res["strip"].max()) + 1
     df = _table(parts)
     df.attrs["skipped_out_of_gimbal"] = skipped
+    if safety is not None and cls == "building":
+        df = hold_low_views(df, targets, safety, camera)
     return df
+
+
+def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyParams,
+                   camera: CameraParams = CameraParams()) -> pd.DataFrame:
+    """Building views that the safety shell could not hold, made safe when they are made (issue 14).
+
+    A facade view of Eq. (6) is as low as its sample; near the foot of a wall its 2 d_safe box reaches
+    into the ground, and the safety step (§3.5.1) would have to rotate or drop it. Every building view
+    lower than base + d_safe + cell_size_m (base = its building's lowest target vertex z, m; the DSM cell
+    of the ground beside a wall can hold that much more) is rotated upwards about its sample in its
+    vertical plane, keeping its distance, to that height (tilted down at its sample), unless that needs
+    more than max_rotation_deg or a pitch outside the gimbal range (then the safety step decides).
+    views: class_viewpoints table (LOCAL m). Returns a copy; attrs["raised_low_views"] = views raised.
+    """
+    out = views.copy()
+    out.attrs["raised_low_views"] = 0
+    bld = targets[targets["class"] == "building"]
+    if not len(out) or not len(bld):
+        return out
+    geoms = shapely.from_wkb(bld["geometry"].to_numpy())
+    zmin = np.array([shapely.get_coordinates(g, include_z=True)[:, 2].min() for g in geoms])
+    base = pd.Series(zmin).groupby(bld["building_id"].to_numpy()).min()
+    floor = out["building_id"].map(base).to_numpy(np.float64) + safety.d_safe + safety.cell_size_m
+    pos = out[["x", "y", "z"]].to_numpy(np.float64)
+    sample = out[["target_x", "target_y", "target_z"]].to_numpy(np.float64)
+    offset = pos - sample
+    dist = np.linalg.norm(offset, axis=1)
+    horizontal = np.hypot(offset[:, 0], offset[:, 1])
+    low = np.isfinite(floor) & (pos[:, 2] < floor) & (horizontal > 1e-9) & (dist > 0)
+    need = np.where(low, (floor - sample[:, 2]) / np.where(dist > 0, dist, 1.0), 0.0)
+    elev = np.arctan2(offset[:, 2], horizontal)
+    new_elev = np.arcsin(np.clip(need, -1.0, 1.0))
+    low &= (need < 1.0) & (np.degrees(new_elev - elev) <= safety.max_rotation_deg)
+    if not low.any():
+        return out
+    u = offset[low, :2] / horizontal[low, None]
+    new = sample[low] + np.column_stack([u * (dist[low] * np.cos(new_elev[low]))[:, None], dist[low] * np.sin(new_elev[low])])
+    pitch, yaw = pitch_yaw_from_direction(sample[low] - new, out["yaw_deg"].to_numpy(np.float64)[low])
+    ok = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
+    idx = np.flatnonzero(low)[ok]
+    out.loc[out.index[idx], ["x", "y", "z"]] = new[ok]
+    out.loc[out.index[idx], "pitch_deg"] = pitch[ok]
+    out.loc[out.index[idx], "yaw_deg"] = yaw[ok]
+    out.attrs["raised_low_views"] = int(len(idx))
+    return out
 
 
 def _d_max(classes: np.ndarray, params: ViewpointParams) -> np.ndarray:

@@ -33,18 +33,24 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     site = discover_sites(sites_dir)["e2e"]
 
     toml = sites_dir / "e2e" / "site.toml"
-    # A coverage requirement the plan cannot meet: the blocking check stops the mission files, names
-    # itself, and keeps doing so on the next plan (the mission is not written just because it is missing).
+    # A coverage requirement the plan cannot meet, made a veto by [checks] require_coverage: the blocking
+    # check stops the mission files, names itself, and keeps doing so on the next plan (the mission is
+    # not written just because it is missing).
     _set_key(toml, "report", "building_coverage_min", "0.999")
+    _set_key(toml, "checks", "require_coverage", "true")
     for _ in range(2):
         blocked = plan_site(defs, instance, site)
         assert not blocked.success and "building_coverage" in blocked.error
         assert not (artifacts / "flight_mission" / "e2e.files").exists()
-    # The small 80 m test site reaches ~0.91 building coverage (the demo ~0.99); require 0.85 here.
-    _set_key(toml, "report", "building_coverage_min", "0.85")
+    # By default a shortfall after coverage closure is a warning: the mission is written.
+    _set_key(toml, "checks", "require_coverage", "false")
+    warned = plan_site(defs, instance, site)
+    assert warned.success, warned.error
+    assert "flight_mission" in warned.planned and "aco_route" not in warned.planned
+    # ... and with the default threshold (no lowered coverage requirement) too
+    _set_key(toml, "report", "building_coverage_min", "0.95")
     run = plan_site(defs, instance, site)
     assert run.success, run.error
-    assert "flight_mission" in run.planned and "aco_route" not in run.planned
     out = tmp_path / "out"
     written = export_site(str(artifacts), site, out)
     for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
@@ -62,6 +68,9 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
                 "coverage_by_class", "min_clearance_m", "stage_seconds"):
         assert key in report, key
     assert report["n_images"] == len(views)
+    # every building has a model (Polyfit or a fallback) and a closure coverage; the CLI lines name them
+    assert report["buildings"] and all(b["model"] in ("polyfit", "2.5d", "segments") for b in report["buildings"])
+    assert report["plan_lines"][0].startswith(f"{len(report['buildings'])} building")
     assert report["min_clearance_m"] >= 5.0 - 1e-6
 
     stems = sorted({p.name.rsplit(".", 1)[0] for p in out.glob("mission*.waypoints")})

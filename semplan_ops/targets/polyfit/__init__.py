@@ -13,13 +13,14 @@ All coordinates are LOCAL metres (x east, y north, z up). Planes are stored as n
 
 from semplan_ops.targets.polyfit.arrangement import Candidates, candidate_faces
 from semplan_ops.targets.polyfit.assembly import model_edges_closed, model_mesh
-from semplan_ops.targets.polyfit.model import COLUMNS, reconstruct_building, reconstruct_buildings
+from semplan_ops.targets.polyfit.fallback import MODEL_KINDS, building_summary, buildings_line
+from semplan_ops.targets.polyfit.model import COLUMNS, choose_model, reconstruct_building, reconstruct_buildings
 from semplan_ops.targets.polyfit.planes import Planes, detect_planes, footprint_walls, merge_planes
 from semplan_ops.targets.polyfit.regions import (building_regions, face_adjacency, region_base_heights,
                                                  sample_region)
 from semplan_ops.targets.polyfit.selection import face_terms, select_faces
 
-__all__ = ["COLUMNS", "Candidates", "Planes", "building_regions", "candidate_faces", "detect_planes",
+__all__ = ["COLUMNS", "MODEL_KINDS", "Candidates", "Planes", "building_regions", "building_summary", "buildings_line", "choose_model", "candidate_faces", "detect_planes",
            "face_adjacency", "face_terms", "footprint_walls", "merge_planes", "model_edges_closed",
            "model_mesh", "reconstruct_building", "reconstruct_buildings", "region_base_heights",
            "sample_region", "select_faces"]

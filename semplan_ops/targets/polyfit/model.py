@@ -17,14 +17,15 @@ from semplan_ops.core.errors import BuildingWarning
 from semplan_ops.core.labels import BUILDING
 from semplan_ops.core.params import TargetParams
 from semplan_ops.targets.polyfit.arrangement import candidate_faces
+from semplan_ops.targets.polyfit.fallback import model_distance, prism_model, segment_model
 from semplan_ops.targets.polyfit.assembly import (_drop_degree2_vertices, _merge_coplanar, _newell,
                                                   _orient_outward, model_edges_closed)
 from semplan_ops.targets.polyfit.planes import Planes, detect_planes, footprint_walls, merge_planes
 from semplan_ops.targets.polyfit.regions import _check_mesh, building_regions, region_base_heights, sample_region
 from semplan_ops.targets.polyfit.selection import face_terms, select_faces
 
-#: Columns of the building polygon table.
-COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area"]
+#: Columns of the building polygon table (model = fallback.MODEL_KINDS, model_reason = why not Polyfit).
+COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area", "model", "model_reason"]
 
 
 
@@ -156,18 +157,22 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
 
     vertices (V, 3) float64 LOCAL m, faces (F, 3) int64, face_labels (F,) planner codes (3 = building).
     Returns (table, reports). table columns: building_id int64, face_id int64, vertices (list of [x, y, z]
-    LOCAL m, CCW seen from outside), nx, ny, nz (outward unit normal), area (m^2). reports: one dict per
+    LOCAL m, CCW seen from outside), nx, ny, nz (outward unit normal), area (m^2), model ("polyfit" |
+    "2.5d" | "segments", see `choose_model`: every region gets a model), model_reason. reports: one dict per
     connected building region: building_id, n_region_faces, n_points (samples), n_planes (incl. the
     ground plane and footprint walls), n_footprint_walls, n_candidates, milp_vars, milp_constraints,
     seconds, simplified (planes dropped to meet max_candidate_faces), status "ok" | "skipped" | "failed",
-    reason, base_z (m), milp_status ("optimal" | "limit" = time limit, best solution used), closed.
-    Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
+    reason, base_z (m), milp_status ("optimal" | "limit" = time limit, best solution used), closed (the
+    Polyfit run's), model, model_reason, model_distance_m, footprint_m2 (horizontal area of the model's
+    upward faces), height_m (region top above base), x, y (mean of the samples, LOCAL m). Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
     without building faces gives an empty table and a BuildingWarning.
     """
     vertices, faces, face_labels = _check_mesh(vertices, faces, face_labels)
     regions, rejections = building_regions(vertices, faces, face_labels, params)
     reports = [{"building_id": -1, "n_region_faces": r["faces"], **_empty_report(), "status": "skipped",
-                "reason": r["reason"]} for r in rejections]
+                "reason": r["reason"], "model": "none", "model_reason": f"not a building region: {r['reason']}",
+                "model_distance_m": float("inf"), "footprint_m2": r["area_m2"], "height_m": r["height_m"],
+                "x": float("nan"), "y": float("nan")} for r in rejections]
     if not (face_labels == BUILDING).any():
         warnings.warn("no building faces in the mesh: no building models", BuildingWarning, stacklevel=2)
     base = region_base_heights(vertices, faces, face_labels, regions) if regions else np.zeros(0)
@@ -175,11 +180,47 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
     for b, (region, base_z) in enumerate(zip(regions, base)):
         pts, nrm = sample_region(vertices, faces, region, params.sample_spacing_m, seed=b)
         polys, norms, rep = reconstruct_building(pts, nrm, base_z, params, seed=b)
-        reports.append({"building_id": b, "n_region_faces": int(len(region)), **rep})
-        if rep["status"] != "ok":
-            continue
+        polys, norms, fit = choose_model(pts, nrm, base_z, polys, norms, rep, params, seed=b)
+        up = [max(float(n[2]), 0.0) * _newell(p)[1] for p, n in zip(polys, norms)]
+        reports.append({"building_id": b, "n_region_faces": int(len(region)), **rep, **fit,
+                        "footprint_m2": float(sum(up)), "height_m": float(pts[:, 2].max() - base_z) if len(pts) else 0.0,
+                        "x": float(pts[:, 0].mean()) if len(pts) else float("nan"),
+                        "y": float(pts[:, 1].mean()) if len(pts) else float("nan")})
         for k, (p, n) in enumerate(zip(polys, norms)):
-            rows.append((b, k, p.tolist(), n[0], n[1], n[2], _newell(p)[1]))
+            rows.append((b, k, p.tolist(), n[0], n[1], n[2], _newell(p)[1], fit["model"], fit["model_reason"]))
     table = pd.DataFrame(rows, columns=COLUMNS)
     return table.astype({"building_id": "int64", "face_id": "int64", "nx": "float64", "ny": "float64",
-                         "nz": "float64", "area": "float64"}), reports
+                         "nz": "float64", "area": "float64", "model": "object", "model_reason": "object"}), reports
+
+
+def choose_model(points: np.ndarray, normals: np.ndarray, base_z: float, polys: list, norms: list, report: dict,
+                 params: TargetParams = TargetParams(), seed: int = 0) -> tuple[list, list, dict]:
+    """The building model of one region: Polyfit's (polys, norms with its `report`) when it succeeded and
+    lies within `fallback_max_distance_m` (p90) of the region's samples points (N, 3); else the 2.5D
+    prism (`fallback.prism_model`) if Polyfit failed or the prism fits better; else the region's plane
+    segments (`fallback.segment_model`). Returns (polygons, normals, fit) with fit = {model: "polyfit" |
+    "2.5d" | "segments" | "none", model_reason: "" or why Polyfit's model was not used, model_distance_m:
+    p90 distance of the samples to the chosen model (inf without one)}."""
+    poor = ""
+    dist = float("inf")
+    if report["status"] == "ok":
+        dist = model_distance(points, polys)
+        if dist <= params.fallback_max_distance_m:
+            return polys, norms, {"model": "polyfit", "model_reason": "", "model_distance_m": dist}
+        poor = (f"poor Polyfit model: p90 distance {dist:.2f} m > fallback_max_distance_m = "
+                f"{params.fallback_max_distance_m:g} m")
+    else:
+        poor = f"Polyfit {report['status']}: {report['reason']}"
+    pp, pn, why = prism_model(points, normals, base_z, params)
+    prism_dist = model_distance(points, pp) if pp else float("inf")
+    if pp and prism_dist < dist:
+        return pp, pn, {"model": "2.5d", "model_reason": poor, "model_distance_m": prism_dist}
+    if report["status"] == "ok":
+        return polys, norms, {"model": "polyfit", "model_distance_m": dist,
+                              "model_reason": f"{poor}; kept (2.5D p90 distance {prism_dist:.2f} m is not better)"}
+    sp, sn = segment_model(points, normals, params, seed)
+    if sp:
+        return sp, sn, {"model": "segments", "model_reason": f"{poor}; 2.5D: {why}",
+                        "model_distance_m": model_distance(points, sp)}
+    return [], [], {"model": "none", "model_reason": f"{poor}; 2.5D: {why}; no plane segments",
+                    "model_distance_m": float("inf")}

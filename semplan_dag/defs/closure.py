@@ -1,0 +1,41 @@
+"""Coverage closure (issue 14): views added where the final safe views leave reconstructability holes."""
+
+import dagster as dg
+import pandas as pd
+
+from semplan_dag.artifacts import ArrayBundle
+from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell
+from semplan_dag.defs.common import site_asset, table_preview, versioned
+from semplan_dag.sites import SiteStore
+from semplan_ops.safety.shell import ShellCollider
+from semplan_ops.viewpoints.closure import close_coverage, closure_lines
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
+
+@site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview"),
+            ops=("viewpoints.closure", "viewpoints.reconstructability", "safety.shell", "safety.skyview"),
+            description="The final views: the safe, sky-checked views plus views added around the patches "
+                        "they leave below the H threshold (each through the shell, sight-line, gimbal and "
+                        "sky-view tests); tables `views` and `patches` (what stayed open and why).")
+def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
+                     photo_targets: pd.DataFrame, proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
+                     building_polygons: pd.DataFrame) -> dg.Output[ArrayBundle]:
+    params = sites.params(context.partition_key)
+    mesh = bundle_to_mesh(proxy_mesh)
+    heights = {int(b): (float(lo), float(hi)) for b, lo, hi in
+               building_heights(building_polygons)[["building_id", "base_z", "top_z"]].itertuples(index=False)}
+    views, patches, summary = close_coverage(
+        sky_view_ratios, photo_targets, MeshRaycaster(mesh.vertices, mesh.faces),
+        ShellCollider(bundle_to_shell(dsm_shell)), heights, params.closure, params.viewpoints, params.camera,
+        params.safety, params.skyview)
+    lines = closure_lines(summary, patches, mesh.origin)
+    for line in lines:
+        context.log.info(line)
+    bundle = ArrayBundle(arrays={}, attrs={"summary": summary, "lines": lines},
+                         tables={"views": views, "patches": patches})
+    return versioned(bundle, views=len(views), views_added=dg.MetadataValue.json(summary["views_added"]),
+                     coverage_before=dg.MetadataValue.json(summary["coverage_before"]),
+                     coverage_after=dg.MetadataValue.json(summary["coverage_after"]),
+                     under_target=dg.MetadataValue.json(summary["groups_under_target"]),
+                     open_patches=summary["open_patches"], seconds=float(summary["seconds"]),
+                     patches=table_preview(patches[patches["status"] == "open"], 10))

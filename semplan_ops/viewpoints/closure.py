@@ -1,0 +1,424 @@
+"""Coverage closure (beyond the paper; issue 14): close the holes the safety steps leave.
+
+The planner is otherwise open-loop: views dropped or pushed away by the safety shell (§3.5.1) and the
+sky-view raise (§3.5.2) are never replaced. This stage scores the FINAL, safe views on grid samples of
+every class's surface targets (reconstructability H of Smith et al., `reconstructability`), finds the
+holes (H < H_T), clusters them into patches, and adds views:
+
+- candidates around each patch's mean normal n, aimed at the patch centre c: at f x d (f in
+  `distance_factors`, d the class distance) along n turned by `turn_steps_deg` in azimuth and tilted by
+  `tilt_steps_deg` in elevation;
+- each candidate passes the same tests as the planned views: gimbal pitch range, the safety shell
+  (view box of side 2 d_safe, `ShellCollider.boxes_collide`), the sight line to c
+  (`shell.sight_lines_blocked`) and, for low building views, the sky-view ratio (`skyview.sky_view_ratio`);
+- the survivors are chosen greedily by the decrease of the paper's deficit sum A_s (exp(H_T - H) - 1)+
+  over the hole samples per added cost (one image = `image_cost_m` of flight, plus the distance to the
+  nearest planned view), until every group (each building; each other class) meets its target
+  (`ClosureParams`) or no candidate adds anything. H is a sum over view pairs, so a sample no view sees
+  gains nothing from one view: then the candidate seeing the most deficit that another candidate also
+  sees is taken as a seed (as `strips.select_point_views` does).
+
+Patches that stay open get a reason: "gimbal limit" (no candidate within the gimbal range), "no safe
+pose" (all in the gimbal range hit the shell), "no sight line" (all safe ones have the shell between
+them and the patch), "sky view" (all low ones see too little sky), "no gain" (safe candidates exist
+but add nothing, e.g. the proxy mesh occludes the patch).
+
+All coordinates LOCAL metres.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+
+import numpy as np
+import pandas as pd
+import shapely
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+import scipy.sparse as sp
+
+from semplan_ops.core.labels import PHOTO_CLASSES
+from semplan_ops.core.params import (CameraParams, ClosureParams, SafetyParams, SkyViewParams,
+                                     ViewpointParams)
+from semplan_ops.core.errors import InputError
+from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
+from semplan_ops.safety.skyview import sky_view_ratio
+from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
+                                                       reconstructability, visibility)
+from semplan_ops.viewpoints.strips import _deficit, _views_for_plane, polygon_samples
+
+#: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
+OPEN_REASONS = ("gimbal limit", "no safe pose", "no sight line", "sky view", "no gain")
+#: Columns of the patch table.
+PATCH_COLUMNS = ("patch_id", "class", "building_id", "x", "y", "z", "nx", "ny", "nz", "hole_area_m2",
+                 "open_area_m2", "views_added", "status", "reason")
+#: Patch normals: holes whose normals differ by more than this are never in one patch.
+_PATCH_NORMAL_DEG = 30.0
+#: Elevation of candidate directions is kept within [-_MAX_DOWN_DEG, 90] deg (views from below a facade).
+_MAX_DOWN_DEG = 30.0
+
+
+def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
+                   samples_per_m2: float) -> dict:
+    """Grid samples (`strips.polygon_samples`, spacing 1 / sqrt(samples_per_m2) m) of the surface targets
+    of params.classes whose plane some view can face (gimbal range). Returns dict points (S, 3), normals
+    (S, 3), cls (S,) object, building_id (S,) int64, target_id (S,) int64, area_m2 (S,) (each sample's
+    share of its target's area)."""
+    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
+    spacing = 1.0 / math.sqrt(samples_per_m2)
+    out = {k: [] for k in ("points", "normals", "cls", "building_id", "target_id", "area_m2")}
+    for geom, n, c, b, t, a in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
+                                   surf[["nx", "ny", "nz"]].to_numpy(np.float64), surf["class"],
+                                   surf["building_id"].to_numpy(np.int64), surf["target_id"].to_numpy(np.int64),
+                                   surf["area_m2"].to_numpy(np.float64)):
+        n = n / np.linalg.norm(n)
+        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
+            continue
+        p = polygon_samples(geom, n, spacing)
+        k = len(p)
+        out["points"].append(p)
+        out["normals"].append(np.broadcast_to(n, p.shape))
+        out["cls"].append(np.full(k, c, dtype=object))
+        out["building_id"].append(np.full(k, b if c == "building" else -1, dtype=np.int64))
+        out["target_id"].append(np.full(k, t, dtype=np.int64))
+        out["area_m2"].append(np.full(k, a / max(k, 1)))
+    if not out["points"]:
+        return {"points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "cls": np.zeros(0, dtype=object),
+                "building_id": np.zeros(0, np.int64), "target_id": np.zeros(0, np.int64), "area_m2": np.zeros(0)}
+    return {k: np.concatenate(v) if k in ("cls", "building_id", "target_id", "area_m2") else np.vstack(v)
+            for k, v in out.items()}
+
+
+def hole_patches(points: np.ndarray, normals: np.ndarray, group: np.ndarray, link_m: float,
+                 cell_m: np.ndarray) -> np.ndarray:
+    """Cluster hole samples into patches -> (H,) int64 patch id (0..P-1).
+
+    points (H, 3), normals (H, 3) unit, group (H,) int (samples of different groups never share a
+    patch); holes within link_m of each other with normals within 30 deg are linked (connected
+    components), and each component is cut into cubes of side cell_m (H,) m so a patch stays within
+    about one image footprint."""
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    pairs = cKDTree(points).query_pairs(link_m, output_type="ndarray")
+    if len(pairs):
+        ok = (group[pairs[:, 0]] == group[pairs[:, 1]]) & \
+             (np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]) >= math.cos(math.radians(_PATCH_NORMAL_DEG)))
+        pairs = pairs[ok]
+    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])) if len(pairs) else
+                          (np.zeros(0), (np.zeros(0, int), np.zeros(0, int))), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    cell = np.floor(points / cell_m[:, None]).astype(np.int64)
+    _, patch = np.unique(np.column_stack([comp, cell]), axis=0, return_inverse=True)
+    return patch.ravel().astype(np.int64)
+
+
+def _candidate_directions(normal: np.ndarray, params: ClosureParams) -> np.ndarray:
+    """Unit directions (C, 3) from a patch centre towards its candidate views: the normal (3,) turned in
+    azimuth by turn_steps_deg and tilted in elevation by tilt_steps_deg (elevation kept in [-30, 90] deg)."""
+    elev0 = math.asin(max(-1.0, min(1.0, normal[2])))
+    az0 = math.atan2(normal[1], normal[0]) if math.hypot(normal[0], normal[1]) > 1e-6 else 0.0
+    tilt = np.radians(np.asarray(params.tilt_steps_deg, dtype=np.float64))
+    turn = np.radians(np.asarray(params.turn_steps_deg, dtype=np.float64))
+    if elev0 > math.radians(80.0):
+        # a roof-like patch: tilts go down from the vertical towards every turn direction and the four sides
+        turn = np.concatenate([turn, np.radians([90.0, 180.0, 270.0])])
+        tilt = -np.abs(tilt)
+    el, az = np.meshgrid(elev0 + tilt, az0 + turn, indexing="ij")
+    el = np.clip(el.ravel(), -math.radians(_MAX_DOWN_DEG), math.pi / 2)
+    az = az.ravel()
+    d = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return np.unique(np.round(d, 6), axis=0)
+
+
+def _empty_patches() -> pd.DataFrame:
+    return pd.DataFrame({c: pd.Series(dtype="object" if c in ("class", "status", "reason") else
+                                      ("int64" if c in ("patch_id", "building_id", "views_added") else "float64"))
+                         for c in PATCH_COLUMNS})
+
+
+def _coverage(ok: np.ndarray, keys: list, group: np.ndarray) -> dict:
+    return {k: float(np.mean(ok[group == g])) if np.any(group == g) else None for g, k in enumerate(keys)}
+
+
+def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster, collider: ShellCollider,
+                   building_heights: dict, params: ClosureParams = ClosureParams(),
+                   viewpoints: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                   safety: SafetyParams = SafetyParams(), skyview: SkyViewParams = SkyViewParams()
+                   ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+    """Add views that close the coverage holes of the final views (see the module docstring).
+
+    views: final safe views (sky_view_ratios table; dropped rows are ignored); targets: photo_targets;
+    raycaster: `MeshRaycaster` of the proxy; collider: `ShellCollider` of the DSM shell;
+    building_heights: building_id -> (base_z, top_z) m (for the sky-view test of low building views).
+
+    Returns (final views, patches, summary). final views: the kept input rows (all columns) plus the added
+    rows (capture "stop", strip_id -1, kind "surface", safety_status "unchanged", aimed at their patch
+    centre), view_id renumbered 0..N-1 in that order, with a column closure_patch (-1 for planned views).
+    patches: PATCH_COLUMNS, one row per hole patch: status "closed" (no hole area of >= min_patch_area_m2
+    left) or "open", reason (OPEN_REASONS, "target met" when its group reached its target first, or "").
+    summary: n_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
+    building_coverage_before / building_coverage_after {building_id: fraction}, targets {class: target},
+    groups_under_target [names], open_patches n, seconds.
+    """
+    t0 = time.perf_counter()
+    required = ["x", "y", "z", "pitch_deg", "yaw_deg", "class", "building_id"]
+    missing = [c for c in required if c not in views.columns]
+    if missing:
+        raise InputError(f"views: missing columns {missing}; expected the final viewpoint table")
+    kept = views[views["safety_status"] != "dropped"] if "safety_status" in views.columns else views
+    kept = kept.reset_index(drop=True)
+    s = target_samples(targets, viewpoints, camera, params.samples_per_m2)
+    pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
+    h_t = viewpoints.h_threshold
+    dist_of = {c: viewpoints.class_distance(c) for c in PHOTO_CLASSES}
+    d_max = viewpoints.d_max_factor * np.array([dist_of[c] for c in cls], dtype=np.float64)
+    pos0 = kept[["x", "y", "z"]].to_numpy(np.float64)
+    vis0 = visibility(pts, nrm, pos0, kept["pitch_deg"].to_numpy(np.float64), kept["yaw_deg"].to_numpy(np.float64),
+                      raycaster, camera, d_max if len(pts) else 1.0, viewpoints.ray_offset_m)
+    h = reconstructability(pts, nrm, pos0, vis0, d_max, h_cap=h_t) if len(pts) else np.zeros(0)
+    # groups: each building, each other class
+    keys = sorted({(c, int(b)) for c, b in zip(cls, bid)}, key=lambda k: (PHOTO_CLASSES.index(k[0]), k[1]))
+    gid = {k: i for i, k in enumerate(keys)}
+    group = np.array([gid[(c, int(b))] for c, b in zip(cls, bid)], dtype=np.int64)
+    target = np.array([params.target(c) for c, _ in keys])
+    n_in = np.bincount(group, minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
+    ok_before = h >= h_t
+    n_ok = np.bincount(group[ok_before], minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
+    need = n_ok < target * n_in - 1e-9
+    hole = np.flatnonzero(~ok_before & need[group])
+    patch = hole_patches(pts[hole], nrm[hole], group[hole], params.patch_link_m,
+                         params.patch_size_factor * np.array([dist_of[c] for c in cls[hole]]))
+    n_patch = int(patch.max()) + 1 if len(patch) else 0
+
+    # candidates per patch, through the gimbal, shell, sight-line and sky-view tests
+    reach = np.zeros(n_patch, dtype=np.int64)      # furthest test passed by any candidate (0..4)
+    cand_pos, cand_aim, cand_patch, cand_f = [], [], [], []
+    centre = np.zeros((n_patch, 3))
+    pnorm = np.zeros((n_patch, 3))
+    for p in range(n_patch):
+        rows = hole[patch == p]
+        c = pts[rows].mean(axis=0)
+        # the hole sample nearest the mean: the aim stays on the surface of a curved / split patch
+        c = pts[rows[np.argmin(np.linalg.norm(pts[rows] - c, axis=1))]]
+        n = nrm[rows].mean(axis=0)
+        n /= np.linalg.norm(n)
+        centre[p], pnorm[p] = c, n
+        d = dist_of[cls[rows[0]]]
+        dirs = _candidate_directions(n, params)
+        for f in params.distance_factors:
+            if f * d <= safety.d_safe:
+                continue
+            cand_pos.append(c + f * d * dirs)
+            cand_aim.append(np.broadcast_to(c, dirs.shape))
+            cand_patch.append(np.full(len(dirs), p))
+            cand_f.append(np.full(len(dirs), f))
+    if cand_pos:
+        cpos, caim = np.vstack(cand_pos), np.vstack(cand_aim)
+        cpatch, cfac = np.concatenate(cand_patch), np.concatenate(cand_f)
+    else:
+        cpos = caim = np.zeros((0, 3))
+        cpatch, cfac = np.zeros(0, np.int64), np.zeros(0)
+    pitch, yaw = pitch_yaw_from_direction(caim - cpos) if len(cpos) else (np.zeros(0), np.zeros(0))
+    alive = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
+    np.maximum.at(reach, cpatch[alive], 1)
+    alive[alive] = ~collider.boxes_collide(cpos[alive], safety.d_safe)
+    np.maximum.at(reach, cpatch[alive], 2)
+    alive[alive] = ~sight_lines_blocked(collider, cpos[alive], caim[alive])
+    np.maximum.at(reach, cpatch[alive], 3)
+    sky = np.full(len(cpos), np.nan)
+    pcls = np.array([cls[hole[patch == p][0]] for p in range(n_patch)], dtype=object)
+    pbid = np.array([bid[hole[patch == p][0]] for p in range(n_patch)], dtype=np.int64)
+    low = np.zeros(len(cpos), dtype=bool)
+    for i in np.flatnonzero(alive):
+        b = int(pbid[cpatch[i]])
+        if pcls[cpatch[i]] == "building" and b in building_heights:
+            base, top = building_heights[b]
+            low[i] = cpos[i, 2] - base < skyview.height_fraction * (top - base)
+    if low.any():
+        sky[low] = sky_view_ratio(raycaster, cpos[low], skyview.resolution_px)
+        alive[low] = sky[low] >= skyview.min_ratio
+    np.maximum.at(reach, cpatch[alive], 4)
+    live = np.flatnonzero(alive)
+    cpos, pitch, yaw, cpatch, cfac, caim, sky = (cpos[live], pitch[live], yaw[live], cpatch[live], cfac[live],
+                                                 caim[live], sky[live])
+
+    # greedy choice over the hole samples
+    chosen = []
+    hs = hole
+    if len(cpos) and len(hs):
+        allpos = np.vstack([pos0, cpos])
+        n0 = len(pos0)
+        vis = visibility(pts[hs], nrm[hs], allpos, np.concatenate([kept["pitch_deg"].to_numpy(np.float64), pitch]),
+                         np.concatenate([kept["yaw_deg"].to_numpy(np.float64), yaw]), raycaster, camera,
+                         d_max[hs], viewpoints.ray_offset_m)
+        csc = vis.tocsc()
+        indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+        selected = np.zeros(len(allpos), dtype=np.bool_)
+        selected[:n0] = True
+        hh = h[hs].copy()
+        area = s["area_m2"][hs]
+        grp = group[hs]
+        sub_p, sub_n, sub_d = pts[hs], nrm[hs], d_max[hs]
+        nearest = cKDTree(pos0).query(cpos)[0] if n0 else np.zeros(len(cpos))
+        cost = params.image_cost_m + nearest
+        n_cand = np.asarray(vis[:, n0:].sum(axis=1)).ravel()
+
+        def col_rows(v):
+            r = csc.indices[csc.indptr[v]:csc.indptr[v + 1]].astype(np.int64)
+            return r[(hh[r] < h_t) & need[grp[r]]]
+
+        def gain(v):
+            r = col_rows(v)
+            delta = _gain_rows(r, v, indptr, indices, selected, sub_p, sub_n, allpos, sub_d, K1, ALPHA1, K3, ALPHA3)
+            g = float(np.sum(area[r] * (_deficit(hh[r], h_t) - _deficit(hh[r] + delta, h_t))))
+            return g, r, delta
+
+        def seed(v):
+            r = col_rows(v)
+            return float(np.sum(area[r] * _deficit(hh[r], h_t) * (n_cand[r] >= 2)))
+
+        # lazy greedy on gain / cost: a popped entry is re-evaluated (gains shrink as holes close and
+        # groups meet their targets); candidates sharing samples with a chosen view are re-pushed (their
+        # pair gains with it grow)
+        heap = [(-gain(v)[0] / cost[v - n0], v) for v in range(n0, len(allpos))]
+        heapq.heapify(heap)
+        while need.any():
+            v = -1
+            while heap:
+                _, u = heapq.heappop(heap)
+                if selected[u]:
+                    continue
+                g, r, delta = gain(u)
+                if g < params.min_gain_m2:
+                    continue
+                score = g / cost[u - n0]
+                if not heap or score >= -heap[0][0] - 1e-12:
+                    v = u
+                    break
+                heapq.heappush(heap, (-score, u))
+            if v < 0:
+                open_ = np.flatnonzero(~selected[n0:]) + n0
+                scores = np.array([seed(u) for u in open_]) if len(open_) else np.zeros(0)
+                if not len(scores) or scores.max() < params.min_gain_m2:
+                    break
+                v = int(open_[np.argmax(scores / cost[open_ - n0])])
+                _, r, delta = gain(v)
+            selected[v] = True
+            chosen.append(v - n0)
+            was_ok = hh[r] >= h_t
+            hh[r] += delta
+            n_cand[r] -= 1
+            crossed = r[(hh[r] >= h_t) & ~was_ok]
+            np.add.at(n_ok, grp[crossed], 1)
+            need = n_ok < target * n_in - 1e-9
+            touched = np.unique(vis[r].indices)
+            for u in touched[touched >= n0]:
+                if not selected[u]:
+                    heapq.heappush(heap, (-gain(u)[0] / cost[u - n0], int(u)))
+        h[hs] = hh
+    chosen = np.asarray(chosen, dtype=np.int64)
+
+    # the final table
+    final = kept.copy()
+    final["closure_patch"] = np.int64(-1)
+    if len(chosen):
+        p_of = cpatch[chosen]
+        dist = cfac[chosen] * np.array([dist_of[c] for c in pcls[p_of]])
+        rows = {c: _default(final[c], len(chosen)) for c in final.columns}
+        rows.update(x=cpos[chosen, 0], y=cpos[chosen, 1], z=cpos[chosen, 2], pitch_deg=pitch[chosen],
+                    yaw_deg=yaw[chosen], target_x=caim[chosen, 0], target_y=caim[chosen, 1], target_z=caim[chosen, 2],
+                    target_nx=pnorm[p_of, 0], target_ny=pnorm[p_of, 1], target_nz=pnorm[p_of, 2],
+                    gsd_m=gsd_from_distance(dist, camera), distance_m=dist, strip_id=np.full(len(chosen), -1),
+                    strip_order=np.full(len(chosen), -1), building_id=pbid[p_of], closure_patch=p_of,
+                    **{"class": pcls[p_of], "kind": np.full(len(chosen), "surface", dtype=object)})
+        extra = {"capture": np.full(len(chosen), "stop", dtype=object),
+                 "safety_status": np.full(len(chosen), "unchanged", dtype=object),
+                 "safety_reason": np.full(len(chosen), "", dtype=object), "rotation_deg": np.zeros(len(chosen)),
+                 "distance_factor": cfac[chosen], "clearance_m": collider.clearance(cpos[chosen]),
+                 "sky_ratio_before": sky[chosen], "sky_ratio_after": sky[chosen], "raise_m": np.zeros(len(chosen)),
+                 "sky_status": np.where(np.isfinite(sky[chosen]), "ok", "not checked").astype(object),
+                 "target_id": _patch_target(s["target_id"][hole], patch, n_patch)[p_of]}
+        rows.update({k: v for k, v in extra.items() if k in final.columns})
+        final = pd.concat([final, pd.DataFrame(rows)[list(final.columns)]], ignore_index=True)
+        final = final.astype({c: kept[c].dtype for c in kept.columns if kept[c].dtype.kind in "iuf"})
+    final["view_id"] = np.arange(len(final), dtype=np.int64)
+
+    # patches and summary
+    ok_after = h >= h_t
+    patches = _empty_patches()
+    if n_patch:
+        spacing_area = s["area_m2"][hole]
+        hole_area = np.bincount(patch, weights=spacing_area, minlength=n_patch)
+        open_area = np.bincount(patch, weights=spacing_area * ~ok_after[hole], minlength=n_patch)
+        added = np.bincount(cpatch[chosen], minlength=n_patch) if len(chosen) else np.zeros(n_patch, np.int64)
+        still = open_area >= max(params.min_patch_area_m2, 1e-9)
+        met = ~need[np.array([group[hole[patch == p][0]] for p in range(n_patch)])]
+        reason = np.array([OPEN_REASONS[min(r, 4)] for r in reach], dtype=object)
+        reason = np.where(still & met, "target met", np.where(still, reason, ""))
+        patches = pd.DataFrame({"patch_id": np.arange(n_patch), "class": pcls, "building_id": pbid,
+                                "x": centre[:, 0], "y": centre[:, 1], "z": centre[:, 2],
+                                "nx": pnorm[:, 0], "ny": pnorm[:, 1], "nz": pnorm[:, 2],
+                                "hole_area_m2": hole_area, "open_area_m2": open_area,
+                                "views_added": added.astype(np.int64),
+                                "status": np.where(still, "open", "closed").astype(object), "reason": reason})
+    names = [c if b < 0 else f"building {b}" for c, b in keys]
+    before, after = _coverage(ok_before, names, group), _coverage(ok_after, names, group)
+    per_class = {c: (float(np.mean(ok_before[cls == c])), float(np.mean(ok_after[cls == c])))
+                 for c in PHOTO_CLASSES if np.any(cls == c)}
+    summary = {"n_samples": int(len(pts)), "n_views_in": int(len(kept)),
+               "views_added": {c: int(np.sum(pcls[cpatch[chosen]] == c)) if len(chosen) else 0 for c in per_class},
+               "coverage_before": {c: v[0] for c, v in per_class.items()},
+               "coverage_after": {c: v[1] for c, v in per_class.items()},
+               "building_coverage_before": {int(b): before[n] for (c, b), n in zip(keys, names) if c == "building"},
+               "building_coverage_after": {int(b): after[n] for (c, b), n in zip(keys, names) if c == "building"},
+               "targets": {c: params.target(c) for c in per_class},
+               "groups_under_target": [n for n, g in zip(names, range(len(keys))) if need[g] and target[g] > 0],
+               "open_patches": int((patches["status"] == "open").sum()),
+               "seconds": time.perf_counter() - t0}
+    return final, patches, summary
+
+
+def _patch_target(target_id: np.ndarray, patch: np.ndarray, n_patch: int) -> np.ndarray:
+    """Most frequent target id (n_patch,) among each patch's hole samples."""
+    out = np.full(n_patch, -1, dtype=np.int64)
+    for p in range(n_patch):
+        vals, counts = np.unique(target_id[patch == p], return_counts=True)
+        out[p] = vals[np.argmax(counts)]
+    return out
+
+
+def _default(column: pd.Series, n: int) -> np.ndarray:
+    """Fill values for a column of added views: NaN for floats, -1 for integers, "" otherwise."""
+    kind = column.dtype.kind
+    if kind == "f":
+        return np.full(n, np.nan)
+    if kind in "iu":
+        return np.full(n, -1, dtype=np.int64)
+    if kind == "b":
+        return np.zeros(n, dtype=bool)
+    return np.full(n, "", dtype=object)
+
+
+def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), max_patches: int = 5) -> list[str]:
+    """Plain-text lines of a closure summary for the CLI and the report: coverage before -> after and
+    views added per class, groups under target, and the largest open patches with reason and position
+    (x, y, z + origin, i.e. the input mesh's frame)."""
+    lines = []
+    for c in summary.get("coverage_after", {}):
+        lines.append(f"coverage closure {c}: {summary['coverage_before'][c]:.3f} -> {summary['coverage_after'][c]:.3f} "
+                     f"(target {summary['targets'][c]:.2f}), +{summary['views_added'].get(c, 0)} views")
+    under = summary.get("groups_under_target", [])
+    if under:
+        lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")
+    if len(patches):
+        op = patches[(patches["status"] == "open") & (patches["reason"] != "target met")]
+        op = op.sort_values("open_area_m2", ascending=False).head(max_patches)
+        for r in op.itertuples(index=False):
+            who = f"building {r.building_id}" if r.building_id >= 0 else r[1]
+            lines.append(f"open patch {r.patch_id} ({who}, {r.open_area_m2:.0f} m^2): {r.reason} at "
+                         f"{r.x + origin[0]:.1f}, {r.y + origin[1]:.1f}, {r.z + origin[2]:.1f}")
+    return lines

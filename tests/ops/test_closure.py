@@ -1,0 +1,132 @@
+"""No building left behind (Polyfit fallback) and coverage closure on hard scenes (issue 14)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import semplan_ops.targets.polyfit.model as polyfit_model
+from hard_scenes import courtyard_scene
+from semplan_ops.core.errors import InputError
+from semplan_ops.core.params import PlanParams
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
+from semplan_ops.safety.skyview import raise_low_views
+from semplan_ops.targets.decomposition import photo_targets
+from semplan_ops.targets.outlines import _empty_table
+from semplan_ops.targets.polyfit import building_summary, buildings_line, model_edges_closed, reconstruct_buildings
+from semplan_ops.viewpoints.closure import OPEN_REASONS, close_coverage, closure_lines
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
+
+P = PlanParams()
+
+
+def _empty_milp(cand, *args, **kwargs):
+    return np.zeros(len(cand.face_plane), bool), {"milp_vars": 0, "milp_constraints": 0, "milp_status": "empty",
+                                                  "objective": 0.0}
+
+
+def _heights(bp: pd.DataFrame) -> dict:
+    out = {}
+    for b, g in bp.groupby("building_id"):
+        z = np.concatenate([np.asarray(np.stack(v))[:, 2] for v in g["vertices"]])
+        out[int(b)] = (float(z.min()), float(z.max()))
+    return out
+
+
+def _plan(v, f, lab, bp):
+    """Building targets -> strips -> safety shell -> sky view: the final views before closure."""
+    tg = photo_targets(bp, _empty_table(), P.targets)
+    rc = MeshRaycaster(v, f)
+    views, _ = merge_viewpoints({"building": class_viewpoints(tg, "building", P.viewpoints, P.camera)}, tg, rc,
+                                P.viewpoints, P.camera)
+    col = ShellCollider(build_dsm_shell(v, f, P.safety.cell_size_m))
+    safe = adjust_viewpoints(views, col, P.safety)
+    kept = safe[safe["safety_status"] != "dropped"].reset_index(drop=True)
+    heights = _heights(bp)
+    hb = pd.DataFrame({"building_id": list(heights), "base_z": [a for a, _ in heights.values()],
+                       "top_z": [b for _, b in heights.values()]})
+    return tg, rc, col, safe, raise_low_views(kept, hb, rc, col, P.skyview, P.safety), heights
+
+
+@pytest.fixture(scope="module")
+def courtyard():
+    v, f, lab = courtyard_scene(seed=3)
+    bp, reports = reconstruct_buildings(v, f, lab, P.targets)
+    return (v, f, lab, bp, reports, *_plan(v, f, lab, bp))
+
+
+def test_empty_milp_gets_a_closed_2d5_fallback_and_views(courtyard, monkeypatch):
+    v, f, lab = courtyard[:3]
+    monkeypatch.setattr(polyfit_model, "select_faces", _empty_milp)
+    bp, reports = reconstruct_buildings(v, f, lab, P.targets)
+    built = [r for r in reports if r["building_id"] >= 0]
+    assert len(built) == 2 and {r["model"] for r in built} == {"2.5d"}
+    assert all("selected no faces (HiGHS: empty)" in r["model_reason"] for r in built)
+    for b, g in bp.groupby("building_id"):
+        assert model_edges_closed([np.asarray(np.stack(p)) for p in g["vertices"]])
+    summary = building_summary(bp)
+    # the courtyard block keeps its yard: footprint 40^2 - 20^2 m^2, height 15 m
+    block = min(summary, key=lambda s: s["x"])
+    assert block["footprint_m2"] == pytest.approx(1200.0, rel=0.05) and block["height_m"] == pytest.approx(15.0, abs=0.3)
+    house = max(summary, key=lambda s: s["x"])
+    assert house["footprint_m2"] == pytest.approx(66.0, rel=0.15)
+    line = buildings_line(summary, (1000.0, 2000.0, 0.0))
+    assert line.startswith("2 buildings: 2 fallback 2.5D (MILP empty) at 99")
+    tg = photo_targets(bp, _empty_table(), P.targets)
+    views = class_viewpoints(tg, "building", P.viewpoints, P.camera)
+    assert set(views["building_id"]) == set(bp["building_id"])
+    # facades of the yard get views (the yard's walls face inwards)
+    yard = (np.abs(views["target_x"] + 10) <= 10.5) & (np.abs(views["target_y"]) <= 10.5)
+    assert yard.sum() > 10
+
+
+def test_polyfit_models_the_courtyard_site(courtyard):
+    reports = courtyard[4]
+    assert [r["model"] for r in reports if r["building_id"] >= 0] == ["polyfit", "polyfit"]
+    assert all(r["model_distance_m"] < P.targets.fallback_max_distance_m for r in reports if r["building_id"] >= 0)
+
+
+def test_closure_adds_safe_views_and_closes_the_yard_above_target(courtyard):
+    v, f, lab, bp, reports, tg, rc, col, safe, final_in, heights = courtyard
+    # the shell drops the yard's corner views and moves a quarter of its wall views
+    yard = (np.abs(safe["target_x"] + 10) <= 11) & (np.abs(safe["target_y"]) <= 11)
+    status = safe.loc[yard, "safety_status"].value_counts()
+    assert status.get("dropped", 0) >= 8 and status.get("moved", 0) >= 8
+    block = max(heights, key=lambda b: heights[b][1])     # 15 m eaves; the house's ridge is 8.5 m
+    house = min(heights, key=lambda b: heights[b][1])
+    params = replace(P.closure, building_target=0.995)
+    final, patches, s = close_coverage(final_in, tg, rc, col, heights, params, P.viewpoints, P.camera, P.safety,
+                                       P.skyview)
+    assert s["building_coverage_before"][block] < 0.995 <= s["building_coverage_after"][block]
+    added = final[final["closure_patch"] >= 0]
+    assert len(added) == sum(s["views_added"].values()) > 0
+    assert list(final.columns) == [*final_in.columns, "closure_patch"]
+    in_yard = (np.abs(patches["x"] + 10) <= 10.5) & (np.abs(patches["y"]) <= 10.5)
+    assert (patches.loc[in_yard, "status"] == "closed").sum() >= 3
+    assert ((np.abs(added["x"] + 10) < 10) & (np.abs(added["y"]) < 10)).sum() >= 2
+    assert final["view_id"].tolist() == list(range(len(final)))
+    assert (added["strip_id"] == -1).all() and (added["class"] == "building").all()
+    # safe when made: the safety step would leave every added view where it is
+    again = adjust_viewpoints(added, col, P.safety)
+    assert (again["safety_status"] == "unchanged").all()
+    assert added["pitch_deg"].between(P.camera.gimbal_pitch_min_deg, P.camera.gimbal_pitch_max_deg).all()
+    # the house's west wall faces the block across 8 m: no pose 5 m clear of both is possible
+    stuck = patches[(patches["status"] == "open") & (patches["building_id"] == house)]
+    assert len(stuck) and set(stuck["reason"]) <= set(OPEN_REASONS)
+    assert (stuck["x"] < 19).all()
+    lines = closure_lines(s, patches, (1000.0, 0.0, 0.0))
+    assert any(line.startswith("open patch") and f"building {house}" in line and " at 101" in line for line in lines)
+
+
+def test_closure_without_holes_adds_nothing(courtyard):
+    tg, rc, col, safe, final_in, heights = courtyard[5:]
+    params = replace(P.closure, building_target=0.0, ground_target=0.0)
+    final, patches, s = close_coverage(final_in, tg, rc, col, heights, params, P.viewpoints, P.camera, P.safety,
+                                       P.skyview)
+    assert len(final) == len(final_in) and not len(patches) and s["views_added"] == {"building": 0}
+    with pytest.raises(InputError, match="missing columns"):
+        close_coverage(final_in.drop(columns=["yaw_deg"]), tg, rc, col, heights)
