@@ -157,7 +157,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
 
     Returns (final views, patches, summary). final views: the kept input rows (all columns) plus the added
     rows (capture "stop", strip_id -1, kind "surface", safety_status "unchanged", aimed at their patch
-    centre), view_id renumbered 0..N-1 in that order, with a column closure_patch (-1 for planned views).
+    centre) with view_ids after the largest planned one, and a column closure_patch (-1 for planned views).
     patches: PATCH_COLUMNS, one row per hole patch: status "closed" (no hole area of >= min_patch_area_m2
     left) or "open", reason (OPEN_REASONS, "target met" when its group reached its target first, or "").
     summary: n_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
@@ -165,7 +165,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     groups_under_target [names], open_patches n, seconds.
     """
     t0 = time.perf_counter()
-    required = ["x", "y", "z", "pitch_deg", "yaw_deg", "class", "building_id"]
+    required = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "class", "building_id"]
     missing = [c for c in required if c not in views.columns]
     if missing:
         raise InputError(f"views: missing columns {missing}; expected the final viewpoint table")
@@ -232,12 +232,12 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     sky = np.full(len(cpos), np.nan)
     pcls = np.array([cls[hole[patch == p][0]] for p in range(n_patch)], dtype=object)
     pbid = np.array([bid[hole[patch == p][0]] for p in range(n_patch)], dtype=np.int64)
-    low = np.zeros(len(cpos), dtype=bool)
-    for i in np.flatnonzero(alive):
-        b = int(pbid[cpatch[i]])
-        if pcls[cpatch[i]] == "building" and b in building_heights:
-            base, top = building_heights[b]
-            low[i] = cpos[i, 2] - base < skyview.height_fraction * (top - base)
+    # low building views (as skyview.raise_low_views checks them): below height_fraction of their building
+    base = np.array([building_heights.get(int(b), (np.nan, np.nan))[0] for b in pbid])
+    top = np.array([building_heights.get(int(b), (np.nan, np.nan))[1] for b in pbid])
+    cb, ct = base[cpatch], top[cpatch]
+    with np.errstate(invalid="ignore"):
+        low = alive & (pcls[cpatch] == "building") & (cpos[:, 2] - cb < skyview.height_fraction * (ct - cb))
     if low.any():
         sky[low] = sky_view_ratio(raycaster, cpos[low], skyview.resolution_px)
         alive[low] = sky[low] >= skyview.min_ratio
@@ -343,9 +343,10 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                  "sky_status": np.where(np.isfinite(sky[chosen]), "ok", "not checked").astype(object),
                  "target_id": _patch_target(s["target_id"][hole], patch, n_patch)[p_of]}
         rows.update({k: v for k, v in extra.items() if k in final.columns})
+        first = int(kept["view_id"].max()) + 1 if len(kept) else 0
+        rows["view_id"] = np.arange(first, first + len(chosen), dtype=np.int64)
         final = pd.concat([final, pd.DataFrame(rows)[list(final.columns)]], ignore_index=True)
         final = final.astype({c: kept[c].dtype for c in kept.columns if kept[c].dtype.kind in "iuf"})
-    final["view_id"] = np.arange(len(final), dtype=np.int64)
 
     # patches and summary
     ok_after = h >= h_t

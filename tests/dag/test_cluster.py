@@ -46,8 +46,7 @@ def cluster(tmp_path, small_site_params):
         shutil.copytree(REPO / package, code / package, ignore=shutil.ignore_patterns("__pycache__"))
     sites = tmp_path / "sites"
     for i, name in enumerate(SITES):
-        # coverage on these tiny sites is not what this test is about: the blocking coverage check is disabled
-        make_site(sites, name, 61 + i, small_site_params, "[report]\nbuilding_coverage_min = 0.0")
+        make_site(sites, name, 61 + i, small_site_params)
     env = {**os.environ, **MODEL_ENV, "PYTHONPATH": str(code), "SEMPLAN_SITES_DIR": str(sites), "SEMPLAN_ARTIFACTS": str(tmp_path / "artifacts"),
            "SEMPLAN_STATE_DIR": str(tmp_path / "state")}
     start = subprocess.run(["bash", str(CLUSTER), "start"], env=env, capture_output=True, text=True, timeout=300)

@@ -72,10 +72,11 @@ DESIGN_EDGES: dict[str, set[str]] = {
     "viewpoints": {f"viewpoints_{c}" for c in ("building", "ground", "vegetation", "water")},
     "safe_viewpoints": {"viewpoints", "dsm_shell"},
     "sky_view_ratios": {"safe_viewpoints", "proxy_mesh"},
-    "energy_graph": {"sky_view_ratios", "dsm_shell"},
+    "coverage_closure": {"sky_view_ratios", "photo_targets", "proxy_mesh", "dsm_shell"},
+    "energy_graph": {"coverage_closure", "dsm_shell"},
     "aco_route": {"energy_graph"},
     "flight_mission": {"aco_route"},
-    "plan_report": {"aco_route", "sky_view_ratios"},
+    "plan_report": {"aco_route", "coverage_closure"},
 }
 #: Deliberate deviation from DESIGN.md's table: the mission is written after the measured plan, whose
 #: blocking checks (clearance, battery, building coverage) guard it while the report itself is kept.
@@ -90,8 +91,8 @@ SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
 #: (plus the baselines, whose routes use the same energy model).
 ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric", "baseline_oblique"}
-#: Coverage on these tiny sites is not what this test is about: the report's blocking coverage check is disabled.
-SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
+#: Default parameters (a coverage shortfall is a warning, the mission is written).
+SITE_TOML = ""
 
 ASSET_GRAPH_QUERY = """
 query { assetNodes { assetKey { path } dependencyKeys { path } isMaterializable isObservable isPartitioned } }

@@ -46,8 +46,8 @@ with dg.DagsterInstance.get() as instance:
 sys.exit(0 if run.success else run.error)
 """
 KINDS = {".parquet": "table", ".zarr": "bundle", ".files": "files", ".json": "json", ".skops": "model"}
-#: Coverage on these tiny sites is not what these tests are about: the route's blocking coverage check is disabled.
-SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
+#: Default parameters (a coverage shortfall is a warning, the mission is written).
+SITE_TOML = ""
 STEP_LINE = re.compile(r"^  (\S+)\s+[\d.]+ s  (ok|FAILED)$")
 #: Assets that come before `viewpoints` in the DESIGN.md graph and must not re-run after the kill.
 BEFORE_VIEWPOINTS = {"proxy_mesh", "plane_segments", "segment_features", "segmented_mesh", "building_polygons",

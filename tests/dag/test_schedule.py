@@ -29,8 +29,7 @@ def test_schedule_requests_one_run_for_the_changed_site(tmp_path, isolated_state
     instance, _ = isolated_state
     sites_dir = tmp_path / "sites"
     for i, name in enumerate(("north", "south", "west")):
-        make_site(sites_dir, name, 41 + i, small_site_params,
-                  toml_extra="[report]\nbuilding_coverage_min = 0.5")
+        make_site(sites_dir, name, 41 + i, small_site_params)
     defs = build_definitions(str(sites_dir), str(tmp_path / "artifacts"), model=TEST_MODEL)
     sites = discover_sites(sites_dir)
     for site in sites.values():

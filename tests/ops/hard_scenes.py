@@ -22,9 +22,10 @@ def gable(eave, ridge, y0, half_width):
     return lambda x, y: eave + (ridge - eave) * np.clip(1.0 - np.abs(np.asarray(y) - y0) / half_width, 0.0, 1.0)
 
 
-def draped_scene(size_m: float, buildings: list, cell_m: float = 1.0, noise_m: float = 0.0, seed: int = 0):
+def draped_scene(size_m: float, buildings: list, cell_m: float = 1.0, noise_m: float = 0.0, seed: int = 0,
+                 terrain=None):
     """buildings: list of (mask(x, y) -> bool, roof(x, y) -> z). Returns (vertices (V, 3), faces (F, 3),
-    labels (F,)) of a size_m x size_m scene centred on (0, 0), ground at z = 0."""
+    labels (F,)) of a size_m x size_m scene centred on (0, 0), ground at z = terrain(x, y) (default 0)."""
     n = int(round(size_m / cell_m))
     edges = (np.arange(n + 1) - n / 2) * cell_m
     cx = (edges[:-1] + edges[1:]) / 2
@@ -39,7 +40,8 @@ def draped_scene(size_m: float, buildings: list, cell_m: float = 1.0, noise_m: f
         key = (i, j, o)
         if key not in vid:
             x, y = edges[i], edges[j]
-            z = 0.0 if o < 0 else float(buildings[o][1](np.array(x), np.array(y)))
+            z = float(buildings[o][1](np.array(x), np.array(y))) if o >= 0 else \
+                (float(terrain(np.array(x), np.array(y))) if terrain is not None else 0.0)
             vid[key] = len(verts)
             verts.append((x, y, z))
         return vid[key]
@@ -85,3 +87,32 @@ def courtyard_scene(noise_m: float = 0.03, seed: int = 0):
              flat(15.0))
     house = (lambda x, y: (x >= 18) & (x <= 29) & (np.abs(y - 5) <= 3), gable(6.0, 8.5, 5.0, 3.0))
     return draped_scene(80.0, [block, house], noise_m=noise_m, seed=seed)
+
+
+def street_scene(noise_m: float = 0.03, seed: int = 0):
+    """80 m site: two 15 m blocks (50 x 14 m, flat roofs) either side of a 9 m street, a 10 m L block and
+    a 60 m^2 mono-pitch shed (eaves 3 m, high side 5 m) 6 m from it."""
+    north = (lambda x, y: (np.abs(x) <= 25) & (y >= 4.5) & (y <= 18.5), flat(15.0))
+    south = (lambda x, y: (np.abs(x) <= 25) & (y <= -4.5) & (y >= -18.5), flat(15.0))
+    ell = (lambda x, y: ((x >= -30) & (x <= -10) & (y >= -36) & (y <= -28)) |
+           ((x >= -18) & (x <= -10) & (y >= -36) & (y <= -24.5)), flat(10.0))
+    shed = (lambda x, y: (x >= 2) & (x <= 12) & (y >= -36) & (y <= -30),
+            lambda x, y: 3.0 + 2.0 * (np.asarray(y) + 36.0) / 6.0)
+    return draped_scene(80.0, [north, south, ell, shed], noise_m=noise_m, seed=seed)
+
+
+def hillside_scene(noise_m: float = 0.03, seed: int = 0):
+    """80 m site on terrain rising 20 m from west to east: a 6-storey (19 m) block, two gable sheds and a
+    hipped-roof house, each founded at its own ground height."""
+    ground = lambda x, y: 10.0 + 20.0 * (np.asarray(x) / 80.0)  # noqa: E731
+
+    def on_ground(x0, roof):
+        return lambda x, y: ground(x0, 0.0) + roof(x, y)
+
+    block = (lambda x, y: (np.abs(x + 15) <= 10) & (np.abs(y - 10) <= 8), on_ground(-15, flat(19.0)))
+    shed1 = (lambda x, y: (np.abs(x - 15) <= 5) & (np.abs(y + 15) <= 4), on_ground(15, gable(3.0, 5.0, -15.0, 4.0)))
+    shed2 = (lambda x, y: (np.abs(x - 27) <= 5) & (np.abs(y + 15) <= 4), on_ground(27, gable(3.0, 5.0, -15.0, 4.0)))
+    hip = (lambda x, y: (np.abs(x - 20) <= 6) & (np.abs(y - 18) <= 5),
+           on_ground(20, lambda x, y: 6.0 + 2.5 * np.clip(1.0 - np.maximum(np.abs(np.asarray(x) - 20) / 6.0,
+                                                                           np.abs(np.asarray(y) - 18) / 5.0), 0, 1) * 2))
+    return draped_scene(80.0, [block, shed1, shed2, hip], noise_m=noise_m, seed=seed, terrain=ground)

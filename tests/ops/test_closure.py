@@ -108,7 +108,8 @@ def test_closure_adds_safe_views_and_closes_the_yard_above_target(courtyard):
     in_yard = (np.abs(patches["x"] + 10) <= 10.5) & (np.abs(patches["y"]) <= 10.5)
     assert (patches.loc[in_yard, "status"] == "closed").sum() >= 3
     assert ((np.abs(added["x"] + 10) < 10) & (np.abs(added["y"]) < 10)).sum() >= 2
-    assert final["view_id"].tolist() == list(range(len(final)))
+    assert final["view_id"].is_unique and (added["view_id"] > final_in["view_id"].max()).all()
+    assert final["view_id"].iloc[:len(final_in)].tolist() == final_in["view_id"].tolist()
     assert (added["strip_id"] == -1).all() and (added["class"] == "building").all()
     # safe when made: the safety step would leave every added view where it is
     again = adjust_viewpoints(added, col, P.safety)
@@ -130,3 +131,20 @@ def test_closure_without_holes_adds_nothing(courtyard):
     assert len(final) == len(final_in) and not len(patches) and s["views_added"] == {"building": 0}
     with pytest.raises(InputError, match="missing columns"):
         close_coverage(final_in.drop(columns=["yaw_deg"]), tg, rc, col, heights)
+
+
+def test_low_facade_views_are_made_where_the_shell_holds_them(courtyard):
+    v, f, lab, bp, reports, tg, rc, col = courtyard[:8]
+    plain = class_viewpoints(tg, "building", P.viewpoints, P.camera)
+    held = class_viewpoints(tg, "building", P.viewpoints, P.camera, P.safety)
+    raised = held["z"].to_numpy() != plain["z"].to_numpy()
+    assert held.attrs["raised_low_views"] == raised.sum() > 10
+    floor = min(h[0] for h in _heights(bp).values()) + P.safety.d_safe + P.safety.cell_size_m
+    assert (held.loc[raised, "z"] >= floor - 1e-6).all()
+    # same distance to the same sample, now looking down at it
+    d = lambda t: np.linalg.norm(t[["x", "y", "z"]].to_numpy() - t[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)  # noqa: E731
+    assert d(held)[raised] == pytest.approx(d(plain)[raised])
+    assert (held.loc[raised, "pitch_deg"] < plain.loc[raised, "pitch_deg"]).all()
+    moved = {name: (adjust_viewpoints(t, col, P.safety)["safety_status"] != "unchanged").sum()
+             for name, t in (("plain", plain), ("held", held))}
+    assert moved["held"] < 0.75 * moved["plain"]

@@ -1,0 +1,115 @@
+"""Benchmark of the coverage closure (issue 14) on varied sites: per site the buildings (model kind,
+closure coverage per building), the building coverage before -> after, views added and the closure
+stage time (median of --runs).
+
+The plan up to the sky-view step is made with semplan_ops directly, with the mesh's ground-truth labels
+as the segmentation (the closure's input does not depend on the classifier): plane segments -> terrain
+polygons, Polyfit (or fallback) building models -> photo targets -> strips (building strips with the
+safety shell's floor) -> merged views -> safety shell -> sky view -> `close_coverage`.
+
+Sites: the bundled demo, generated sites (`semplan_ops.synthetic.generator.generate_site`, and the
+styles of `semplan_ops.synthetic` when present), and the hard 2.5D scenes of tests/ops/hard_scenes.py
+(courtyard block + small gable house, a street canyon, a hillside).
+
+    .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "ops"))
+
+from hard_scenes import courtyard_scene, hillside_scene, street_scene  # noqa: E402
+from semplan_ops.core.labels import fold_sum_labels  # noqa: E402
+from semplan_ops.core.params import PlanParams  # noqa: E402
+from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell  # noqa: E402
+from semplan_ops.safety.skyview import raise_low_views  # noqa: E402
+from semplan_ops.segmentation.planes import segment_planes  # noqa: E402
+from semplan_ops.targets.decomposition import photo_targets  # noqa: E402
+from semplan_ops.targets.outlines import terrain_polygons  # noqa: E402
+from semplan_ops.targets.polyfit import building_summary, reconstruct_buildings  # noqa: E402
+from semplan_ops.viewpoints.closure import close_coverage  # noqa: E402
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster  # noqa: E402
+from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints  # noqa: E402
+
+
+def load(name: str):
+    """(vertices, faces, face_colors, planner labels) of a named site."""
+    if name == "demo":
+        from semplan_ops.core.mesh_io import load_mesh
+
+        m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply")
+        return m.vertices, m.faces, m.face_colors, fold_sum_labels(m.gt_labels)
+    if name.startswith("gen"):
+        from semplan_ops.synthetic.generator import generate_site
+
+        s = generate_site(int(name[3:]))
+        return s.vertices, s.faces, s.face_colors, fold_sum_labels(s.labels)
+    v, f, lab = {"courtyard": courtyard_scene, "street": street_scene, "hillside": hillside_scene}[name]()
+    colors = np.where((lab == 3)[:, None], [0.6, 0.5, 0.45], [0.35, 0.4, 0.3])
+    return v, f, colors, lab
+
+
+def plan_until_skyview(v, f, colors, lab, p: PlanParams):
+    seg = segment_planes(v, f, colors, p.segmentation)
+    terrain = terrain_polygons(v, f, seg.face_segment, seg.table(), lab, p.targets)
+    bp, _ = reconstruct_buildings(v, f, lab, p.targets)
+    tg = photo_targets(bp, terrain, p.targets)
+    rc = MeshRaycaster(v, f)
+    tables = {c: class_viewpoints(tg, c, p.viewpoints, p.camera, p.safety if c == "building" else None)
+              for c in p.viewpoints.classes}
+    views, _ = merge_viewpoints(tables, tg, rc, p.viewpoints, p.camera)
+    col = ShellCollider(build_dsm_shell(v, f, p.safety.cell_size_m))
+    safe = adjust_viewpoints(views, col, p.safety)
+    kept = safe[safe["safety_status"] != "dropped"].reset_index(drop=True)
+    heights = {}
+    for b, g in bp.groupby("building_id"):
+        z = np.concatenate([np.asarray(np.stack(x))[:, 2] for x in g["vertices"]])
+        heights[int(b)] = (float(z.min()), float(z.max()))
+    hb = pd.DataFrame({"building_id": list(heights), "base_z": [a for a, _ in heights.values()],
+                       "top_z": [b for _, b in heights.values()]})
+    final = raise_low_views(kept, hb, rc, col, p.skyview, p.safety)
+    return bp, tg, rc, col, safe, final, heights
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--sites", default="demo,gen1,gen2,courtyard,street,hillside")
+    args = ap.parse_args()
+    p = PlanParams()
+    print(f"{'site':<10} {'faces':>7} {'views':>6} {'dropped':>7} {'bld cov before->after':>22} {'added':>6} "
+          f"{'closure s':>9}  buildings (model: coverage after)")
+    for name in args.sites.split(","):
+        v, f, colors, lab = load(name)
+        t0 = time.perf_counter()
+        bp, tg, rc, col, safe, final_in, heights = plan_until_skyview(v, f, colors, lab, p)
+        prep = time.perf_counter() - t0
+        times, out = [], None
+        for _ in range(args.runs):
+            t = time.perf_counter()
+            out = close_coverage(final_in, tg, rc, col, heights, p.closure, p.viewpoints, p.camera, p.safety, p.skyview)
+            times.append(time.perf_counter() - t)
+        final, patches, s = out
+        cb, ca = s["coverage_before"].get("building", float("nan")), s["coverage_after"].get("building", float("nan"))
+        models = {b["building_id"]: b["model"] for b in building_summary(bp)}
+        per = ", ".join(f"{b}:{models.get(b, '?')}:{c:.2f}" for b, c in s["building_coverage_after"].items())
+        dropped = int((safe["safety_status"] == "dropped").sum())
+        open_ = patches[(patches["status"] == "open") & (patches["reason"] != "target met")] if len(patches) else patches
+        reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
+        print(f"{name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
+              f"{sum(s['views_added'].values()):>6} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
+              f"(plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
