@@ -12,7 +12,7 @@ from semplan_ops.mission.build import build_missions, mission_files_markdown
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
-@site_asset(group="mission", params=("mission", "site", "camera", "route"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
+@site_asset(group="mission", params=("mission", "site", "camera", "route", "checks"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
                  "mission.wpml", "mission.geojson", "core.geodesy"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
