@@ -23,7 +23,8 @@ from shapely.geometry.polygon import orient
 
 from semplan_ops.core.params import TargetParams
 from semplan_ops.evaluation.evaluate import mesh_distance
-from semplan_ops.targets.outlines import alpha_shape, plane_frame
+from semplan_ops.core.geometry import plane_axes
+from semplan_ops.targets.outlines import alpha_shape
 from semplan_ops.targets.polyfit.assembly import model_edges_closed, model_mesh
 from semplan_ops.targets.polyfit.planes import detect_planes, merge_planes
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
@@ -145,7 +146,7 @@ def segment_model(points: np.ndarray, normals: np.ndarray, params: TargetParams 
     for n, d, support in zip(planes.normal, planes.offset, planes.support):
         if normals[support].mean(axis=0) @ n < 0:
             n, d = -n, -d
-        e1, e2 = (a[0] for a in plane_frame(n[None, :]))
+        e1, e2 = plane_axes(n)
         pts = points[support]
         origin = -d * n
         uv = np.stack([(pts - origin) @ e1, (pts - origin) @ e2], axis=1)
