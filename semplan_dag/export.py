@@ -19,7 +19,7 @@ from semplan_dag.io_manager import load_artifact, parquet_bytes
 from semplan_dag.sites import SiteInputs
 
 VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
-                     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id"]
+                     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "capture"]
 ROUTE_COLUMNS = ["order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j"]
 
 
@@ -76,6 +76,10 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
         # the achieved GSD at the final pose (moved and raised views are farther than planned)
         distance = np.linalg.norm(photos[["x", "y", "z"]].to_numpy() - photos[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)
         photos["gsd_m"] = gsd_from_distance(distance, PlanParams.from_toml(site.params_file).camera)
+        # how each photo is finally taken is decided with the route (a strip on the move or a stop)
+        taken = route[route["view_id"] >= 0].set_index("view_id")
+        photos["capture"] = (photos["view_id"].map(taken["capture"]).fillna("stop") if "capture" in taken
+                             else "stop")
         _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
         _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]

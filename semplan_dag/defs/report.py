@@ -12,7 +12,7 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_viewpoints
+from semplan_ops.evaluation.baselines import geometric_viewpoints, oblique_scoring_params, oblique_viewpoints
 from semplan_ops.route.energy import EnergyModel
 from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
@@ -35,14 +35,15 @@ def _baseline(kind: str, context, sites: SiteStore, proxy_mesh: ArrayBundle, seg
     mesh = bundle_to_mesh(proxy_mesh)
     labels = evaluation_labels(mesh, segmented_mesh)
     if kind == "geometric":
-        views = geometric_viewpoints(mesh.vertices, mesh.faces, params.viewpoints, params.camera, face_labels=labels)
+        views = geometric_viewpoints(mesh.vertices, mesh.faces, params.viewpoints, params.camera, face_labels=labels,
+                                     report=params.report)
     else:
         views = oblique_viewpoints(mesh.vertices, mesh.faces, params.report, params.viewpoints, params.camera,
                                    face_labels=labels, raycaster=MeshRaycaster(mesh.vertices, mesh.faces))
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     safe = adjust_viewpoints(views, collider, params.safety)
     kept = safe[safe["safety_status"] != "dropped"].reset_index(drop=True)
-    planned = route_views(kept, collider, energy_graph["home"], params.safety.d_safe, params.route)
+    planned = route_views(kept, collider, energy_graph["home"], params.safety.d_safe, params.route, params.camera)
     summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
     bundle = ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"viewpoints": kept, "route": planned.table})
     return versioned(bundle, views_generated=len(views), views_kept=len(kept),
@@ -106,14 +107,22 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     samples = surface_samples(mesh.vertices, mesh.faces, params.report.samples_per_m2)
     model = EnergyModel.from_params(params.route)
 
-    def score(views, route, summary):
-        return evaluate_plan(mesh.vertices, mesh.faces, labels, views, route, summary, params.viewpoints,
+    def score(views, route, summary, viewpoint_params=params.viewpoints):
+        return evaluate_plan(mesh.vertices, mesh.faces, labels, views, route, summary, viewpoint_params,
                              params.camera, params.report, collider, raycaster, samples)
 
     plan = score(sky_view_ratios, aco_route, route_summary(aco_route, energy_graph["home"], model))
-    baselines = {name: score(b.tables["viewpoints"], b.tables["route"], b.attrs["summary"])
-                 for name, b in (("geometric", baseline_geometric), ("oblique", baseline_oblique))}
+    # The oblique flight is scored at its own distance (else its coverage is 0 by construction).
+    baselines = {"geometric": score(baseline_geometric.tables["viewpoints"], baseline_geometric.tables["route"],
+                                    baseline_geometric.attrs["summary"]),
+                 "oblique": score(baseline_oblique.tables["viewpoints"], baseline_oblique.tables["route"],
+                                  baseline_oblique.attrs["summary"],
+                                  oblique_scoring_params(params.viewpoints, params.report))}
     comparison = compare(plan, baselines)
+    comparison["comparison_lines"].append(
+        f"note: oblique coverage is scored with d_max = {params.viewpoints.d_max_factor:g} x its "
+        f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "
+        f"plan and the geometric baseline with d_max = {params.viewpoints.d_max_factor:g} x each class's distance")
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,

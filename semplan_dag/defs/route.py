@@ -15,7 +15,7 @@ from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, r
 from semplan_ops.safety.shell import ShellCollider
 
 
-@site_asset(group="route", params=("route", "safety", "site"), ops=("route.energy",),
+@site_asset(group="route", params=("route", "safety", "site", "camera"), ops=("route.energy",),
             description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
@@ -26,10 +26,12 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_r
     home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
                                  params.site.takeoff, mesh.origin), collider)
     model = EnergyModel.from_params(params.route)
-    graph = build_energy_graph(sky_view_ratios, collider, params.safety.d_safe, model, home)
+    graph = build_energy_graph(sky_view_ratios, collider, params.safety.d_safe, model, home, params.camera)
     finite = np.isfinite(graph.cost)
     return versioned(ArrayBundle(arrays=graph.to_arrays()), nodes=int(graph.n_nodes), photos=int(graph.n_photos),
+                     photos_on_move=int(graph.view_on_move.sum()), photo_stops=int(graph.n_stops),
                      strips=len(graph.strip_ids), detoured_legs=int(graph.n_detours),
+                     detours_around=int(graph.detour_around.sum()),
                      unreachable_legs=int((~finite).sum()), home=[float(v) for v in home])
 
 

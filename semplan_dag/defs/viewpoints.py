@@ -6,15 +6,39 @@ import dagster as dg
 import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
-from semplan_dag.convert import bundle_to_mesh
+from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
+from semplan_ops.viewpoints.sweeps import sweep_viewpoints
+
+#: Classes whose asset may fly sweeps (which of them do is `[viewpoints] sweep_classes`); they read the DSM.
+TERRAIN_CLASSES = ("ground", "vegetation", "water")
 
 
 def _class_asset(cls: str):
+    if cls in TERRAIN_CLASSES:
+        # Terrain classes: boustrophedon sweeps over the class's near-horizontal targets, the altitude
+        # following the DSM (viewpoints.sweeps); the rest of the class as flight strips.
+        @site_asset(name=f"viewpoints_{cls}", group="viewpoints",
+                    ops=("viewpoints.sweeps", "viewpoints.strips", "viewpoints.camera"),
+                    params=("viewpoints", f"viewpoints_{cls}", "camera"),
+                    description=f"Viewpoints of the {cls} targets: terrain sweeps (one boustrophedon pattern per "
+                                "region and altitude band, terrain-following) plus strips on the rest.")
+        def _sweep_asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
+                         dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+            params = sites.params(context.partition_key)
+            table = sweep_viewpoints(photo_targets, cls, bundle_to_shell(dsm_shell), params.viewpoints, params.camera)
+            return versioned(table, views=len(table), strips=int(table["strip_id"].nunique()) if len(table) else 0,
+                             distance_m=params.viewpoints.class_distance(cls),
+                             sweep_regions=int(table.attrs["sweep_regions"]),
+                             sweep_strips=int(table.attrs["sweep_strips"]),
+                             distance_capture=int((table["capture"] == "distance").sum()))
+
+        return _sweep_asset
+
     @site_asset(name=f"viewpoints_{cls}", group="viewpoints", ops=("viewpoints.strips", "viewpoints.camera"),
                 params=("viewpoints", f"viewpoints_{cls}", "camera"),
                 description=f"Flight-strip viewpoints on the {cls} surface and line targets.")

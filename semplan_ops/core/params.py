@@ -259,6 +259,11 @@ class CameraParams(ParamGroup):
     focal_length_m: float = _p(12.0e-3, 0.0, lo_open=True)
     gimbal_pitch_min_deg: float = _p(-90.0, -180.0, 0.0)
     gimbal_pitch_max_deg: float = _p(35.0, 0.0, 180.0)
+    # Capture on the move (strips with a fixed gimbal, distance-triggered): the strip speed is bounded by
+    # motion blur, speed x exposure <= 1/2 GSD, and by the shortest interval between two shots.
+    exposure_s: float = _p(1.0 / 1000.0, 0.0, 1.0, lo_open=True, doc="shutter time of a survey photo, s")
+    min_shot_interval_s: float = _p(0.7, 0.0, 60.0, lo_open=True,
+                                    doc="shortest interval between two photos, s (Mavic 3E ~0.7 s)")
 
 
 @dataclass(frozen=True)
@@ -280,12 +285,21 @@ class ViewpointParams(ParamGroup):
     nadir_tolerance_deg: float = _p(5.0, 0.0, 30.0, doc="surfaces this close to horizontal fly nadir, strip direction free")
     point_tilt_deg: float = _p(20.0, 0.0, 60.0, doc="tilt of 4 extra point-target candidates; 0 = Eq. (6) view only")
     ray_offset_m: float = _p(0.3, 0.0, doc="visibility rays start this far off the target plane (proxy-mesh noise)")
+    # Beyond the paper (issue 16): the nadir-photographed terrain of these classes is flown as a few
+    # boustrophedon sweeps (viewpoints.sweeps) instead of one set of strips per polygon.
+    sweep_classes: tuple = _p(("ground", "vegetation", "water"), doc="classes flown as terrain sweeps")
+    sweep_max_slope_deg: float = _p(30.0, 0.0, 60.0, doc="steeper surface targets keep their own strips")
+    sweep_band_m: float = _p(8.0, 0.0, lo_open=True, doc="adjacent polygons whose heights differ more are separate sweeps, m")
 
     def check(self):
-        unknown = [c for c in self.classes if c not in PHOTO_CLASSES]
-        if unknown:
-            raise ParameterError(f"[viewpoints] classes = {list(self.classes)}: unknown class {unknown[0]!r}; "
-                             f"known: {list(PHOTO_CLASSES)}")
+        for key in ("classes", "sweep_classes"):
+            unknown = [c for c in getattr(self, key) if c not in PHOTO_CLASSES]
+            if unknown:
+                raise ParameterError(f"[viewpoints] {key} = {list(getattr(self, key))}: unknown class {unknown[0]!r}; "
+                                     f"known: {list(PHOTO_CLASSES)}")
+        if "building" in self.sweep_classes:
+            raise ParameterError("[viewpoints] sweep_classes: 'building' cannot be swept (facades need their own "
+                                 "strips); use ground, vegetation, water")
 
     def multiplier(self, cls: str) -> float:
         if cls not in PHOTO_CLASSES:
@@ -339,7 +353,11 @@ class RouteParams(ParamGroup):
     usable_battery_fraction: float = _p(0.8, 0.0, 1.0, lo_open=True)
     calibrate_hover: bool = True
     climb_work: bool = True
-    photo_stop_s: float = _p(2.0, 0.0)
+    photo_stop_s: float = _p(2.0, 0.0, doc="hover per photo taken at a stop (not on the move), s")
+    # Beyond the paper (issue 16): charged by the solvers (not the energy) on each leg between two groups
+    # of views (a building, a terrain class), so the tour flies a building's strips as one loop and
+    # changes altitude band rarely. ~20 J is one metre of flight at the survey speed.
+    cluster_switch_j: float = _p(400.0, 0.0, doc="solver charge per switch between buildings / classes, J")
     solver: str = _p("aco", choices=("aco", "lkh"))
     aco_iterations: int = _p(500, 1)
     aco_ants: int = _p(20, 1)
@@ -376,6 +394,9 @@ class ReportParams(ParamGroup):
     samples_per_m2: float = _p(1.0, 0.0, lo_open=True)
     oblique_altitude_m: float = _p(50.0, 0.0, lo_open=True)
     oblique_tilt_deg: float = _p(45.0, 0.0, 90.0)
+    # The geometry-only baseline: what a photogrammetrist sets for a reconstruction flight (issue 16).
+    geometric_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, along strips")
+    geometric_side_overlap: float = _p(0.70, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, between strips")
     baselines: bool = True
 
 

@@ -3,16 +3,15 @@
 Both return viewpoint tables in the internal schema (`semplan_ops.viewpoints.strips.VIEW_COLUMNS`), so the
 same safety adjustment, energy graph and route solver fly them.
 
-- `geometric_viewpoints`, like Metashape's Plan Mission (§4.2.3): no semantics, every surface flown at
-  the building distance with the same overlaps. Faces are grouped by normal direction into orientation
-  bins (a nadir cap, then rings of 8 headings whose sectors are turned to centre on the site's main
-  wall directions) and, within a bin, into connected patches (a wall, a roof plane, the terrain); each
-  patch is cut into a grid of cells of the 15 m footprint's strip spacing (across) x sample spacing
-  (along) in the camera frame of the bin's mean normal, centred on the patch's extent, with
-  ceil(extent / spacing) cells along and one more across (so a patch's edges are seen by two strips,
-  the semantic planner's line rule). Every cell of a patch of at least 10 % of a footprint cell gets
-  one view at s + d n, s the area-weighted centroid of the cell's faces and n their area-weighted
-  (smoothed) normal; smaller patches (noise, slivers) none. Rows of cells form the flight strips.
+- `geometric_viewpoints`, what a photogrammetrist flies for a reconstruction (like Metashape's Plan
+  Mission, §4.2.3): no semantics, every surface at the building distance (15 m) with reconstruction
+  overlaps (80 % forward / 70 % side, `[report] geometric_*_overlap`). Faces are grouped by normal
+  direction into orientation bins (a nadir cap, then rings of 8 headings whose sectors are turned to
+  centre on the site's main wall directions); each bin is cut by one site-wide grid of cells (strip
+  spacing across x sample spacing along x strip spacing in depth, in the camera frame of the bin's mean
+  normal), so the number of views scales with the surface area. A cell holding a quarter of a cell's
+  area gets one view at s + d n, s the area-weighted centroid of its faces and n their area-weighted
+  (smoothed) normal. Rows of cells form the flight strips.
 - `oblique_viewpoints` (§4.2.2): a station grid at a fixed altitude above the site's ground, spaced by
   the nadir footprint with the configured overlaps, five photos per station (nadir and four obliques
   tilted by `oblique_tilt_deg` towards headings 0/90/180/270, as a sweeping gimbal or a five-lens
@@ -24,19 +23,18 @@ per-class statistics only; it does not steer the planning.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import open3d as o3d
 import pandas as pd
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
-from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_spacings
+from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_capture, strip_spacings
 from semplan_ops.core.errors import InputError
 
 #: Polar-angle limits (deg) of the normal-orientation rings: nadir cap, sloped roofs, facades, overhangs.
@@ -45,10 +43,8 @@ _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)
 _RING_HEADINGS = (1, 8, 8, 8)
 #: Width (deg) of a heading sector of the rings.
 _SECTOR_DEG = 45.0
-#: A patch gets views when its area is at least this fraction of a footprint cell (no sliver views).
-_MIN_CELL_FILL = 0.1
-#: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
-_CEIL_EPS = 1e-9
+#: A grid cell gets a view when it holds at least this fraction of a cell's area of surface.
+_MIN_CELL_FILL = 0.25
 _INT_COLUMNS = ("view_id", "strip_id", "strip_order", "target_id", "building_id")
 
 
@@ -113,59 +109,35 @@ def _group_ids(keys: np.ndarray) -> np.ndarray:
     return np.unique(keys, axis=0, return_inverse=True)[1].ravel()
 
 
-def surface_patches(faces, bins) -> np.ndarray:
-    """Connected patches of faces (F, 3) int sharing an edge and an orientation bin (F,) -> patch id (F,)
-    (dense, 0-based): one wall, one roof plane, one stretch of terrain."""
-    faces = np.asarray(faces, dtype=np.int64)
-    n = len(faces)
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    edges = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]], axis=2).reshape(-1, 2)
-    owner = np.repeat(np.arange(n), 3)
-    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
-    srt = np.argsort(key, kind="stable")
-    k, o = key[srt], owner[srt]
-    # Faces around one edge are consecutive after the sort: chain each to the next.
-    same = (k[1:] == k[:-1]) & (bins[o[1:]] == bins[o[:-1]])
-    graph = sp.coo_matrix((np.ones(int(same.sum())), (o[:-1][same], o[1:][same])), shape=(n, n))
-    return connected_components(graph, directed=False)[1].astype(np.int64)
-
-
-def _centred_cells(coord: np.ndarray, patch: np.ndarray, spacing: float, extra: int) -> np.ndarray:
-    """Cell index (N,) along one axis: ceil(extent / spacing) cells per patch, plus `extra` when the
-    extent is at least half a spacing (tiny patches, e.g. slices of a tree crown, get one), centred on
-    its extent."""
-    n_p = int(patch.max()) + 1
-    lo = np.full(n_p, np.inf)
-    hi = np.full(n_p, -np.inf)
-    np.minimum.at(lo, patch, coord)
-    np.maximum.at(hi, patch, coord)
-    width = hi - lo
-    count = np.maximum(1, np.ceil(width / spacing - _CEIL_EPS)).astype(np.int64) + extra * (width >= spacing / 2)
-    start = lo + ((hi - lo) - count * spacing) / 2
-    cell = np.floor((coord - start[patch]) / spacing).astype(np.int64)
-    return np.clip(cell, 0, count[patch] - 1)
-
-
 def _empty_table() -> pd.DataFrame:
     df = pd.DataFrame({c: pd.Series(dtype="float64") for c in VIEW_COLUMNS})
-    return df.astype({**{c: "int64" for c in _INT_COLUMNS}, "class": "object", "kind": "object"})
+    return df.astype({**{c: "int64" for c in _INT_COLUMNS}, "class": "object", "kind": "object",
+                      "capture": "object"})
 
 
 def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointParams(),
-                         camera: CameraParams = CameraParams(), face_labels=None) -> pd.DataFrame:
-    """Geometry-only viewpoints over the whole proxy surface (Metashape-like Plan Mission baseline).
+                         camera: CameraParams = CameraParams(), face_labels=None,
+                         report: ReportParams = ReportParams()) -> pd.DataFrame:
+    """Geometry-only viewpoints over the whole proxy surface (what a photogrammetrist flies: every
+    surface at the building distance, reconstruction overlaps).
 
     vertices (V, 3) float64 LOCAL m, faces (F, 3) int; every view at params.distance_m (the building
-    distance) from its surface with params.forward_overlap / side_overlap, aimed along -n of the
-    cell's smoothed normal. face_labels (F,) planner codes (optional) only fill the `class` column
-    (majority class by area of the cell's faces). Cells whose view pitch is outside the gimbal range
+    distance) from its surface with report.geometric_forward_overlap / geometric_side_overlap (80 % /
+    70 %), aimed along -n of the cell's smoothed normal. Faces are binned by orientation
+    (`orientation_bins`); within a bin, one site-wide grid in the camera frame of the bin's mean normal
+    -- strip spacing across x sample spacing along x strip spacing in depth -- cuts the surface into
+    cells, so the views scale with the surface area (noisy canopy patches share cells instead of
+    getting a strip each). A cell holding at least a quarter of a cell's area of surface gets one view
+    at s + d n (s the area-weighted centroid of its faces, n their area-weighted normal); the surface of
+    thinner cells is inside the neighbours' footprints. face_labels (F,) planner codes (optional) only
+    fill the `class` column (majority class by area). Cells whose view pitch is outside the gimbal range
     get no view. Returns the internal viewpoint table (kind "surface", target_id = cell id,
-    building_id -1, strip_id/strip_order along the rows of each patch's grid).
+    building_id -1, strip_id/strip_order along the grid rows of a bin and depth layer, capture by
+    `strips.strip_capture`).
     """
     vertices, faces, labels = _check_mesh(vertices, faces, face_labels)
     d = params.distance_m
-    strip_sp, sample_sp = strip_spacings(d, camera, params.forward_overlap, params.side_overlap)
+    strip_sp, sample_sp = strip_spacings(d, camera, report.geometric_forward_overlap, report.geometric_side_overlap)
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
@@ -189,39 +161,27 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
 
     f = np.flatnonzero(ok)
     b = bins[f]
-    patch = surface_patches(faces[f], b)
-    a_coord = np.einsum("ij,ij->i", centroid[f], right_b[b])
-    t_coord = np.einsum("ij,ij->i", centroid[f], up_b[b])
-    # Each patch's grid is centred on its extent: ceil(extent / spacing) cells along the strips and one
-    # more across them, so that the edges of a patch are seen by two strips (parallax), as the semantic
-    # planner's line rule does.
-    ia = _centred_cells(a_coord, patch, strip_sp, extra=1)
-    it = _centred_cells(t_coord, patch, sample_sp, extra=0)
-    cell = _group_ids(np.stack([patch, ia, it], axis=1))
+    ia = np.floor(np.einsum("ij,ij->i", centroid[f], right_b[b]) / strip_sp).astype(np.int64)
+    it = np.floor(np.einsum("ij,ij->i", centroid[f], up_b[b]) / sample_sp).astype(np.int64)
+    idp = np.floor(np.einsum("ij,ij->i", centroid[f], mean_n[b]) / strip_sp).astype(np.int64)
+    cell = _group_ids(np.stack([b, ia, it, idp], axis=1)) if len(f) else np.zeros(0, dtype=np.int64)
     n_cells = int(cell.max()) + 1 if len(cell) else 0
+    if n_cells == 0:
+        return _empty_table()
 
     w = area[f]
     cell_area = np.bincount(cell, w, n_cells)
     s = np.stack([np.bincount(cell, w * centroid[f, k], n_cells) for k in range(3)], axis=1) / cell_area[:, None]
     n = np.stack([np.bincount(cell, w * normal[f, k], n_cells) for k in range(3)], axis=1)
     n_len = np.linalg.norm(n, axis=1)
-    cell_bin = np.zeros(n_cells, dtype=np.int64)
-    cell_bin[cell] = b
-    cell_patch = np.zeros(n_cells, dtype=np.int64)
-    cell_patch[cell] = patch
-    cell_ia = np.zeros(n_cells, dtype=np.int64)
-    cell_ia[cell] = ia
-    cell_it = np.zeros(n_cells, dtype=np.int64)
-    cell_it[cell] = it
-    # Majority class by area.
+    key = np.zeros((n_cells, 4), dtype=np.int64)
+    key[cell] = np.stack([b, ia, it, idp], axis=1)
+    cell_bin = key[:, 0]
     codes = np.unique(labels)
     by_class = np.stack([np.bincount(cell, w * (labels[f] == c), n_cells) for c in codes], axis=1)
     cell_code = codes[np.argmax(by_class, axis=1)]
 
-    # Cells of a patch big enough for a view of its own all get one (its edges included); smaller
-    # patches (noise, slivers) none.
-    patch_area = np.bincount(patch, w)
-    keep = (patch_area[cell_patch] >= _MIN_CELL_FILL * strip_sp * sample_sp) & (n_len > 1e-9)
+    keep = (cell_area >= _MIN_CELL_FILL * strip_sp * sample_sp) & (n_len > 1e-9)
     n[keep] /= n_len[keep, None]
     pitch, yaw = pitch_yaw_from_direction(-n[keep], fallback_yaw_deg=yaw_b[cell_bin[keep]]) if keep.any() \
         else (np.zeros(0), np.zeros(0))
@@ -238,10 +198,11 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     samples = s[idx]
     positions = samples + d * n_sel
 
-    # Strips: the cells of one patch and one across index, consecutive along the strip.
-    row_key = np.stack([cell_patch[idx], cell_ia[idx]], axis=1)
-    order = np.lexsort((cell_it[idx], row_key[:, 1], row_key[:, 0]))
-    rk, it_o = row_key[order], cell_it[idx][order]
+    # Strips: the cells of one bin, across index and depth layer, consecutive along the strip.
+    row_key = key[idx][:, [0, 1, 3]]
+    it_sel = key[idx, 2]
+    order = np.lexsort((it_sel, row_key[:, 2], row_key[:, 1], row_key[:, 0]))
+    rk, it_o = row_key[order], it_sel[order]
     same_row = np.r_[False, np.all(rk[1:] == rk[:-1], axis=1)]
     contiguous = same_row & (np.r_[0, np.diff(it_o)] <= 1)
     strip = np.cumsum(~contiguous) - 1
@@ -257,7 +218,18 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
         "gsd_m": np.full(m, float(gsd_from_distance(d, camera))), "strip_id": strip.astype(np.int64),
         "strip_order": strip_order.astype(np.int64), "target_id": idx[o].astype(np.int64),
         "building_id": np.full(m, -1, dtype=np.int64), "distance_m": np.full(m, d),
+        "capture": strip_capture(strip, pitch[o], yaw[o]),
     })[list(VIEW_COLUMNS)]
+
+
+def oblique_scoring_params(params: ViewpointParams, report: ReportParams) -> ViewpointParams:
+    """The viewpoint parameters the oblique baseline is scored with: every class at its own flying
+    distance (report.oblique_altitude_m), so d_max = d_max_factor x that altitude. Scored at the building
+    distance its views would all lie beyond d_max (coverage 0 by construction); this way its coverage
+    says how completely it reconstructs the site at its coarser GSD (compare the GSD rows)."""
+    alt = report.oblique_altitude_m
+    return dataclasses.replace(params, distance_m=alt, building_multiplier=1.0, ground_multiplier=1.0,
+                               vegetation_multiplier=1.0, water_multiplier=1.0)
 
 
 def site_ground_z(vertices, faces, face_labels=None) -> float:
@@ -337,4 +309,5 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
         "gsd_m": np.full(m, float(gsd_from_distance(alt, camera))), "strip_id": strip,
         "strip_order": strip_order.astype(np.int64), "target_id": np.full(m, -1, dtype=np.int64),
         "building_id": np.full(m, -1, dtype=np.int64), "distance_m": np.full(m, alt),
+        "capture": strip_capture(strip, pitch, yaw),
     })[list(VIEW_COLUMNS)]

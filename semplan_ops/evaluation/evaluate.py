@@ -242,19 +242,21 @@ _FIGURE_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_lengt
                 "coverage_by_class", "min_clearance_m")
 
 
-#: Acceptance targets of the comparison (issue 9, after the paper's -30.5 % images / -37.7 % energy).
-MAX_IMAGES_RATIO = 0.70
-MAX_ENERGY_RATIO = 0.63
+#: Acceptance targets of the comparison against the geometry-only baseline (issue 16): images and the
+#: energy of the paper's distance-proportional model (§3.6; the same model for both plans, so its ratio
+#: is the ratio of the distances flown).
+MAX_IMAGES_RATIO = 0.45
+MAX_ENERGY_RATIO = 0.50
 #: Non-building classes may lose at most this much coverage against the geometric baseline.
-COVERAGE_TOLERANCE = 0.05
+COVERAGE_TOLERANCE = 0.03
 #: Building GSD must be at least this many times finer than oblique photogrammetry's.
 MIN_OBLIQUE_GSD_RATIO = 3.0
 
 
 def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "oblique") -> dict:
     """The comparison's acceptance targets -> {target: {"value", "limit", "ok"}} for the baselines present:
-    images and energy ratio vs `geometric` (<= 0.70, <= 0.63), building coverage >= the geometric
-    baseline's, other classes' coverage no more than 0.05 below it, building GSD median >= 3x finer
+    images ratio and paper-model energy ratio vs `geometric` (<= 0.45, <= 0.50), building coverage >= the
+    geometric baseline's, other classes' coverage no more than 0.03 below it, building GSD median >= 3x finer
     than `oblique`. A missing figure gives ok = False with value None."""
     base = comparison["baselines"]
     out = {}
@@ -265,7 +267,7 @@ def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "o
     if geometric in base:
         g = base[geometric]
         put("images_ratio", g["images_ratio"], MAX_IMAGES_RATIO, lambda x: x <= MAX_IMAGES_RATIO)
-        put("energy_ratio", g["energy_ratio"], MAX_ENERGY_RATIO, lambda x: x <= MAX_ENERGY_RATIO)
+        put("energy_ratio_paper_model", g["paper_energy_ratio"], MAX_ENERGY_RATIO, lambda x: x <= MAX_ENERGY_RATIO)
         for c, d in g["coverage_delta"].items():
             limit = 0.0 if c == "building" else -COVERAGE_TOLERANCE
             put(f"coverage_delta_{c}", d, limit, lambda x, lim=limit: x >= lim)
@@ -278,7 +280,8 @@ def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "o
 def compare(plan: dict, baselines: dict[str, dict]) -> dict:
     """Plan vs baselines (`evaluate_plan` dicts).
 
-    Returns {"baselines": {name: {images_ratio, energy_ratio, path_ratio (plan / baseline),
+    Returns {"baselines": {name: {images_ratio, energy_ratio (our calibrated model, hover at stops),
+    paper_energy_ratio (the paper's distance-proportional model, no hover: = path_ratio), path_ratio (plan / baseline),
     coverage_delta {class: plan - baseline}, gsd_median_ratio {class: baseline median / plan median,
     > 1 = plan finer}, figures {the baseline's n_images, energy_wh, battery_pct, n_sorties,
     path_length_m, images_by_class, coverage_by_class, min_clearance_m}, gsd_median_m {class: m}}},
@@ -299,6 +302,7 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
             gsd[c] = ratio(b.get("median_m"), g["median_m"]) if g["median_m"] and b.get("median_m") else None
         entry = {"images_ratio": ratio(plan["n_images"], base["n_images"]),
                  "energy_ratio": ratio(plan["energy_wh"], base["energy_wh"]),
+                 "paper_energy_ratio": ratio(plan["path_length_m"], base["path_length_m"]),
                  "path_ratio": ratio(plan["path_length_m"], base["path_length_m"]),
                  "coverage_delta": cov, "gsd_median_ratio": gsd,
                  "figures": {k: base[k] for k in _FIGURE_KEYS},
@@ -306,7 +310,9 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
         out[name] = entry
         lines.append(
             f"vs {name}: images {plan['n_images']} / {base['n_images']} = {_fmt(entry['images_ratio'])}x, "
-            f"energy {plan['energy_wh']:.1f} / {base['energy_wh']:.1f} Wh = {_fmt(entry['energy_ratio'])}x")
+            f"energy (paper model = path {plan['path_length_m']:.0f} / {base['path_length_m']:.0f} m) "
+            f"{_fmt(entry['paper_energy_ratio'])}x, energy (calibrated, hover at stops) "
+            f"{plan['energy_wh']:.1f} / {base['energy_wh']:.1f} Wh = {_fmt(entry['energy_ratio'])}x")
         lines.append(f"  coverage (plan - {name}): " + ", ".join(
             f"{c} {plan['coverage_by_class'][c]:.3f} - {base['coverage_by_class'][c]:.3f} = {d:+.3f}"
             for c, d in cov.items()))
@@ -315,7 +321,13 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
     acc = acceptance({"baselines": out})
     lines += [f"target {k}: {_fmt(a['value'])} (limit {a['limit']:g}) {'met' if a['ok'] else 'MISSED'}"
               for k, a in acc.items()]
-    return {"baselines": out, "comparison_lines": lines, "acceptance": acc}
+    result = {"baselines": out, "comparison_lines": lines, "acceptance": acc}
+    if "geometric" in out:
+        g = out["geometric"]
+        # The headline (issue 16): the three ratios against what a user would otherwise fly.
+        result["headline"] = {"baseline": "geometric", "energy_ratio_paper_model": g["paper_energy_ratio"],
+                              "images_ratio": g["images_ratio"], "coverage_delta_by_class": g["coverage_delta"]}
+    return result
 
 
 def _fmt(x) -> str:

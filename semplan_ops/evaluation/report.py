@@ -97,6 +97,7 @@ def comparison_rows(evaluation: dict, comparison: dict) -> tuple[list[str], list
 
     rows = [
         row("images", lambda p: p["n_images"], num("d"), ratio("images_ratio")),
+        row("energy, paper model (~ path)", lambda p: p["path_length_m"], num(".0f"), ratio("paper_energy_ratio")),
         row("energy (Wh)", lambda p: p["energy_wh"], num(".1f"), ratio("energy_ratio")),
         row("battery (%)", lambda p: p["battery_pct"], num(".1f"), lambda n: ""),
         row("sorties", lambda p: p["n_sorties"], num("d"), lambda n: ""),

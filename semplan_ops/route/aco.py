@@ -56,7 +56,7 @@ class Route:
 
 def tour_energy(graph: EnergyGraph, node_order) -> float:
     """Energy (J) of the closed tour node_order (n,) as one sortie: directed transit legs, strip internal
-    legs in the direction flown, and every photo stop."""
+    legs in the direction flown, and every photo stop (photos taken on the move cost no stop)."""
     t = np.asarray(node_order, dtype=np.int64)
     a, b = t, np.roll(t, -1)
     forced = graph.node_partner[a] == b
@@ -64,7 +64,7 @@ def tour_energy(graph: EnergyGraph, node_order) -> float:
     sidx = np.searchsorted(graph.strip_ids, graph.node_strip[a[forced]])
     forward = graph.strip_nodes[sidx, 0] == a[forced]
     e += np.where(forward, graph.strip_cost[sidx, 0], graph.strip_cost[sidx, 1]).sum()
-    return float(e + graph.n_photos * graph.photo_energy_j)
+    return float(e + graph.n_stops * graph.photo_energy_j)
 
 
 def check_tour(graph: EnergyGraph, node_order) -> None:
@@ -81,9 +81,16 @@ def check_tour(graph: EnergyGraph, node_order) -> None:
         raise RuntimeError("tour splits a flight strip")
 
 
-def _solver_matrix(graph: EnergyGraph) -> np.ndarray:
-    """Symmetric transit costs with the forced strip edges at 0 (their cost is a constant of the tour)."""
+def _solver_matrix(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> np.ndarray:
+    """Symmetric transit costs with the forced strip edges at 0 (their cost is a constant of the tour),
+    plus cluster_switch_j (J) on every leg between two flight-order groups (`EnergyGraph.node_cluster`:
+    a building's views, a terrain class), so the tour finishes a building (or a class's sweeps) before it
+    leaves it and switches altitude band rarely; legs from and to home are not charged."""
     d = graph.symmetric_cost()
+    if cluster_switch_j > 0:
+        c = graph.node_cluster
+        switch = (c[:, None] != c[None, :]) & (c[:, None] != -1) & (c[None, :] != -1)
+        d = d + cluster_switch_j * switch
     a = graph.strip_nodes
     d[a[:, 0], a[:, 1]] = 0.0
     d[a[:, 1], a[:, 0]] = 0.0
@@ -499,7 +506,7 @@ def solve_aco(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
     if n <= 3:
         order = np.arange(n, dtype=np.int64)
         return Route(order, tour_energy(graph, order), "aco", 0, time.perf_counter() - t0)
-    d = _solver_matrix(graph)
+    d = _solver_matrix(graph, params.cluster_switch_j)
     scale = float(d[d > 0].mean()) if np.any(d > 0) else 1.0
     eta_beta = (1.0 / (d / scale + 1e-6)) ** params.aco_beta
     cand = _candidates(d, params.candidate_list_size)
@@ -511,14 +518,14 @@ def solve_aco(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
     return Route(order, tour_energy(graph, order), "aco", int(iters), time.perf_counter() - t0)
 
 
-def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0) -> Route:
+def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0, cluster_switch_j: float = 0.0) -> Route:
     """Reference tour by LKH (elkai) on the same collapsed graph.
 
     elkai takes a symmetric integer matrix and cannot take LKH's fixed edges, so strips are forced by
     a cost transform: costs are scaled to integers <= 100,000 and M = max + 1 is added to every
     non-strip edge (strip edges cost 0), which makes dropping a strip edge always worse in LKH's moves.
     The tour is verified to keep every strip whole. `seed` is accepted for API symmetry (elkai fixes
-    LKH's own seed).
+    LKH's own seed). cluster_switch_j: the same group-switch charge as the ACO's (`_solver_matrix`).
     """
     import elkai
 
@@ -527,7 +534,7 @@ def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0) -> Route:
     if n <= 3:
         order = np.arange(n, dtype=np.int64)
         return Route(order, tour_energy(graph, order), "lkh", 0, time.perf_counter() - t0)
-    d = _solver_matrix(graph)
+    d = _solver_matrix(graph, cluster_switch_j)
     scale = 100_000.0 / max(float(d.max()), 1e-12)
     w = np.rint(d * scale).astype(np.int64)
     big = int(w.max()) + 1
@@ -545,5 +552,5 @@ def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0) -> Route:
 def solve_route(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
     """The tour of `[route] solver`: "aco" (default) or "lkh"."""
     if params.solver == "lkh":
-        return solve_lkh(graph)
+        return solve_lkh(graph, cluster_switch_j=params.cluster_switch_j)
     return solve_aco(graph, params)

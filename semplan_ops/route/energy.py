@@ -13,7 +13,12 @@ real flight:
   induced term is divided by the figure of merit eta = P_ideal / P_rated, so hovering costs P_rated.
 - `climb_work`: m g dz for every metre climbed (no recovery when descending: a multirotor does not
   regenerate).
-- `photo_stop_s`: the vehicle stops for each capture; each photo adds P_hover x photo_stop_s.
+- `photo_stop_s`: the vehicle stops for each `stop` capture (a single pose: point targets, facade
+  points); each such photo adds P_hover x photo_stop_s. Photos of a strip flown on the move (capture
+  `distance`, fixed gimbal, distance trigger) add nothing: the strip is flown at its strip speed
+  (`strip_speed`: the survey speed, bounded by motion blur, v x exposure <= GSD / 2, and by the camera's
+  shortest interval between shots, v <= photo spacing / interval), and its legs cost the energy per
+  metre at that speed.
 
 Default vehicle (DJI Mavic 3E, DESIGN.md): take-off mass 0.915 kg and 77 Wh battery (DJI spec sheet);
 45 min rated flight time (DJI spec, used as the hover endurance); 9453F propellers, 9.4 in = 0.2388 m
@@ -22,7 +27,11 @@ C_D ~ 1.0 (bluff body, typical for small quadcopters) and frontal area S ~ 0.028
 0.22 m x 0.10 m plus arms, seen from the front); survey speed 5 m/s; sea-level air 1.225 kg/m^3.
 
 Energy graph: nodes are the home point plus the viewpoints, each flight strip collapsed to its two end
-nodes (a strip is flown whole, in either direction); see `build_energy_graph`.
+nodes (a strip is flown whole, in either direction); see `build_energy_graph`. A leg blocked by the
+safety shell is flown around the obstacle at the leg's altitude when that is cheaper than over it.
+
+The evaluator's energy (the paper's §3.6 model, for comparisons between plans) is `paper_energy_j`:
+distance flown x the ideal-rotor energy per metre at the survey speed, no hover, no climb term.
 """
 
 from __future__ import annotations
@@ -36,9 +45,12 @@ import numba
 import numpy as np
 import pandas as pd
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
-from semplan_ops.core.params import RouteParams
+from semplan_ops.core.params import CameraParams, RouteParams
 from semplan_ops.core.errors import InfeasiblePlanError
+from semplan_ops.viewpoints.camera import gsd_from_distance
+from semplan_ops.viewpoints.strips import CAPTURE_DISTANCE, CAPTURE_STOP, strip_capture
 
 G_ACC = 9.80665  # standard gravity, m/s^2
 
@@ -50,6 +62,13 @@ _CHUNK = 200_000
 _KEY_BASE = np.int64(1 << 31)
 #: A home point whose shell column is this far above it lies under a roof, m.
 _HOME_UNDER_ROOF_M = 2.0
+#: Around-the-obstacle detours are tried for the blocked legs among each node's this many nearest nodes
+#: (the legs a good tour can use; the solvers' candidate lists are shorter).
+_AROUND_NEIGHBOURS = 24
+#: Photos of a strip closer than this (m) cannot be distance-triggered; the strip stops per photo.
+_MIN_TRIGGER_SPACING_M = 0.5
+#: Lateral offsets tried for an around detour, in multiples of (clearance + one cell).
+_AROUND_OFFSETS = (1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
 
 
 @dataclass(frozen=True)
@@ -124,19 +143,38 @@ class EnergyModel:
         """(induced + drag power) / v, J/m: the distance term of E_ij."""
         return (self.hover_power_w + self.drag_power_w) / self.speed_m_s
 
+    def energy_per_metre_at(self, speed_m_s) -> np.ndarray:
+        """(induced + drag power at speed v) / v, J/m, for speeds (scalar or array, m/s, > 0)."""
+        v = np.asarray(speed_m_s, dtype=np.float64)
+        drag = 0.5 * self.drag_coefficient * self.air_density * self.frontal_area_m2 * v ** 3
+        return (self.hover_power_w + drag) / v
+
+    @property
+    def paper_energy_per_metre_j(self) -> float:
+        """The paper's E_ij / d_ij at the survey speed, J/m: ideal rotor, no hover, no climb (§3.6)."""
+        v = self.speed_m_s
+        return (self.ideal_induced_power_w + 0.5 * self.drag_coefficient * self.air_density
+                * self.frontal_area_m2 * v ** 3) / v
+
+    def paper_energy_j(self, path_length_m) -> np.ndarray:
+        """Energy (J) of flying path_length_m (m) by the paper's distance-proportional model (§3.6)."""
+        return np.asarray(path_length_m, dtype=np.float64) * self.paper_energy_per_metre_j
+
     @property
     def photo_energy(self) -> float:
         """Energy of one photo stop, J: P_hover x photo_stop_s."""
         return self.hover_power_w * self.photo_stop_s
 
-    def leg_energy(self, a, b) -> np.ndarray:
-        """Energy (J) of the straight legs a -> b; a, b (N, 3) LOCAL metres -> (N,) float64.
+    def leg_energy(self, a, b, speed_m_s=None) -> np.ndarray:
+        """Energy (J) of the straight legs a -> b; a, b (N, 3) LOCAL metres -> (N,) float64, flown at
+        speed_m_s (scalar or (N,), m/s; None = the survey speed).
 
         d_ij is the 3D length; with `climb_work` the climb m g max(z_b - z_a, 0) is added.
         """
         a = np.atleast_2d(np.asarray(a, dtype=np.float64))
         b = np.atleast_2d(np.asarray(b, dtype=np.float64))
-        e = np.linalg.norm(b - a, axis=1) * self.energy_per_metre_j
+        per_m = self.energy_per_metre_j if speed_m_s is None else self.energy_per_metre_at(speed_m_s)
+        e = np.linalg.norm(b - a, axis=1) * per_m
         if self.climb_work:
             e = e + self.weight_n * np.maximum(b[:, 2] - a[:, 2], 0.0)
         return e
@@ -167,13 +205,19 @@ class EnergyGraph:
       node_partner (n,) int64: the other end of the node's strip or -1.
     - strips: strip_ids (S,), strip_nodes (S, 2) node indices (first, last end), strip_view_ids
       concatenated views of each strip in strip_order, strip_offsets (S + 1,), strip_cost (S, 2) J:
-      internal legs flown first -> last [:, 0] and last -> first [:, 1] (photo stops excluded).
+      internal legs flown first -> last [:, 0] and last -> first [:, 1] (photo stops excluded), flown at
+      strip_speed (S,) m/s; strip_stops (S,) int64: photos of the strip taken at a stop (0 for a strip
+      flown on the move, all its views otherwise).
     - over-the-shell detours of the blocked legs (graph legs and strip-internal legs), compact because
       a site can have ~10^5-10^6 of them: detour_keys (b, 2) int64 view-id pairs (a < b, home = -1),
       sorted; detour_corners (b, 2, 3) LOCAL: the corner above a and the corner above b of the leg
       a -> b, NaN where the corner coincides with its end point (no vertical leg there). Use `detour`.
+      detour_around (b,) bool: the detour goes around the obstacle at the leg's altitude (else over it).
     - takeoff (3,): the point above home reached by the vertical take-off (first waypoint of every home
-      leg, see `takeoff_point`); views: view_ids, view_xyz, view_pitch_deg, view_yaw_deg (sorted by strip).
+      leg, see `takeoff_point`); views: view_ids, view_xyz, view_pitch_deg, view_yaw_deg (sorted by strip),
+      view_on_move (N,) bool: the photo is taken on the move (capture "distance"), else at a stop.
+    - node_cluster (n,) int64: the group a node's view belongs to for the flight order (a building's
+      views share its building_id >= 0; terrain and unassigned views -2 - class code; home -1).
     - photo_energy_j: energy of one photo stop.
     """
 
@@ -196,6 +240,11 @@ class EnergyGraph:
     takeoff: np.ndarray
     detour_keys: np.ndarray
     detour_corners: np.ndarray
+    detour_around: np.ndarray
+    strip_speed: np.ndarray
+    strip_stops: np.ndarray
+    view_on_move: np.ndarray
+    node_cluster: np.ndarray
 
     @property
     def n_nodes(self) -> int:
@@ -204,6 +253,11 @@ class EnergyGraph:
     @property
     def n_photos(self) -> int:
         return len(self.view_ids)
+
+    @property
+    def n_stops(self) -> int:
+        """Photos taken at a stop (each costs photo_energy_j)."""
+        return int((~self.view_on_move).sum())
 
     def symmetric_cost(self) -> np.ndarray:
         """(c + c.T) / 2, (n, n): exact for closed tours (the climb asymmetry is a potential)."""
@@ -242,6 +296,8 @@ class EnergyGraph:
             "view_xyz": self.view_xyz, "view_pitch_deg": self.view_pitch_deg, "view_yaw_deg": self.view_yaw_deg,
             "photo_energy_j": np.array([self.photo_energy_j]), "home": self.home, "takeoff": self.takeoff,
             "detour_keys": self.detour_keys, "detour_corners": self.detour_corners,
+            "detour_around": self.detour_around, "strip_speed": self.strip_speed, "strip_stops": self.strip_stops,
+            "view_on_move": self.view_on_move, "node_cluster": self.node_cluster,
         }
 
     @classmethod
@@ -367,19 +423,83 @@ def _over_shell(dil: _DilatedShell, p, q, clearance: float):
     return c1, c2
 
 
-def _legs_with_detours(model: EnergyModel, collider, dil, p, q, clearance):
-    """Energies both ways of the legs p->q (m, 3) and the detour corners of the blocked ones.
+def _around(model: EnergyModel, dil: _DilatedShell, p, q, clearance: float, speed):
+    """Cheapest detour around the obstacle at the leg's altitude for legs p->q (b, 3).
 
-    Returns e_pq (m,), e_qp (m,), blocked index array (b,), corners c1 (b, 3), c2 (b, 3) (p side, q side).
+    Candidates at z = max(z_p, z_q), offset sideways by each of `_AROUND_OFFSETS` x (clearance + cell) on
+    either side: the leg shifted parallel (corners above p + o and q + o) and a single corner beside its
+    midpoint. A candidate counts only when all its segments are sure-free on the outer dilated grid (no
+    collider call needed). Returns e_pq (b,), e_qp (b,) (inf where no candidate is free) and corners
+    (b, 2, 3) (NaN for an unused second corner).
     """
-    e_pq = model.leg_energy(p, q)
-    e_qp = model.leg_energy(q, p)
+    b = len(p)
+    zc = np.maximum(p[:, 2], q[:, 2])
+    u = q[:, :2] - p[:, :2]
+    norm = np.linalg.norm(u, axis=1)
+    u = np.where(norm[:, None] > 1e-9, u / np.maximum(norm, 1e-9)[:, None], np.array([1.0, 0.0]))
+    perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
+    unit = clearance + dil.cell
+    offsets = np.array([s * k * unit for k in _AROUND_OFFSETS for s in (1.0, -1.0)])
+    best_e = np.full(b, np.inf)
+    best_pq = np.full(b, np.inf)
+    best_qp = np.full(b, np.inf)
+    corners = np.full((b, 2, 3), np.nan)
+    limit = clearance + 0.5 * dil.step
+    for shape in ("shift", "corner"):
+        for o in offsets:
+            if shape == "shift":
+                c1 = np.column_stack([p[:, :2] + o * perp, zc])
+                c2 = np.column_stack([q[:, :2] + o * perp, zc])
+                segs = ((p, c1), (c1, c2), (c2, q))
+            else:
+                c1 = np.column_stack([0.5 * (p[:, :2] + q[:, :2]) + o * perp, zc])
+                c2 = c1
+                segs = ((p, c1), (c1, q))
+            free = np.ones(b, dtype=bool)
+            for a_, b_ in segs:
+                free &= _scan(dil, a_, b_)[0] > limit
+            if not free.any():
+                continue
+            e_pq = sum(model.leg_energy(a_, b_, speed) for a_, b_ in segs)
+            e_qp = sum(model.leg_energy(b_, a_, speed) for a_, b_ in segs)
+            better = free & (e_pq + e_qp < best_e)
+            best_e[better] = (e_pq + e_qp)[better]
+            best_pq[better], best_qp[better] = e_pq[better], e_qp[better]
+            corners[better, 0] = c1[better]
+            corners[better, 1] = c2[better] if shape == "shift" else np.nan
+    return best_pq, best_qp, corners
+
+
+def _legs_with_detours(model: EnergyModel, collider, dil, p, q, clearance, speed=None, around=None):
+    """Energies both ways of the legs p->q (m, 3) flown at speed (None = survey speed, or (m,) m/s), and
+    the detours of the blocked ones: over the shell, or around the obstacle at the leg's altitude
+    (`_around`) where around (m,) bool allows it and that is cheaper both ways summed.
+
+    Returns e_pq (m,), e_qp (m,), blocked index array (b,), corners (b, 2, 3) (p side, q side; NaN where a
+    corner coincides with its end point), around (b,) bool (the detour goes around).
+    """
+    e_pq = model.leg_energy(p, q, speed)
+    e_qp = model.leg_energy(q, p, speed)
     blocked = np.flatnonzero(_blocked(collider, dil, p, q, clearance))
     c1, c2 = _over_shell(dil, p[blocked], q[blocked], clearance)
     pb, qb = p[blocked], q[blocked]
-    e_pq[blocked] = model.leg_energy(pb, c1) + model.leg_energy(c1, c2) + model.leg_energy(c2, qb)
-    e_qp[blocked] = model.leg_energy(qb, c2) + model.leg_energy(c2, c1) + model.leg_energy(c1, pb)
-    return e_pq, e_qp, blocked, c1, c2
+    sb = None if speed is None else np.broadcast_to(np.asarray(speed, dtype=np.float64), (len(p),))[blocked]
+    e_pq[blocked] = model.leg_energy(pb, c1, sb) + model.leg_energy(c1, c2, sb) + model.leg_energy(c2, qb, sb)
+    e_qp[blocked] = model.leg_energy(qb, c2, sb) + model.leg_energy(c2, c1, sb) + model.leg_energy(c1, pb, sb)
+    corners = _corner_pair(c1, c2, pb, qb)
+    flown_around = np.zeros(len(blocked), dtype=bool)
+    if around is not None and len(blocked):
+        try_ = np.flatnonzero(np.asarray(around, dtype=bool)[blocked])
+        if len(try_):
+            rows = blocked[try_]
+            a_pq, a_qp, a_corners = _around(model, dil, p[rows], q[rows], clearance,
+                                            None if sb is None else sb[try_])
+            cheaper = a_pq + a_qp < e_pq[rows] + e_qp[rows]
+            e_pq[rows[cheaper]] = a_pq[cheaper]
+            e_qp[rows[cheaper]] = a_qp[cheaper]
+            corners[try_[cheaper]] = a_corners[cheaper]
+            flown_around[try_[cheaper]] = True
+    return e_pq, e_qp, blocked, corners, flown_around
 
 
 def _corner_pair(c1, c2, p, q) -> np.ndarray:
@@ -388,6 +508,17 @@ def _corner_pair(c1, c2, p, q) -> np.ndarray:
     out[c1[:, 2] <= p[:, 2], 0] = np.nan
     out[c2[:, 2] <= q[:, 2], 1] = np.nan
     return out
+
+
+def strip_speed(gsd_m, spacing_m, camera: CameraParams, survey_speed_m_s: float) -> np.ndarray:
+    """Speed (m/s) of strips flown on the move: the survey speed, bounded by motion blur (v x exposure
+    <= GSD / 2) and by the camera's shortest interval between shots (v <= photo spacing / interval).
+    gsd_m, spacing_m: scalars or (S,) arrays, m (the strip's finest GSD and shortest photo spacing)."""
+    gsd = np.asarray(gsd_m, dtype=np.float64)
+    spacing = np.asarray(spacing_m, dtype=np.float64)
+    blur = 0.5 * gsd / camera.exposure_s
+    interval = spacing / camera.min_shot_interval_s
+    return np.minimum(np.minimum(blur, interval), survey_speed_m_s)
 
 
 _VIEW_COLUMNS = ("view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "strip_id", "strip_order")
@@ -429,17 +560,35 @@ def check_home(home, collider) -> np.ndarray:
     return h
 
 
-def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: EnergyModel, home) -> EnergyGraph:
+def _cluster_codes(v: pd.DataFrame) -> np.ndarray:
+    """Flight-order group (N,) int64 of sorted views: building_id when >= 0, else -2 - class code."""
+    from semplan_ops.core.labels import CLASS_NAMES
+
+    bid = v["building_id"].to_numpy(np.int64) if "building_id" in v.columns else np.full(len(v), -1)
+    code_of = {name: code for code, name in CLASS_NAMES.items()}
+    cls = v["class"].to_numpy() if "class" in v.columns else np.full(len(v), "")
+    code = np.array([code_of.get(c, 0) for c in cls], dtype=np.int64)
+    return np.where(bid >= 0, bid, -2 - code)
+
+
+def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: EnergyModel, home,
+                       camera: CameraParams = CameraParams()) -> EnergyGraph:
     """Collapsed complete energy graph over home + views (§3.6).
 
     views: internal viewpoint table (view_id, x, y, z LOCAL m, pitch_deg, yaw_deg, strip_id (-1 = point
-    view), strip_order); collider: `ShellCollider` (with `.shell`, `.segments_blocked`, `.point_inside`);
-    d_safe: clearance to the safety shell, m; home (3,) LOCAL home point (validated by `check_home`).
+    view), strip_order; optional capture ("stop" | "distance", missing = all "stop"), target_x/y/z,
+    building_id, class); collider: `ShellCollider` (with `.shell`, `.segments_blocked`, `.point_inside`);
+    d_safe: clearance to the safety shell, m; home (3,) LOCAL home point (validated by `check_home`);
+    camera: exposure and shot interval for the strip speed.
 
-    A leg whose straight segment comes closer than d_safe to the shell is flown over the shell (climb at
-    the start to the safe altitude over its footprint, level, descend at the end); with a 2.5D shell and
-    no altitude ceiling that detour always exists, so no cost is infinite. Legs to and from home take off
-    / land vertically at home to `takeoff_point`. Strip-internal legs get the same treatment.
+    A strip is flown on the move when its views ask for it (capture "distance") and its gimbal is still
+    fixed along it after the safety adjustments (`strips.strip_capture`) and its photos are apart;
+    otherwise each of its photos is a stop. A leg whose straight segment comes closer than d_safe to the
+    shell is flown around the obstacle at the leg's altitude (legs among each node's nearest nodes, when
+    cheaper) or over the shell (climb at the start to the safe altitude over its footprint, level,
+    descend at the end); with a 2.5D shell and no altitude ceiling that detour always exists, so no cost
+    is infinite. Legs to and from home take off / land vertically at home to `takeoff_point`.
+    Strip-internal legs get the same treatment, at the strip speed.
     """
     missing = [c for c in _VIEW_COLUMNS if c not in views.columns]
     if missing:
@@ -453,6 +602,11 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         raise InfeasiblePlanError("views table has non-finite x/y/z")
     if views["view_id"].duplicated().any() or (views["view_id"] < 0).any():
         raise InfeasiblePlanError("views table: view_id must be unique and >= 0")
+    if "capture" in views.columns:
+        bad = ~views["capture"].isin((CAPTURE_STOP, CAPTURE_DISTANCE))
+        if bad.any():
+            raise InfeasiblePlanError(f"views table: capture must be 'stop' or 'distance', got "
+                                      f"{sorted(set(views['capture'][bad].astype(str)))[:3]}")
     home = check_home(home, collider)
     dil = _dilated_shell(collider.shell, d_safe)
     lift = takeoff_point(home, collider, d_safe)
@@ -461,21 +615,38 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     vid = v["view_id"].to_numpy(np.int64)
     sid = v["strip_id"].to_numpy(np.int64)
     xyz = v[["x", "y", "z"]].to_numpy(np.float64)
+    pitch = v["pitch_deg"].to_numpy(np.float64)
+    yaw = v["yaw_deg"].to_numpy(np.float64)
+    asked = (v["capture"] == CAPTURE_DISTANCE).to_numpy() if "capture" in v.columns else np.zeros(len(v), bool)
+    on_move = asked & (strip_capture(sid, pitch, yaw) == CAPTURE_DISTANCE)
     # Runs of equal strip_id (>= 0) with >= 2 views are strips; the rest are point views.
     starts = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
     ends = np.r_[starts[1:], len(v)]
     is_strip = (sid[starts] >= 0) & (ends - starts >= 2)
+    if {"target_x", "target_y", "target_z"} <= set(v.columns):
+        target = v[["target_x", "target_y", "target_z"]].to_numpy(np.float64)
+        gsd = np.asarray(gsd_from_distance(np.linalg.norm(xyz - target, axis=1), camera), dtype=np.float64)
+    else:
+        gsd = np.full(len(v), np.nan)
 
     node_rows, node_partner, node_strip = [0], [-1], [-1]
     strip_ids, strip_nodes, strip_views, strip_offsets = [], [], [], [0]
-    internal_p, internal_q, internal_strip = [], [], []
+    internal_p, internal_strip, speeds, stops = [], [], [], []
     for s, e, strip in zip(starts, ends, is_strip):
         if not strip:
+            on_move[s:e] = False
             for r in range(s, e):
                 node_rows.append(r + 1)
                 node_partner.append(-1)
                 node_strip.append(-1)
             continue
+        # On the move only when every photo asks for it, the gimbal is fixed and the photos are apart.
+        spacing = np.linalg.norm(np.diff(xyz[s:e], axis=0), axis=1)
+        moving = bool(on_move[s:e].all()) and spacing.min() > _MIN_TRIGGER_SPACING_M and np.isfinite(gsd[s:e]).all()
+        on_move[s:e] = moving
+        speeds.append(float(strip_speed(gsd[s:e].min(), spacing.min(), camera, model.speed_m_s)) if moving
+                      else model.speed_m_s)
+        stops.append(0 if moving else e - s)
         a = len(node_rows)
         node_rows += [s + 1, e]
         node_partner += [a + 1, a]
@@ -491,6 +662,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     pts_vid = np.r_[-1, vid]
     rows = np.asarray(node_rows, dtype=np.int64)
     n = len(rows)
+    cluster = np.r_[-1, _cluster_codes(v)][rows]
 
     # Graph legs: all node pairs i < j. Home legs start at the take-off point above home.
     ii, jj = np.triu_indices(n, k=1)
@@ -498,7 +670,15 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     q = pts[rows[jj]]
     home_leg = ii == 0
     p[home_leg] = lift
-    e_pq, e_qp, blk, c1, c2 = _legs_with_detours(model, collider, dil, p, q, d_safe)
+    # Around-detours only for the legs a good tour can use: among each node's nearest nodes.
+    near = np.zeros((n, n), dtype=bool)
+    k = min(_AROUND_NEIGHBOURS, n - 1)
+    if k > 0:
+        _, nn = cKDTree(pts[rows]).query(pts[rows], k=k + 1)
+        near[np.repeat(np.arange(n), k + 1), nn.ravel()] = True
+        near |= near.T
+    e_pq, e_qp, blk, corners_g, around_g = _legs_with_detours(model, collider, dil, p, q, d_safe,
+                                                       around=near[ii, jj] & ~home_leg)
     climb = model.leg_energy(home[None], lift[None])[0]
     descend = model.leg_energy(lift[None], home[None])[0]
     e_pq[home_leg] += climb
@@ -508,18 +688,22 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     cost[jj, ii] = e_qp
 
     keys = [np.c_[pts_vid[rows[ii[blk]]], pts_vid[rows[jj[blk]]]]]
-    corners = [_corner_pair(c1, c2, p[blk], q[blk])]
+    corners = [corners_g]
+    arounds = [around_g]
     n_strips = len(strip_ids)
     strip_cost = np.zeros((n_strips, 2))
     if n_strips:
         ip = np.concatenate(internal_p)
         ist = np.concatenate(internal_strip)
         sp, sq = xyz[ip], xyz[ip + 1]
-        f_pq, f_qp, sblk, s1, s2 = _legs_with_detours(model, collider, dil, sp, sq, d_safe)
+        f_pq, f_qp, sblk, s_corners, s_around = _legs_with_detours(model, collider, dil, sp, sq, d_safe,
+                                                            speed=np.asarray(speeds)[ist],
+                                                            around=np.ones(len(ip), dtype=bool))
         strip_cost[:, 0] = np.bincount(ist, weights=f_pq, minlength=n_strips)
         strip_cost[:, 1] = np.bincount(ist, weights=f_qp, minlength=n_strips)
         keys.append(np.c_[vid[ip[sblk]], vid[ip[sblk] + 1]])
-        corners.append(_corner_pair(s1, s2, sp[sblk], sq[sblk]))
+        corners.append(s_corners)
+        arounds.append(s_around)
     keys = np.concatenate(keys).astype(np.int64)
     corners = np.concatenate(corners)
     # Key order a < b: legs stored b -> a swap their corners.
@@ -527,6 +711,8 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     keys[swap] = keys[swap][:, ::-1]
     corners[swap] = corners[swap][:, ::-1]
     order = np.argsort(keys[:, 0] * _KEY_BASE + keys[:, 1], kind="stable")
+    corners = corners[order]
+    around = np.concatenate(arounds)[order]
 
     return EnergyGraph(
         cost=cost, node_view_ids=pts_vid[rows].astype(np.int64), node_xyz=pts[rows],
@@ -534,6 +720,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         strip_ids=np.asarray(strip_ids, dtype=np.int64), strip_nodes=np.asarray(strip_nodes, dtype=np.int64).reshape(-1, 2),
         strip_view_ids=np.concatenate(strip_views).astype(np.int64) if strip_views else np.zeros(0, np.int64),
         strip_offsets=np.asarray(strip_offsets, dtype=np.int64), strip_cost=strip_cost,
-        view_ids=vid, view_xyz=xyz, view_pitch_deg=v["pitch_deg"].to_numpy(np.float64),
-        view_yaw_deg=v["yaw_deg"].to_numpy(np.float64), photo_energy_j=float(model.photo_energy),
-        home=home, takeoff=lift, detour_keys=keys[order], detour_corners=corners[order])
+        view_ids=vid, view_xyz=xyz, view_pitch_deg=pitch, view_yaw_deg=yaw, photo_energy_j=float(model.photo_energy),
+        home=home, takeoff=lift, detour_keys=keys[order], detour_corners=corners, detour_around=around,
+        strip_speed=np.asarray(speeds, dtype=np.float64), strip_stops=np.asarray(stops, dtype=np.int64),
+        view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64))

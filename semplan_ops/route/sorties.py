@@ -16,11 +16,14 @@ import pandas as pd
 
 from semplan_ops.route.aco import Route
 from semplan_ops.route.energy import EnergyGraph, EnergyModel
-from semplan_ops.core.params import RouteParams
+from semplan_ops.core.params import CameraParams, RouteParams
 from semplan_ops.core.errors import InfeasiblePlanError
 
 #: route.parquet columns, in order (DESIGN.md output contract).
 ROUTE_COLUMNS = ("order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j")
+#: The internal aco_route table adds, per row: capture ("stop" | "distance") and strip_id (-1 off strips).
+#: A run of consecutive rows with capture "distance" and one strip_id is one distance-triggered strip.
+ROUTE_TABLE_COLUMNS = (*ROUTE_COLUMNS, "capture", "strip_id")
 
 
 @dataclass(frozen=True)
@@ -66,14 +69,15 @@ def tour_units(graph: EnergyGraph, node_order) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _unit_internal(graph: EnergyGraph, entry, exit_) -> np.ndarray:
-    """Energy (J) inside each unit: strip legs in the direction flown plus its photo stops."""
+    """Energy (J) inside each unit: strip legs in the direction flown plus its photo stops (none for a
+    strip flown on the move)."""
     e = np.full(len(entry), graph.photo_energy_j)
     strip = graph.node_partner[entry] >= 0
     if np.any(strip):
         s = np.searchsorted(graph.strip_ids, graph.node_strip[entry[strip]])
         forward = graph.strip_nodes[s, 0] == entry[strip]
-        n_views = graph.strip_offsets[s + 1] - graph.strip_offsets[s]
-        e[strip] = np.where(forward, graph.strip_cost[s, 0], graph.strip_cost[s, 1]) + n_views * graph.photo_energy_j
+        e[strip] = (np.where(forward, graph.strip_cost[s, 0], graph.strip_cost[s, 1])
+                    + graph.strip_stops[s] * graph.photo_energy_j)
     return e
 
 
@@ -139,16 +143,24 @@ def leg_starts(xyz: np.ndarray, sortie: np.ndarray, home) -> np.ndarray:
 
 
 def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.DataFrame:
-    """The flight order as the `route.parquet` table (LOCAL x, y, z; the exporter adds the origin).
+    """The flight order as the internal route table: the `route.parquet` columns (LOCAL x, y, z; the
+    exporter adds the origin) plus capture and strip_id (ROUTE_TABLE_COLUMNS).
 
     One row per photo (view_id >= 0) and per transit waypoint (view_id = -1: the take-off point above
     home, detour corners, and home itself at the end of each sortie, so a sortie's leg_energy_j sums
     to its energy). leg_energy_j (J) is the energy of the leg arriving at the row from the previous row
-    (from home for a sortie's first row), plus the photo stop on photo rows. Transit rows carry the
-    camera angles of the next photo (of the last photo on the way home). sortie is 1-based.
+    (from home for a sortie's first row), legs inside a strip at its strip speed, plus the photo stop on
+    photo rows taken at a stop. Transit rows carry the camera angles of the next photo (of the last photo
+    on the way home), capture "stop" and strip_id -1. sortie is 1-based.
     """
     row_of = pd.Index(graph.view_ids)
-    vid_parts, xyz_parts, sortie_parts, photo_parts = [], [], [], []
+    strip_of_view = np.full(len(graph.view_ids), -1, dtype=np.int64)
+    speed_of_strip = {}
+    for k, sid in enumerate(graph.strip_ids):
+        views = graph.strip_view_ids[graph.strip_offsets[k]:graph.strip_offsets[k + 1]]
+        strip_of_view[row_of.get_indexer(views)] = sid
+        speed_of_strip[int(sid)] = float(graph.strip_speed[k])
+    vid_parts, xyz_parts, sortie_parts, photo_parts, speed_parts = [], [], [], [], []
     for s in range(sorties.n_sorties):
         units = range(sorties.start[s], sorties.stop[s] + 1)
         seq = [np.array([-1])]
@@ -156,9 +168,12 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
             seq.append(_unit_views(graph, sorties.entry[u]))
         seq.append(np.array([-1]))
         flat = np.concatenate(seq).astype(np.int64)
-        pts, ids, photo = [], [], []
+        pts, ids, photo, speed = [], [], [], []
         for a, b in zip(flat[:-1], flat[1:]):
             mid = graph.detour(int(a), int(b))
+            sa = strip_of_view[row_of.get_loc(int(a))] if a >= 0 else -1
+            sb = strip_of_view[row_of.get_loc(int(b))] if b >= 0 else -1
+            v = speed_of_strip[int(sa)] if sa >= 0 and sa == sb else model.speed_m_s
             pts.append(mid)
             ids.append(np.full(len(mid), -1))
             photo.append(np.zeros(len(mid), dtype=bool))
@@ -166,16 +181,21 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
             pts.append(end[None])
             ids.append(np.array([b]))
             photo.append(np.array([b >= 0]))
+            speed.append(np.full(len(mid) + 1, v))
         vid_parts.append(np.concatenate(ids))
         xyz_parts.append(np.vstack(pts))
         photo_parts.append(np.concatenate(photo))
+        speed_parts.append(np.concatenate(speed))
         sortie_parts.append(np.full(len(vid_parts[-1]), s + 1))
     vid = np.concatenate(vid_parts)
     xyz = np.vstack(xyz_parts)
     sortie = np.concatenate(sortie_parts)
     photo = np.concatenate(photo_parts)
+    rows_all = row_of.get_indexer(vid)
+    on_move = photo & graph.view_on_move[np.maximum(rows_all, 0)]
     prev = leg_starts(xyz, sortie, graph.home)
-    leg = model.leg_energy(prev, xyz) + np.where(photo, graph.photo_energy_j, 0.0)
+    leg = model.leg_energy(prev, xyz, np.concatenate(speed_parts)) + np.where(photo & ~on_move,
+                                                                              graph.photo_energy_j, 0.0)
     pitch = np.full(len(vid), np.nan)
     yaw = np.full(len(vid), np.nan)
     rows = row_of.get_indexer(vid[photo])
@@ -188,7 +208,9 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
         "order": np.arange(len(vid), dtype=np.int64), "view_id": vid, "x": xyz[:, 0], "y": xyz[:, 1],
         "z": xyz[:, 2], "pitch_deg": angles["pitch_deg"].to_numpy(), "yaw_deg": angles["yaw_deg"].to_numpy(),
         "sortie": sortie.astype(np.int64), "leg_energy_j": leg,
-    })[list(ROUTE_COLUMNS)]
+        "capture": np.where(on_move, "distance", "stop").astype(object),
+        "strip_id": np.where(photo, strip_of_view[np.maximum(rows_all, 0)], -1).astype(np.int64),
+    })[list(ROUTE_TABLE_COLUMNS)]
 
 
 def route_summary(table: pd.DataFrame, home, model: EnergyModel) -> dict:
@@ -282,7 +304,8 @@ class PlannedRoute:
     summary: dict
 
 
-def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: RouteParams = RouteParams()) -> PlannedRoute:
+def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: RouteParams = RouteParams(),
+                camera: CameraParams = CameraParams()) -> PlannedRoute:
     """Route a final viewpoint table (internal schema, LOCAL) from home with the §3.6 machinery: energy
     graph with safe detours, the configured solver, battery sorties. Used for the baselines, which are
     routed exactly like the plan."""
@@ -290,7 +313,7 @@ def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: Rout
     from semplan_ops.route.energy import build_energy_graph
 
     model = EnergyModel.from_params(params)
-    graph = build_energy_graph(views, collider, d_safe, model, home)
+    graph = build_energy_graph(views, collider, d_safe, model, home, camera)
     tour = solve_route(graph, params)
     sorties = plan_sorties(graph, tour, params)
     table = route_table(graph, sorties, model)

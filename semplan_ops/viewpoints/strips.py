@@ -49,8 +49,13 @@ from semplan_ops.core.errors import InputError, ParameterError
 VIEW_COLUMNS: tuple[str, ...] = (
     "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
-    "target_id", "building_id", "distance_m",
+    "target_id", "building_id", "distance_m", "capture",
 )
+#: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
+#: distance trigger (DESIGN.md viewpoints.parquet). A table without the column is all "stop".
+CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
+#: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
+_GIMBAL_FIXED_DEG = 0.5
 TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2",
                                    "length_m", "building_id")
 #: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
@@ -58,7 +63,7 @@ H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
            "merge_viewpoints", "surface_reconstructability"]
 
@@ -69,6 +74,28 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
     gsd = float(gsd_from_distance(distance_m, camera))
     return (1.0 - side_overlap) * gsd * camera.width_px, (1.0 - forward_overlap) * gsd * camera.height_px
+
+
+def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
+    """Capture mode (N,) object of views: "distance" for the views of a strip (strip_id >= 0, >= 2 views)
+    whose gimbal is fixed along it (every pitch and yaw within 0.5 deg of the strip's first), else "stop".
+    strip_id (N,) int, pitch_deg (N,), yaw_deg (N,) degrees."""
+    sid = np.asarray(strip_id, dtype=np.int64)
+    pitch = np.asarray(pitch_deg, dtype=np.float64)
+    yaw = np.asarray(yaw_deg, dtype=np.float64)
+    out = np.full(len(sid), CAPTURE_STOP, dtype=object)
+    on = np.flatnonzero(sid >= 0)
+    if len(on) == 0:
+        return out
+    _, inv, count = np.unique(sid[on], return_inverse=True, return_counts=True)
+    first = np.zeros(len(count), dtype=np.int64)
+    first[inv[::-1]] = on[::-1]
+    dyaw = np.abs((yaw[on] - yaw[first[inv]] + 180.0) % 360.0 - 180.0)
+    off = (np.abs(pitch[on] - pitch[first[inv]]) > _GIMBAL_FIXED_DEG) | (dyaw > _GIMBAL_FIXED_DEG)
+    bad = np.bincount(inv, weights=off, minlength=len(count)) > 0
+    ok = (count >= 2) & ~bad
+    out[on[ok[inv]]] = CAPTURE_DISTANCE
+    return out
 
 
 def _unit(v, what: str) -> np.ndarray:
@@ -414,7 +441,7 @@ def _check_targets(targets: pd.DataFrame) -> None:
 def _empty_views() -> pd.DataFrame:
     dtypes = {c: "float64" for c in VIEW_COLUMNS}
     dtypes.update({c: "int64" for c in ("view_id", "strip_id", "strip_order", "target_id", "building_id")})
-    dtypes.update({"class": "object", "kind": "object"})
+    dtypes.update({"class": "object", "kind": "object", "capture": "object"})
     return pd.DataFrame({c: pd.Series(dtype=dtypes[c]) for c in VIEW_COLUMNS})
 
 
@@ -437,7 +464,8 @@ def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, s
             "class": np.full(m, cls, dtype=object), "kind": np.full(m, kind, dtype=object),
             "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
             "target_id": np.full(m, target_id, dtype=np.int64),
-            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
+            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d),
+            "capture": strip_capture(res["strip"], res["pitch_deg"], res["yaw_deg"])}
 
 
 def class_view_settings(params: ViewpointParams, cls: str) -> dict:
@@ -512,6 +540,8 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         if cls not in class_tables:
             continue
         t = class_tables[cls].copy()
+        if "capture" not in t.columns:
+            t["capture"] = CAPTURE_STOP
         skipped[cls] = int(class_tables[cls].attrs.get("skipped_out_of_gimbal", 0))
         if len(t):
             t["strip_id"] = t["strip_id"] + strip_offset

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from semplan_ops.evaluation.baselines import (geometric_viewpoints, oblique_viewpoints, orientation_bins, sector_offset,
-                                   site_ground_z, surface_patches)
+                                   site_ground_z)
 from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_spacings
@@ -25,28 +25,38 @@ def grid_mesh(x1, y1, nx, ny, z=0.0):
 
 
 def test_geometric_flat_plane_analytic_grid():
-    params = ViewpointParams()
-    across, along = strip_spacings(params.distance_m, CAM, params.forward_overlap, params.side_overlap)
-    # A 4 x 6 footprint plane; triangles small enough that no centroid sits on a cell edge.
+    params, report = ViewpointParams(), ReportParams()
+    across, along = strip_spacings(params.distance_m, CAM, report.geometric_forward_overlap,
+                                   report.geometric_side_overlap)
+    # A 4 x 6 cell plane at 80 % / 70 %; triangles small enough that no centroid sits on a cell edge.
     v, f = grid_mesh(4 * across, 6 * along, 32, 48)
-    views = geometric_viewpoints(v, f, params, CAM, face_labels=np.full(len(f), GROUND))
+    views = geometric_viewpoints(v, f, params, CAM, face_labels=np.full(len(f), GROUND), report=report)
     assert list(views.columns) == list(VIEW_COLUMNS)
-    # Across: ceil(4) + 1 = 5 strips centred on the plane, cells [-1/2, 1/2], [1/2, 3/2], ... x across;
-    # each view over the area-weighted centre of its cell's part of the plane. Along: 6 cells.
-    assert len(views) == 30
+    # One view over the centre of each cell of the site-wide grid: 4 strips of 6, the views scale with area.
+    assert len(views) == 24
     assert np.allclose(views["z"], params.distance_m) and np.allclose(views["pitch_deg"], -90.0)
     assert np.allclose(views["yaw_deg"], 0.0)
     xs = np.sort(views.groupby("strip_id")["x"].mean().to_numpy())
-    assert np.allclose(xs, np.array([0.25, 1, 2, 3, 3.75]) * across, atol=1e-6)
-    for _, s in views.groupby("strip_id"):
-        assert np.allclose(np.sort(s["y"]), (np.arange(6) + 0.5) * along, atol=1e-6)
-    # One strip per column across, six views along it in order.
-    assert views["strip_id"].nunique() == 5
+    assert np.allclose(xs, (np.arange(4) + 0.5) * across, atol=1e-6)
+    assert views["strip_id"].nunique() == 4
     for _, s in views.groupby("strip_id"):
         assert len(s) == 6 and np.allclose(s["x"], s["x"].iloc[0])
+        assert np.allclose(np.sort(s["y"]), (np.arange(6) + 0.5) * along, atol=1e-6)
         assert np.all(np.diff(s.sort_values("strip_order")["y"].to_numpy()) > 0)
-    assert set(views["class"]) == {"ground"}
+    assert set(views["class"]) == {"ground"} and set(views["capture"]) == {"distance"}
     assert np.allclose(views["gsd_m"], 15.0 * CAM.pixel_size_m / CAM.focal_length_m)
+
+
+def test_geometric_views_scale_with_area_not_patches():
+    # A plane cut into 400 disconnected 2 m tiles (canopy noise) gets as many views as the whole plane.
+    report = ReportParams()
+    v, f = grid_mesh(80.0, 80.0, 80, 80)
+    whole = geometric_viewpoints(v, f, face_labels=np.full(len(f), GROUND), report=report)
+    # duplicate every face's vertices: no face shares an edge any more
+    v2 = v[f].reshape(-1, 3)
+    f2 = np.arange(len(v2)).reshape(-1, 3)
+    split = geometric_viewpoints(v2, f2, face_labels=np.full(len(f2), GROUND), report=report)
+    assert len(split) == len(whole)
 
 
 def test_geometric_box_gets_facade_and_roof_views():
@@ -84,16 +94,6 @@ def test_sector_offset_centres_sectors_on_the_walls():
     off = sector_offset(n, np.ones(3))
     assert off == pytest.approx(22.5, abs=1.0)
     assert len(set(orientation_bins(n + np.array([0.01, -0.01, 0]), off))) == 3
-
-
-def test_surface_patches_split_by_bin_and_connectivity():
-    v, f = grid_mesh(10, 10, 2, 2)
-    bins = np.zeros(len(f), dtype=np.int64)
-    bins[0] = 5
-    patch = surface_patches(f, bins)
-    assert len(np.unique(patch)) == 2 and np.sum(patch == patch[0]) == 1
-    two = np.vstack([f, f + len(v)])
-    assert len(np.unique(surface_patches(two, np.zeros(len(two), dtype=np.int64)))) == 2
 
 
 def test_oblique_grid_nadir_plus_four():

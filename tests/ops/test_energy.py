@@ -161,3 +161,77 @@ def test_grid_shortcuts_agree_with_the_collider():
     exact = collider.segments_blocked(p, q, D_SAFE)
     assert 0.1 < exact.mean() < 0.9
     assert np.array_equal(fast, exact)
+
+
+def test_blur_limit_sets_the_strip_speed_by_hand():
+    from semplan_ops.core.params import CameraParams
+    from semplan_ops.route.energy import strip_speed
+
+    cam = CameraParams(exposure_s=1 / 500, min_shot_interval_s=0.7)
+    # blur: v x 1/500 s <= 1 cm / 2  ->  v <= 2.5 m/s (photos 10 m apart allow 14.3 m/s)
+    assert strip_speed(0.01, 10.0, cam, 5.0) == pytest.approx(2.5)
+    # shot interval: 1.4 m apart / 0.7 s -> 2.0 m/s
+    assert strip_speed(0.01, 1.4, cam, 5.0) == pytest.approx(2.0)
+    # coarse GSD, wide spacing: the survey speed
+    assert strip_speed(0.05, 30.0, cam, 5.0) == pytest.approx(5.0)
+    with pytest.raises(ParameterError, match="exposure_s"):
+        CameraParams(exposure_s=0.0)
+
+
+def _strip_views(capture, pitch=-90.0):
+    xyz = np.array([[10.0, 10 + 8 * k, 30.0] for k in range(5)])
+    v = views_table(xyz, strip_id=[3] * 5, strip_order=list(range(5)))
+    v["pitch_deg"] = pitch
+    v["target_x"], v["target_y"], v["target_z"] = xyz[:, 0], xyz[:, 1], 0.0
+    v["capture"] = capture
+    return v
+
+
+def test_strip_on_the_move_costs_no_stops_and_flies_at_strip_speed():
+    from semplan_ops.core.params import CameraParams
+    from semplan_ops.route.aco import solve_route
+    from semplan_ops.route.sorties import plan_sorties, route_table
+    from semplan_ops.route.energy import strip_speed
+    from semplan_ops.viewpoints.camera import gsd_from_distance
+
+    collider = box_scene()
+    model = EnergyModel.from_params(RouteParams())
+    cam = CameraParams()
+    moving = build_energy_graph(_strip_views("distance"), collider, D_SAFE, model, [5, 5, 0], cam)
+    stopping = build_energy_graph(_strip_views("stop"), collider, D_SAFE, model, [5, 5, 0], cam)
+    assert moving.view_on_move.all() and moving.n_stops == 0 and moving.strip_stops.tolist() == [0]
+    assert not stopping.view_on_move.any() and stopping.n_stops == 5
+    v = float(strip_speed(gsd_from_distance(30.0, cam), 8.0, cam, 5.0))
+    assert moving.strip_speed[0] == pytest.approx(v) and v < 5.0
+    assert moving.strip_cost[0, 0] == pytest.approx(32.0 * model.energy_per_metre_at(v))
+    table = route_table(moving, plan_sorties(moving, solve_route(moving)), model)
+    photos = table[table["view_id"] >= 0]
+    assert (photos["capture"] == "distance").all() and (photos["strip_id"] == 3).all()
+    assert (table.loc[table["view_id"] < 0, "capture"] == "stop").all()
+    # no hover on the strip's photos: the strip's legs are the only energy of its rows after the first
+    inner = photos.iloc[1:]
+    assert inner["leg_energy_j"].to_numpy() == pytest.approx(8.0 * model.energy_per_metre_at(v))
+    # a gimbal that changes along the strip cannot be distance-triggered
+    turning = _strip_views("distance", pitch=np.array([-90.0, -90, -80, -90, -90]))
+    g = build_energy_graph(turning, collider, D_SAFE, model, [5, 5, 0], cam)
+    assert not g.view_on_move.any() and g.n_stops == 5
+
+
+def test_leg_goes_around_a_single_tall_block_when_cheaper():
+    # a 10 m x 10 m block 60 m tall between two views at 10 m: over it is +2 x 55 m of climb and descent,
+    # around it ~ +2 x 12 m at 10 m altitude
+    elev = np.zeros((100, 100))
+    elev[45:55, 45:55] = 60.0
+    collider = ShellCollider(DSMShell(elevation=elev, cell_size=1.0, origin_xy=np.zeros(2), base_z=-1.0))
+    model = EnergyModel.from_params(RouteParams())
+    views = views_table([[20, 50, 10], [80, 50, 10]])
+    g = build_energy_graph(views, collider, D_SAFE, model, home=[5, 5, 0])
+    mid = g.detour(0, 1)
+    assert len(mid) >= 1 and np.allclose(mid[:, 2], 10.0)  # at the current altitude
+    path = np.vstack([[20, 50, 10], mid, [80, 50, 10]])
+    assert not collider.segments_blocked(path[:-1], path[1:], D_SAFE).any()
+    i, j = (np.flatnonzero(g.node_view_ids == v)[0] for v in (0, 1))
+    assert g.cost[i, j] == pytest.approx(model.path_energy(path))
+    over = np.array([[20, 50, 10], [20, 50, 65.5], [80, 50, 65.5], [80, 50, 10]])
+    assert g.cost[i, j] < model.path_energy(over)
+    assert g.detour_around.tolist() == [True]

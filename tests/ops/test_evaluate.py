@@ -184,6 +184,10 @@ def test_compare_ratios_and_deltas():
     c = compare(ev(70, 63, 0.97, 0.004), {"geometric": ev(100, 100, 0.95, 0.004), "oblique": ev(50, 30, 0.2, 0.014)})
     g = c["baselines"]["geometric"]
     assert g["images_ratio"] == pytest.approx(0.70) and g["energy_ratio"] == pytest.approx(0.63)
+    # the paper's model is proportional to the distance flown: its ratio is the path ratio
+    assert g["paper_energy_ratio"] == pytest.approx(126 / 200) == g["path_ratio"]
+    assert c["headline"]["images_ratio"] == pytest.approx(0.70)
+    assert c["headline"]["energy_ratio_paper_model"] == pytest.approx(0.63)
     assert g["coverage_delta"]["building"] == pytest.approx(0.02)
     assert c["baselines"]["oblique"]["gsd_median_ratio"]["building"] == pytest.approx(3.5)
     assert c["baselines"]["oblique"]["figures"]["n_images"] == 50
@@ -196,10 +200,10 @@ def test_acceptance_targets():
                 "images_by_class": {}, "coverage_by_class": {"building": cov_b, "ground": cov_g},
                 "min_clearance_m": 5.0, "gsd_by_class": {"building": {"median_m": gsd}, "ground": {"median_m": gsd}}}
 
-    plan = ev(69, 60, 0.96, 0.90, 0.004)
+    plan = ev(44, 50, 0.96, 0.92, 0.004)
     acc = acceptance(compare(plan, {"geometric": ev(100, 100, 0.95, 0.96, 0.004),
                                     "oblique": ev(50, 30, 0.0, 0.3, 0.0118)}))
-    assert acc["images_ratio"]["ok"] and acc["energy_ratio"]["ok"] and acc["coverage_delta_building"]["ok"]
-    # Ground loses 6 points (> 5): missed, by how much is in value.
-    assert not acc["coverage_delta_ground"]["ok"] and acc["coverage_delta_ground"]["value"] == pytest.approx(-0.06)
+    assert acc["images_ratio"]["ok"] and acc["energy_ratio_paper_model"]["ok"] and acc["coverage_delta_building"]["ok"]
+    # Ground loses 4 points (> 3): missed, by how much is in value.
+    assert not acc["coverage_delta_ground"]["ok"] and acc["coverage_delta_ground"]["value"] == pytest.approx(-0.04)
     assert not acc["building_gsd_vs_oblique"]["ok"] and acc["building_gsd_vs_oblique"]["value"] == pytest.approx(2.95)

@@ -9,7 +9,7 @@ import pytest
 from semplan_ops.route.aco import solve_aco
 from semplan_ops.route.energy import EnergyModel, build_energy_graph
 from semplan_ops.core.params import RouteParams
-from semplan_ops.route.sorties import ROUTE_COLUMNS, plan_sorties, route_summary, route_table, tour_units
+from semplan_ops.route.sorties import ROUTE_TABLE_COLUMNS, plan_sorties, route_summary, route_table, tour_units
 from semplan_ops.safety.shell import DSMShell, ShellCollider
 from semplan_ops.core.errors import InfeasiblePlanError
 
@@ -47,7 +47,7 @@ def _table(scene, params):
 def test_route_table_columns_and_one_photo_per_view(scene):
     views, _, model, graph, route = scene
     sorties, table = _table(scene, RouteParams())
-    assert list(table.columns) == list(ROUTE_COLUMNS)
+    assert list(table.columns) == list(ROUTE_TABLE_COLUMNS)
     assert table["order"].tolist() == list(range(len(table)))
     photos = table[table.view_id >= 0]
     assert sorted(photos.view_id) == sorted(views.view_id)

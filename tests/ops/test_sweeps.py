@@ -1,0 +1,75 @@
+"""Terrain sweeps (viewpoints.sweeps): one boustrophedon pattern per region, terrain-following altitude."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import shapely
+
+from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.safety.shell import DSMShell
+from semplan_ops.viewpoints.strips import strip_spacings
+from semplan_ops.viewpoints.sweeps import sweep_regions, sweep_viewpoints
+
+
+def _targets(polys, z=0.0, cls="ground"):
+    rows = []
+    for k, p in enumerate(polys):
+        c = np.asarray(p.exterior.coords)
+        zz = np.full(len(c), z) if np.isscalar(z) else z(c[:, :2])
+        rows.append({"target_id": k, "kind": "surface", "class": cls,
+                     "geometry": shapely.to_wkb(shapely.Polygon(np.column_stack([c, zz]))),
+                     "nx": 0.0, "ny": 0.0, "nz": 1.0, "area_m2": p.area, "length_m": 0.0, "building_id": -1})
+    return pd.DataFrame(rows)
+
+
+def _shell(elev_fn, lo=-20.0, size=(260, 160)):
+    x = lo + np.arange(size[0]) + 0.5
+    y = lo + np.arange(size[1]) + 0.5
+    gx, gy = np.meshgrid(x, y, indexing="ij")
+    return DSMShell(elevation=elev_fn(gx, gy), cell_size=1.0, origin_xy=np.array([lo, lo]), base_z=-50.0)
+
+
+def _boustrophedon_length(views):
+    pts = []
+    for k, (_, g) in enumerate(views.sort_values(["strip_id", "strip_order"]).groupby("strip_id", sort=True)):
+        xyz = g[["x", "y", "z"]].to_numpy()
+        pts.append(xyz if k % 2 == 0 else xyz[::-1])
+    p = np.vstack(pts)
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def test_flat_field_is_one_sweep_of_lawnmower_length():
+    field = shapely.box(0, 0, 200, 100)
+    params = ViewpointParams()
+    views = sweep_viewpoints(_targets([field]), "ground", _shell(lambda x, y: np.zeros_like(x)), params)
+    d = params.class_distance("ground")
+    s, _ = strip_spacings(d, CameraParams(), params.forward_overlap, params.side_overlap)
+    n_lines = math.ceil(100 / s) + 1
+    assert views.attrs["sweep_regions"] == 1
+    assert views["strip_id"].nunique() == n_lines
+    # strips run along the long side (few, long strips), nadir, 30 m above the field, on the move
+    assert np.allclose(views["z"], d) and np.allclose(views["pitch_deg"], -90.0)
+    assert np.allclose(np.mod(views["yaw_deg"], 180.0), 90.0)
+    assert (views["capture"] == "distance").all()
+    analytic = n_lines * 200.0 + (n_lines - 1) * s
+    assert abs(_boustrophedon_length(views) - analytic) <= 0.05 * analytic
+
+
+def test_adjacent_polygons_merge_and_far_band_stays_apart():
+    a, b = shapely.box(0, 0, 60, 100), shapely.box(61, 0, 120, 100)
+    c = shapely.box(130, 0, 190, 100)
+    regions, member = sweep_regions([a, b, c], np.array([0.0, 1.0, 20.0]), gap_m=5.0, band_m=8.0)
+    assert len(regions) == 2 and member[0] == member[1] != member[2]
+    # the 1 m gap between a and b is closed: one region, one pattern
+    assert regions[member[0]].geom_type == "Polygon"
+
+
+def test_altitude_follows_a_slope():
+    slope = 0.2
+    field = shapely.box(0, 0, 200, 100)
+    views = sweep_viewpoints(_targets([field], z=lambda xy: slope * xy[:, 0]), "ground",
+                             _shell(lambda x, y: slope * x), ViewpointParams())
+    d = ViewpointParams().class_distance("ground")
+    above = views["z"] - slope * views["x"]
+    assert np.all(np.abs(above - d) < 1.5)
