@@ -79,7 +79,9 @@ DESIGN_EDGES: dict[str, set[str]] = {
 }
 #: Deliberate deviation from DESIGN.md's table: the mission is written after the measured plan, whose
 #: blocking checks (clearance, battery, building coverage) guard it while the report itself is kept.
-DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"}}
+DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"},
+                                        # terrain sweeps fly terrain-following on the DSM (issue 16)
+                                        **{f"viewpoints_{c}": {"dsm_shell"} for c in ("ground", "vegetation", "water")}}
 #: Assets beyond DESIGN.md's table, with their inputs: the comparison baselines of the plan report (§4 of the
 #: paper), flown with the same energy model over the same shell.
 EXTRA_EDGES: dict[str, set[str]] = {

@@ -1,0 +1,130 @@
+"""Energy benchmark (issue 16): the plan against the geometry-only baseline on varied synthetic sites.
+
+Each site is generated (`synthetic.generator`, varied seeds and parameters: size, buildings, trees,
+water, terrain relief), planned end to end with `semplan plan` (all sites share one artifact store, so
+the semantic model is trained once) and measured from its output folder:
+
+- the three ratios against the geometric baseline (every surface at 15 m, 80 % / 70 % overlap, same
+  shell and solver): energy by the paper's distance-proportional model (= ratio of distances flown),
+  images, and coverage per class (plan - baseline, points);
+- the transit share of the plan's path: legs into transit rows (view_id = -1: take-off, detours,
+  landing) plus legs between two photos of different classes, over the whole path (home legs included);
+- ACO vs LKH on the plan's energy graph (the same solver objective, the tour energy compared).
+
+    PYTHONPATH=$PWD .venv/bin/python bench/bench_energy.py [--sites 6] [--work /tmp/bench_energy]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from semplan_ops.core.params import PlanParams, SynthParams
+
+#: (name, seed, SynthParams overrides): varied layouts, densities and relief.
+SITES = (
+    ("campus", 11, {"size_m": 220.0, "n_buildings": 7, "n_trees": 60, "n_water": 1}),
+    ("block", 12, {"size_m": 180.0, "n_buildings": 9, "n_trees": 20, "n_water": 0, "building_gap_m": 10.0}),
+    ("riverside", 13, {"size_m": 220.0, "n_buildings": 4, "n_trees": 40, "n_water": 3}),
+    ("hills", 14, {"size_m": 200.0, "n_buildings": 5, "n_trees": 50, "terrain_amplitude_m": 12.0}),
+    ("park", 15, {"size_m": 240.0, "n_buildings": 3, "n_trees": 150, "n_water": 2, "include_tower": False}),
+    ("sparse", 16, {"size_m": 200.0, "n_buildings": 2, "n_trees": 25, "n_water": 1, "include_tower": False}),
+    ("dense", 17, {"size_m": 200.0, "n_buildings": 10, "n_trees": 30, "n_water": 0, "building_gap_m": 8.0}),
+)
+
+
+def transit_share(out: Path) -> tuple[float, float]:
+    """(transit share of the path, path length m) of a plan's output folder: legs into view_id = -1 rows
+    (take-off, detours, landing at home) plus legs into a photo whose previous photo in the sortie has
+    another class, over the whole path. A sortie starts and ends at home (its last row)."""
+    route = pd.read_parquet(out / "route.parquet")
+    views = pd.read_parquet(out / "viewpoints.parquet").set_index("view_id")
+    xyz = route[["x", "y", "z"]].to_numpy(np.float64)
+    sortie = route["sortie"].to_numpy()
+    first = np.r_[True, sortie[1:] != sortie[:-1]]
+    last = np.r_[sortie[1:] != sortie[:-1], True]
+    home = pd.DataFrame(xyz[last], index=sortie[last]).loc[sortie].to_numpy()
+    prev = np.vstack([xyz[:1], xyz[:-1]])
+    prev[first] = home[first]
+    leg = np.linalg.norm(xyz - prev, axis=1)
+    cls = route["view_id"].map(views["class"])
+    photo = route["view_id"].to_numpy() >= 0
+    prev_cls = cls.where(photo).groupby(sortie).transform(lambda c: c.ffill().shift())
+    switch = photo & prev_cls.notna().to_numpy() & (prev_cls.to_numpy() != cls.to_numpy())
+    return float((leg[~photo].sum() + leg[switch].sum()) / leg.sum()), float(leg.sum())
+
+
+def aco_vs_lkh(artifacts: Path, site: str, params: PlanParams) -> float:
+    """Tour energy of the ACO over LKH's on the plan's stored energy graph (same objective)."""
+    from upath import UPath
+
+    from semplan_dag.io_manager import load_artifact
+    from semplan_ops.route.aco import solve_aco, solve_lkh
+    from semplan_ops.route.energy import EnergyGraph
+
+    graph = EnergyGraph.from_arrays(load_artifact(UPath(artifacts) / "energy_graph" / f"{site}.zarr", "bundle").arrays)
+    lkh = solve_lkh(graph, cluster_switch_j=params.route.cluster_switch_j)
+    return solve_aco(graph, params.route).energy_j / lkh.energy_j
+
+
+def main() -> None:
+    from semplan_ops.synthetic.generator import synth_site_dir
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sites", type=int, default=6)
+    ap.add_argument("--work", type=Path, default=Path("/tmp/bench_energy"))
+    args = ap.parse_args()
+    work = args.work.resolve()
+    (work / "sites").mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    semplan = [sys.executable, "-m", "semplan_dag.cli"]
+    rows = []
+    for name, seed, over in SITES[:args.sites]:
+        site_dir = work / "sites" / name
+        if not (site_dir / "mesh.ply").exists():
+            synth_site_dir(seed, site_dir, SynthParams(**over))
+        out = work / "out" / name
+        t = time.perf_counter()
+        run = subprocess.run([*semplan, "plan", str(site_dir), "--out", str(out), "--artifacts",
+                              str(work / "artifacts")], cwd=work, env=env, capture_output=True, text=True)
+        seconds = time.perf_counter() - t
+        if not (out / "report.json").exists():
+            print(f"{name}: plan failed ({run.returncode}): {run.stderr.strip().splitlines()[-1:]}")
+            continue
+        report = json.loads((out / "report.json").read_text())
+        g = report["comparison"]["baselines"]["geometric"]
+        share, path = transit_share(out)
+        ratio = aco_vs_lkh(work / "artifacts", name, PlanParams.from_toml(site_dir / "site.toml"))
+        rows.append({"site": name, "images": g["images_ratio"], "energy_paper": g["paper_energy_ratio"],
+                     "energy_ours": g["energy_ratio"], "transit": share, "aco_lkh": ratio,
+                     "sorties": report["n_sorties"], **{f"d_{c}": v for c, v in g["coverage_delta"].items()},
+                     "n_img": report["n_images"], "n_img_base": g["figures"]["n_images"], "path_km": path / 1e3,
+                     "path_base_km": g["figures"]["path_length_m"] / 1e3, "seconds": seconds})
+        r = rows[-1]
+        print(f"{name:10s} images {r['n_img']}/{r['n_img_base']} = {r['images']:.3f}  energy (paper) "
+              f"{r['path_km']:.2f}/{r['path_base_km']:.2f} km = {r['energy_paper']:.3f}  energy (ours) "
+              f"{r['energy_ours']:.3f}  transit {r['transit']:.1%}  ACO/LKH {r['aco_lkh']:.4f}  sorties {r['sorties']}  "
+              + " ".join(f"{c[2:]} {v:+.3f}" for c, v in r.items() if c.startswith("d_"))
+              + f"  ({seconds:.0f} s)", flush=True)
+    if rows:
+        df = pd.DataFrame(rows)
+        print(f"median over {len(df)} sites: images {df['images'].median():.3f} (max {df['images'].max():.3f}), "
+              f"energy (paper model) {df['energy_paper'].median():.3f} (max {df['energy_paper'].max():.3f}), "
+              f"transit {df['transit'].median():.1%} (max {df['transit'].max():.1%}), "
+              f"ACO/LKH max {df['aco_lkh'].max():.4f}")
+        for c in [c for c in df.columns if c.startswith("d_")]:
+            print(f"  coverage {c[2:]} plan - baseline: min {df[c].min():+.3f}, median {statistics.median(df[c].dropna()):+.3f}")
+
+
+if __name__ == "__main__":
+    main()
