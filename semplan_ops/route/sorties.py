@@ -21,9 +21,10 @@ from semplan_ops.core.errors import InfeasiblePlanError
 
 #: route.parquet columns, in order (DESIGN.md output contract).
 ROUTE_COLUMNS = ("order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j")
-#: The internal aco_route table adds, per row: capture ("stop" | "distance") and strip_id (-1 off strips).
+#: The internal aco_route table adds, per row: capture ("stop" | "distance"), strip_id (-1 off strips) and
+#: speed_m_s (of the leg arriving at the row: the strip speed inside a strip, else the survey speed).
 #: A run of consecutive rows with capture "distance" and one strip_id is one distance-triggered strip.
-ROUTE_TABLE_COLUMNS = (*ROUTE_COLUMNS, "capture", "strip_id")
+ROUTE_TABLE_COLUMNS = (*ROUTE_COLUMNS, "capture", "strip_id", "speed_m_s")
 
 
 @dataclass(frozen=True)
@@ -151,7 +152,8 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
     to its energy). leg_energy_j (J) is the energy of the leg arriving at the row from the previous row
     (from home for a sortie's first row), legs inside a strip at its strip speed, plus the photo stop on
     photo rows taken at a stop. Transit rows carry the camera angles of the next photo (of the last photo
-    on the way home), capture "stop" and strip_id -1. sortie is 1-based.
+    on the way home), capture "stop" and strip_id -1. speed_m_s: speed of the leg arriving at the row
+    (the strip speed between two views of one strip, the survey speed otherwise). sortie is 1-based.
     """
     row_of = pd.Index(graph.view_ids)
     strip_of_view = np.full(len(graph.view_ids), -1, dtype=np.int64)
@@ -194,8 +196,8 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
     rows_all = row_of.get_indexer(vid)
     on_move = photo & graph.view_on_move[np.maximum(rows_all, 0)]
     prev = leg_starts(xyz, sortie, graph.home)
-    leg = model.leg_energy(prev, xyz, np.concatenate(speed_parts)) + np.where(photo & ~on_move,
-                                                                              graph.photo_energy_j, 0.0)
+    speed = np.concatenate(speed_parts)
+    leg = model.leg_energy(prev, xyz, speed) + np.where(photo & ~on_move, graph.photo_energy_j, 0.0)
     pitch = np.full(len(vid), np.nan)
     yaw = np.full(len(vid), np.nan)
     rows = row_of.get_indexer(vid[photo])
@@ -210,6 +212,7 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
         "sortie": sortie.astype(np.int64), "leg_energy_j": leg,
         "capture": np.where(on_move, "distance", "stop").astype(object),
         "strip_id": np.where(photo, strip_of_view[np.maximum(rows_all, 0)], -1).astype(np.int64),
+        "speed_m_s": speed,
     })[list(ROUTE_TABLE_COLUMNS)]
 
 

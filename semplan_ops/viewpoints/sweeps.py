@@ -44,6 +44,8 @@ from semplan_ops.viewpoints.camera import gsd_from_distance
 from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, _swept_across,
                                            VIEW_COLUMNS, class_viewpoints, strip_capture, strip_spacings)
 
+#: Lines beyond ceil(W / s) (the strips.surface_strips rule: the outer lines lie up to s/2 outside).
+_EXTRA_LINES = 1
 #: Candidate sweep directions taken from the convex hull: its longest edges, at most this many.
 _HULL_DIRECTIONS = 12
 
@@ -94,7 +96,7 @@ def sweep_lines(region, heading: np.ndarray, strip_spacing: float, merge_gap: fl
     rot = shapely.transform(region, lambda c: np.stack([c @ a2, c @ t2], axis=1))
     amin, tmin, amax, tmax = rot.bounds
     width = amax - amin
-    k = int(np.ceil(width / strip_spacing - _CEIL_EPS)) + 1
+    k = int(np.ceil(width / strip_spacing - _CEIL_EPS)) + _EXTRA_LINES
     a_lines = amin + (width - (k - 1) * strip_spacing) / 2 + np.arange(k) * strip_spacing
     lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
                                           np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))

@@ -208,6 +208,7 @@ def test_strip_on_the_move_costs_no_stops_and_flies_at_strip_speed():
     photos = table[table["view_id"] >= 0]
     assert (photos["capture"] == "distance").all() and (photos["strip_id"] == 3).all()
     assert (table.loc[table["view_id"] < 0, "capture"] == "stop").all()
+    assert photos["speed_m_s"].iloc[1:].to_numpy() == pytest.approx(v)
     # no hover on the strip's photos: the strip's legs are the only energy of its rows after the first
     inner = photos.iloc[1:]
     assert inner["leg_energy_j"].to_numpy() == pytest.approx(8.0 * model.energy_per_metre_at(v))

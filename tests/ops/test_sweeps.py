@@ -73,3 +73,13 @@ def test_altitude_follows_a_slope():
     d = ViewpointParams().class_distance("ground")
     above = views["z"] - slope * views["x"]
     assert np.all(np.abs(above - d) < 1.5)
+
+
+def test_strip_capture_needs_a_fixed_gimbal_and_two_views():
+    from semplan_ops.viewpoints.strips import strip_capture
+
+    sid = np.array([0, 0, 0, 1, 1, 2, -1, -1])
+    pitch = np.array([-90, -90, -90, -30, -20, -90, -90, -90.0])
+    yaw = np.array([359.9, 0.1, 0.0, 90, 90, 0, 0, 0.0])
+    # strip 0: yaw wraps at north but stays fixed; strip 1: the pitch changes; strip 2: one view; -1: points
+    assert strip_capture(sid, pitch, yaw).tolist() == ["distance"] * 3 + ["stop"] * 5
