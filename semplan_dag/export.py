@@ -16,11 +16,12 @@ from upath import UPath
 
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.io_manager import load_artifact, parquet_bytes
+from semplan_ops.route.sorties import ROUTE_COLUMNS as ROUTE_OUTPUT_COLUMNS
+from semplan_ops.viewpoints.strips import VIEWPOINT_OUTPUT_COLUMNS
 from semplan_dag.sites import SiteInputs
 
-VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
-                     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "capture"]
-ROUTE_COLUMNS = ["order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j"]
+VIEWPOINT_COLUMNS = list(VIEWPOINT_OUTPUT_COLUMNS)
+ROUTE_COLUMNS = list(ROUTE_OUTPUT_COLUMNS)
 
 
 def artifact(base: str, asset: str, site: str):
