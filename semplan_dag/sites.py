@@ -8,7 +8,6 @@ of the `site_mesh` observation of that partition (the one registry; no file of o
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import re
 from dataclasses import dataclass
@@ -18,7 +17,7 @@ import dagster as dg
 
 from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.core.params import SECTIONS, PlanParams, ViewpointParams
+from semplan_ops.core.params import SECTIONS, PlanParams, ViewpointParams, values_fingerprint
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
 SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -110,13 +109,6 @@ def file_version(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def class_keys(cls: str) -> tuple[str, ...]:
-    """Keys of [viewpoints] that belong to one class only (`<class>_...`, e.g. `vegetation_multiplier`):
-    a change to one of them must not invalidate the other classes' viewpoint tables, so each class
-    gets a parameter source of its own."""
-    return tuple(f.name for f in dataclasses.fields(ViewpointParams) if f.name.startswith(f"{cls}_"))
-
-
 def param_source_names() -> list[str]:
     """Names of the parameter source assets: one per section, plus one per class for [viewpoints]."""
     names = [f"{section}_params" for section in SECTIONS]
@@ -125,9 +117,9 @@ def param_source_names() -> list[str]:
 
 
 def param_versions(params_file: Path) -> dict[str, str]:
-    """Data version of each parameter source for one site.toml: the section's `fingerprint()` (its
-    effective values, defaults filled in); [viewpoints] is split into the class keys of each class
-    (fingerprinted with every other key at its default) and the rest (class keys at their defaults).
+    """Data version of each parameter source for one site.toml: `values_fingerprint` of the section's
+    effective values (defaults filled in); [viewpoints] is split into each class's own keys
+    (`ViewpointParams.class_keys`, one source per class) and the rest.
 
     An invalid file versions every source by its raw bytes, so the next run re-executes and reports
     the error instead of silently using defaults.
@@ -137,14 +129,14 @@ def param_versions(params_file: Path) -> dict[str, str]:
     except ParameterError:
         raw = "invalid:" + file_version(params_file)
         return {name: raw for name in param_source_names()}
-    versions = {f"{section}_params": params.group(section).fingerprint() for section in SECTIONS}
-    views, default = params.viewpoints, ViewpointParams()
-    own = {cls: class_keys(cls) for cls in PHOTO_CLASSES}
-    for cls, keys in own.items():
-        versions[f"viewpoints_{cls}_params"] = dataclasses.replace(
-            default, **{k: getattr(views, k) for k in keys}).fingerprint()
-    shared = dataclasses.replace(views, **{k: getattr(default, k) for keys in own.values() for k in keys})
-    versions["viewpoints_params"] = shared.fingerprint()
+    versions = {}
+    for section in SECTIONS:
+        values = params.group(section).to_dict()
+        if section == "viewpoints":
+            for cls in PHOTO_CLASSES:
+                versions[f"viewpoints_{cls}_params"] = values_fingerprint(
+                    {k: values.pop(k) for k in ViewpointParams.class_keys(cls)})
+        versions[f"{section}_params"] = values_fingerprint(values)
     return versions
 
 

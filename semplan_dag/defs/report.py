@@ -13,7 +13,9 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_views
+from semplan_ops.core.geodesy import LocalGeoref
+from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
+from semplan_ops.evaluation.completeness import completeness_html, plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
@@ -39,11 +41,12 @@ def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
 
 
 def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle,
-              dsm_shell: ArrayBundle, photos: pd.DataFrame) -> dg.Output[dict]:
+              dsm_shell: ArrayBundle, photos: pd.DataFrame, kind: str = "plan") -> dg.Output[dict]:
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
+    scoring = params.viewpoints if kind == "plan" else baseline_scoring_params(kind, params.viewpoints, params.report)
     figures = evaluate_views(mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh), photos,
-                             params.viewpoints, params.camera, params.report,
+                             scoring, params.camera, params.report,
                              ShellCollider(bundle_to_shell(dsm_shell)), MeshRaycaster(mesh.vertices, mesh.faces),
                              surface_samples(mesh.vertices, mesh.faces, params.report.samples_per_m2))
     return versioned(figures, n_images=figures["n_images"],
@@ -56,8 +59,8 @@ def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh
                         "keeps it.")
 def plan_coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                   segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle,
-                  sky_view_ratios: pd.DataFrame) -> dg.Output[dict]:
-    return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, sky_view_ratios)
+                  coverage_closure: ArrayBundle) -> dg.Output[dict]:
+    return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, coverage_closure.tables["views"])
 
 
 def _site_home(params, mesh, face_labels, collider) -> np.ndarray:
@@ -77,12 +80,13 @@ def _baseline_assets(kind: str, description: str):
 
     @site_asset(name=f"baseline_{kind}_coverage", group="report", params=EVALUATION_PARAMS,
                 ops=("evaluation.evaluate",), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
-                description=f"The {kind} baseline's views measured by the same evaluator as the plan.")
+                description=f"The {kind} baseline's views measured by the same evaluator as the plan"
+                            + (" (scored at its own flying distance)." if kind == "oblique" else "."))
     def coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                  segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[dict]:
-        return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline)
+        return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline, kind)
 
-    @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site"),
+    @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
                 ops=("route.sorties", "route.energy", "route.aco"), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
                             "vehicle and route settings (RouteParams defaults): a fixed reference that a [route] "
@@ -93,7 +97,7 @@ def _baseline_assets(kind: str, description: str):
         mesh = bundle_to_mesh(proxy_mesh)
         collider = ShellCollider(bundle_to_shell(dsm_shell))
         home = _site_home(params, mesh, segmented_mesh["face_labels"], collider)
-        planned = route_views(baseline, collider, home, params.safety.d_safe, BASELINE_ROUTE)
+        planned = route_views(baseline, collider, home, params.safety.d_safe, BASELINE_ROUTE, params.camera)
         summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
         return versioned(ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"route": planned.table}),
                          **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
@@ -132,28 +136,30 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     return seconds
 
 
-@site_asset(group="report", params=("report", "route"), ops=("evaluation.evaluate", "evaluation.report"),
+@site_asset(group="report", params=("report", "route", "site", "viewpoints"),
+            ops=("evaluation.evaluate", "evaluation.report", "evaluation.completeness"),
             ins={**{f"baseline_{k}_coverage": dg.AssetIn() for k in BASELINE_KINDS},
                  **{f"baseline_{k}_route": dg.AssetIn() for k in BASELINE_KINDS}},
             description="The plan measured against both baselines with one evaluator (coverage by "
                         "reconstructability, GSD, clearance, images, energy): report.json and report.html. "
                         "Coverage comes from the cached view evaluations; only the routes are measured here.")
 def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
-                segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, sky_view_ratios: pd.DataFrame,
-                aco_route: pd.DataFrame, energy_graph: ArrayBundle, plan_coverage: dict,
-                **baselines) -> dg.Output[FileBundle]:
+                segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
+                building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
+                plan_coverage: dict, **baselines) -> dg.Output[FileBundle]:
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     labels = evaluation_labels(mesh, segmented_mesh)
     raycaster = MeshRaycaster(mesh.vertices, mesh.faces)
     collider = ShellCollider(bundle_to_shell(dsm_shell))
+    final_views = coverage_closure.tables["views"]
     flown = route_photo_ids(aco_route)
     if flown != plan_coverage["view_ids"]:
         # the route photographs a different set than the final views: measure the flown set
         context.log.warning(f"the route flies {len(flown)} photos of {len(plan_coverage['view_ids'])} final views: "
                             "coverage re-measured for the flown photos")
         plan_coverage = _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell,
-                                  sky_view_ratios[sky_view_ratios["view_id"].isin(flown)]).value
+                                  final_views[final_views["view_id"].isin(flown)]).value
     summary = route_summary(aco_route, energy_graph["home"], EnergyModel.from_params(params.route))
     plan = combine_figures(plan_coverage, evaluate_route(aco_route, summary, raycaster, collider))
     compared = {}
@@ -162,14 +168,27 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
         compared[kind] = combine_figures(baselines[f"baseline_{kind}_coverage"],
                                          evaluate_route(flight.tables["route"], flight.attrs["summary"], raycaster, collider))
     comparison = compare(plan, compared)
+    comparison["comparison_lines"].append(
+        f"note: oblique coverage is scored with d_max = {params.viewpoints.d_max_factor:g} x its "
+        f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "
+        f"plan and the geometric baseline with d_max = {params.viewpoints.d_max_factor:g} x each class's distance")
+    comparison["comparison_lines"].append(
+        "note: the baselines are flown with the paper's vehicle and route settings ([route] defaults)")
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
-    html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route,
-                       site_name=context.partition_key)
-    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, sky_view_ratios, aco_route)
+    report.update(plan_completeness(building_polygons, coverage_closure.attrs["summary"],
+                                    coverage_closure.tables["patches"], mesh.origin,
+                                    params.report.building_coverage_min))
+    html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route,
+                       site_name=context.partition_key, home=energy_graph["home"],
+                       georef=LocalGeoref.from_site(params.site, mesh.origin), speed_m_s=params.route.speed_m_s,
+                       photo_stop_s=params.route.photo_stop_s)
+    html = html.replace("</body>", completeness_html(report) + "</body>", 1)
+    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"
-    return versioned(FileBundle(files=files, attrs={"coverage_by_class": plan["coverage_by_class"]}),
+    return versioned(FileBundle(files=files, attrs={"coverage_by_class": plan["coverage_by_class"],
+                                                    "under_target": report["under_target"]}),
                      comparison=dg.MetadataValue.md(report_markdown(plan, comparison)),
                      figures=dg.MetadataValue.md(image), n_images=int(plan["n_images"]),
                      energy_wh=float(plan["energy_wh"]),

@@ -3,8 +3,8 @@
 Every group is a frozen dataclass. Fields carry their bounds in `metadata`; `__post_init__` checks
 types and bounds and raises `ParameterError` with the section, the key, the value and what is allowed.
 `PlanParams.from_toml(path)` reads a whole `site.toml`; unknown sections or keys are rejected (a typo
-must not silently fall back to a default). `group.fingerprint()` hashes the effective values (defaults
-filled in), so writing a default explicitly does not change a data version.
+must not silently fall back to a default). `values_fingerprint(group.to_dict())` hashes the effective values
+(defaults filled in), so writing a default explicitly does not change a data version.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ def _type_ok(value, default) -> bool:
 
 @dataclass(frozen=True)
 class ParamGroup:
-    """Base class: validation, TOML mapping and fingerprint for one section."""
+    """Base class: validation and TOML mapping for one section."""
 
     section: ClassVar[str] = ""
 
@@ -102,10 +102,12 @@ class ParamGroup:
     def to_dict(self) -> dict[str, Any]:
         return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
-    def fingerprint(self) -> str:
-        """sha256 (hex, 16 chars) of the effective values of this section."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(f"{self.section}:{blob}".encode()).hexdigest()[:16]
+
+
+def values_fingerprint(values: dict) -> str:
+    """The one parameter hash: sha256 (hex, 16 chars) of JSON-able values with sorted keys, e.g. a group's
+    `to_dict()` (the data version of a parameter source)."""
+    return hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _doc(m) -> str:
@@ -246,6 +248,10 @@ class TargetParams(ParamGroup):
     ground_flatness_m: float = _p(1.0, 0.0, doc="max |distance| of a ground region's faces to its plane, m")
     vegetation_flatness_m: float = _p(3.0, 0.0, doc="same for vegetation, m")
     water_flatness_m: float = _p(0.5, 0.0, doc="same for water, m")
+    # Beyond the paper (no building left behind): a Polyfit model whose 90th-percentile distance to its
+    # region's samples exceeds this is poor (e.g. a courtyard block closed into a solid box); the 2.5D
+    # fallback replaces it when that fits better.
+    fallback_max_distance_m: float = _p(1.0, 0.0, lo_open=True, doc="poor Polyfit model beyond this p90 distance, m")
 
 
 @dataclass(frozen=True)
@@ -259,6 +265,11 @@ class CameraParams(ParamGroup):
     focal_length_m: float = _p(12.0e-3, 0.0, lo_open=True)
     gimbal_pitch_min_deg: float = _p(-90.0, -180.0, 0.0)
     gimbal_pitch_max_deg: float = _p(35.0, 0.0, 180.0)
+    # Capture on the move (strips with a fixed gimbal, distance-triggered): the strip speed is bounded by
+    # motion blur, speed x exposure <= 1/2 GSD, and by the shortest interval between two shots.
+    exposure_s: float = _p(1.0 / 1000.0, 0.0, 1.0, lo_open=True, doc="shutter time of a survey photo, s")
+    min_shot_interval_s: float = _p(0.7, 0.0, 60.0, lo_open=True,
+                                    doc="shortest interval between two photos, s (Mavic 3E ~0.7 s)")
 
 
 @dataclass(frozen=True)
@@ -280,12 +291,28 @@ class ViewpointParams(ParamGroup):
     nadir_tolerance_deg: float = _p(5.0, 0.0, 30.0, doc="surfaces this close to horizontal fly nadir, strip direction free")
     point_tilt_deg: float = _p(20.0, 0.0, 60.0, doc="tilt of 4 extra point-target candidates; 0 = Eq. (6) view only")
     ray_offset_m: float = _p(0.3, 0.0, doc="visibility rays start this far off the target plane (proxy-mesh noise)")
+    # Beyond the paper (issue 16): the nadir-photographed terrain of these classes is flown as a few
+    # boustrophedon sweeps (viewpoints.sweeps) instead of one set of strips per polygon.
+    sweep_classes: tuple = _p(("ground", "vegetation", "water"), doc="classes flown as terrain sweeps")
+    sweep_max_slope_deg: float = _p(30.0, 0.0, 60.0, doc="steeper surface targets keep their own strips")
+    sweep_band_m: float = _p(8.0, 0.0, lo_open=True, doc="adjacent polygons whose heights differ more are separate sweeps, m")
 
     def check(self):
-        unknown = [c for c in self.classes if c not in PHOTO_CLASSES]
-        if unknown:
-            raise ParameterError(f"[viewpoints] classes = {list(self.classes)}: unknown class {unknown[0]!r}; "
-                             f"known: {list(PHOTO_CLASSES)}")
+        for key in ("classes", "sweep_classes"):
+            unknown = [c for c in getattr(self, key) if c not in PHOTO_CLASSES]
+            if unknown:
+                raise ParameterError(f"[viewpoints] {key} = {list(getattr(self, key))}: unknown class {unknown[0]!r}; "
+                                     f"known: {list(PHOTO_CLASSES)}")
+        if "building" in self.sweep_classes:
+            raise ParameterError("[viewpoints] sweep_classes: 'building' cannot be swept (facades need their own "
+                                 "strips); use ground, vegetation, water")
+
+    @staticmethod
+    def class_keys(cls: str) -> tuple[str, ...]:
+        """The keys only class `cls`'s views depend on (its per-class data version): (f"{cls}_multiplier",)."""
+        if cls not in PHOTO_CLASSES:
+            raise ParameterError(f"[viewpoints] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
+        return (f"{cls}_multiplier",)
 
     def multiplier(self, cls: str) -> float:
         if cls not in PHOTO_CLASSES:
@@ -339,7 +366,11 @@ class RouteParams(ParamGroup):
     usable_battery_fraction: float = _p(0.8, 0.0, 1.0, lo_open=True)
     calibrate_hover: bool = True
     climb_work: bool = True
-    photo_stop_s: float = _p(2.0, 0.0)
+    photo_stop_s: float = _p(2.0, 0.0, doc="hover per photo taken at a stop (not on the move), s")
+    # Beyond the paper (issue 16): charged by the solvers (not the energy) on each leg between two groups
+    # of views (a building, a terrain class), so the tour flies a building's strips as one loop and
+    # changes altitude band rarely. ~20 J is one metre of flight at the survey speed.
+    cluster_switch_j: float = _p(400.0, 0.0, doc="solver charge per switch between buildings / classes, J")
     solver: str = _p("aco", choices=("aco", "lkh"))
     aco_iterations: int = _p(500, 1)
     aco_ants: int = _p(20, 1)
@@ -350,18 +381,27 @@ class RouteParams(ParamGroup):
     candidate_list_size: int = _p(15, 2)
     seed: int = _p(0, 0)
 
+    @property
+    def usable_battery_j(self) -> float:
+        """The one definition of the usable battery: usable_battery_fraction x battery_wh x 3600 J per sortie."""
+        return self.usable_battery_fraction * self.battery_wh * 3600.0
+
 
 @dataclass(frozen=True)
 class MissionParams(ParamGroup):
-    """`[mission]`: exported flight files."""
+    """`[mission]`: exported flight files (`semplan_ops.mission`)."""
 
     section: ClassVar[str] = "mission"
-    # A battery sortie holds a few hundred photos; 1000 keeps one file per sortie (the output contract's
-    # mission_s<k>.*) while still splitting a file before controllers that cap mission size choke on it.
-    max_waypoints_per_file: int = _p(1000, 1, doc="longer sorties are split into <stem>_part<p> files")
+    autopilot: str = _p("ardupilot", choices=("ardupilot", "px4"),
+                        doc="MAVLink files' firmware; sets the default item budget and the .plan firmwareType")
+    max_mission_items: int = _p(0, 0, doc="mission items per MAVLink file (home item included); 0 = the "
+                                          "autopilot's budget (ArduPilot 700, PX4 500); longer sorties are "
+                                          "split into <stem>_part<p> files")
     geofence: bool = True
-    geofence_margin_m: float = _p(20.0, 0.0)
-    rtl_at_end: bool = True
+    fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
+                                              "fence (built around the route), m")
+    settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
+                                       "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")
@@ -376,7 +416,49 @@ class ReportParams(ParamGroup):
     samples_per_m2: float = _p(1.0, 0.0, lo_open=True)
     oblique_altitude_m: float = _p(50.0, 0.0, lo_open=True)
     oblique_tilt_deg: float = _p(45.0, 0.0, 90.0)
+    # The geometry-only baseline: what a photogrammetrist sets for a reconstruction flight (issue 16).
+    geometric_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, along strips")
+    geometric_side_overlap: float = _p(0.70, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, between strips")
     baselines: bool = True
+
+
+@dataclass(frozen=True)
+class ClosureParams(ParamGroup):
+    """`[closure]`: coverage closure after the sky-view step (beyond the paper; issue 14). The final safe
+    views are scored on area samples of every class's surface targets; samples with H < H_T are holes,
+    clustered into patches, and views around each patch's normal are added greedily (coverage gain per
+    cost) until each class's target is met or no safe candidate helps. Targets are fractions of the
+    target area with H >= H_T, per building for the building class, per class otherwise; 0 = no closure."""
+
+    section: ClassVar[str] = "closure"
+    building_target: float = _p(0.97, 0.0, 1.0, doc="per building")
+    ground_target: float = _p(0.90, 0.0, 1.0)
+    vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
+    water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
+    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the target samples")
+    patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
+    patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
+    distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
+    turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
+    image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
+    min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
+    min_gain_m2: float = _p(0.05, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+
+    def target(self, cls: str) -> float:
+        """Coverage target of a class (fraction of its target area with H >= H_T)."""
+        if cls not in PHOTO_CLASSES:
+            raise ParameterError(f"[closure] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
+        return getattr(self, f"{cls}_target")
+
+
+@dataclass(frozen=True)
+class ChecksParams(ParamGroup):
+    """`[checks]`: which plan checks veto the mission. Safety checks (clearance, legs, battery) always do;
+    a coverage shortfall after closure is a warning unless require_coverage."""
+
+    section: ClassVar[str] = "checks"
+    require_coverage: bool = False
 
 
 @dataclass(frozen=True)
@@ -401,6 +483,7 @@ class SynthParams(ParamGroup):
 GROUPS: tuple[type[ParamGroup], ...] = (
     SiteParams, MeshParams, SegmentationParams, FeatureParams, ClassificationParams, TargetParams,
     CameraParams, ViewpointParams, SafetyParams, SkyViewParams, RouteParams, MissionParams, ReportParams,
+    ClosureParams, ChecksParams,
 )
 SECTIONS: dict[str, type[ParamGroup]] = {g.section: g for g in GROUPS}
 
@@ -422,6 +505,8 @@ class PlanParams:
     route: RouteParams = field(default_factory=RouteParams)
     mission: MissionParams = field(default_factory=MissionParams)
     report: ReportParams = field(default_factory=ReportParams)
+    closure: ClosureParams = field(default_factory=ClosureParams)
+    checks: ChecksParams = field(default_factory=ChecksParams)
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any]) -> "PlanParams":

@@ -17,8 +17,10 @@ import open3d as o3d
 import pandas as pd
 
 from semplan_ops.viewpoints.camera import gsd_from_distance
+from semplan_ops.core.geometry import face_areas, face_cross
 from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
+from semplan_ops.route.sorties import home_legs, leg_starts
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 
@@ -41,7 +43,7 @@ def surface_samples(vertices, faces, samples_per_m2: float = 1.0, seed: int = SA
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cross = face_cross(vertices, faces)
     area2 = np.linalg.norm(cross, axis=1)
     rng = np.random.default_rng(seed)
     count = np.floor(0.5 * area2 * samples_per_m2 + rng.random(len(faces))).astype(np.int64)
@@ -96,22 +98,20 @@ def leg_points(route: pd.DataFrame, home=None, step_m: float = LEG_SAMPLE_STEP_M
     """Points along the route legs every <= step_m m, end points included.
 
     route: route table (order, x, y, z, sortie ...). A leg arrives at each row from the previous row of
-    its sortie. The first leg of a sortie (from home) and the last (landing on home) are vertical
-    take-off / landing at the home point; they are included only with include_home_legs (needs home
-    (3,)). Returns (points (P, 3), leg (P,) int64 = route row index of the leg's arrival row).
+    its sortie. The home legs (`route.sorties.home_legs`: vertical take-off / landing at the home point)
+    are included only with include_home_legs (needs home (3,)). Returns (points (P, 3), leg (P,) int64 = route row index of the leg's arrival row).
     """
     xyz = route[["x", "y", "z"]].to_numpy(np.float64)
     sortie = route["sortie"].to_numpy()
-    first = np.r_[True, sortie[1:] != sortie[:-1]]
-    last = np.r_[sortie[1:] != sortie[:-1], True]
-    a = np.vstack([xyz[:1], xyz[:-1]])
-    b = xyz.copy()
-    use = ~first & ~last
     if include_home_legs:
         if home is None:
             raise InputError("leg_points: include_home_legs needs the home point")
-        a[first] = np.asarray(home, dtype=np.float64)
+        a = leg_starts(xyz, sortie, home)
         use = np.ones(len(xyz), bool)
+    else:
+        a = np.vstack([xyz[:1], xyz[:-1]])
+        use = ~home_legs(sortie)
+    b = xyz.copy()
     rows = np.flatnonzero(use)
     a, b = a[rows], b[rows]
     length = np.linalg.norm(b - a, axis=1)
@@ -176,8 +176,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
                              photos["yaw_deg"].to_numpy(np.float64), rc, camera, np.inf, params.ray_offset_m)
         nearest[far] = _nearest_view(vis_far, pts[far], pos)
 
-    tri = vertices[faces]
-    face_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    face_area = face_areas(vertices, faces)
     coverage, area, n_samples, median_h, gsd = {}, {}, {}, {}, {}
     for c in classes:
         sel = sample_cls == c
@@ -297,19 +296,21 @@ _FIGURE_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_lengt
                 "coverage_by_class", "min_clearance_m")
 
 
-#: Acceptance targets of the comparison (issue 9, after the paper's -30.5 % images / -37.7 % energy).
-MAX_IMAGES_RATIO = 0.70
-MAX_ENERGY_RATIO = 0.63
+#: Acceptance targets of the comparison against the geometry-only baseline (issue 16): images and the
+#: energy of the paper's distance-proportional model (§3.6; the same model for both plans, so its ratio
+#: is the ratio of the distances flown).
+MAX_IMAGES_RATIO = 0.45
+MAX_ENERGY_RATIO = 0.50
 #: Non-building classes may lose at most this much coverage against the geometric baseline.
-COVERAGE_TOLERANCE = 0.05
+COVERAGE_TOLERANCE = 0.03
 #: Building GSD must be at least this many times finer than oblique photogrammetry's.
 MIN_OBLIQUE_GSD_RATIO = 3.0
 
 
 def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "oblique") -> dict:
     """The comparison's acceptance targets -> {target: {"value", "limit", "ok"}} for the baselines present:
-    images and energy ratio vs `geometric` (<= 0.70, <= 0.63), building coverage >= the geometric
-    baseline's, other classes' coverage no more than 0.05 below it, building GSD median >= 3x finer
+    images ratio and paper-model energy ratio vs `geometric` (<= 0.45, <= 0.50), building coverage >= the
+    geometric baseline's, other classes' coverage no more than 0.03 below it, building GSD median >= 3x finer
     than `oblique`. A missing figure gives ok = False with value None."""
     base = comparison["baselines"]
     out = {}
@@ -320,7 +321,7 @@ def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "o
     if geometric in base:
         g = base[geometric]
         put("images_ratio", g["images_ratio"], MAX_IMAGES_RATIO, lambda x: x <= MAX_IMAGES_RATIO)
-        put("energy_ratio", g["energy_ratio"], MAX_ENERGY_RATIO, lambda x: x <= MAX_ENERGY_RATIO)
+        put("energy_ratio_paper_model", g["paper_energy_ratio"], MAX_ENERGY_RATIO, lambda x: x <= MAX_ENERGY_RATIO)
         for c, d in g["coverage_delta"].items():
             limit = 0.0 if c == "building" else -COVERAGE_TOLERANCE
             put(f"coverage_delta_{c}", d, limit, lambda x, lim=limit: x >= lim)
@@ -333,7 +334,8 @@ def acceptance(comparison: dict, geometric: str = "geometric", oblique: str = "o
 def compare(plan: dict, baselines: dict[str, dict]) -> dict:
     """Plan vs baselines (`evaluate_plan` dicts).
 
-    Returns {"baselines": {name: {images_ratio, energy_ratio, path_ratio (plan / baseline),
+    Returns {"baselines": {name: {images_ratio, energy_ratio (our calibrated model, hover at stops),
+    paper_energy_ratio (the paper's distance-proportional model, no hover: = path_ratio), path_ratio (plan / baseline),
     coverage_delta {class: plan - baseline}, gsd_median_ratio {class: baseline median / plan median,
     > 1 = plan finer}, figures {the baseline's n_images, energy_wh, battery_pct, n_sorties,
     path_length_m, images_by_class, coverage_by_class, min_clearance_m}, gsd_median_m {class: m}}},
@@ -354,6 +356,7 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
             gsd[c] = ratio(b.get("median_m"), g["median_m"]) if g["median_m"] and b.get("median_m") else None
         entry = {"images_ratio": ratio(plan["n_images"], base["n_images"]),
                  "energy_ratio": ratio(plan["energy_wh"], base["energy_wh"]),
+                 "paper_energy_ratio": ratio(plan["path_length_m"], base["path_length_m"]),
                  "path_ratio": ratio(plan["path_length_m"], base["path_length_m"]),
                  "coverage_delta": cov, "gsd_median_ratio": gsd,
                  "figures": {k: base[k] for k in _FIGURE_KEYS},
@@ -361,7 +364,9 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
         out[name] = entry
         lines.append(
             f"vs {name}: images {plan['n_images']} / {base['n_images']} = {_fmt(entry['images_ratio'])}x, "
-            f"energy {plan['energy_wh']:.1f} / {base['energy_wh']:.1f} Wh = {_fmt(entry['energy_ratio'])}x")
+            f"energy (paper model = path {plan['path_length_m']:.0f} / {base['path_length_m']:.0f} m) "
+            f"{_fmt(entry['paper_energy_ratio'])}x, energy (calibrated, hover at stops) "
+            f"{plan['energy_wh']:.1f} / {base['energy_wh']:.1f} Wh = {_fmt(entry['energy_ratio'])}x")
         lines.append(f"  coverage (plan - {name}): " + ", ".join(
             f"{c} {plan['coverage_by_class'][c]:.3f} - {base['coverage_by_class'][c]:.3f} = {d:+.3f}"
             for c, d in cov.items()))
@@ -370,7 +375,13 @@ def compare(plan: dict, baselines: dict[str, dict]) -> dict:
     acc = acceptance({"baselines": out})
     lines += [f"target {k}: {_fmt(a['value'])} (limit {a['limit']:g}) {'met' if a['ok'] else 'MISSED'}"
               for k, a in acc.items()]
-    return {"baselines": out, "comparison_lines": lines, "acceptance": acc}
+    result = {"baselines": out, "comparison_lines": lines, "acceptance": acc}
+    if "geometric" in out:
+        g = out["geometric"]
+        # The headline (issue 16): the three ratios against what a user would otherwise fly.
+        result["headline"] = {"baseline": "geometric", "energy_ratio_paper_model": g["paper_energy_ratio"],
+                              "images_ratio": g["images_ratio"], "coverage_delta_by_class": g["coverage_delta"]}
+    return result
 
 
 def _fmt(x) -> str:
