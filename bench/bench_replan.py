@@ -1,7 +1,7 @@
 """Re-planning speed (issue 18): wall time of `semplan plan` (a fresh process, as a user runs it) after
 each kind of change, beside a plan with nothing changed, median of --runs, and the assets each ran.
 
-Kinds of change: [route] speed_m_s, [mission] geofence_margin_m, [viewpoints] vegetation_multiplier
+Kinds of change: [route] speed_m_s, [mission] fence_margin_m, [viewpoints] vegetation_multiplier
 (a class multiplier), [segmentation] tau_d, and the mesh itself (one vertex moved 5 cm up). Each run
 of a kind sets a new value (so every run re-plans); the no-change plan follows each changed plan.
 The site (default: the bundled demo) is copied to a temporary folder with its own Dagster instance
@@ -33,7 +33,7 @@ STEP = re.compile(r"^  (\S+)\s+([0-9.]+) s  (ok|FAILED)$")
 #: kind -> (section, key, values of successive runs)
 PARAM_CHANGES = {
     "route": ("route", "speed_m_s", (5.5, 6.0, 6.5, 7.0, 4.5)),
-    "mission": ("mission", "geofence_margin_m", (25.0, 30.0, 35.0, 40.0, 45.0)),
+    "mission": ("mission", "fence_margin_m", (25.0, 30.0, 35.0, 40.0, 45.0)),
     "class": ("viewpoints", "vegetation_multiplier", (2.5, 3.5, 4.0, 2.8, 3.2)),
     "segmentation": ("segmentation", "tau_d", (0.35, 0.4, 0.45, 0.3, 0.5)),
 }
@@ -61,17 +61,23 @@ def move_vertex(mesh: Path, run: int) -> None:
     mesh.write_bytes(bytes(data))
 
 
-def plan(work: Path, site: Path, env: dict) -> tuple[float, list[str], int]:
-    """One `semplan plan` in a fresh process -> (wall s, assets and checks it ran, exit code)."""
+def plan(work: Path, site: Path, env: dict) -> tuple[float, float, list[str], int]:
+    """One `semplan plan` in a fresh process -> (wall s, CPU s of the process (user + sys), assets and
+    checks it ran, exit code)."""
     t = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "semplan_dag.cli", "plan", str(site), "--artifacts",
-                           str(work / "artifacts"), "--out", str(work / "out")], cwd=work, env=env,
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t
-    ran = [m.group(1) for line in proc.stdout.splitlines() if (m := STEP.match(line))]
-    if proc.returncode:
-        print(proc.stdout[-2000:], proc.stderr[-2000:], sep="\n", file=sys.stderr)
-    return wall, ran, proc.returncode
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "semplan_dag.cli", "plan", str(site), "--artifacts",
+                                 str(work / "artifacts"), "--out", str(work / "out")], cwd=work, env=env,
+                                stdout=out, stderr=err, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - t
+        code = os.waitstatus_to_exitcode(status)
+        out.seek(0), err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    ran = [m.group(1) for line in stdout.splitlines() if (m := STEP.match(line))]
+    if code:
+        print(stdout[-2000:], stderr[-2000:], sep="\n", file=sys.stderr)
+    return wall, usage.ru_utime + usage.ru_stime, ran, code
 
 
 def main() -> int:
@@ -85,14 +91,15 @@ def main() -> int:
         work = Path(tmp)
         site = work / "sites" / Path(args.site).name
         shutil.copytree(args.site, site)
-        env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"), "SEMPLAN_STATE_DIR": str(work / "state"),
+        env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"),
                "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
-        wall, ran, code = plan(work, site, env)
-        print(f"cold plan (semantic model trained in it): {wall:.1f} s, {len(ran)} steps, exit {code}")
+        wall, cpu, ran, code = plan(work, site, env)
+        print(f"cold plan (semantic model trained in it): {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, "
+              f"exit {code}", flush=True)
         if code:
             return 1
         rows = []
-        nochange: list[float] = []
+        nochange: list[tuple[float, float]] = []
         for kind in args.kinds:
             times, assets = [], set()
             for run in range(args.runs):
@@ -101,23 +108,24 @@ def main() -> int:
                 else:
                     section, key, values = PARAM_CHANGES[kind]
                     set_key(site / "site.toml", section, key, values[run % len(values)])
-                wall, ran, code = plan(work, site, env)
+                wall, cpu, ran, code = plan(work, site, env)
                 if code:
                     print(f"{kind}: plan failed (exit {code})", file=sys.stderr)
                     return 1
-                times.append(wall)
+                times.append((wall, cpu))
                 assets |= set(ran)
-                wall0, ran0, code0 = plan(work, site, env)
-                nochange.append(wall0)
+                print(f"  {kind} run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps", flush=True)
+                wall0, cpu0, ran0, code0 = plan(work, site, env)
+                nochange.append((wall0, cpu0))
                 if ran0:
                     print(f"  note: the no-change plan after {kind} ran {ran0}")
             rows.append((kind, times, sorted(assets)))
-        print(f"\n{'change':<14}{'median s':>9}{'min':>7}{'max':>7}  assets run")
-        for kind, times, assets in rows:
-            print(f"{kind:<14}{statistics.median(times):9.1f}{min(times):7.1f}{max(times):7.1f}  "
-                  f"{len(assets)}: {', '.join(assets)}")
-        print(f"{'no change':<14}{statistics.median(nochange):9.1f}{min(nochange):7.1f}{max(nochange):7.1f}  "
-              f"(after each changed plan, {len(nochange)} runs)")
+        print(f"\n{'change':<14}{'wall median s':>14}{'min':>7}{'max':>7}{'CPU median s':>14}  assets run")
+        for kind, times, assets in rows + [("no change", nochange, ["(after each changed plan)"])]:
+            walls, cpus = [t[0] for t in times], [t[1] for t in times]
+            print(f"{kind:<14}{statistics.median(walls):14.1f}{min(walls):7.1f}{max(walls):7.1f}"
+                  f"{statistics.median(cpus):14.1f}  {', '.join(assets)}")
+        print(f"load average during the run: {os.getloadavg()[0]:.1f} (1 min) on {os.cpu_count()} cores")
     return 0
 
 

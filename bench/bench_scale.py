@@ -57,7 +57,7 @@ def main() -> int:
     args = parser.parse_args()
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_scale_"))
     work.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"), "SEMPLAN_STATE_DIR": str(work / "state"),
+    env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"),
            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     semplan = [sys.executable, "-m", "semplan_dag.cli"]
     try:

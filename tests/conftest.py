@@ -24,12 +24,11 @@ def small_site_params():
 
 @pytest.fixture()
 def isolated_state(tmp_path, monkeypatch):
-    """A fresh state folder, artifact store and Dagster instance for one test."""
+    """A fresh state folder and Dagster instance (DAGSTER_HOME under it) for one test."""
     import dagster as dg
 
     state = tmp_path / "state"
     state.mkdir()
-    monkeypatch.setenv("SEMPLAN_STATE_DIR", str(state))
     home = state / "dagster"
     home.mkdir()
     monkeypatch.setenv("DAGSTER_HOME", str(home))
