@@ -25,8 +25,10 @@ from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.synthetic.generator import generate_site
 from semplan_ops.targets.decomposition import building_targets
-from semplan_ops.viewpoints.strips import (_d_max, _views_for_plane, class_viewpoints, merge_viewpoints,
-                                    polygon_samples)
+from semplan_ops.core.geometry import plane_axes
+from semplan_ops.viewpoints.camera import plane_view_pose
+from semplan_ops.viewpoints.coverage import class_d_max, polygon_samples
+from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
 
 def facet_polygons(site) -> pd.DataFrame:
@@ -44,10 +46,7 @@ def facet_polygons(site) -> pd.DataFrame:
             if np.linalg.norm(n) < 1e-9:
                 continue
             n /= np.linalg.norm(n)
-            ref = np.array([0.0, 0, 1]) if abs(n[2]) < 0.9 else np.array([1.0, 0, 0])
-            e1 = np.cross(ref, n)
-            e1 /= np.linalg.norm(e1)
-            e2 = np.cross(n, e1)
+            e1, e2 = plane_axes(n)
             tri = mesh.vertices[mesh.faces[g]]
             o = tri[0, 0]
             uv = np.stack([(tri - o) @ e1, (tri - o) @ e2], axis=-1)
@@ -143,12 +142,12 @@ def main():
     surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building")]
     pts, nrm = [], []
     for g, nn in zip(shapely.from_wkb(surf["geometry"].to_numpy()), surf[["nx", "ny", "nz"]].to_numpy()):
-        if _views_for_plane(nn, camera, params.nadir_tolerance_deg)[4]:
+        if plane_view_pose(nn, camera, params.nadir_tolerance_deg)[4]:
             p = polygon_samples(g, nn, 1.0)
             pts.append(p)
             nrm.append(np.broadcast_to(nn, p.shape))
     pts, nrm = np.vstack(pts), np.vstack(nrm)
-    dmax = _d_max(np.full(len(pts), "building"), params)
+    dmax = class_d_max(np.full(len(pts), "building"), params)
     pos = views[["x", "y", "z"]].to_numpy()
     pitch, yaw = views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy()
     t_vis, vis = timed(lambda: visibility(pts, nrm, pos, pitch, yaw, rc, camera, dmax, params.ray_offset_m),

@@ -126,7 +126,22 @@ def face_adjacency_csr(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, 
 
 
 # --------------------------------------------------------------------------------------------------
-# Plane axes
+# Plane normals and axes
+
+
+def unit_normals(normals, where: str) -> np.ndarray:
+    """normals (3,) or (K, 3) scaled to unit length, same shape; InputError when one is zero (< 1e-9) or
+    not finite."""
+    n = np.asarray(normals, dtype=np.float64)
+    if n.shape[-1:] != (3,) or n.ndim > 2:
+        raise InputError(f"{where}: normals must have shape (3,) or (K, 3), got {n.shape}")
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    bad = ~np.isfinite(n).all(axis=-1, keepdims=True) | ~(norm >= 1e-9)
+    if bad.any():
+        first = n.reshape(-1, 3)[int(np.flatnonzero(bad.ravel())[0])]
+        raise InputError(f"{where}: zero or non-finite normals (nx, ny, nz), e.g. {first.tolist()}; "
+                         "targets need a unit normal")
+    return n / norm
 
 
 def plane_axes(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

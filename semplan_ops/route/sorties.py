@@ -14,8 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from semplan_ops.route.aco import Route
-from semplan_ops.route.energy import EnergyGraph, EnergyModel
+from semplan_ops.core.geometry import face_centroids
+from semplan_ops.core.labels import BUILDING, GROUND
+from semplan_ops.route.aco import Route, solve_route
+from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph
 from semplan_ops.core.params import RouteParams
 from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
@@ -239,8 +241,6 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
     vertices (V, 3), faces (F, 3), face_labels (F,) planner codes; shell: `DSMShell`.
     Raises InfeasiblePlanError naming `[site] takeoff` when no such point exists.
     """
-    from semplan_ops.core.labels import BUILDING, GROUND
-
     origin = np.asarray(origin, dtype=np.float64)
     elev = shell.elevation
     d = shell.cell_size
@@ -254,7 +254,7 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
         xy = p[:2] - origin[:2]
         if len(p) == 3:
             return np.array([xy[0], xy[1], p[2] - origin[2]])
-        centroids = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+        centroids = face_centroids(vertices, faces)
         near = np.linalg.norm(centroids[:, :2] - xy, axis=1) < max(d, 1.0)
         if near.any() and (np.asarray(face_labels)[near] == BUILDING).any():
             raise InfeasiblePlanError(f"[site] takeoff = {list(takeoff)}: lies on a building (its roof or wall); "
@@ -262,7 +262,7 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
         i, j = cell(xy)
         return np.array([xy[0], xy[1], float(elev[i, j])])
     labels = np.asarray(face_labels)
-    centroids_all = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+    centroids_all = face_centroids(vertices, faces)
     # Open ground first; on cramped or poorly classified sites relax to any non-building surface and to
     # a smaller open radius before giving up.
     candidates = None
@@ -304,9 +304,6 @@ def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: Rout
     """Route a final viewpoint table (internal schema, LOCAL) from home with the §3.6 machinery: energy
     graph with safe detours, the configured solver, battery sorties. Used for the baselines, which are
     routed exactly like the plan."""
-    from semplan_ops.route.aco import solve_route
-    from semplan_ops.route.energy import build_energy_graph
-
     model = EnergyModel.from_params(params)
     graph = build_energy_graph(views, collider, d_safe, model, home)
     tour = solve_route(graph, params)

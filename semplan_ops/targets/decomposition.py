@@ -21,7 +21,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from semplan_ops.core.geometry import plane_axes
+from semplan_ops.core.geometry import plane_axes, unit_normals
 from semplan_ops.core.params import TargetParams
 from semplan_ops.core.errors import InputError
 
@@ -46,13 +46,6 @@ def _require(df: pd.DataFrame, columns, name: str) -> None:
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise InputError(f"photo_targets: {name} lacks columns {missing}; it has {list(df.columns)}")
-
-
-def _unit(n: np.ndarray, name: str) -> np.ndarray:
-    norm = np.linalg.norm(n, axis=1, keepdims=True)
-    if len(n) and (not np.isfinite(n).all() or (norm < 1e-9).any()):
-        raise InputError(f"photo_targets: {name} has zero or non-finite normals (nx, ny, nz)")
-    return n / np.where(norm > 0, norm, 1.0)
 
 
 def lengths_3d(geoms) -> np.ndarray:
@@ -132,7 +125,7 @@ def building_targets(building_polygons: pd.DataFrame) -> pd.DataFrame:
         return _empty()
     _require(building_polygons, _BUILDING_COLUMNS, "building_polygons")
     bp = building_polygons.reset_index(drop=True)
-    normals = _unit(bp[["nx", "ny", "nz"]].to_numpy(np.float64), "building_polygons")
+    normals = unit_normals(bp[["nx", "ny", "nz"]].to_numpy(np.float64).reshape(-1, 3), "photo_targets: building_polygons")
     coords, counts = _ragged_xyz(bp["vertices"])
     if (counts < 3).any():
         bad = bp.loc[counts < 3, "face_id"].tolist()[:5]
@@ -225,7 +218,7 @@ def terrain_targets(terrain_polygons: pd.DataFrame, params: TargetParams = Targe
         raise InputError(f"photo_targets: terrain_polygons geometry is not valid WKB: {exc}") from exc
     if not (shapely.get_type_id(polys) == shapely.GeometryType.POLYGON).all():
         raise InputError("photo_targets: terrain_polygons geometry must be Polygon Z, one per row")
-    normals = _unit(tp[["nx", "ny", "nz"]].to_numpy(np.float64), "terrain_polygons")
+    normals = unit_normals(tp[["nx", "ny", "nz"]].to_numpy(np.float64).reshape(-1, 3), "photo_targets: terrain_polygons")
     area = tp["area_m2"].to_numpy(np.float64)
     cls = tp["class"].to_numpy(object)
     pid = tp["polygon_id"].to_numpy(np.int64)

@@ -12,6 +12,8 @@ at s + d n looks along -n, so its optical axis is -n and `pitch_yaw_from_directi
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from semplan_ops.core.params import CameraParams
@@ -69,6 +71,23 @@ def camera_basis(pitch_deg, yaw_deg) -> tuple[np.ndarray, np.ndarray, np.ndarray
     right = np.stack([np.cos(y), -np.sin(y), np.zeros_like(y)], axis=1)
     up = np.cross(right, forward)
     return forward, right, up
+
+
+def plane_view_pose(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
+    """Camera pose class of a target plane with unit normal n (3,), viewed along -n: (nadir, pitch_deg,
+    yaw_deg, strip_axis (3,) or None, in_gimbal).
+
+    Planes within nadir_tolerance_deg of horizontal are nadir (pitch -90, yaw free: None, no axis); the
+    others get the pitch/yaw of -n and the strip axis = the camera's up vector (in the plane, since the
+    axis is -n). in_gimbal: the pitch is within the camera's gimbal range.
+    """
+    if math.degrees(math.acos(min(1.0, n[2]))) <= nadir_tolerance_deg:
+        return True, -90.0, None, None, camera.gimbal_pitch_min_deg <= -90.0
+    pitch, yaw = pitch_yaw_from_direction(-n)
+    _, _, up = camera_basis(pitch, yaw)
+    axis = up[0] - np.dot(up[0], n) * n
+    ok = camera.gimbal_pitch_min_deg <= pitch[0] <= camera.gimbal_pitch_max_deg
+    return False, float(pitch[0]), float(yaw[0]), axis / np.linalg.norm(axis), ok
 
 
 def in_frustum_pairs(points, positions, pitch_deg, yaw_deg, camera: CameraParams = CameraParams()) -> np.ndarray:

@@ -266,6 +266,31 @@ def reconstructability(samples, normals, positions, visible, d_max, k1=K1, alpha
                    dmax, float(k1), float(alpha1), float(k3), float(alpha3), float(h_cap))
 
 
+class ViewGains:
+    """Repeated gain queries for a greedy view selection: the inputs are checked and converted once.
+
+    samples (S, 3) m, unit normals (S, 3), view positions (V, 3) m, visible (S, V) sparse bool
+    (`visibility`), d_max scalar or (S,) m; Smith et al. constants as in `reconstructability`.
+    """
+
+    def __init__(self, samples, normals, positions, visible, d_max, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3):
+        self.samples = _as_points("samples", samples)
+        self.normals = _as_points("normals", normals, len(self.samples))
+        self.positions = _as_points("positions", positions)
+        self.visible = _check_visible(visible, len(self.samples), len(self.positions))
+        self._indptr = self.visible.indptr.astype(np.int64)
+        self._indices = self.visible.indices.astype(np.int64)
+        self.d_max = _broadcast_dmax(d_max, len(self.samples))
+        self._constants = (float(k1), float(alpha1), float(k3), float(alpha3))
+
+    def gain(self, view: int, rows, selected) -> np.ndarray:
+        """Increase of H (k,) of the samples `rows` (k,) when view `view` joins the views with
+        selected (V,) bool: for each, the sum over the selected views w that see it of c(s, view, w)."""
+        return _gain_rows(np.asarray(rows, dtype=np.int64), int(view), self._indptr, self._indices,
+                          np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
+                          self.d_max, *self._constants)
+
+
 def reconstructability_gain(view: int, samples, normals, positions, visible: sp.csr_matrix, selected,
                             d_max, rows=None, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> tuple[np.ndarray, np.ndarray]:
     """Increase of H when view `view` joins the selected views: for each sample s that sees it,
@@ -274,15 +299,8 @@ def reconstructability_gain(view: int, samples, normals, positions, visible: sp.
     `visible` (S, V) CSR bool, `selected` (V,) bool, d_max scalar or (S,) m; `rows` optionally restricts
     the samples. Returns (sample indices (k,), gains (k,)).
     """
-    samples = _as_points("samples", samples)
-    normals = _as_points("normals", normals, len(samples))
-    positions = _as_points("positions", positions)
-    vis = _check_visible(visible, len(samples), len(positions))
+    gains = ViewGains(samples, normals, positions, visible, d_max, k1, alpha1, k3, alpha3)
     if rows is None:
-        rows = np.flatnonzero(vis[:, view].toarray().ravel())
+        rows = np.flatnonzero(gains.visible[:, view].toarray().ravel())
     rows = np.asarray(rows, dtype=np.int64)
-    dmax = _broadcast_dmax(d_max, len(samples))
-    gains = _gain_rows(rows, int(view), vis.indptr.astype(np.int64), vis.indices.astype(np.int64),
-                       np.asarray(selected, dtype=np.bool_), samples, normals, positions, dmax,
-                       float(k1), float(alpha1), float(k3), float(alpha3))
-    return rows, gains
+    return rows, gains.gain(view, rows, selected)

@@ -38,13 +38,13 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
-from semplan_ops.viewpoints.camera import camera_basis, footprint_m, gsd_from_distance, pitch_yaw_from_direction
-from semplan_ops.core.geometry import plane_axes
+from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
+from semplan_ops.core.geometry import plane_axes, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ViewpointParams
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
-                                            reconstructability, visibility)
+from semplan_ops.viewpoints.coverage import class_d_max, surface_reconstructability
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
 #: Internal viewpoint table (one row per photo), see the helpers' brief / DESIGN.md viewpoints.parquet.
@@ -57,14 +57,11 @@ VIEW_COLUMNS: tuple[str, ...] = (
 VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1]
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
 TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
-#: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
-H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "InputError", "strip_spacings", "surface_strips", "line_strip",
-           "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
-           "merge_viewpoints", "surface_reconstructability"]
+           "point_candidates", "select_point_views", "class_viewpoints", "merge_viewpoints"]
 
 
 def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: float,
@@ -73,28 +70,6 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
     width_m, height_m = footprint_m(float(distance_m), camera)
     return float((1.0 - side_overlap) * width_m), float((1.0 - forward_overlap) * height_m)
-
-
-def _unit(v, what: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64).reshape(3)
-    norm = np.linalg.norm(v)
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise InputError(f"{what}: normal {v.tolist()} is zero or not finite; targets need a unit normal")
-    return v / norm
-
-
-def _views_for_plane(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
-    """Camera pose class of a target plane: (nadir, pitch_deg, yaw_deg, strip_axis (3,) or None, in_gimbal).
-
-    Non-nadir planes: the strip axis is the camera's up vector (in the plane, since the axis is -n).
-    """
-    if math.degrees(math.acos(min(1.0, n[2]))) <= nadir_tolerance_deg:
-        return True, -90.0, None, None, camera.gimbal_pitch_min_deg <= -90.0
-    pitch, yaw = pitch_yaw_from_direction(-n)
-    _, _, up = camera_basis(pitch, yaw)
-    axis = up[0] - np.dot(up[0], n) * n
-    ok = camera.gimbal_pitch_min_deg <= pitch[0] <= camera.gimbal_pitch_max_deg
-    return False, float(pitch[0]), float(yaw[0]), axis / np.linalg.norm(axis), ok
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
@@ -141,9 +116,9 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
     is outside the gimbal range and no views are made, e.g. the underside of a building model).
     """
-    n = _unit(normal, "surface target")
+    n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
-    nadir, pitch, yaw, axis, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    nadir, pitch, yaw, axis, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
@@ -216,9 +191,9 @@ def line_strip(line, normal, distance_m: float, camera: CameraParams = CameraPar
     boundary ring is followed by its 3D arc length) with unit `normal` (3,). Samples are placed along the
     arc length like a strip piece (ceil(L / sample_spacing), centred); nadir views head along the local
     segment. Same dict as `surface_strips` (strip all 0; strip_direction = first segment's direction)."""
-    n = _unit(normal, "line target")
+    n = unit_normals(normal, "line target")
     _, sample_sp = strip_spacings(distance_m, camera, forward_overlap, 0.0)
-    nadir, pitch, yaw, _, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    nadir, pitch, yaw, _, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
     out = _empty_strips()
     out.update(strip_spacing_m=np.nan, sample_spacing_m=sample_sp, in_gimbal=ok)
     coords = np.asarray(line.coords, dtype=np.float64)
@@ -309,7 +284,7 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax,
                            h_cap=h_threshold) if n_existing else np.zeros(n_s)
     csc = vis.tocsc()
-    indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    gains = ViewGains(samples, normals, positions, vis, dmax)
     n_seen = np.asarray(vis[:, :n_existing].sum(axis=1)).ravel()
     n_cand = np.asarray(vis[:, n_existing:].sum(axis=1)).ravel()
     cand_vis = vis[:, n_existing:].tocsr().astype(np.float64)
@@ -320,8 +295,7 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     def gain(v):
         rows = col_rows(v)
         rows = rows[h[rows] < h_threshold]  # satisfied samples gain nothing
-        delta = _gain_rows(rows, v, indptr, indices, selected, samples, normals, positions, dmax,
-                           K1, ALPHA1, K3, ALPHA3)
+        delta = gains.gain(v, rows, selected)
         return float(np.sum(areas[rows] * (_deficit(h[rows], h_threshold) - _deficit(h[rows] + delta, h_threshold)))), rows, delta
 
     def seed_weight(rows):
@@ -367,32 +341,6 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
                 version[u] += 1
                 heapq.heappush(heap, (-gain(u)[0], int(u), int(version[u])))
     return np.asarray(chosen, dtype=np.int64), h
-
-
-def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
-    """Evaluation samples on a planar polygon (shapely Polygon Z, LOCAL m): a square grid of
-    spacing_m in the plane, points inside the polygon -> (k, 3); polygons too small to hold a grid
-    point get their representative point."""
-    n = _unit(normal, "surface target")
-    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
-    centre = ext[:-1].mean(axis=0)
-    e1, e2 = plane_axes(n)
-
-    def to2d(c):
-        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
-        return np.stack([rel @ e1, rel @ e2], axis=1)
-
-    poly2 = shapely.make_valid(shapely.Polygon(to2d(ext), [to2d(r.coords) for r in polygon.interiors]))
-    if poly2.is_empty:
-        return np.zeros((0, 3))
-    x0, y0, x1, y1 = poly2.bounds
-    gx, gy = np.meshgrid(np.arange(x0 + spacing_m / 2, x1, spacing_m), np.arange(y0 + spacing_m / 2, y1, spacing_m))
-    gx, gy = gx.ravel(), gy.ravel()
-    inside = shapely.contains_xy(poly2, gx, gy)
-    if not inside.any():
-        rp = shapely.get_coordinates(poly2.representative_point())
-        gx, gy, inside = rp[:, 0], rp[:, 1], np.ones(1, dtype=bool)
-    return centre + gx[inside, None] * e1 + gy[inside, None] * e2
 
 
 def _check_targets(targets: pd.DataFrame) -> None:
@@ -462,15 +410,11 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
         skipped += not res["in_gimbal"]
         if len(res["samples"]) == 0:
             continue
-        parts.append(_rows(res, _unit(n, f"target {tid}"), cls, kind, gsd, d, offset, int(tid), int(bid)))
+        parts.append(_rows(res, unit_normals(n, f"target {tid}"), cls, kind, gsd, d, offset, int(tid), int(bid)))
         offset += int(res["strip"].max()) + 1
     df = _table(parts)
     df.attrs["skipped_out_of_gimbal"] = skipped
     return df
-
-
-def _d_max(classes: np.ndarray, params: ViewpointParams) -> np.ndarray:
-    return np.array([params.d_max_factor * params.class_distance(c) for c in classes], dtype=np.float64)
 
 
 def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFrame, raycaster: MeshRaycaster,
@@ -515,7 +459,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         n_pts /= np.linalg.norm(n_pts, axis=1, keepdims=True)
         cls_pts = pts["class"].to_numpy()
         dist = np.array([params.class_distance(c) for c in cls_pts])
-        dmax = _d_max(cls_pts, params)
+        dmax = class_d_max(cls_pts, params)
         cand = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
         pos = np.vstack([views[["x", "y", "z"]].to_numpy(), cand["positions"]])
         pitch = np.concatenate([views["pitch_deg"].to_numpy(), cand["pitch_deg"]])
@@ -546,38 +490,3 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
                "reconstructability": surface_reconstructability(views, targets, raycaster, params, camera,
                                                                 samples_per_m2)}
     return views, summary
-
-
-def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
-                               params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
-                               samples_per_m2: float = 1.0) -> dict:
-    """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
-
-    Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
-    "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
-    accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
-    view sets cheap and the threshold test exact.
-    """
-    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
-    spacing = 1.0 / math.sqrt(samples_per_m2)
-    pts, nrm, cls = [], [], []
-    for geom, n, c in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
-                          surf[["nx", "ny", "nz"]].to_numpy(dtype=np.float64), surf["class"]):
-        n = _unit(n, "surface target")
-        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
-            continue
-        p = polygon_samples(geom, n, spacing)
-        pts.append(p)
-        nrm.append(np.broadcast_to(n, p.shape))
-        cls.append(np.full(len(p), c, dtype=object))
-    if not pts:
-        return {}
-    pts, nrm, cls = np.vstack(pts), np.vstack(nrm), np.concatenate(cls)
-    dmax = _d_max(cls, params)
-    pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
-    vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
-                     camera, dmax, params.ray_offset_m)
-    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
-    return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
-                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
-            for c in np.unique(cls)}

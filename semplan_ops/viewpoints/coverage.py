@@ -1,0 +1,89 @@
+"""Coverage scoring of a viewpoint set (paper §3.4.2, Eq. 7): reconstructability H of evaluation samples
+on the surface targets, per class.
+
+`polygon_samples` lays the samples on a target polygon (a square grid in the plane frame of
+core.geometry.plane_axes); `surface_reconstructability` scores every surface target against all views
+with the Smith et al. H of viewpoints.reconstructability. Coordinates are LOCAL metres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import shapely
+
+from semplan_ops.core.geometry import plane_axes, unit_normals
+from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.viewpoints.camera import plane_view_pose
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
+
+#: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
+H_REPORT_CAP = 5.0
+
+
+def class_d_max(classes, params: ViewpointParams) -> np.ndarray:
+    """Reconstructability range d_max (m) per sample class (N,): d_max_factor x the class distance."""
+    return np.array([params.d_max_factor * params.class_distance(c) for c in classes], dtype=np.float64)
+
+
+def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
+    """Evaluation samples on a planar polygon (shapely Polygon Z, LOCAL m): a square grid of
+    spacing_m in the plane, points inside the polygon -> (k, 3); polygons too small to hold a grid
+    point get their representative point."""
+    n = unit_normals(normal, "surface target")
+    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
+    centre = ext[:-1].mean(axis=0)
+    e1, e2 = plane_axes(n)
+
+    def to2d(c):
+        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
+        return np.stack([rel @ e1, rel @ e2], axis=1)
+
+    poly2 = shapely.make_valid(shapely.Polygon(to2d(ext), [to2d(r.coords) for r in polygon.interiors]))
+    if poly2.is_empty:
+        return np.zeros((0, 3))
+    x0, y0, x1, y1 = poly2.bounds
+    gx, gy = np.meshgrid(np.arange(x0 + spacing_m / 2, x1, spacing_m), np.arange(y0 + spacing_m / 2, y1, spacing_m))
+    gx, gy = gx.ravel(), gy.ravel()
+    inside = shapely.contains_xy(poly2, gx, gy)
+    if not inside.any():
+        rp = shapely.get_coordinates(poly2.representative_point())
+        gx, gy, inside = rp[:, 0], rp[:, 1], np.ones(1, dtype=bool)
+    return centre + gx[inside, None] * e1 + gy[inside, None] * e2
+
+
+def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
+                               params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                               samples_per_m2: float = 1.0) -> dict:
+    """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
+
+    Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
+    "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
+    accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
+    view sets cheap and the threshold test exact.
+    """
+    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
+    spacing = 1.0 / math.sqrt(samples_per_m2)
+    pts, nrm, cls = [], [], []
+    for geom, n, c in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
+                          surf[["nx", "ny", "nz"]].to_numpy(dtype=np.float64), surf["class"]):
+        n = unit_normals(n, "surface target")
+        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
+            continue
+        p = polygon_samples(geom, n, spacing)
+        pts.append(p)
+        nrm.append(np.broadcast_to(n, p.shape))
+        cls.append(np.full(len(p), c, dtype=object))
+    if not pts:
+        return {}
+    pts, nrm, cls = np.vstack(pts), np.vstack(nrm), np.concatenate(cls)
+    dmax = class_d_max(cls, params)
+    pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
+    vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
+                     camera, dmax, params.ray_offset_m)
+    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
+    return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
+                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
+            for c in np.unique(cls)}
