@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
 
+import tomli_w
+
 #: Temporaries older than this (s) beside a target are left-overs of killed writes and are removed.
 STALE_TMP_S = 3600.0
 
@@ -62,3 +64,9 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
     """`atomic_write` of a str, encoded (UTF-8 by default)."""
     return atomic_write_bytes(path, text.encode(encoding))
+
+
+def write_site_toml(path: str | Path, site: dict, comment: str = "") -> Path:
+    """Write a `site.toml` holding the `[site]` table `site` (atomic); `comment` becomes a leading # line."""
+    text = (f"# {comment}\n" if comment else "") + tomli_w.dumps({"site": site})
+    return atomic_write_text(path, text)

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numba
 import numpy as np
-import tomli_w
 import trimesh
 from trimesh.exchange.ply import load_ply
 
 from semplan_ops.core.labels import BUILDING, class_colors, fold_sum_labels
 from semplan_ops.core.params import MeshParams
 from semplan_ops.core.errors import InputError
+from semplan_ops.core.fileio import write_site_toml  # noqa: F401  (moved to core.fileio; synthetic imports it here until it switches)
 
 #: File suffixes load_mesh reads.
 SUPPORTED_SUFFIXES: tuple[str, ...] = (".ply", ".obj", ".off", ".glb", ".gltf")
@@ -138,12 +138,6 @@ def write_labelled_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray
                               ("label -1 unclassified", "label 1 ground", "label 2 vegetation",
                                "label 3 building", "label 4 water"))
     return _atomic_write(path, data)
-
-
-def write_site_toml(path: str | Path, site: dict, comment: str = "") -> Path:
-    """Write a `site.toml` holding the `[site]` table `site` (atomic); `comment` becomes a leading # line."""
-    text = (f"# {comment}\n" if comment else "") + tomli_w.dumps({"site": site})
-    return _atomic_write(path, text.encode("utf-8"))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -2,13 +2,14 @@
 
 import os
 import time
+import tomllib
 
 import numpy as np
 import pytest
 import trimesh
 
 from semplan_ops.core.errors import InputError
-from semplan_ops.core.fileio import atomic_write, atomic_write_bytes
+from semplan_ops.core.fileio import atomic_write, atomic_write_bytes, write_site_toml
 from semplan_ops.core.geometry import (check_faces, check_mesh_arrays, check_per_face, face_adjacency_csr,
                                        face_adjacency_pairs, face_areas, face_areas_normals, face_centroids,
                                        face_normals, plane_axes)
@@ -134,3 +135,10 @@ def test_atomic_write_sweeps_only_stale_temporaries(tmp_path):
     os.utime(stale, (old, old))
     atomic_write_bytes(tmp_path / "a.bin", b"z")
     assert not stale.exists() and fresh.exists()
+
+
+def test_write_site_toml_round_trips(tmp_path):
+    path = write_site_toml(tmp_path / "site.toml", {"name": "x", "origin_lat": 47.5, "crs": "EPSG:32632"}, "made by a test")
+    text = path.read_text(encoding="utf-8")
+    assert text.startswith("# made by a test\n")
+    assert tomllib.loads(text) == {"site": {"name": "x", "origin_lat": 47.5, "crs": "EPSG:32632"}}
