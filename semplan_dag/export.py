@@ -49,7 +49,8 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
 
 def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
+    from semplan_ops.core.mesh_io import write_segmentation_ply
+    from semplan_ops.mission.buildings_ply import buildings_ply_bytes
 
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
@@ -64,10 +65,11 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     buildings = artifact(base, "building_polygons", site.name)
     if buildings is not None:
         polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
-        write_polygons_ply(out / "buildings.ply", polygons, mesh.origin)
+        _write(out / "buildings.ply", buildings_ply_bytes(polygons, buildings["building_id"].to_numpy(), mesh.origin))
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
-    views = artifact(base, "sky_view_ratios", site.name)
+    closure = artifact(base, "coverage_closure", site.name)
+    views = closure.tables["views"] if closure is not None else None
     if route is not None and views is not None:
         from semplan_ops.viewpoints.camera import gsd_from_distance
         from semplan_ops.core.params import PlanParams
@@ -104,6 +106,8 @@ def summary_lines(base: str, site: SiteInputs, written: list[str], out: Path) ->
                      f"({report['battery_pct']:.0f} % battery)  sorties {report['n_sorties']}  "
                      f"path {report['path_length_m']:.0f} m  min clearance {report['min_clearance_m']:.1f} m")
         for line in report.get("comparison_lines", []):
+            lines.append(f"  {line}")
+        for line in report.get("plan_lines", []):
             lines.append(f"  {line}")
     missions = [w for w in written if w.startswith("mission")]
     others = [w for w in written if not w.startswith("mission")]

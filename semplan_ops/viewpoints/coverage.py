@@ -23,6 +23,12 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstruct
 H_REPORT_CAP = 5.0
 
 
+def h_deficit(h: np.ndarray, h_t: float) -> np.ndarray:
+    """The paper's per-sample deficit (Eq. 7) exp(H_T - H) - 1 clipped at 0: what a sample still lacks (0
+    once H >= H_T). h (S,), h_t scalar -> (S,)."""
+    return np.maximum(0.0, np.expm1(h_t - h))
+
+
 def class_d_max(classes, params: ViewpointParams) -> np.ndarray:
     """Reconstructability range d_max (m) per sample class (N,): d_max_factor x the class distance."""
     return np.array([params.d_max_factor * params.class_distance(c) for c in classes], dtype=np.float64)
