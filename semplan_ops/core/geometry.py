@@ -8,7 +8,10 @@ the normal).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
+import shapely
 
 from semplan_ops.core.errors import InputError
 
@@ -165,6 +168,36 @@ def plane_axes(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if n_in.ndim == 1:
         return u[0], v[0]
     return u, v
+
+
+class PlanePolygon(NamedTuple):
+    """A planar polygon in its plane frame: polygon (shapely, 2D, made valid), exterior (k, 2) the input
+    exterior ring's 2D coordinates, centre (3,) the mean exterior vertex, u, v (3,) the `plane_axes`;
+    a 2D point (x, y) lifts to centre + x u + y v."""
+
+    polygon: object
+    exterior: np.ndarray
+    centre: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+
+def polygon_in_plane(polygon, normal: np.ndarray, where: str = "surface target") -> PlanePolygon:
+    """Project a planar shapely Polygon Z (holes allowed, LOCAL m) with unit normal (3,) into its plane
+    frame (`plane_axes`) about its mean exterior vertex. InputError when the polygon is not 3D."""
+    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
+    if ext.ndim != 2 or ext.shape[1] != 3:
+        raise InputError(f"{where}: polygon must be 3D (Polygon Z)")
+    centre = ext[:-1].mean(axis=0)
+    u, v = plane_axes(normal)
+
+    def to2d(c):
+        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
+        return np.stack([rel @ u, rel @ v], axis=1)
+
+    ext2 = to2d(ext)
+    poly2 = shapely.make_valid(shapely.Polygon(ext2, [to2d(r.coords) for r in polygon.interiors]))
+    return PlanePolygon(poly2, ext2, centre, u, v)
 
 
 # --------------------------------------------------------------------------------------------------

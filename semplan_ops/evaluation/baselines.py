@@ -197,14 +197,12 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     s = np.stack([np.bincount(cell, w * centroid[f, k], n_cells) for k in range(3)], axis=1) / cell_area[:, None]
     n = np.stack([np.bincount(cell, w * normal[f, k], n_cells) for k in range(3)], axis=1)
     n_len = np.linalg.norm(n, axis=1)
-    cell_bin = np.zeros(n_cells, dtype=np.int64)
-    cell_bin[cell] = b
-    cell_patch = np.zeros(n_cells, dtype=np.int64)
-    cell_patch[cell] = patch
-    cell_ia = np.zeros(n_cells, dtype=np.int64)
-    cell_ia[cell] = ia
-    cell_it = np.zeros(n_cells, dtype=np.int64)
-    cell_it[cell] = it
+    def per_cell(values):
+        out = np.zeros(n_cells, dtype=np.int64)
+        out[cell] = values
+        return out
+
+    cell_bin, cell_patch, cell_ia, cell_it = (per_cell(x) for x in (b, patch, ia, it))
     # Majority class by area.
     codes = np.unique(labels)
     by_class = np.stack([np.bincount(cell, w * (labels[f] == c), n_cells) for c in codes], axis=1)

@@ -58,23 +58,12 @@ class PlaneSegments:
 
     def table(self) -> pd.DataFrame:
         """One row per segment: segment_id, nx, ny, nz, d, area, r, g, b, face_count, cx, cy, cz."""
-        return pd.DataFrame(
-            {
-                "segment_id": np.arange(self.n_segments, dtype=np.int64),
-                "nx": self.normal[:, 0],
-                "ny": self.normal[:, 1],
-                "nz": self.normal[:, 2],
-                "d": self.offset,
-                "area": self.area,
-                "r": self.mean_color[:, 0],
-                "g": self.mean_color[:, 1],
-                "b": self.mean_color[:, 2],
-                "face_count": self.face_count,
-                "cx": self.centroid[:, 0],
-                "cy": self.centroid[:, 1],
-                "cz": self.centroid[:, 2],
-            }
-        )
+        def split(prefix, names, arr):
+            return {f"{prefix}{c}": arr[:, i] for i, c in enumerate(names)}
+
+        return pd.DataFrame({"segment_id": np.arange(self.n_segments, dtype=np.int64), **split("n", "xyz", self.normal),
+                             "d": self.offset, "area": self.area, **split("", "rgb", self.mean_color),
+                             "face_count": self.face_count, **split("c", "xyz", self.centroid)})
 
 
 # ----------------------------------------------------------------------------------------------------

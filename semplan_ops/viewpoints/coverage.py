@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import shapely
 
-from semplan_ops.core.geometry import plane_axes, unit_normals
+from semplan_ops.core.geometry import polygon_in_plane, unit_normals
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.camera import plane_view_pose
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
@@ -39,15 +39,7 @@ def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
     spacing_m in the plane, points inside the polygon -> (k, 3); polygons too small to hold a grid
     point get their representative point."""
     n = unit_normals(normal, "surface target")
-    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
-    centre = ext[:-1].mean(axis=0)
-    e1, e2 = plane_axes(n)
-
-    def to2d(c):
-        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
-        return np.stack([rel @ e1, rel @ e2], axis=1)
-
-    poly2 = shapely.make_valid(shapely.Polygon(to2d(ext), [to2d(r.coords) for r in polygon.interiors]))
+    poly2, _, centre, e1, e2 = polygon_in_plane(polygon, n)
     if poly2.is_empty:
         return np.zeros((0, 3))
     x0, y0, x1, y1 = poly2.bounds

@@ -39,7 +39,7 @@ import scipy.sparse as sp
 import shapely
 
 from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
-from semplan_ops.core.geometry import plane_axes, unit_normals
+from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
@@ -123,18 +123,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
         return out
-    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
-    if ext.shape[1] != 3:
-        raise InputError("surface target: polygon must be 3D (Polygon Z)")
-    centre = ext[:-1].mean(axis=0)
-    e1, e2 = plane_axes(n)
-
-    def to2d(c):
-        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
-        return np.stack([rel @ e1, rel @ e2], axis=1)
-
-    ext2 = to2d(ext)
-    poly2 = shapely.make_valid(shapely.Polygon(ext2, [to2d(r.coords) for r in polygon.interiors]))
+    poly2, ext2, centre, e1, e2 = polygon_in_plane(polygon, n)
     if poly2.area <= 0:
         return out
     if nadir:
