@@ -101,6 +101,7 @@ def main():
             times.append(time.perf_counter() - t)
         final, patches, s = out
         cb, ca = s["coverage_before"].get("building", float("nan")), s["coverage_after"].get("building", float("nan"))
+        terrain = {c: f"{s['coverage_before'][c]:.2f}->{s['coverage_after'][c]:.2f}" for c in s["coverage_after"] if c != "building"}
         models = {b["building_id"]: b["model"] for b in building_summary(bp)}
         per = ", ".join(f"{b}:{models.get(b, '?')}:{c:.2f}" for b, c in s["building_coverage_after"].items())
         dropped = int((safe["safety_status"] == "dropped").sum())
@@ -108,7 +109,7 @@ def main():
         reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
         print(f"{name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
               f"{sum(s['views_added'].values()):>6} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
-              f"(plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
+              f"terrain {terrain} (plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
 
 
 if __name__ == "__main__":

@@ -400,7 +400,7 @@ class ClosureParams(ParamGroup):
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
-    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
     turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")

@@ -57,6 +57,8 @@ PATCH_COLUMNS = ("patch_id", "class", "building_id", "x", "y", "z", "nx", "ny", 
                  "open_area_m2", "views_added", "status", "reason")
 #: Patch normals: holes whose normals differ by more than this are never in one patch.
 _PATCH_NORMAL_DEG = 30.0
+#: A target sample is buried when the point this many DSM cells out along its normal is inside the shell.
+_BURIED_OFFSET_CELLS = 2.0
 #: Elevation of candidate directions is kept within [-_MAX_DOWN_DEG, 90] deg (views from below a facade).
 _MAX_DOWN_DEG = 30.0
 
@@ -160,7 +162,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     centre) with view_ids after the largest planned one, and a column closure_patch (-1 for planned views).
     patches: PATCH_COLUMNS, one row per hole patch: status "closed" (no hole area of >= min_patch_area_m2
     left) or "open", reason (OPEN_REASONS, "target met" when its group reached its target first, or "").
-    summary: n_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
+    Target samples under the shell (2 cells out along their normal) are left out (n_buried_samples).
+    summary: n_samples, n_buried_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
     building_coverage_before / building_coverage_after {building_id: fraction}, targets {class: target},
     groups_under_target [names], open_patches n, seconds.
     """
@@ -172,6 +175,11 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     kept = views[views["safety_status"] != "dropped"] if "safety_status" in views.columns else views
     kept = kept.reset_index(drop=True)
     s = target_samples(targets, viewpoints, camera, params.samples_per_m2)
+    # target samples under the shell (a model's wall below the terrain on a slope, a roof under a canopy)
+    # are no surface of the site: no view can see them, the evaluator's mesh has none
+    buried = collider.point_inside(s["points"] + _BURIED_OFFSET_CELLS * collider.shell.cell_size * s["normals"]) \
+        if len(s["points"]) else np.zeros(0, bool)
+    s = {k: v[~buried] for k, v in s.items()}
     pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
     h_t = viewpoints.h_threshold
     dist_of = {c: viewpoints.class_distance(c) for c in PHOTO_CLASSES}
@@ -370,7 +378,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     before, after = _coverage(ok_before, names, group), _coverage(ok_after, names, group)
     per_class = {c: (float(np.mean(ok_before[cls == c])), float(np.mean(ok_after[cls == c])))
                  for c in PHOTO_CLASSES if np.any(cls == c)}
-    summary = {"n_samples": int(len(pts)), "n_views_in": int(len(kept)),
+    summary = {"n_samples": int(len(pts)), "n_buried_samples": int(buried.sum()), "n_views_in": int(len(kept)),
                "views_added": {c: int(np.sum(pcls[cpatch[chosen]] == c)) if len(chosen) else 0 for c in per_class},
                "coverage_before": {c: v[0] for c, v in per_class.items()},
                "coverage_after": {c: v[1] for c, v in per_class.items()},

@@ -122,9 +122,12 @@ def test_degenerate_region_is_skipped():
     verts, faces = _grid(21, 1.0, lambda x, y: 0.2 * x)
     labels = np.full(len(faces), BUILDING, dtype=np.int8)
     table, reports = reconstruct_buildings(verts, faces, labels, PARAMS)
-    assert table.empty and list(table.columns) == COLUMNS
     assert len(reports) == 1 and reports[0]["status"] == "skipped"
     assert "degenerate" in reports[0]["reason"]
+    # no building left behind: too flat for a 2.5D prism, the region's plane segment is its target
+    assert list(table.columns) == COLUMNS and set(table["model"]) == {"segments"}
+    assert reports[0]["model"] == "segments" and "degenerate" in reports[0]["model_reason"]
+    assert table["area"].sum() == pytest.approx(20.0 * np.hypot(20.0, 4.0), rel=0.1)
 
 
 def test_no_building_faces_gives_empty_table_and_warning():
@@ -144,7 +147,10 @@ def test_oversized_arrangement_is_simplified():
     rep = reports[0]
     # the L needs 8 planes (104 candidates); dropping the two smallest walls leaves a closed box (54)
     assert rep["simplified"] and rep["n_planes"] == 6 and rep["n_candidates"] == 54
-    assert rep["status"] == "ok" and rep["closed"] and len(table) == 6
+    assert rep["status"] == "ok" and rep["closed"]
+    # the box is far from the L's samples: the closed 2.5D prism of the L's outline replaces it
+    assert rep["model"] == "2.5d" and rep["model_reason"].startswith("poor Polyfit model")
+    assert rep["model_distance_m"] < params.fallback_max_distance_m
     assert model_edges_closed(_as_polygons(table))
 
 
@@ -206,7 +212,8 @@ def test_missing_facade_is_closed_by_a_footprint_wall():
 
 def test_real_sum_tile():
     """Real SUM tile (Helsinki): the building cut by the tile border gets a closed model that lies on its
-    samples; the two facade fragments (one plane each) are skipped as degenerate."""
+    samples; the two facade fragments (one plane each) are degenerate for Polyfit and keep their plane
+    segments as targets."""
     path = Path(__file__).resolve().parents[3] / "shared" / "data" / "external" / "sum_tiny_test_c.ply"
     if not path.exists():
         pytest.skip(f"{path} not present")
@@ -215,7 +222,9 @@ def test_real_sum_tile():
     status = sorted((r["status"], r["reason"].split(":")[0]) for r in reports if r["building_id"] >= 0)
     assert status == [("ok", ""), ("skipped", "degenerate region"), ("skipped", "degenerate region")]
     ok = next(r for r in reports if r["status"] == "ok")
-    model = trimesh.Trimesh(*model_mesh(_as_polygons(table)))
+    # the facade fragments are not left behind: their plane segments are their targets
+    assert sorted(r["model"] for r in reports if r["building_id"] >= 0) == ["polyfit", "segments", "segments"]
+    model = trimesh.Trimesh(*model_mesh(_as_polygons(table[table["building_id"] == ok["building_id"]])))
     assert model.is_watertight and model.volume > 0
     regions, _ = building_regions(mesh.vertices, mesh.faces, mesh.gt_labels, TargetParams())
     pts, _ = sample_region(mesh.vertices, mesh.faces, regions[ok["building_id"]], 0.5)
