@@ -393,10 +393,13 @@ class ClosureParams(ParamGroup):
 
     section: ClassVar[str] = "closure"
     building_target: float = _p(0.97, 0.0, 1.0, doc="per building")
-    ground_target: float = _p(0.90, 0.0, 1.0)
+    # ground holes are mostly wall feet and yard corners seen by too few views at 30 m; measured on the
+    # demo and generated sites (ground 0.87-0.89 after safety), closing them to 0.90 took 23-54 views
+    # for < 1 point: the default only repairs large losses
+    ground_target: float = _p(0.85, 0.0, 1.0)
     vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
     water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
-    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the target samples")
+    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the building target samples; other classes / multiplier^2")
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
@@ -404,7 +407,7 @@ class ClosureParams(ParamGroup):
     turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
-    min_gain_m2: float = _p(0.05, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+    min_gain_m2: float = _p(0.5, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
 
     def target(self, cls: str) -> float:
         """Coverage target of a class (fraction of its target area with H >= H_T)."""

@@ -64,13 +64,14 @@ _MAX_DOWN_DEG = 30.0
 
 
 def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
-                   samples_per_m2: float) -> dict:
-    """Grid samples (`strips.polygon_samples`, spacing 1 / sqrt(samples_per_m2) m) of the surface targets
-    of params.classes whose plane some view can face (gimbal range). Returns dict points (S, 3), normals
-    (S, 3), cls (S,) object, building_id (S,) int64, target_id (S,) int64, area_m2 (S,) (each sample's
-    share of its target's area)."""
-    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
-    spacing = 1.0 / math.sqrt(samples_per_m2)
+                   samples_per_m2: float, classes=None) -> dict:
+    """Grid samples (`strips.polygon_samples`) of the surface targets of `classes` (default
+    params.classes) whose plane some view can face (gimbal range). A class's grid spacing is
+    multiplier / sqrt(samples_per_m2) m: its images, GSD and footprint scale with its distance multiplier.
+    Returns dict points (S, 3), normals (S, 3), cls (S,) object, building_id (S,) int64 (-1 for other
+    classes), target_id (S,) int64, area_m2 (S,) (each sample's share of its target's area)."""
+    classes = [c for c in (params.classes if classes is None else classes) if c in params.classes]
+    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(classes)]
     out = {k: [] for k in ("points", "normals", "cls", "building_id", "target_id", "area_m2")}
     for geom, n, c, b, t, a in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
                                    surf[["nx", "ny", "nz"]].to_numpy(np.float64), surf["class"],
@@ -79,7 +80,7 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
         n = n / np.linalg.norm(n)
         if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
             continue
-        p = polygon_samples(geom, n, spacing)
+        p = polygon_samples(geom, n, params.multiplier(c) / math.sqrt(samples_per_m2))
         k = len(p)
         out["points"].append(p)
         out["normals"].append(np.broadcast_to(n, p.shape))
@@ -153,7 +154,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                    ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """Add views that close the coverage holes of the final views (see the module docstring).
 
-    views: final safe views (sky_view_ratios table; dropped rows are ignored); targets: photo_targets;
+    views: final safe views (sky_view_ratios table; dropped rows are ignored); targets: photo_targets
+    (classes with a target of 0 are neither scored nor closed);
     raycaster: `MeshRaycaster` of the proxy; collider: `ShellCollider` of the DSM shell;
     building_heights: building_id -> (base_z, top_z) m (for the sky-view test of low building views).
 
@@ -174,7 +176,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         raise InputError(f"views: missing columns {missing}; expected the final viewpoint table")
     kept = views[views["safety_status"] != "dropped"] if "safety_status" in views.columns else views
     kept = kept.reset_index(drop=True)
-    s = target_samples(targets, viewpoints, camera, params.samples_per_m2)
+    s = target_samples(targets, viewpoints, camera, params.samples_per_m2,
+                       [c for c in PHOTO_CLASSES if params.target(c) > 0])
     # target samples under the shell (a model's wall below the terrain on a slope, a roof under a canopy)
     # are no surface of the site: no view can see them, the evaluator's mesh has none
     buried = collider.point_inside(s["points"] + _BURIED_OFFSET_CELLS * collider.shell.cell_size * s["normals"]) \

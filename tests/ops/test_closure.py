@@ -128,7 +128,7 @@ def test_closure_without_holes_adds_nothing(courtyard):
     params = replace(P.closure, building_target=0.0, ground_target=0.0)
     final, patches, s = close_coverage(final_in, tg, rc, col, heights, params, P.viewpoints, P.camera, P.safety,
                                        P.skyview)
-    assert len(final) == len(final_in) and not len(patches) and s["views_added"] == {"building": 0}
+    assert len(final) == len(final_in) and not len(patches) and s["views_added"] == {} and s["n_samples"] == 0
     with pytest.raises(InputError, match="missing columns"):
         close_coverage(final_in.drop(columns=["yaw_deg"]), tg, rc, col, heights)
 
