@@ -16,11 +16,12 @@ from upath import UPath
 
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.io_manager import load_artifact, parquet_bytes
+from semplan_ops.route.sorties import ROUTE_COLUMNS as ROUTE_OUTPUT_COLUMNS
+from semplan_ops.viewpoints.strips import VIEWPOINT_OUTPUT_COLUMNS
 from semplan_dag.sites import SiteInputs
 
-VIEWPOINT_COLUMNS = ["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
-                     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id"]
-ROUTE_COLUMNS = ["order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie", "leg_energy_j"]
+VIEWPOINT_COLUMNS = list(VIEWPOINT_OUTPUT_COLUMNS)
+ROUTE_COLUMNS = list(ROUTE_OUTPUT_COLUMNS)
 
 
 def artifact(base: str, asset: str, site: str):
@@ -49,7 +50,8 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
 
 def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.core.mesh_io import write_polygons_ply, write_segmentation_ply
+    from semplan_ops.core.mesh_io import write_segmentation_ply
+    from semplan_ops.mission.buildings_ply import buildings_ply_bytes
 
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
@@ -64,7 +66,7 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     buildings = artifact(base, "building_polygons", site.name)
     if buildings is not None:
         polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
-        write_polygons_ply(out / "buildings.ply", polygons, mesh.origin)
+        _write(out / "buildings.ply", buildings_ply_bytes(polygons, buildings["building_id"].to_numpy(), mesh.origin))
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
     closure = artifact(base, "coverage_closure", site.name)
@@ -77,6 +79,10 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
         # the achieved GSD at the final pose (moved and raised views are farther than planned)
         distance = np.linalg.norm(photos[["x", "y", "z"]].to_numpy() - photos[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)
         photos["gsd_m"] = gsd_from_distance(distance, PlanParams.from_toml(site.params_file).camera)
+        # how each photo is finally taken is decided with the route (a strip on the move or a stop)
+        taken = route[route["view_id"] >= 0].set_index("view_id")
+        photos["capture"] = (photos["view_id"].map(taken["capture"]).fillna("stop") if "capture" in taken
+                             else "stop")
         _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
         _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]
