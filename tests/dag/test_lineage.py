@@ -334,7 +334,7 @@ def test_lineage_staleness_and_automation(env, tmp_path):
                           if graph.get(k).is_materializable and skyview in graph.get(k).parent_keys}
         expected_runs = {k.to_user_string() for k in graph.get_all_asset_keys()
                          if graph.get(k).is_materializable and skyview in graph.get_ancestor_asset_keys(k)}
-        assert expected_stale == {"sky_view_ratios"}
+        assert expected_stale == {"sky_view_ratios", "coverage_closure"}   # the closure runs the sky-view test too
         assert "safe_viewpoints" not in expected_runs and "viewpoints" not in expected_runs
         stale = _stale(gql, "alpha")
         assert {k for k, v in stale.items() if v == "STALE"} == expected_stale, stale

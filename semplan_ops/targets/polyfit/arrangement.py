@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from semplan_ops.core.geometry import plane_axes
+
 
 # Numerical tolerances (not tuning parameters): side-of-line test in the arrangement, vertex snapping.
 _SIDE_TOL_M = 1e-7
@@ -18,12 +20,10 @@ _SNAP_M = 1e-5
 
 
 def _plane_frame(n, d, center):
-    helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(n, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    origin = center - (n @ center + d) * n
-    return origin, e1, e2
+    """(origin, e1, e2) of plane n . p + d = 0: the point of the plane nearest `center` (3,) and the
+    plane's in-plane axes (`geometry.plane_axes`, (e1, e2, n) right-handed)."""
+    e1, e2 = (a[0] for a in plane_axes(n[None, :]))
+    return center - (n @ center + d) * n, e1, e2
 
 
 def _clip(poly, labels, line, lab, keep_negative):

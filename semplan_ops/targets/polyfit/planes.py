@@ -11,10 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 import shapely
-from scipy.spatial import Delaunay, QhullError
 
 from semplan_ops.core.params import TargetParams
-from semplan_ops.targets.outlines import circumradii
+from semplan_ops.targets.outlines import alpha_triangles
 
 # RANSAC hypotheses per round: with >= 10 % inliers the best plane is found with near certainty.
 _RANSAC_ITERATIONS = 1000
@@ -114,16 +113,8 @@ def merge_planes(points: np.ndarray, planes: Planes, params: TargetParams = Targ
 
 
 def _alpha_triangles(uv, radius):
-    """Delaunay triangles of uv (n, 2) with circumradius <= radius: the cells of a metric alpha shape."""
-    if len(uv) < 3:
-        return np.empty(0, dtype=object)
-    try:
-        tri = Delaunay(uv)
-    except QhullError:
-        return np.empty(0, dtype=object)
-    t = uv[tri.simplices]
-    circ, _ = circumradii(t[:, 0], t[:, 1], t[:, 2])
-    return shapely.polygons(t[circ <= radius])
+    """The metric alpha shape's cells (`outlines.alpha_triangles`) of uv (n, 2) as shapely polygons."""
+    return shapely.polygons(alpha_triangles(uv, radius)) if len(uv) >= 3 else np.empty(0, dtype=object)
 
 
 def footprint_walls(points: np.ndarray, normal: np.ndarray, offset: np.ndarray, base_z: float,

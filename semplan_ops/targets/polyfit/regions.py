@@ -10,50 +10,27 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
-from semplan_ops.core.errors import InputError
+from semplan_ops.core.geometry import (WELD_M, check_mesh_arrays, check_per_face, face_adjacency_pairs,
+                                       face_areas)
 from semplan_ops.core.labels import BUILDING
 from semplan_ops.core.params import TargetParams
 
-# Vertices closer than this (m) are the same point for face adjacency (meshes split at texture seams).
-_WELD_M = 1e-3
 # Percentile of the ground heights around a building taken as its base (low, robust to walls' feet).
 _BASE_PERCENTILE = 10.0
 
 
 def _check_mesh(vertices, faces, face_labels):
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    face_labels = np.asarray(face_labels)
-    if vertices.ndim != 2 or vertices.shape[1] != 3:
-        raise InputError(f"vertices must be (V, 3), got {vertices.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise InputError(f"faces must be (F, 3), got {faces.shape}")
-    if face_labels.shape != (len(faces),):
-        raise InputError(f"face_labels must be (F,) = ({len(faces)},), got {face_labels.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise InputError(f"faces index vertices outside [0, {len(vertices)}): "
-                           f"min {faces.min()}, max {faces.max()}")
-    return vertices, faces, face_labels
+    vertices, faces = check_mesh_arrays(vertices, faces, "building models")
+    return vertices, faces, check_per_face(face_labels, len(faces), "building models", "face_labels")
 
 
 def face_adjacency(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Pairs of faces sharing an edge, (M, 2) int64 (non-manifold edges chain their faces).
 
-    Vertices at the same position (1 mm grid) count as one: meshes split at texture seams stay connected.
+    Vertices at the same position (`geometry.WELD_M` = 1 mm grid) count as one: meshes split at
+    texture seams stay connected.
     """
-    _, weld = np.unique(np.round(vertices / _WELD_M).astype(np.int64), axis=0, return_inverse=True)
-    wf = weld.ravel()[faces]
-    edges = np.sort(wf[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    key = edges[:, 0] * np.int64(len(vertices)) + edges[:, 1]
-    order = np.argsort(key, kind="stable")
-    ks, fid = key[order], order // 3
-    same = ks[1:] == ks[:-1]
-    return np.stack([fid[:-1][same], fid[1:][same]], axis=1)
-
-
-def _face_areas(vertices, faces):
-    tri = vertices[faces]
-    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return face_adjacency_pairs(faces, vertices, WELD_M)
 
 
 def building_regions(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray,
@@ -78,7 +55,7 @@ def building_regions(vertices: np.ndarray, faces: np.ndarray, face_labels: np.nd
     graph = sparse.coo_matrix((np.ones(len(pairs)), (local[pairs[:, 0]], local[pairs[:, 1]])),
                               shape=(len(bld), len(bld)))
     n_comp, comp = connected_components(graph, directed=False)
-    areas = _face_areas(vertices, faces[bld])
+    areas = face_areas(vertices, faces[bld])
     comp_area = np.bincount(comp, weights=areas, minlength=n_comp)
     fz = vertices[faces[bld], 2]
     zmax = np.full(n_comp, -np.inf)
