@@ -21,11 +21,12 @@ from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
                         "mission.kmz (DJI WPML) per sortie, and route.geojson.")
 def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
                    energy_graph: ArrayBundle, proxy_mesh: ArrayBundle,
-                   sky_view_ratios: pd.DataFrame) -> dg.Output[FileBundle]:
+                   coverage_closure: ArrayBundle) -> dg.Output[FileBundle]:
     params = sites.params(context.partition_key)
     mesh = bundle_to_mesh(proxy_mesh)
-    # the views' targets, for the heading (region of interest) of each photo
-    targets = sky_view_ratios[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
+    # the final views' targets, for the heading (region of interest) of each photo
+    views = coverage_closure.tables["views"]
+    targets = views[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
     route = aco_route.drop(columns=[c for c in ("target_x", "target_y", "target_z") if c in aco_route])
     route = route.merge(targets, on="view_id", how="left", validate="many_to_one")
     try:

@@ -18,7 +18,7 @@ from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samp
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
-from semplan_ops.evaluation.completeness import completeness_html, plan_completeness
+from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.route.sorties import route_summary, route_views
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
 
@@ -125,8 +125,7 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route,
                        site_name=context.partition_key, home=energy_graph["home"],
                        georef=LocalGeoref.from_site(params.site, mesh.origin), speed_m_s=params.route.speed_m_s,
-                       photo_stop_s=params.route.photo_stop_s)
-    html = html.replace("</body>", completeness_html(report) + "</body>", 1)
+                       photo_stop_s=params.route.photo_stop_s, completeness=report, origin=mesh.origin)
     png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"

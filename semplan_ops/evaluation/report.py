@@ -187,7 +187,20 @@ def _photo_views(views: pd.DataFrame, route: pd.DataFrame) -> pd.DataFrame:
     return views[views["view_id"].isin(ids)]
 
 
-def _map_figure(vertices, faces, face_labels, views, route, home=None) -> go.Figure:
+def _open_patches_local(completeness: dict | None, origin) -> pd.DataFrame | None:
+    """Open patches of closure's report fields (input frame) as LOCAL x, y with their reason, or None."""
+    closure = (completeness or {}).get("closure")
+    rows = closure.get("open_patches") if isinstance(closure, dict) else None
+    if origin is None or not rows:
+        return None
+    df = pd.DataFrame(rows)
+    if not {"x", "y"} <= set(df.columns):
+        return None
+    o = np.asarray(origin, dtype=np.float64)
+    return df.assign(x=df["x"] - o[0], y=df["y"] - o[1])
+
+
+def _map_figure(vertices, faces, face_labels, views, route, home=None, patches=None) -> go.Figure:
     grid, x0, y0, cell = class_map(vertices, faces, face_labels)
     codes = sorted(CLASS_COLORS)
     # Discrete colour scale: code k maps to the band [k, k+1) / n; empty cells white.
@@ -210,6 +223,11 @@ def _map_figure(vertices, faces, face_labels, views, route, home=None) -> go.Fig
                                      marker={"size": 5, "color": _CLASS_HEX[c],
                                              "line": {"color": _CLASS_EDGE[c], "width": 1}},
                                      text=v["view_id"].astype(str), hovertemplate="view %{text}<extra></extra>"))
+    if patches is not None and len(patches):
+        fig.add_trace(go.Scatter(x=patches["x"], y=patches["y"], mode="markers", name=f"open patches ({len(patches)})",
+                                 marker={"size": 9, "symbol": "x", "color": "#ff7f00"},
+                                 text=patches.get("reason", pd.Series([""] * len(patches))).astype(str),
+                                 hovertemplate="open patch: %{text}<extra></extra>"))
     if home is not None:
         fig.add_trace(go.Scatter(x=[home[0]], y=[home[1]], mode="markers+text", name="home (take-off, landing)",
                                  text=["H"], textposition="top center",
@@ -359,22 +377,47 @@ def sortie_rows(evaluation: dict, route: pd.DataFrame, speed_m_s: float | None =
     return header, rows
 
 
-def _extra_sections(evaluation: dict, comparison: dict) -> list[dict]:
-    """Tables of what other stages add to the evaluation dict when present (closure: per-building model
-    kinds and uncovered patches; energy: baseline ratios), rendered generically: a list of dicts is a
-    table with their keys as columns, a dict of scalars a two-column table."""
-    out = []
-    for key, title in (("buildings", "Building models"), ("uncovered_patches", "Uncovered patches"),
-                       ("closure", "Coverage closure"), ("energy_baselines", "Energy against the baselines")):
-        value = evaluation.get(key, comparison.get(key))
-        if isinstance(value, list) and value and all(isinstance(r, dict) for r in value):
-            cols = list(dict.fromkeys(c for r in value for c in r))
-            out.append({"title": title, "header": cols,
-                        "rows": [[_cell(r.get(c)) for c in cols] for r in value]})
-        elif isinstance(value, dict) and value:
-            out.append({"title": title, "header": ["item", "value"],
-                        "rows": [[str(k), _cell(v)] for k, v in value.items()]})
-    return out
+#: Columns of the completeness tables (closure's report.json fields), in order; others present are appended.
+_BUILDING_COLUMNS = ("building_id", "model", "model_reason", "footprint_m2", "height_m", "x", "y", "coverage")
+_PATCH_COLUMNS = ("patch_id", "class", "building_id", "open_area_m2", "reason", "x", "y", "z")
+
+
+def _table(title: str, records, first=()) -> dict | None:
+    """A list of dicts as a template table (None when empty): the `first` columns, then any others."""
+    if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):
+        return None
+    cols = [c for c in first if any(c in r for r in records)]
+    cols += [c for c in dict.fromkeys(k for r in records for k in r) if c not in cols]
+    return {"title": title, "header": cols, "rows": [[_cell(r.get(c)) for c in cols] for r in records]}
+
+
+def _extra_sections(evaluation: dict, comparison: dict, completeness: dict | None) -> list[dict]:
+    """Tables of what other stages add, rendered when present (defensively: a missing or odd-shaped field
+    is skipped): completeness = closure's report fields (`evaluation.completeness.plan_completeness`:
+    buildings with model kind and coverage, closure before -> after per class, open patches, under
+    target); energy per baseline from the comparison (energy_wh, energy_ratio, and any per-baseline
+    scalars other stages add)."""
+    c = completeness or {}
+    closure = c.get("closure") if isinstance(c.get("closure"), dict) else {}
+    out = [_table("Building models", c.get("buildings"), _BUILDING_COLUMNS)]
+    after, before, added = (closure.get(k) or {} for k in ("coverage_after", "coverage_before", "views_added"))
+    if isinstance(after, dict) and after:
+        out.append(_table("Coverage closure", [{"class": k, "coverage before": before.get(k), "coverage after": v,
+                                                "views added": (added or {}).get(k, 0)} for k, v in after.items()]))
+    out.append(_table("Open patches", closure.get("open_patches"), _PATCH_COLUMNS))
+    under = c.get("under_target")
+    if isinstance(under, list) and under:
+        out.append(_table("Under target", [{"item": str(u)} for u in under]))
+    base = comparison.get("baselines", {})
+    rows = []
+    for name, b in base.items():
+        row = {"baseline": name, "energy (Wh)": (b.get("figures") or {}).get("energy_wh"),
+               "plan / baseline energy": b.get("energy_ratio")}
+        row.update({k: v for k, v in b.items() if k.startswith("energy_") and k != "energy_ratio"
+                    and isinstance(v, (int, float))})
+        rows.append(row)
+    out.append(_table("Energy against the baselines", rows))
+    return [t for t in out if t is not None]
 
 
 def _cell(v) -> str:
@@ -387,7 +430,8 @@ def _cell(v) -> str:
 
 def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels, views: pd.DataFrame,
                 route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = 20000, *, home=None,
-                georef=None, speed_m_s: float | None = None, photo_stop_s: float = 0.0) -> str:
+                georef=None, speed_m_s: float | None = None, photo_stop_s: float = 0.0,
+                completeness: dict | None = None, origin=None) -> str:
     """Self-contained report.html (str, rendered with jinja2): summary, take-off point in WGS84, per-sortie
     table (id "sortie-table", `sortie_rows`), comparison table (id "comparison-table"), what other stages
     added (`_extra_sections`), top-view route map by class and sortie with home (id "route-map"), 3D scene
@@ -395,10 +439,13 @@ def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels
     bars per class for the plan and the baselines, and the output files with the app that opens each
     (id "file-table"). vertices (V, 3) / faces (F, 3) / face_labels (F,) LOCAL m; views: final viewpoint
     table; route: route table; home: (3,) LOCAL take-off point; georef: `LocalGeoref` for lat/lon;
-    speed_m_s, photo_stop_s: [route] figures for the flight times."""
+    speed_m_s, photo_stop_s: [route] figures for the flight times; completeness: closure's report fields
+    (buildings, closure, under_target; input frame), their patches drawn on the map when origin (3,) is
+    given."""
     home = None if home is None else np.asarray(home, dtype=np.float64).reshape(3)
     home_wgs = None if home is None or georef is None else tuple(float(v[0]) for v in georef.to_wgs84(home[None]))
-    figs = [("route-map", _map_figure(vertices, faces, face_labels, views, route, home)),
+    patches = _open_patches_local(completeness, origin)
+    figs = [("route-map", _map_figure(vertices, faces, face_labels, views, route, home, patches)),
             ("scene-3d", _scene_figure(vertices, faces, face_labels, views, route, max_mesh_faces))]
     cov, gsd = _bar_figures(evaluation, comparison)
     figs += [("coverage-bars", cov), ("gsd-bars", gsd)]
@@ -421,7 +468,7 @@ def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels
         title=f"semplan report {site_name}".strip(), head_script=_HEAD_SCRIPT, style=_STYLE,
         plotly_js=plotly.offline.get_plotlyjs(), summary=summary, home=home_ctx, sortie_header=s_header,
         sortie_rows=s_rows, header=header, rows=rows, acceptance=acceptance,
-        lines="\n".join(comparison.get("comparison_lines", [])), extra=_extra_sections(evaluation, comparison),
+        lines="\n".join(comparison.get("comparison_lines", [])), extra=_extra_sections(evaluation, comparison, completeness),
         divs=divs, files=CONTRACT_FILES, ready_script=_READY_SCRIPT)
 
 

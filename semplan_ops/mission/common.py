@@ -22,13 +22,14 @@ from pymavlink import mavutil
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams
+from semplan_ops.route.sorties import ROUTE_COLUMNS
 
 ML = mavutil.mavlink
 #: WGS84 ellipsoid for ground distances.
 GEOD = pyproj.Geod(ellps="WGS84")
 
-#: route.parquet columns the exporter needs.
-ROUTE_INPUT_COLUMNS = ("order", "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "sortie")
+#: route.parquet columns the exporter needs (all but leg_energy_j).
+ROUTE_INPUT_COLUMNS = tuple(c for c in ROUTE_COLUMNS if c != "leg_energy_j")
 #: Optional route columns and the value an absent column means: `capture`, `strip_id` (energy stage,
 #: PLAN.md) and the view's target point (LOCAL m; the flight_mission asset joins them from the views).
 ROUTE_OPTIONAL_COLUMNS = {"capture": "stop", "strip_id": -1, "target_x": np.nan, "target_y": np.nan,
@@ -45,7 +46,9 @@ CAPTURE_COMMAND = ML.MAV_CMD_IMAGE_START_CAPTURE
 TRIGGER_COMMAND = ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST
 ROI_COMMAND = ML.MAV_CMD_DO_SET_ROI_LOCATION
 
-#: Route rows closer than this (m, 3D) to home are the sortie's return: the mission lands at home instead.
+#: Route rows closer than this (m, 3D) to home are not flown to: the mission lands at home instead. For a
+#: `route.sorties.route_table` these are the sorties' last rows (`route.sorties.sortie_ends`); the distance
+#: test also holds for hand-made tables and never sends the vehicle to home's ground point mid-sortie.
 HOME_TOLERANCE_M = 0.5
 #: A target closer than this (m, horizontally) to its view is (nearly) below it: the ROI goes ahead instead.
 ROI_MIN_OFFSET_M = 1.0

@@ -93,9 +93,15 @@ def test_report_html_is_self_contained_with_map_and_table(reports):
 def test_report_html_plans_a_field_day(reports):
     v, f, labels, ev, views, route, cmp = reports
     georef = LocalGeoref.from_site(SiteParams(origin_lat=60.17, origin_lon=24.94, origin_alt=12.0), np.zeros(3))
-    ev = dict(ev, buildings=[{"building_id": 0, "model": "polyfit", "uncovered_patches": 2}])
+    completeness = {"buildings": [{"building_id": 0, "model": "prism", "model_reason": "polyfit failed",
+                                   "coverage": 0.91}],
+                    "closure": {"coverage_before": {"building": 0.8}, "coverage_after": {"building": 0.91},
+                                "views_added": {"building": 3},
+                                "open_patches": [{"patch_id": 4, "class": "building", "x": 1002.0, "y": 5.0,
+                                                  "z": 3.0, "open_area_m2": 12.0, "reason": "no safe pose"}]},
+                    "under_target": ["building 0 (prism, coverage 0.910)"]}
     page = report_html(ev, cmp, v, f, labels, views, route, site_name="unit", home=np.zeros(3), georef=georef,
-                       speed_m_s=5.0, photo_stop_s=2.0)
+                       speed_m_s=5.0, photo_stop_s=2.0, completeness=completeness, origin=np.array([1000.0, 0, 0]))
     start = page.index('id="sortie-table"')
     sorties = page[start:page.index("</table>", start)]
     rows = re.findall(r"<tr><td>(\d+)</td><td>(\d+)</td>", sorties)
@@ -105,7 +111,11 @@ def test_report_html_plans_a_field_day(reports):
     start = page.index('id="file-table"')
     files = page[start:page.index("</table>", start)]
     assert "mission*.kmz" in files and "DJI Pilot 2" in files and "buildings.ply" in files
-    assert "Building models" in page and "polyfit" in page
+    for text in ("Building models", "polyfit failed", "Coverage closure", "Open patches", "no safe pose",
+                 "Under target", "open patches (1)", "Energy against the baselines"):
+        assert text in page, text
+    # odd-shaped or missing fields are skipped, not fatal
+    report_html(ev, cmp, v, f, labels, views, route, completeness={"buildings": "n/a", "closure": [1]})
     # GSD wording follows the ratio's direction (baseline median / plan median)
     assert _finer(2.0) == "2.00x finer" and _finer(0.5) == "2.00x coarser" and _finer(None) == "n/a"
     assert "<script>alert" not in report_html(ev, cmp, v, f, labels, views, route, site_name="<script>alert(1)")
