@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import dagster as dg
 
 from semplan_dag.artifacts import content_version
+from semplan_dag.previews import preview_metadata
 
 site_partitions = dg.DynamicPartitionsDefinition(name="site")
 
@@ -79,8 +80,10 @@ def kind_tags(*kinds: str) -> dict[str, str]:
 
 
 def versioned(value, **metadata) -> dg.Output:
-    """Wrap an asset value with a data version hashed from its content, plus metadata."""
-    return dg.Output(value, data_version=dg.DataVersion(content_version(value)), metadata=metadata)
+    """Wrap an asset value with a data version hashed from its content, plus metadata (over the UI preview
+    of `previews.preview_metadata`: row count, head, per-class counts, a top-view plot)."""
+    return dg.Output(value, data_version=dg.DataVersion(content_version(value)),
+                     metadata={**preview_metadata(value), **metadata})
 
 
 def table_preview(df, n: int = 5) -> dg.MetadataValue:
