@@ -5,15 +5,16 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh
-from semplan_dag.defs.common import site_asset, versioned
+from semplan_dag.defs.common import site_asset, site_partitions, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.mission.build import build_missions, mission_files_markdown
+from semplan_ops.mission.validate import check_mission_files
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
 @site_asset(group="mission", params=("mission", "site", "camera", "route", "checks"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
-                 "mission.wpml", "mission.geojson", "core.geodesy"),
+                 "mission.wpml", "mission.geojson", "core.geodesy", "route.sorties"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),
@@ -40,3 +41,24 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
                      capture_items=dg.MetadataValue.json(report.get("n_capture_items", {})),
                      items_per_file=dg.MetadataValue.md(mission_files_markdown(report)),
                      pitch_clamped=int(report.get("n_pitch_clamped", 0)), georef=georef.kind)
+
+
+@dg.asset_check(asset="flight_mission", partitions_def=site_partitions,
+                description="The mission files fly as written, read by their consumers' parsers: each MAVLink "
+                            "file within the item budget, every photo taken after its gimbal command and the "
+                            "settle hold and at rest, distance triggers opened and closed, a land at home; every "
+                            ".plan waypoint inside its fence by the margin; DJI placemarks >= 0.5 m apart with "
+                            "their gimbal pitch set; images = photo views in every format.")
+def mission_files_fly_as_written(context: dg.AssetCheckExecutionContext, sites: SiteStore,
+                                 flight_mission: FileBundle) -> dg.AssetCheckResult:
+    params = sites.params(context.partition_key).mission
+    report = flight_mission.attrs
+    problems, figures = check_mission_files(flight_mission.files, report["item_budget"], params.settle_s,
+                                            params.fence_margin_m if params.geofence else None)
+    wrong_count = {k: n for k, n in figures["n_images"].items() if n != report["n_views"]}
+    problems += [f"{k} files take {n} images for {report['n_views']} photo views" for k, n in wrong_count.items()]
+    return dg.AssetCheckResult(passed=not problems, metadata={
+        "problems": dg.MetadataValue.md("\n".join(f"- {p}" for p in problems[:30]) or "none"),
+        "images": dg.MetadataValue.json(figures["n_images"]), "photo_views": int(report["n_views"]),
+        "max_items": int(figures["max_items"]), "item_budget": int(report["item_budget"]),
+        "min_inside_fence_m": figures["min_inside_fence_m"], "min_dji_spacing_m": figures["min_dji_spacing_m"]})

@@ -7,13 +7,19 @@ the file flies as planned) and the figures it measured. Used by the tests and by
 
 from __future__ import annotations
 
+import io
+import json
 import math
+import tempfile
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
 
 import numpy as np
 import pyproj
 import shapely
 import trimesh
-from pymavlink import mavutil
+from pymavlink import mavutil, mavwp
 
 ML = mavutil.mavlink
 _NAV_COMMANDS = {ML.MAV_CMD_NAV_WAYPOINT, ML.MAV_CMD_NAV_TAKEOFF, ML.MAV_CMD_NAV_LAND, ML.MAV_CMD_NAV_DELAY,
@@ -29,6 +35,43 @@ def _local_xy(lat, lon, lat0: float, lon0: float) -> np.ndarray:
         f"+proj=aeqd +lat_0={float(lat0)!r} +lon_0={float(lon0)!r} +ellps=WGS84 +units=m"), always_xy=True)
     x, y = aeqd.transform(np.asarray(lon, dtype=np.float64), np.asarray(lat, dtype=np.float64))
     return np.column_stack([x, y])
+
+
+def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, fence_margin_m: float | None
+                        ) -> tuple[list[str], dict]:
+    """Every mission file of a `build.build_missions` result read by its consumer's parser (pymavlink
+    MAVWPLoader from a file, json, zipfile + ElementTree) and checked (`check_waypoint_items`,
+    `check_plan_fence` when fence_margin_m is given, `check_wpml`). Problems are prefixed with the file
+    name. figures: n_images per format (waypoints, kmz), max_items, min_inside_fence_m, min_dji_spacing_m."""
+    problems: list[str] = []
+    images = {"waypoints": 0, "kmz": 0}
+    max_items, inside, spacing = 0, [], []
+    with tempfile.TemporaryDirectory(prefix="semplan-check-") as tmp:
+        for name, data in sorted(files.items()):
+            if name.endswith(".waypoints"):
+                path = Path(tmp) / name
+                path.write_bytes(data)
+                loader = mavwp.MAVWPLoader()
+                loader.load(str(path))
+                found, fig = check_waypoint_items(loader.wpoints, budget, settle_s)
+                images["waypoints"] += fig["n_images"]
+                max_items = max(max_items, fig["n_items"])
+            elif name.endswith(".plan") and fence_margin_m is not None:
+                found, fig = check_plan_fence(json.loads(data), fence_margin_m)
+                inside.append(fig["min_inside_m"])
+            elif name.endswith(".kmz"):
+                with zipfile.ZipFile(io.BytesIO(data)) as zf:
+                    found, fig = check_wpml(ET.fromstring(zf.read("wpmz/template.kml")),
+                                            ET.fromstring(zf.read("wpmz/waylines.wpml")))
+                images["kmz"] += fig["n_images"]
+                if fig["min_spacing_m"] is not None:
+                    spacing.append(fig["min_spacing_m"])
+            else:
+                continue
+            problems += [f"{name}: {p}" for p in found]
+    return problems, {"n_images": images, "max_items": max_items,
+                      "min_inside_fence_m": min((v for v in inside if v is not None), default=None),
+                      "min_dji_spacing_m": min(spacing, default=None)}
 
 
 def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str], dict]:

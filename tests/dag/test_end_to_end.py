@@ -3,18 +3,17 @@ re-planning: a [mission] change re-materialises only flight_mission; a [route] c
 what follows it."""
 
 import json
-import zipfile
-import xml.etree.ElementTree as ET
+import re
 
-import numpy as np
 import pandas as pd
 import pytest
-from pymavlink import mavutil, mavwp
 
 from semplan_dag.definitions import build_definitions
 from semplan_dag.export import ROUTE_COLUMNS, VIEWPOINT_COLUMNS, export_site
 from semplan_dag.planner import plan_site
 from semplan_dag.sites import discover_sites
+from semplan_ops.core.params import PlanParams
+from semplan_ops.mission.validate import check_mission_files
 from tests.conftest import make_site
 from tests.dag.test_replanning import TEST_MODEL, _set_key
 
@@ -73,19 +72,17 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     assert report["plan_lines"][0].startswith(f"{len(report['buildings'])} building")
     assert report["min_clearance_m"] >= 5.0 - 1e-6
 
+    # one file set per sortie, split into parts that fit the autopilot's item budget (DESIGN.md)
     stems = sorted({p.name.rsplit(".", 1)[0] for p in out.glob("mission*.waypoints")})
-    assert stems == (["mission"] if report["n_sorties"] == 1 else [f"mission_s{k}" for k in range(1, report["n_sorties"] + 1)])
-    captures = 0
-    for stem in stems:
-        loader = mavwp.MAVWPLoader()
-        loader.load(str(out / f"{stem}.waypoints"))
-        captures += sum(loader.wp(i).command == mavutil.mavlink.MAV_CMD_IMAGE_START_CAPTURE for i in range(loader.count()))
-        plan = json.loads((out / f"{stem}.plan").read_text())
-        assert plan["fileType"] == "Plan"
-        with zipfile.ZipFile(out / f"{stem}.kmz") as kmz:
-            ET.fromstring(kmz.read("wpmz/waylines.wpml"))
-            ET.fromstring(kmz.read("wpmz/template.kml"))
-    assert captures == len(views)
+    pattern = r"mission(_part\d+)?" if report["n_sorties"] == 1 else r"mission_s(\d+)(_part\d+)?"
+    assert stems and all(re.fullmatch(pattern, s) for s in stems)
+    if report["n_sorties"] > 1:
+        assert {int(re.fullmatch(pattern, s).group(1)) for s in stems} == set(range(1, report["n_sorties"] + 1))
+    files = {p.name: p.read_bytes() for p in out.glob("mission*.*")}
+    assert set(files) == {f"{s}.{ext}" for s in stems for ext in ("waypoints", "plan", "kmz")}
+    params = PlanParams.from_toml(toml).mission
+    problems, figures = check_mission_files(files, 700, params.settle_s, params.fence_margin_m)
+    assert problems == [] and figures["n_images"] == {"waypoints": len(views), "kmz": len(views)}
 
     _set_key(toml, "mission", "fence_margin_m", "30.0")
     mission = plan_site(defs, instance, site)
