@@ -381,12 +381,28 @@ class MissionParams(ParamGroup):
                                           "split into <stem>_part<p> files")
     geofence: bool = True
     fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
-                                              "fence (built around the route), m")
+                                              "fence, m")
+    fence_polygon: tuple = _p((), doc="your inclusion fence [[lat, lon], ...] (WGS84 degrees, >= 3 corners); "
+                                      "empty = a fence built around the route")
     settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
                                        "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")
+
+    def check(self):
+        if not self.fence_polygon:
+            return
+        where = f"[mission] fence_polygon = {list(map(list, self.fence_polygon))[:4]}"
+        try:
+            ring = tuple((float(lat), float(lon)) for lat, lon in self.fence_polygon)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: give [[lat, lon], ...] pairs of numbers (WGS84 degrees)") from None
+        if len(ring) < 3:
+            raise ParameterError(f"{where}: a fence needs >= 3 corners")
+        if not all(math.isfinite(a) and math.isfinite(b) and -90 <= a <= 90 and -180 <= b <= 180 for a, b in ring):
+            raise ParameterError(f"{where}: latitudes must be within [-90, 90], longitudes within [-180, 180] degrees")
+        object.__setattr__(self, "fence_polygon", ring)
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,10 @@ Every part is a complete flight that starts and ends safely: take-off, a transfe
 sortie's highest route height above the part's first row (parts after the first), its rows, a transfer
 waypoint at that height above its last row (parts before the last), and a land at home (the vehicle
 flies home at that height, then descends). Cuts fall between distance-triggered strips where possible.
-The `.plan` inclusion fence of each file is drawn around that file's route (`qgc_plan.route_fence`):
-every waypoint lies `[mission] fence_margin_m` inside it (the route wins over a site outline).
+The `.plan` inclusion fence: without `[mission] fence_polygon` it is drawn around each file's route
+(`qgc_plan.route_fence`), every waypoint `[mission] fence_margin_m` inside it; with one, the user's fence
+wins: it is written as given and a route that does not stay fence_margin_m inside it is refused
+(`qgc_plan.user_fence`), since the planner cannot move views at this stage.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
 from semplan_ops.mission.common import (FIRMWARE_TYPE, GIMBAL_COMMAND, HOME_TOLERANCE_M, MissionPart,
                                         distance_runs, georeferenced, item_budget, route_rows, transfer_row)
-from semplan_ops.mission.qgc_plan import route_fence
+from semplan_ops.mission.qgc_plan import route_fence, user_fence
 from semplan_ops.mission.registry import PART_FORMATS, PLAN_FORMATS
 from semplan_ops.mission.waypoints import PART_OVERHEAD_ITEMS, mission_items, row_item_counts
 from semplan_ops.mission.wpml import placemark_groups
@@ -102,7 +104,9 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
             stems_per_sortie[k].append(stem)
             items_per_file[stem] = len(items)
             n_merged += sum(len(g) - 1 for g in placemark_groups(chunk[["x", "y", "z"]].to_numpy(np.float64)))
-            fence = route_fence(chunk, home, params.fence_margin_m, georef) if params.geofence else []
+            fence = ([] if not params.geofence else
+                     user_fence(chunk, home, params.fence_polygon, params.fence_margin_m, georef)
+                     if params.fence_polygon else route_fence(chunk, home, params.fence_margin_m, georef))
             mission_part = MissionPart(chunk, items, home, home_wgs, fence, params, speed_m_s, photo_stop_s,
                                        created_ms)
             for fmt in PART_FORMATS:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import shapely
 
+from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.mission.common import CAPTURE_COMMAND, FIRMWARE_TYPE, ML, VEHICLE_TYPE, MissionFormat, MissionPart
 
@@ -66,6 +67,32 @@ def route_fence(rows, home, margin_m: float, georef: LocalGeoref) -> list[list[l
     xy = np.asarray(grown.exterior.coords)[:-1]
     lat, lon, _ = georef.to_wgs84(np.column_stack([xy, np.full(len(xy), float(home[2]))]))
     return [[[float(a), float(b)] for a, b in zip(lat, lon)]]
+
+
+def user_fence(rows, home, polygon, margin_m: float, georef: LocalGeoref) -> list[list[list[float]]]:
+    """The user's inclusion fence ([mission] fence_polygon, [(lat, lon), ...]) for one file, after checking
+    that the file's whole flight path (home, its rows in order, home) stays margin_m inside it: the fence
+    wins and is never moved, so a route that leaves it is refused (InfeasiblePlanError naming the first
+    row outside) rather than flown into the failsafe. rows: the part's `common.georeferenced` rows."""
+    lat = np.array([p[0] for p in polygon])
+    lon = np.array([p[1] for p in polygon])
+    ring = georef.from_wgs84(lat, lon, np.full(len(lat), georef.to_wgs84(np.asarray(home)[None])[2][0]))[:, :2]
+    poly = shapely.make_valid(shapely.Polygon(ring))
+    inner = shapely.buffer(poly, -margin_m, join_style="mitre")
+    path = np.vstack([np.asarray(home, dtype=np.float64)[None, :2], rows[["x", "y"]].to_numpy(np.float64),
+                      np.asarray(home, dtype=np.float64)[None, :2]])
+    legs = shapely.linestrings(np.stack([path[:-1], path[1:]], axis=1))
+    bad = np.flatnonzero(~shapely.within(legs, inner) & (shapely.length(legs) > 0) |
+                         ~shapely.contains_xy(inner, path[:-1, 0], path[:-1, 1]))
+    if len(bad):
+        k = int(bad[0])
+        where = "home" if k == 0 else f"route row order {int(rows['order'].iloc[k - 1])}"
+        depth = float(shapely.distance(poly.exterior, legs[k]))
+        raise InfeasiblePlanError(
+            f"[mission] fence_polygon: {len(bad)} legs of the flight leave the fence or come within "
+            f"fence_margin_m = {margin_m} m of it, first the leg from {where} ({depth:.1f} m from the fence line); "
+            "the fence is kept as given: widen it, or clear fence_polygon to fence the route itself")
+    return [[[float(a), float(b)] for a, b in polygon]]
 
 
 def part_file(part: MissionPart) -> tuple[bytes, int]:

@@ -140,13 +140,14 @@ def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str]
 
 
 def check_plan_fence(plan: dict, margin_m: float) -> tuple[list[str], dict]:
-    """Every navigation item with a position (and the planned home) of a QGC `.plan` lies inside one of its
-    inclusion fences by at least margin_m. figures: min_inside_m."""
+    """Every navigation item with a position (waypoints, take-off, land; regions of interest are looked at,
+    not flown to) and the planned home of a QGC `.plan` lie inside one of its inclusion fences by at least
+    margin_m. figures: min_inside_m."""
     fences = [f["polygon"] for f in plan["geoFence"]["polygons"] if f["inclusion"]]
     home = plan["mission"]["plannedHomePosition"]
     pts = [(home[0], home[1])] + [(it["params"][4], it["params"][5]) for it in plan["mission"]["items"]
                                   if it["frame"] in (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-                                  and it["params"][4] is not None]
+                                  and it["command"] in _NAV_COMMANDS and it["params"][4] is not None]
     if not fences:
         return ["the plan has no inclusion fence"], {"min_inside_m": None}
     lat = np.array([p[0] for p in pts])

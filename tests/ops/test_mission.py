@@ -445,3 +445,23 @@ def test_bad_route_and_home_errors():
     wrong["capture"] = "hover"
     with pytest.raises(InfeasiblePlanError, match=r"capture has values \['hover'\]"):
         _build(wrong)
+
+
+def test_a_user_fence_wins_and_a_route_leaving_it_is_refused():
+    georef = _georef_crs()
+    corners = np.array([[-30.0, -30.0], [90.0, -30.0], [90.0, 70.0], [-30.0, 70.0]])
+    lat, lon, _ = georef.to_wgs84(np.column_stack([corners, np.zeros(4)]))
+    polygon = [[float(a), float(b)] for a, b in zip(lat, lon)]
+    files, _ = _build(params=MissionParams(fence_polygon=polygon))
+    plan = json.loads(files["mission.plan"])
+    np.testing.assert_allclose(plan["geoFence"]["polygons"][0]["polygon"], polygon)  # written as given
+    problems, fig = check_plan_fence(plan, 10.0)
+    assert problems == [] and fig["min_inside_m"] >= 10.0
+    # the route reaches x = 50: a fence edge at x = 55 leaves less than the margin
+    corners[1:3, 0] = 55.0
+    lat, lon, _ = georef.to_wgs84(np.column_stack([corners, np.zeros(4)]))
+    tight = [[float(a), float(b)] for a, b in zip(lat, lon)]
+    with pytest.raises(InfeasiblePlanError, match=r"fence_polygon: 2 legs .* first the leg from route row order 4 \(5\.0 m from the fence"):
+        _build(params=MissionParams(fence_polygon=tight))
+    with pytest.raises(ParameterError, match=r"fence_polygon .* >= 3 corners"):
+        MissionParams(fence_polygon=[[60.0, 24.0]])
