@@ -265,6 +265,11 @@ class CameraParams(ParamGroup):
     focal_length_m: float = _p(12.0e-3, 0.0, lo_open=True)
     gimbal_pitch_min_deg: float = _p(-90.0, -180.0, 0.0)
     gimbal_pitch_max_deg: float = _p(35.0, 0.0, 180.0)
+    # Capture on the move (strips with a fixed gimbal, distance-triggered): the strip speed is bounded by
+    # motion blur, speed x exposure <= 1/2 GSD, and by the shortest interval between two shots.
+    exposure_s: float = _p(1.0 / 1000.0, 0.0, 1.0, lo_open=True, doc="shutter time of a survey photo, s")
+    min_shot_interval_s: float = _p(0.7, 0.0, 60.0, lo_open=True,
+                                    doc="shortest interval between two photos, s (Mavic 3E ~0.7 s)")
 
 
 @dataclass(frozen=True)
@@ -286,12 +291,21 @@ class ViewpointParams(ParamGroup):
     nadir_tolerance_deg: float = _p(5.0, 0.0, 30.0, doc="surfaces this close to horizontal fly nadir, strip direction free")
     point_tilt_deg: float = _p(20.0, 0.0, 60.0, doc="tilt of 4 extra point-target candidates; 0 = Eq. (6) view only")
     ray_offset_m: float = _p(0.3, 0.0, doc="visibility rays start this far off the target plane (proxy-mesh noise)")
+    # Beyond the paper (issue 16): the nadir-photographed terrain of these classes is flown as a few
+    # boustrophedon sweeps (viewpoints.sweeps) instead of one set of strips per polygon.
+    sweep_classes: tuple = _p(("ground", "vegetation", "water"), doc="classes flown as terrain sweeps")
+    sweep_max_slope_deg: float = _p(30.0, 0.0, 60.0, doc="steeper surface targets keep their own strips")
+    sweep_band_m: float = _p(8.0, 0.0, lo_open=True, doc="adjacent polygons whose heights differ more are separate sweeps, m")
 
     def check(self):
-        unknown = [c for c in self.classes if c not in PHOTO_CLASSES]
-        if unknown:
-            raise ParameterError(f"[viewpoints] classes = {list(self.classes)}: unknown class {unknown[0]!r}; "
-                             f"known: {list(PHOTO_CLASSES)}")
+        for key in ("classes", "sweep_classes"):
+            unknown = [c for c in getattr(self, key) if c not in PHOTO_CLASSES]
+            if unknown:
+                raise ParameterError(f"[viewpoints] {key} = {list(getattr(self, key))}: unknown class {unknown[0]!r}; "
+                                     f"known: {list(PHOTO_CLASSES)}")
+        if "building" in self.sweep_classes:
+            raise ParameterError("[viewpoints] sweep_classes: 'building' cannot be swept (facades need their own "
+                                 "strips); use ground, vegetation, water")
 
     @staticmethod
     def class_keys(cls: str) -> tuple[str, ...]:
@@ -352,7 +366,11 @@ class RouteParams(ParamGroup):
     usable_battery_fraction: float = _p(0.8, 0.0, 1.0, lo_open=True)
     calibrate_hover: bool = True
     climb_work: bool = True
-    photo_stop_s: float = _p(2.0, 0.0)
+    photo_stop_s: float = _p(2.0, 0.0, doc="hover per photo taken at a stop (not on the move), s")
+    # Beyond the paper (issue 16): charged by the solvers (not the energy) on each leg between two groups
+    # of views (a building, a terrain class), so the tour flies a building's strips as one loop and
+    # changes altitude band rarely. ~20 J is one metre of flight at the survey speed.
+    cluster_switch_j: float = _p(400.0, 0.0, doc="solver charge per switch between buildings / classes, J")
     solver: str = _p("aco", choices=("aco", "lkh"))
     aco_iterations: int = _p(500, 1)
     aco_ants: int = _p(20, 1)
@@ -381,12 +399,28 @@ class MissionParams(ParamGroup):
                                           "split into <stem>_part<p> files")
     geofence: bool = True
     fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
-                                              "fence (built around the route), m")
+                                              "fence, m")
+    fence_polygon: tuple = _p((), doc="your inclusion fence [[lat, lon], ...] (WGS84 degrees, >= 3 corners); "
+                                      "empty = a fence built around the route")
     settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
                                        "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")
+
+    def check(self):
+        if not self.fence_polygon:
+            return
+        where = f"[mission] fence_polygon = {list(map(list, self.fence_polygon))[:4]}"
+        try:
+            ring = tuple((float(lat), float(lon)) for lat, lon in self.fence_polygon)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: give [[lat, lon], ...] pairs of numbers (WGS84 degrees)") from None
+        if len(ring) < 3:
+            raise ParameterError(f"{where}: a fence needs >= 3 corners")
+        if not all(math.isfinite(a) and math.isfinite(b) and -90 <= a <= 90 and -180 <= b <= 180 for a, b in ring):
+            raise ParameterError(f"{where}: latitudes must be within [-90, 90], longitudes within [-180, 180] degrees")
+        object.__setattr__(self, "fence_polygon", ring)
 
 
 @dataclass(frozen=True)
@@ -398,6 +432,9 @@ class ReportParams(ParamGroup):
     samples_per_m2: float = _p(1.0, 0.0, lo_open=True)
     oblique_altitude_m: float = _p(50.0, 0.0, lo_open=True)
     oblique_tilt_deg: float = _p(45.0, 0.0, 90.0)
+    # The geometry-only baseline: what a photogrammetrist sets for a reconstruction flight (issue 16).
+    geometric_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, along strips")
+    geometric_side_overlap: float = _p(0.70, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, between strips")
     baselines: bool = True
 
 
@@ -411,18 +448,21 @@ class ClosureParams(ParamGroup):
 
     section: ClassVar[str] = "closure"
     building_target: float = _p(0.97, 0.0, 1.0, doc="per building")
-    ground_target: float = _p(0.90, 0.0, 1.0)
+    # ground holes are mostly wall feet and yard corners seen by too few views at 30 m; measured on the
+    # demo and generated sites (ground 0.87-0.89 after safety), closing them to 0.90 took 23-54 views
+    # for < 1 point: the default only repairs large losses
+    ground_target: float = _p(0.85, 0.0, 1.0)
     vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
     water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
-    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the target samples")
+    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the building target samples; other classes / multiplier^2")
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
-    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
     turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
-    min_gain_m2: float = _p(0.05, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+    min_gain_m2: float = _p(0.5, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
 
     def target(self, cls: str) -> float:
         """Coverage target of a class (fraction of its target area with H >= H_T)."""

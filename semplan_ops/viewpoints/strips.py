@@ -51,16 +51,22 @@ from semplan_ops.core.errors import InputError, ParameterError
 VIEW_COLUMNS: tuple[str, ...] = (
     "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
-    "target_id", "building_id", "distance_m",
+    "target_id", "building_id", "distance_m", "capture",
 )
-#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16, in this order.
-VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1]
+#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16 and `capture`.
+VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = (*VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1], "capture")
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
 TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
+#: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
+#: distance trigger (DESIGN.md viewpoints.parquet). A table without the column is all "stop".
+CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
+#: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
+_GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "InputError", "strip_spacings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
+           "InputError", "strip_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "class_viewpoints", "merge_viewpoints"]
 
 
@@ -70,6 +76,28 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
     width_m, height_m = footprint_m(float(distance_m), camera)
     return float((1.0 - side_overlap) * width_m), float((1.0 - forward_overlap) * height_m)
+
+
+def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
+    """Capture mode (N,) object of views: "distance" for the views of a strip (strip_id >= 0, >= 2 views)
+    whose gimbal is fixed along it (every pitch and yaw within 0.5 deg of the strip's first), else "stop".
+    strip_id (N,) int, pitch_deg (N,), yaw_deg (N,) degrees."""
+    sid = np.asarray(strip_id, dtype=np.int64)
+    pitch = np.asarray(pitch_deg, dtype=np.float64)
+    yaw = np.asarray(yaw_deg, dtype=np.float64)
+    out = np.full(len(sid), CAPTURE_STOP, dtype=object)
+    on = np.flatnonzero(sid >= 0)
+    if len(on) == 0:
+        return out
+    _, inv, count = np.unique(sid[on], return_inverse=True, return_counts=True)
+    first = np.zeros(len(count), dtype=np.int64)
+    first[inv[::-1]] = on[::-1]
+    dyaw = np.abs((yaw[on] - yaw[first[inv]] + 180.0) % 360.0 - 180.0)
+    off = (np.abs(pitch[on] - pitch[first[inv]]) > _GIMBAL_FIXED_DEG) | (dyaw > _GIMBAL_FIXED_DEG)
+    bad = np.bincount(inv, weights=off, minlength=len(count)) > 0
+    ok = (count >= 2) & ~bad
+    out[on[ok[inv]]] = CAPTURE_DISTANCE
+    return out
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
@@ -339,7 +367,7 @@ def _check_targets(targets: pd.DataFrame) -> None:
 def _empty_views() -> pd.DataFrame:
     dtypes = {c: "float64" for c in VIEW_COLUMNS}
     dtypes.update({c: "int64" for c in ("view_id", "strip_id", "strip_order", "target_id", "building_id")})
-    dtypes.update({"class": "object", "kind": "object"})
+    dtypes.update({"class": "object", "kind": "object", "capture": "object"})
     return pd.DataFrame({c: pd.Series(dtype=dtypes[c]) for c in VIEW_COLUMNS})
 
 
@@ -362,7 +390,8 @@ def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, s
             "class": np.full(m, cls, dtype=object), "kind": np.full(m, kind, dtype=object),
             "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
             "target_id": np.full(m, target_id, dtype=np.int64),
-            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
+            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d),
+            "capture": strip_capture(res["strip"], res["pitch_deg"], res["yaw_deg"])}
 
 
 def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),
@@ -473,6 +502,8 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         if cls not in class_tables:
             continue
         t = class_tables[cls].copy()
+        if "capture" not in t.columns:
+            t["capture"] = CAPTURE_STOP
         skipped[cls] = int(class_tables[cls].attrs.get("skipped_out_of_gimbal", 0))
         if len(t):
             t["strip_id"] = t["strip_id"] + strip_offset
