@@ -42,10 +42,11 @@ SITES = (
 )
 
 
-def transit_share(out: Path) -> tuple[float, float]:
-    """(transit share of the path, path length m) of a plan's output folder: legs into view_id = -1 rows
-    (take-off, detours, landing at home) plus legs into a photo whose previous photo in the sortie has
-    another class, over the whole path. A sortie starts and ends at home (its last row)."""
+def transit_share(out: Path) -> tuple[float, float, dict]:
+    """(transit share of the path, path length m, {class: share of the path flown into its photos
+    within the class}) of a plan's output folder. Transit: legs into view_id = -1 rows (take-off,
+    detours, landing at home) plus legs into a photo whose previous photo in the sortie has another
+    class, over the whole path. A sortie starts and ends at home (its last row)."""
     route = pd.read_parquet(out / "route.parquet")
     views = pd.read_parquet(out / "viewpoints.parquet").set_index("view_id")
     xyz = route[["x", "y", "z"]].to_numpy(np.float64)
@@ -60,7 +61,10 @@ def transit_share(out: Path) -> tuple[float, float]:
     photo = route["view_id"].to_numpy() >= 0
     prev_cls = cls.where(photo).groupby(sortie).transform(lambda c: c.ffill().shift())
     switch = photo & prev_cls.notna().to_numpy() & (prev_cls.to_numpy() != cls.to_numpy())
-    return float((leg[~photo].sum() + leg[switch].sum()) / leg.sum()), float(leg.sum())
+    total = leg.sum()
+    inside = photo & ~switch
+    by_class = {str(c): float(leg[inside & (cls.to_numpy() == c)].sum() / total) for c in sorted(set(cls[photo]))}
+    return float((leg[~photo].sum() + leg[switch].sum()) / total), float(total), by_class
 
 
 def aco_vs_lkh(artifacts: Path, site: str, params: PlanParams) -> float:
@@ -103,7 +107,7 @@ def main() -> None:
             continue
         report = json.loads((out / "report.json").read_text())
         g = report["comparison"]["baselines"]["geometric"]
-        share, path = transit_share(out)
+        share, path, by_class = transit_share(out)
         ratio = aco_vs_lkh(work / "artifacts", name, PlanParams.from_toml(site_dir / "site.toml"))
         rows.append({"site": name, "images": g["images_ratio"], "energy_paper": g["paper_energy_ratio"],
                      "energy_ours": g["energy_ratio"], "transit": share, "aco_lkh": ratio,
@@ -116,6 +120,7 @@ def main() -> None:
               f"{r['energy_ours']:.3f}  transit {r['transit']:.1%}  ACO/LKH {r['aco_lkh']:.4f}  sorties {r['sorties']}  "
               + " ".join(f"{c[2:]} {v:+.3f}" for c, v in r.items() if c.startswith("d_"))
               + f"  ({seconds:.0f} s)", flush=True)
+        print("           plan path by class: " + ", ".join(f"{c} {v:.0%}" for c, v in by_class.items()), flush=True)
     if rows:
         df = pd.DataFrame(rows)
         print(f"median over {len(df)} sites: images {df['images'].median():.3f} (max {df['images'].max():.3f}), "

@@ -119,6 +119,10 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                                   baseline_oblique.attrs["summary"],
                                   oblique_scoring_params(params.viewpoints, params.report))}
     comparison = compare(plan, baselines)
+    # the paper's distance-proportional energy (§3.6), the same model for every plan
+    comparison["paper_energy_wh"] = float(model.paper_energy_j(plan["path_length_m"]) / 3600.0)
+    for name, b in baselines.items():
+        comparison["baselines"][name]["figures"]["paper_energy_wh"] = float(model.paper_energy_j(b["path_length_m"]) / 3600.0)
     comparison["comparison_lines"].append(
         f"note: oblique coverage is scored with d_max = {params.viewpoints.d_max_factor:g} x its "
         f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "

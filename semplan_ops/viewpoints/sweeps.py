@@ -46,6 +46,8 @@ from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, 
 
 #: Lines beyond ceil(W / s) (the strips.surface_strips rule: the outer lines lie up to s/2 outside).
 _EXTRA_LINES = 1
+#: Regions are simplified by the closing radius over this.
+_SIMPLIFY_FRACTION = 10.0
 #: Candidate sweep directions taken from the convex hull: its longest edges, at most this many.
 _HULL_DIRECTIONS = 12
 
@@ -62,7 +64,8 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     """Coverage regions of XY polygons (shapely, N) with mean heights (N,) m.
 
     Polygons within gap_m of each other whose heights differ by at most band_m are connected; each
-    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in).
+    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in),
+    simplified by a tenth of that.
     Returns (regions: list of shapely (Multi)Polygon, member (N,) int64 region index of each polygon).
     """
     polys = np.asarray(polygons, dtype=object)
@@ -80,7 +83,10 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     for r in range(int(member.max()) + 1):
         union = shapely.union_all(polys[member == r])
         closed = shapely.buffer(shapely.buffer(union, half, join_style="mitre"), -half, join_style="mitre")
-        regions.append(shapely.make_valid(closed) if not closed.is_empty else union)
+        region = closed if not closed.is_empty else union
+        # a tenth of the closing radius (~0.5-0.8 m) keeps the outline and drops the vertices of the
+        # discs and mitred corners that only slow the clipping down
+        regions.append(shapely.make_valid(shapely.simplify(region, half / _SIMPLIFY_FRACTION)))
     return regions, member.astype(np.int64)
 
 
