@@ -128,12 +128,14 @@ def bench(name, views, collider, home, seeds, lkh_runs):
     graph = build_energy_graph(views, collider, D_SAFE, model, home)
     t_graph, c_graph = time.perf_counter() - t, time.process_time() - c
     print(f"\n== {name}: {len(views)} views, {graph.strip_ids.size} strips, {graph.n_nodes} graph nodes, "
-          f"{graph.n_detours} over-shell detours; energy graph {t_graph:.2f} s wall, {c_graph:.2f} s CPU")
+          f"{graph.n_detours} detours ({int(graph.detour_around.sum())} around at the leg's altitude), "
+          f"{int(graph.view_on_move.sum())} photos on the move; energy graph {t_graph:.2f} s wall, {c_graph:.2f} s CPU")
     # Tour-independent energy (photo stops, strip legs at their mean): the transit ratio shows the
     # solver difference undiluted.
-    const = graph.n_photos * graph.photo_energy_j + graph.strip_cost.mean(axis=1).sum()
+    const = graph.n_stops * graph.photo_energy_j + graph.strip_cost.mean(axis=1).sum()
     t, c = time.perf_counter(), time.process_time()
-    lkh = solve_lkh(graph, runs=lkh_runs)
+    # the same objective as the ACO's: transit energy + the charge per switch between buildings / classes
+    lkh = solve_lkh(graph, runs=lkh_runs, cluster_switch_j=RouteParams().cluster_switch_j)
     print(f"LKH (elkai, runs={lkh_runs}): {lkh.energy_j / 3600:.3f} Wh in {time.perf_counter() - t:.2f} s wall, "
           f"{time.process_time() - c:.2f} s CPU")
     ratios, transit, times, cpus = [], [], [], []
