@@ -26,6 +26,7 @@ SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 #: Keys of [viewpoints] that belong to one class only: a change to one of them must not
 #: invalidate the other classes' viewpoint tables, so each class gets a parameter source of its own.
 CLASS_KEYS = {cls: (f"{cls}_multiplier",) for cls in PHOTO_CLASSES}
+CLASS_KEYS["vegetation"] += ("vegetation_sweep_forward_overlap",)
 
 
 def state_dir() -> Path:

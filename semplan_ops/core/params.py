@@ -290,6 +290,11 @@ class ViewpointParams(ParamGroup):
     sweep_classes: tuple = _p(("ground", "vegetation", "water"), doc="classes flown as terrain sweeps")
     sweep_max_slope_deg: float = _p(30.0, 0.0, 60.0, doc="steeper surface targets keep their own strips")
     sweep_band_m: float = _p(8.0, 0.0, lo_open=True, doc="adjacent polygons whose heights differ more are separate sweeps, m")
+    # Canopy matching needs more overlap (forest mapping flies >= 80 % forward); flown on the move, forward
+    # overlap costs images, not path. Measured on the demo: vegetation coverage 0.915 -> 0.937 with 11
+    # fewer scattered point-target stops, +11 images.
+    vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
+                                                 doc="forward overlap of the vegetation sweeps")
 
     def check(self):
         for key in ("classes", "sweep_classes"):
@@ -305,6 +310,10 @@ class ViewpointParams(ParamGroup):
         if cls not in PHOTO_CLASSES:
             raise ParameterError(f"[viewpoints] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
         return getattr(self, f"{cls}_multiplier")
+
+    def sweep_forward_overlap(self, cls: str) -> float:
+        """Forward overlap of a class's sweeps (viewpoints.sweeps)."""
+        return self.vegetation_sweep_forward_overlap if cls == "vegetation" else self.forward_overlap
 
     def class_distance(self, cls: str) -> float:
         """Photography distance (m) of a class."""

@@ -473,6 +473,7 @@ def class_view_settings(params: ViewpointParams, cls: str) -> dict:
     versions: changing vegetation_multiplier changes only the vegetation entry). Raises ParameterError for an
     unknown class."""
     return {"distance_m": params.class_distance(cls), "forward_overlap": params.forward_overlap,
+            "sweep_forward_overlap": params.sweep_forward_overlap(cls),
             "side_overlap": params.side_overlap, "nadir_tolerance_deg": params.nadir_tolerance_deg,
             "enabled": cls in params.classes}
 

@@ -207,7 +207,8 @@ def region_sweeps(region, distance_m: float, height, camera: CameraParams = Came
 def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointParams = ViewpointParams(),
                      camera: CameraParams = CameraParams()) -> pd.DataFrame:
     """Viewpoint table (VIEW_COLUMNS) of one class: its near-horizontal surface targets as sweeps (when
-    cls is in params.sweep_classes), everything else of the class by `strips.class_viewpoints`.
+    cls is in params.sweep_classes) at the class's sweep forward overlap
+    (`ViewpointParams.sweep_forward_overlap`), everything else of the class by `strips.class_viewpoints`.
 
     targets: the photo_targets table (LOCAL m); shell: the `DSMShell` (terrain heights). Sweep views
     carry target_id of the polygon nearest their sample, building_id -1, kind "surface". view_id and
@@ -227,7 +228,8 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     if np.any(~np.isfinite(norm) | (norm < 1e-9)):
         raise InputError("photo targets: a normal is zero or not finite; targets need a unit normal")
     slope = np.degrees(np.arccos(np.clip(n[:, 2] / norm, -1.0, 1.0)))
-    strip_sp, sample_sp = strip_spacings(d, camera, params.forward_overlap, params.side_overlap)
+    forward = params.sweep_forward_overlap(cls)
+    strip_sp, sample_sp = strip_spacings(d, camera, forward, params.side_overlap)
     of_class = (targets["class"] == cls).to_numpy()
     surface = of_class & (targets["kind"] == "surface").to_numpy()
     flat = surface & (slope <= params.sweep_max_slope_deg)
@@ -254,7 +256,7 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     tree = shapely.STRtree(polys) if len(polys) else None
     height = terrain_height(shell, polys, sample_sp / 2) if len(polys) else None
     for region in regions:
-        res = region_sweeps(region, d, height, camera, params.forward_overlap, params.side_overlap)
+        res = region_sweeps(region, d, height, camera, forward, params.side_overlap)
         m = len(res["samples"])
         if m == 0:
             continue

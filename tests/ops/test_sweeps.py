@@ -83,3 +83,15 @@ def test_strip_capture_needs_a_fixed_gimbal_and_two_views():
     yaw = np.array([359.9, 0.1, 0.0, 90, 90, 0, 0, 0.0])
     # strip 0: yaw wraps at north but stays fixed; strip 1: the pitch changes; strip 2: one view; -1: points
     assert strip_capture(sid, pitch, yaw).tolist() == ["distance"] * 3 + ["stop"] * 5
+
+
+def test_vegetation_sweeps_fly_their_own_forward_overlap():
+    params = ViewpointParams()
+    field = shapely.box(0, 0, 200, 100)
+    shell = _shell(lambda x, y: np.zeros_like(x))
+    veg = sweep_viewpoints(_targets([field], cls="vegetation"), "vegetation", shell, params)
+    d = params.class_distance("vegetation")
+    _, along = strip_spacings(d, CameraParams(), params.vegetation_sweep_forward_overlap, params.side_overlap)
+    strip = veg[veg["strip_id"] == veg["strip_id"].iloc[0]].sort_values("strip_order")
+    assert np.allclose(np.abs(np.diff(strip[["x", "y"]].to_numpy(), axis=0)).sum(axis=1), along)
+    assert params.vegetation_sweep_forward_overlap > params.forward_overlap
