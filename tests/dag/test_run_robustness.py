@@ -26,7 +26,6 @@ from upath import UPath
 from semplan_dag.definitions import build_definitions
 from semplan_dag.deploy import write_instance_config
 from semplan_dag.io_manager import load_artifact
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
@@ -46,8 +45,8 @@ with dg.DagsterInstance.get() as instance:
 sys.exit(0 if run.success else run.error)
 """
 KINDS = {".parquet": "table", ".zarr": "bundle", ".files": "files", ".json": "json", ".skops": "model"}
-#: Coverage on these tiny sites is not what these tests are about: the route's blocking coverage check is disabled.
-SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
+#: Default parameters (a coverage shortfall is a warning, the mission is written).
+SITE_TOML = ""
 STEP_LINE = re.compile(r"^  (\S+)\s+[\d.]+ s  (ok|FAILED)$")
 #: Assets that come before `viewpoints` in the DESIGN.md graph and must not re-run after the kill.
 BEFORE_VIEWPOINTS = {"proxy_mesh", "plane_segments", "segment_features", "segmented_mesh", "building_polygons",
@@ -64,7 +63,7 @@ def snapshot_code(dest: Path) -> Path:
 
 
 @pytest.fixture()
-def workspace(tmp_path, small_site_params, monkeypatch):
+def workspace(tmp_path, small_site_params, monkeypatch, make_site):
     """Sites folder, artifact store, DAGSTER_HOME (with the deployment's dagster.yaml), a code snapshot
     and a trained model."""
     code = snapshot_code(tmp_path / "code")
