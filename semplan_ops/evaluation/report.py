@@ -353,11 +353,12 @@ _TEMPLATE = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined
 def sortie_rows(evaluation: dict, route: pd.DataFrame, speed_m_s: float | None = None,
                 photo_stop_s: float = 0.0, home=None, home_wgs=None) -> tuple[list[str], list[list[str]]]:
     """Per-sortie table for planning a field day: (header, rows of str). route: the route table (LOCAL;
-    optional `capture`: only 'stop' views hover); evaluation: `evaluate_plan` dict (sortie_energy_wh,
-    energy_wh, battery_pct). Battery % of a sortie = its share of the plan's energy times the plan's
-    battery_pct; flight time = path (home -> rows -> home) / speed_m_s + photo stops x photo_stop_s (s);
-    take-off = home lat, lon when home_wgs is given; home: (3,) LOCAL, m (the path then starts and ends
-    there). Missing inputs print "n/a"."""
+    optional `capture`: only 'stop' views hover; optional `speed_m_s`: the speed of the leg arriving at
+    each row, NaN = speed_m_s); evaluation: `evaluate_plan` dict (sortie_energy_wh, energy_wh,
+    battery_pct). Battery % of a sortie = its share of the plan's energy times the plan's battery_pct;
+    flight time = each leg (home -> rows -> home) at its speed + photo stops x photo_stop_s (s); take-off =
+    home lat, lon when home_wgs is given; home: (3,) LOCAL, m (the path then starts and ends there).
+    Missing inputs print "n/a"."""
     energy = list(evaluation.get("sortie_energy_wh") or [])
     total = evaluation.get("energy_wh") or 0.0
     pct = evaluation.get("battery_pct")
@@ -367,11 +368,17 @@ def sortie_rows(evaluation: dict, route: pd.DataFrame, speed_m_s: float | None =
         photos = g["view_id"].to_numpy() >= 0
         stops = photos & (g["capture"].to_numpy() != "distance") if "capture" in g else photos
         xyz = g[["x", "y", "z"]].to_numpy(np.float64)
-        ends = [] if home is None else [np.asarray(home, dtype=np.float64).reshape(1, 3)]
-        path = float(np.linalg.norm(np.diff(np.vstack(ends + [xyz] + ends), axis=0), axis=1).sum())
+        start = xyz[:1] if home is None else np.asarray(home, dtype=np.float64).reshape(1, 3)
+        legs = np.linalg.norm(np.diff(np.vstack([start, xyz]), axis=0), axis=1)
+        if home is not None:
+            legs = np.r_[legs[:-1], legs[-1] + float(np.linalg.norm(xyz[-1] - start[0]))]
+        path = float(legs.sum())
+        v = g["speed_m_s"].to_numpy(np.float64) if "speed_m_s" in g else np.full(len(g), np.nan)
+        v = np.where(np.isfinite(v) & (v > 0), v, speed_m_s or np.nan)
         e = energy[k] if k < len(energy) else None
         share = None if e is None or not total or pct is None else e / total * pct
-        minutes = None if not speed_m_s else (path / speed_m_s + photo_stop_s * int(stops.sum())) / 60.0
+        seconds = float((legs / v).sum()) + photo_stop_s * int(stops.sum())
+        minutes = seconds / 60.0 if np.isfinite(seconds) else None
         take_off = "n/a" if home_wgs is None else f"{home_wgs[0]:.7f}, {home_wgs[1]:.7f}"
         rows.append([str(int(s)), str(int(photos.sum())), _num(e, ".1f"), _num(share, ".0f"), _num(minutes, ".1f"),
                      f"{path:.0f}", take_off])

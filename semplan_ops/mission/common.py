@@ -30,10 +30,11 @@ GEOD = pyproj.Geod(ellps="WGS84")
 
 #: route.parquet columns the exporter needs (all but leg_energy_j).
 ROUTE_INPUT_COLUMNS = tuple(c for c in ROUTE_COLUMNS if c != "leg_energy_j")
-#: Optional route columns and the value an absent column means: `capture`, `strip_id` (energy stage,
-#: PLAN.md) and the view's target point (LOCAL m; the flight_mission asset joins them from the views).
-ROUTE_OPTIONAL_COLUMNS = {"capture": "stop", "strip_id": -1, "target_x": np.nan, "target_y": np.nan,
-                          "target_z": np.nan}
+#: Optional route columns and the value an absent column means: `capture`, `strip_id`, `speed_m_s` (the
+#: speed of the leg arriving at the row; NaN = the cruise speed) from the route stage (PLAN.md), and the
+#: view's target point (LOCAL m; the flight_mission asset joins them from the views).
+ROUTE_OPTIONAL_COLUMNS = {"capture": "stop", "strip_id": -1, "speed_m_s": np.nan, "target_x": np.nan,
+                          "target_y": np.nan, "target_z": np.nan}
 
 #: Mission item budget per file when `[mission] max_mission_items = 0`: ArduPilot boards without an SD
 #: card store about 700 items, PX4 about 500.
@@ -109,11 +110,22 @@ def route_rows(route: pd.DataFrame) -> pd.DataFrame:
     if bad_capture:
         raise InfeasiblePlanError(f"route column capture has values {bad_capture}; allowed: 'stop', 'distance'")
     rows["strip_id"] = rows["strip_id"].fillna(-1).astype(np.int64)
+    rows["speed_m_s"] = rows["speed_m_s"].astype(np.float64)
+    bad_speed = rows["speed_m_s"].to_numpy() <= 0
+    if bad_speed.any():
+        raise InfeasiblePlanError(f"route rows with order {rows['order'].to_numpy()[bad_speed][:5].tolist()} have "
+                                  "speed_m_s <= 0; give a positive leg speed (NaN = the cruise speed)")
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
     if not np.isfinite(xyz).all():
         bad = rows["order"].to_numpy()[~np.isfinite(xyz).all(axis=1)][:5].tolist()
         raise InfeasiblePlanError(f"route rows with order {bad} have non-finite x, y or z")
     return rows
+
+
+def leg_speeds(rows: pd.DataFrame, cruise_m_s: float) -> np.ndarray:
+    """(N,) float speed (m/s) of the leg arriving at each row: its `speed_m_s`, the cruise speed where NaN."""
+    v = rows["speed_m_s"].to_numpy(np.float64)
+    return np.where(np.isfinite(v), v, float(cruise_m_s))
 
 
 def item_budget(params: MissionParams) -> int:
@@ -157,6 +169,7 @@ def transfer_row(row: pd.DataFrame, z: float) -> pd.DataFrame:
     out["capture"] = "stop"
     out["strip_id"] = -1
     out["run"] = -1
+    out["speed_m_s"] = np.nan
     out["z"] = z
     for c in ("target_x", "target_y", "target_z"):
         out[c] = np.nan

@@ -7,6 +7,8 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT (altitude above home); DO items MAV_FRAME_MISSION.
     0  home                      MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL, altitude AMSL (ArduPilot layout)
     1  MAV_CMD_NAV_TAKEOFF       to the part's first waypoint height, above home
     2  MAV_CMD_DO_CHANGE_SPEED   ground speed = route speed
+    before a row whose leg speed differs from the current one (a strip's speed, then back to cruise):
+                                 MAV_CMD_DO_CHANGE_SPEED (param2 m/s)
     per transit row:             MAV_CMD_NAV_WAYPOINT (no hold)
     per `stop` photo (5 items):
        MAV_CMD_DO_SET_ROI_LOCATION   the view's target (or a point ahead along its heading, see
@@ -44,7 +46,7 @@ import pandas as pd
 from pymavlink import mavwp
 
 from semplan_ops.mission.common import (CAPTURE_COMMAND, GIMBAL_COMMAND, ML, ROI_COMMAND, TRIGGER_COMMAND,
-                                        MissionFormat, MissionPart, trigger_spacing, wrap180)
+                                        MissionFormat, MissionPart, leg_speeds, trigger_spacing, wrap180)
 
 REL = ML.MAV_FRAME_GLOBAL_RELATIVE_ALT
 CMD = ML.MAV_FRAME_MISSION
@@ -54,6 +56,8 @@ PART_OVERHEAD_ITEMS = 5
 STOP_ITEMS = 5
 #: A gimbal pitch change (deg) along a strip that gets its own gimbal command.
 _PITCH_STEP_DEG = 0.5
+#: A leg speed change (m/s) that gets its own DO_CHANGE_SPEED.
+_SPEED_STEP_M_S = 0.01
 
 
 def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: float,
@@ -74,10 +78,19 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
     n_capture = 0
     n_images = 0
     run = rows["run"].to_numpy()
+    speed = leg_speeds(rows, speed_m_s)
+    current = [float(speed_m_s)]
+
+    def set_speed(k: int) -> None:
+        if abs(speed[k] - current[0]) > _SPEED_STEP_M_S:
+            items.append((CMD, ML.MAV_CMD_DO_CHANGE_SPEED, 1.0, float(speed[k]), -1.0, 0.0, 0.0, 0.0, 0.0))
+            current[0] = float(speed[k])
+
     recs = list(rows.itertuples(index=False))
     i = 0
     while i < len(recs):
         r = recs[i]
+        set_speed(i)
         if r.view_id < 0:
             items.append(_nav(r, 0.0))
             i += 1
@@ -99,6 +112,7 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
         pitch = r.gimbal_pitch_deg
         for k in range(i + 1, j + 1):
             q, prev = recs[k], recs[k - 1]
+            set_speed(k)
             if (q.roi_lat, q.roi_lon, q.roi_rel_alt) != (prev.roi_lat, prev.roi_lon, prev.roi_rel_alt):
                 items.append(_roi(q))
             if abs(q.gimbal_pitch_deg - pitch) > _PITCH_STEP_DEG:
@@ -114,13 +128,16 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
 
 def row_item_counts(rows: pd.DataFrame) -> np.ndarray:
     """(N,) int mission items each route row adds (`mission_items`, ROI/gimbal repeats along a strip counted
-    as if every strip row needed them: an upper bound used to cut a sortie into parts)."""
+    as if every strip row needed them, a speed change wherever the leg speed changes: an upper bound used
+    to cut a sortie into parts)."""
     run = rows["run"].to_numpy()
     is_view = rows["view_id"].to_numpy() >= 0
     first = (run >= 0) & np.r_[True, run[1:] != run[:-1]]
     last = (run >= 0) & np.r_[run[:-1] != run[1:], True]
     counts = np.where(~is_view, 1, np.where(run < 0, STOP_ITEMS, 3))
-    return counts + np.where(first, 1, 0) + np.where(last, 1, 0)
+    v = rows["speed_m_s"].to_numpy(np.float64)
+    change = ~np.isclose(np.r_[np.nan, v[:-1]], v, equal_nan=True) | (np.arange(len(v)) == 0)
+    return counts + np.where(first, 1, 0) + np.where(last, 1, 0) + change.astype(int)
 
 
 def _nav(r, hold_s: float) -> tuple:

@@ -12,7 +12,7 @@ import pandas as pd
 
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.params import MissionParams
-from semplan_ops.mission.common import MissionFormat, MissionPart, trigger_spacing, wrap180
+from semplan_ops.mission.common import MissionFormat, MissionPart, leg_speeds, trigger_spacing, wrap180
 
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"
 KML_NS = "http://www.opengis.net/kml/2.2"
@@ -66,14 +66,19 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     speed = min(float(speed_m_s), _DJI_MAX_SPEED)
     xyz = rows[["x", "y", "z"]].to_numpy(np.float64)
     groups = placemark_groups(xyz)
+    # waypointSpeed of a placemark = the speed of the leg leaving it (the next placemark's arriving leg)
+    arriving = np.minimum(leg_speeds(rows, speed_m_s), _DJI_MAX_SPEED)
+    leaving = [float(arriving[groups[n + 1][0]]) if n + 1 < len(groups) else speed for n in range(len(groups))]
     end_xyz = np.array([home[0], home[1], xyz[-1, 2]])
     above_home = np.linalg.norm(end_xyz - xyz[groups[-1][0]]) >= DJI_MIN_SPACING_M
     run = rows["run"].to_numpy()
     pitch = pd.Series(rows["gimbal_pitch_deg"].to_numpy(np.float64)).ffill().bfill().fillna(0.0).to_numpy()
     path = np.vstack([home[None], xyz[[g[0] for g in groups]], end_xyz[None], home[None]])
-    distance = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    legs = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    distance = float(legs.sum())
     n_stops = int(((rows["view_id"].to_numpy() >= 0) & (run < 0)).sum())
-    duration = distance / speed + photo_stop_s * n_stops
+    leg_speed = np.r_[speed, arriving[[g[0] for g in groups[1:]]], speed, speed]
+    duration = float((legs / leg_speed[:len(legs)]).sum()) + photo_stop_s * n_stops
     template_root, template = _kml_document(created_ms)
     waylines_root, waylines = _kml_document(None)
     for doc in (template, waylines):
@@ -111,7 +116,7 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
         inner = (run[k0] >= 0 and k0 > 0 and run[k0 - 1] == run[k0] and g[-1] + 1 < len(recs)
                  and run[g[-1] + 1] == run[k0])
         for folder, height_tag in ((t_folder, "height"), (w_folder, "executeHeight")):
-            pm = _placemark(folder, height_tag, folder is t_folder, index, r.lon, r.lat, r.rel_alt, speed,
+            pm = _placemark(folder, height_tag, folder is t_folder, index, r.lon, r.lat, r.rel_alt, leaving[index],
                             r.heading_deg, pitch[g[0]],
                             "toPointAndPassWithContinuityCurvature" if inner else
                             "toPointAndStopWithDiscontinuityCurvature")

@@ -383,8 +383,19 @@ def test_distance_strips_take_one_trigger_each(tmp_path):
     dist = [g for g in groups if g.find("wpml:actionTrigger/wpml:actionTriggerType", NS).text == "multipleDistance"]
     assert len(dist) == 2
     assert float(dist[0].find("wpml:actionTrigger/wpml:actionTriggerParam", NS).text) == pytest.approx(4.0, rel=2e-3)
+    # strip legs at the strip's speed (route stage's speed_m_s: the leg arriving at the row), then cruise again
+    route["speed_m_s"] = np.where((route["strip_id"] == route["strip_id"].shift()) & (route["strip_id"] >= 0), 3.0, 5.0)
+    files, report = _build(route)
+    items = _load_wpl(files["mission.waypoints"], tmp_path, "v.waypoints").wpoints
+    speeds = [w.param2 for w in items if w.command == ML.MAV_CMD_DO_CHANGE_SPEED]
+    assert speeds == [5.0, 3.0, 5.0, 3.0, 5.0]
+    first = next(i for i, w in enumerate(items) if w.command == ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST)
+    assert items[first + 1].command == ML.MAV_CMD_DO_CHANGE_SPEED and items[first + 1].param2 == 3.0
+    assert _check_all(files, report, MissionParams(), tmp_path)["waypoints"] == 11
+    pms = _kmz_docs(files["mission.kmz"])["wpmz/waylines.wpml"].findall(".//kml:Placemark", NS)
+    assert [float(pm.find("wpml:waypointSpeed", NS).text) for pm in pms][1:8] == [5.0, 3, 3, 3, 3, 3, 5.0]
     # absent columns = every view a stop
-    plain, rep = _build(route.drop(columns=["capture", "strip_id"]))
+    plain, rep = _build(route.drop(columns=["capture", "strip_id", "speed_m_s"]))
     assert rep["n_distance_strips"] == 0
     assert sum(w.command == ML.MAV_CMD_IMAGE_START_CAPTURE
                for w in _load_wpl(plain["mission.waypoints"], tmp_path, "p.waypoints").wpoints) == 11

@@ -16,7 +16,7 @@ from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import SiteParams
-from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, class_map, decimate_by_class, report_figures_png, report_html,
+from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, sortie_rows, class_map, decimate_by_class, report_figures_png, report_html,
                                 report_json, report_markdown)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -151,3 +151,14 @@ def test_report_renders_in_headless_chromium(reports, tmp_path):
                           str(png)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "ready: True" in res.stdout and png.stat().st_size > 10_000
+
+
+def test_sortie_rows_time_each_leg_at_its_speed():
+    route = pd.DataFrame({"order": range(4), "view_id": [-1, 1, 2, -1], "x": [0.0, 0, 30, 0], "y": [0.0] * 4,
+                          "z": [40.0, 40, 40, 0], "sortie": [1] * 4, "capture": ["stop", "stop", "distance", "stop"],
+                          "speed_m_s": [5.0, 5.0, 3.0, 5.0]})
+    ev = {"sortie_energy_wh": [10.0], "energy_wh": 10.0, "battery_pct": 20.0}
+    header, rows = sortie_rows(ev, route, 5.0, 2.0, home=np.zeros(3), home_wgs=(60.0, 24.0, 10.0))
+    # legs: 40 m climb at 5, 0, 30 m at 3 (strip), 50 m at 5; one stop photo of 2 s
+    assert rows == [["1", "2", "10.0", "20", f"{(8 + 10 + 10 + 2) / 60:.1f}", "120", "60.0000000, 24.0000000"]]
+    assert sortie_rows(ev, route.drop(columns=["speed_m_s"]))[1][0][4] == "n/a"
