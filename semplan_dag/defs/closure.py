@@ -20,7 +20,7 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
                      photo_targets: pd.DataFrame, proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
                      building_polygons: pd.DataFrame) -> dg.Output[ArrayBundle]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     heights = {int(b): (float(lo), float(hi)) for b, lo, hi in
                building_heights(building_polygons)[["building_id", "base_z", "top_z"]].itertuples(index=False)}

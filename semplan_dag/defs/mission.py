@@ -23,11 +23,11 @@ from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
                    energy_graph: ArrayBundle, proxy_mesh: ArrayBundle,
                    coverage_closure: ArrayBundle) -> dg.Output[FileBundle]:
-    params = sites.params(context.partition_key)
+    params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
-    # the final views' targets, for the heading (region of interest) of each photo
-    views = coverage_closure.tables["views"]
-    targets = views[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
+    # the views' targets, for the heading (region of interest) of each photo
+    final_views = coverage_closure.tables["views"]
+    targets = final_views[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
     route = aco_route.drop(columns=[c for c in ("target_x", "target_y", "target_z") if c in aco_route])
     route = route.merge(targets, on="view_id", how="left", validate="many_to_one")
     try:
