@@ -51,7 +51,7 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
                             "their gimbal pitch set; images = photo views in every format.")
 def mission_files_fly_as_written(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                                  flight_mission: FileBundle) -> dg.AssetCheckResult:
-    params = sites.params(context.partition_key).mission
+    params = sites.params(context).mission
     report = flight_mission.attrs
     problems, figures = check_mission_files(flight_mission.files, report["item_budget"], params.settle_s,
                                             params.fence_margin_m if params.geofence else None)
