@@ -147,11 +147,12 @@ class SiteParams(ParamGroup):
 
 @dataclass(frozen=True)
 class MeshParams(ParamGroup):
-    """`[mesh]`: plausibility limits for the proxy mesh extent (metres)."""
+    """`[mesh]`: plausibility limits for the proxy mesh: extent (metres) and size (triangles)."""
 
     section: ClassVar[str] = "mesh"
     min_extent_m: float = _p(1.0, 0.0, lo_open=True, doc="smaller extents suggest kilometres or degrees")
     max_extent_m: float = _p(20000.0, 0.0, lo_open=True, doc="larger extents suggest millimetres")
+    min_faces: int = _p(20, 1, doc="fewer triangles cannot hold ground and one building (walls + roof) to plan")
 
     def check(self):
         if self.min_extent_m >= self.max_extent_m:
