@@ -1,6 +1,7 @@
 """Per-segment handcrafted features for the semantic random forest (§3.3.2, after Gao et al.'s SUM RF).
 
-One row per plane segment (§3.3.1), 44 float64 columns in this fixed order (`FEATURE_COLUMNS`). All
+One row per plane segment (§3.3.1), 53 float64 columns in this fixed order (`FEATURE_COLUMNS`): the
+44 of Gao et al.'s SUM RF, then 5 water / local-shape features and 4 tile-normalised colours. All
 lengths in metres, areas in m^2, heights along +z of the LOCAL frame. "Area-weighted" means each face
 counts with its triangle area, so a segment's statistics do not depend on how finely it is meshed.
 
@@ -12,10 +13,12 @@ Basic (5)
                         thin strips (walls' edges, kerbs) score low, large roofs and lawns high. A segment
                         without boundary (a closed surface) gets the radius of the disc of its area.
   area                  summed triangle area, m^2.
-  relative_elevation    mean_height minus the local ground level, m. Ground level = grey-scale opening
-                        (disc of radius `ground_radius_m` in XY) of the per-cell 10th-percentile vertex
-                        heights on a grid of cell ~ radius/8, read at the segment centroid: objects
-                        narrower than the disc are removed, slopes are followed, single low spikes ignored.
+  relative_elevation    mean_height minus the local ground level, m, read at the segment centroid. Ground
+                        level: a progressive morphological filter (openings with discs of radius 1, 2,
+                        4 .. `ground_radius_m` in XY) of the per-cell 10th-percentile vertex heights on
+                        a grid of cell ~ radius/8 marks cells that an opening lowers by more than a
+                        slope-dependent tolerance as off-ground; those take the nearest ground cell's
+                        height. Objects narrower than the disc are removed, slopes are followed.
   triangle_density      faces per m^2 (proxy meshes are denser on detailed, non-planar objects).
 Eigen (4), from the covariance of the segment's surface (its triangles, uniformly), eigenvalues l1 >= l2 >= l3
   verticality           1 - |n_z| of the eigenvector of l3 (the fitted plane normal): 0 flat, 1 vertical.
@@ -38,8 +41,29 @@ Multiscale elevation (3)
                         mean_height minus the area-weighted mean z of all the mesh's face centroids within
                         10, 20 and 40 m (XY) of the segment centroid, m (grid of cell ~ smallest radius/8).
 
+Water and local shape (5): water is flat, horizontal and locally lowest, i.e. its surroundings rise
+from its rim; a roof's fall away in walls. The "rim" is the set of the segment's boundary edges shared
+with a face of another segment (mesh-border edges are not part of it); across a rim edge, the rise is
+the neighbouring face's centroid z minus the edge midpoint's z, m, and the rim slope that rise over the
+horizontal distance between the two (at least `_MIN_RUN_M`). Statistics are weighted by edge length.
+  z_std                 area-weighted standard deviation of the segment's surface height, m (0 for a
+                        horizontal plane, large on slopes and walls).
+  rim_rise              weighted median rise across the rim, m, clipped to +-`_RISE_CLIP_M` (> 0 in a
+                        basin, < 0 on a roof); 0 without rim.
+  rim_higher_fraction   fraction of the rim where the neighbour is higher by more than `_HIGHER_M`.
+  rim_wall_up_fraction  fraction of the rim where the neighbour rises steeper than `_WALL_SLOPE` (a wall
+                        or quay going up: ground beside buildings, harbour basins).
+  rim_wall_down_fraction fraction of the rim where it falls steeper than `_WALL_SLOPE` (roof edges).
+Tile-normalised colour (4), against the area-weighted medians over all faces of the mesh (a tile's
+palette, exposure and white balance then shift its own reference, not the features):
+  value_rel             mean_value / the tile's median value (brightness relative to the tile).
+  saturation_rel        mean_saturation - the tile's median saturation.
+  greenness_rel         greenness - the tile's median excess green.
+  texture_var_rel       log10 of (var_value + 1e-5) / (the tile's segment-area-weighted median var_value
+                        + 1e-5): texture variance relative to the tile (water is smooth).
+
 Bin counts and radii come from `FeatureParams`; with other values the histogram / multiscale column
-names follow them (`feature_columns(params)`), the defaults give exactly the 44 columns above.
+names follow them (`feature_columns(params)`), the defaults give exactly the 53 columns above.
 """
 
 from __future__ import annotations
@@ -58,10 +82,23 @@ _GROUND_QUANTILE = 0.10
 _CELLS_PER_RADIUS = 8
 #: Neighbourhood grids never exceed this many cells per side (20 km sites stay small in memory).
 _MAX_GRID_SIDE = 1500
+#: Progressive morphological ground filter: height tolerance, m, and terrain slope allowed per metre
+#: of disc radius step, and the largest tolerance, m (lower than a one-storey building).
+_PMF_DH0_M = 0.5
+_PMF_SLOPE = 0.3
+_PMF_DH_MAX_M = 2.5
+#: Rim slopes use at least this horizontal run, m (a vertical wall face has ~0 run).
+_MIN_RUN_M = 0.05
+#: Rim rises are clipped to +- this, m (a tall wall says "wall", not how tall).
+_RISE_CLIP_M = 3.0
+#: A rim neighbour counts as higher above this rise, m (above vertex noise of photogrammetric meshes).
+_HIGHER_M = 0.1
+#: Rim slopes steeper than this (rise / run, 1 = 45 degrees) are walls, quays or roof edges.
+_WALL_SLOPE = 1.0
 
 
 def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
-    """Feature column names in model order for `params` (44 names for the defaults)."""
+    """Feature column names in model order for `params` (53 names for the defaults)."""
     cols = ["mean_height", "medial_radius", "area", "relative_elevation", "triangle_density",
             "verticality", "linearity", "sphericity", "curvature",
             "mean_hue", "mean_saturation", "mean_value", "greenness",
@@ -70,10 +107,12 @@ def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
     cols += [f"sat_hist_{i}" for i in range(params.saturation_bins)]
     cols += [f"val_hist_{i}" for i in range(params.value_bins)]
     cols += [f"elevation_rel_{r:g}m" for r in params.multiscale_radii_m]
+    cols += ["z_std", "rim_rise", "rim_higher_fraction", "rim_wall_up_fraction", "rim_wall_down_fraction",
+             "value_rel", "saturation_rel", "greenness_rel", "texture_var_rel"]
     return cols
 
 
-#: The 44 feature names for the default `FeatureParams`, in model order.
+#: The 53 feature names for the default `FeatureParams`, in model order.
 FEATURE_COLUMNS: list[str] = feature_columns()
 
 
@@ -139,6 +178,62 @@ def _medial_radius(vertices, faces, centroids, face_segment, k, area) -> np.ndar
     return np.where(has_boundary, best, radius)
 
 
+def _weighted_median(group: np.ndarray, values: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
+    """Weighted median (k,) of values (N,) per group id (N,) in 0..k-1 (0 for empty groups)."""
+    out = np.zeros(k)
+    if not len(values):
+        return out
+    order = np.lexsort((values, group))
+    g, v, w = group[order], values[order], weights[order]
+    cum = np.cumsum(w)
+    total = np.bincount(g, weights=w, minlength=k)
+    before = np.cumsum(total) - total
+    has = np.unique(g)
+    idx = np.searchsorted(cum, before[has] + 0.5 * total[has], side="left")
+    out[has] = v[np.clip(idx, 0, len(v) - 1)]
+    return out
+
+
+def _rim_features(vertices, faces, centroids, face_segment, k) -> np.ndarray:
+    """(k, 4) rim_rise, rim_higher_fraction, rim_wall_up_fraction, rim_wall_down_fraction (module doc)."""
+    edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
+    owner = np.repeat(np.arange(len(faces)), 3)
+    key = edges[:, 0] * len(vertices) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    n_per = np.diff(np.r_[starts, len(ks)])
+    two = starts[n_per == 2]  # manifold edges; border and non-manifold edges are not rim
+    fa, fb = owner[order[two]], owner[order[two + 1]]
+    cross = face_segment[fa] != face_segment[fb]
+    fa, fb, e = fa[cross], fb[cross], edges[order[two[cross]]]
+    out = np.zeros((k, 4))
+    if not len(e):
+        return out
+    mid = 0.5 * (vertices[e[:, 0]] + vertices[e[:, 1]])
+    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
+    own = np.concatenate([fa, fb])
+    other = np.concatenate([fb, fa])
+    mid2 = np.concatenate([mid, mid])
+    w = np.concatenate([length, length])
+    rise = centroids[other, 2] - mid2[:, 2]
+    run = np.maximum(np.linalg.norm(centroids[other, :2] - mid2[:, :2], axis=1), _MIN_RUN_M)
+    slope = rise / run
+    seg = face_segment[own]
+    rim_len = np.bincount(seg, weights=w, minlength=k)
+    safe = np.where(rim_len > 0, rim_len, 1.0)
+    out[:, 0] = _weighted_median(seg, np.clip(rise, -_RISE_CLIP_M, _RISE_CLIP_M), w, k)
+    out[:, 1] = np.bincount(seg, weights=w * (rise > _HIGHER_M), minlength=k) / safe
+    out[:, 2] = np.bincount(seg, weights=w * (slope > _WALL_SLOPE), minlength=k) / safe
+    out[:, 3] = np.bincount(seg, weights=w * (slope < -_WALL_SLOPE), minlength=k) / safe
+    return out
+
+
+def _tile_weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
+    """Weighted median of values (N,) with weights (N,) >= 0 (one group)."""
+    return float(_weighted_median(np.zeros(len(values), dtype=np.int64), values, weights, 1)[0])
+
+
 def _grid_index(xy: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
     return np.floor((xy - lo) / cell).astype(np.int64)
 
@@ -147,6 +242,40 @@ def _disc(radius_cells: float) -> np.ndarray:
     r = int(np.ceil(radius_cells))
     yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
     return (xx ** 2 + yy ** 2) <= radius_cells ** 2 + 1e-9
+
+
+def _opening(grid: np.ndarray, radius_cells: float) -> np.ndarray:
+    """Grey-scale opening (erosion then dilation with a disc) of a grid whose empty cells are +inf."""
+    disc = _disc(radius_cells)
+    eroded = ndimage.minimum_filter(grid, footprint=disc, mode="constant", cval=np.inf)
+    eroded[~np.isfinite(eroded)] = -np.inf  # no data within the radius: ignored by the dilation
+    return ndimage.maximum_filter(eroded, footprint=disc, mode="constant", cval=-np.inf)
+
+
+def _ground_level(low: np.ndarray, cell: float, radius_m: float) -> np.ndarray:
+    """Ground height per cell (same shape as `low`, m) by a progressive morphological filter (after
+    Zhang et al. 2003): openings of the low-height grid with discs of radius 1, 2, 4, ... up to
+    radius_m; a cell is off the ground when an opening lowers it by more than `_PMF_DH0_M` +
+    `_PMF_SLOPE` x the radius step (capped at `_PMF_DH_MAX_M`): objects narrower than the disc stand
+    out, while sloping ground, which an opening keeps, stays. Off-ground and empty cells take the height
+    of the nearest ground cell. Empty cells of `low` are +inf; all-empty grids give +inf."""
+    finite = np.isfinite(low)
+    if not finite.any():
+        return low
+    surface = low
+    off = ~finite
+    radii = [r for r in 2.0 ** np.arange(0, 12) if r < radius_m] + [radius_m]
+    prev = 0.0
+    for r in radii:
+        opened = _opening(surface, max(r / cell, 1.0))
+        threshold = min(_PMF_DH0_M + _PMF_SLOPE * (r - prev), _PMF_DH_MAX_M)
+        off |= finite & (surface - opened > threshold)
+        surface = np.where(np.isfinite(opened), opened, surface)
+        prev = r
+    if off.all():
+        return np.where(finite, surface, np.inf)
+    _, (ii, jj) = ndimage.distance_transform_edt(off, return_indices=True)
+    return low[ii, jj]
 
 
 def _neighbourhood_features(vertices, centroids, face_area, seg_centroid_xy, mean_height, params):
@@ -168,12 +297,7 @@ def _neighbourhood_features(vertices, centroids, face_area, seg_centroid_xy, mea
     pick = order[starts + np.floor(_GROUND_QUANTILE * (n_per - 1)).astype(np.int64)]
     low = np.full(shape, np.inf)
     low.flat[flat_sorted[starts]] = vertices[pick, 2]
-    # Grey-scale opening (erosion then dilation with the same disc): removes objects narrower than the
-    # disc and, unlike a plain minimum, follows sloping terrain instead of dropping to its lowest point.
-    disc = _disc(params.ground_radius_m / cell)
-    eroded = ndimage.minimum_filter(low, footprint=disc, mode="constant", cval=np.inf)
-    eroded[~np.isfinite(eroded)] = -np.inf  # no data within the radius: ignored by the dilation
-    ground = ndimage.maximum_filter(eroded, footprint=disc, mode="constant", cval=-np.inf)[seg_cell[:, 0], seg_cell[:, 1]]
+    ground = _ground_level(low, cell, params.ground_radius_m)[seg_cell[:, 0], seg_cell[:, 1]]
     rel = np.where(np.isfinite(ground), mean_height - ground, 0.0)
 
     # Area-weighted mean height within each radius: disc convolution of per-cell sums.
@@ -203,7 +327,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     face_segment (F,) int64 segment id of each face; segments: the plane-segment table with a
     `segment_id` column (one row per segment, every face's id among them).
     Returns a DataFrame in the table's row order: `segment_id` (int64) then `feature_columns(params)`
-    (float64; 44 columns for the defaults, documented in the module docstring).
+    (float64; 53 columns for the defaults, documented in the module docstring).
     Raises InputError on inconsistent shapes, ids or empty segments.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -273,11 +397,20 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
 
     rel, multi = _neighbourhood_features(vertices, centroids, face_area, centre[:, :2], mean_height, params)
 
+    z_std = np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
+    rim = _rim_features(vertices, faces, centroids, seg, k)
+    tile_value = max(_tile_weighted_median(hsv[:, 2], face_area), 0.02)
+    tile_sat = _tile_weighted_median(hsv[:, 1], face_area)
+    tile_green = _tile_weighted_median(exg, face_area)
+    tile_var = _tile_weighted_median(var_sv[ids, 1], area[ids])
+    colour_rel = np.column_stack([mean_sv[:, 1] / tile_value, mean_sv[:, 0] - tile_sat, greenness - tile_green,
+                                  np.log10((var_sv[:, 1] + 1e-5) / (tile_var + 1e-5))])
+
     table = np.column_stack([
         mean_height, medial, area, rel, density,
         verticality, linearity, sphericity, curvature,
         mean_hue, mean_sv[:, 0], mean_sv[:, 1], greenness, var_hue, var_sv[:, 0], var_sv[:, 1],
-        hist_h, hist_s, hist_v, multi,
+        hist_h, hist_s, hist_v, multi, z_std, rim, colour_rel,
     ])[ids]
     out = pd.DataFrame(table, columns=feature_columns(params))
     out.insert(0, "segment_id", ids)

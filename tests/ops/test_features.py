@@ -47,8 +47,8 @@ def scene():
     return v, f, c, s, table, segment_features(v, f, c, s, table)
 
 
-def test_44_named_columns_each_documented():
-    assert len(FEATURE_COLUMNS) == 44 and len(set(FEATURE_COLUMNS)) == 44
+def test_53_named_columns_each_documented():
+    assert len(FEATURE_COLUMNS) == 53 and len(set(FEATURE_COLUMNS)) == 53
     for name in FEATURE_COLUMNS:
         stem = name.rsplit("_", 1)[0] if "hist" in name else name
         assert stem in feat.__doc__, name
@@ -57,7 +57,7 @@ def test_44_named_columns_each_documented():
 def test_table_shape_dtypes_and_order(scene):
     *_, df = scene
     assert list(df.columns) == ["segment_id"] + FEATURE_COLUMNS
-    assert df.shape == (4, 45)
+    assert df.shape == (4, 54)
     assert df["segment_id"].tolist() == [0, 1, 2, 3]
     assert all(df[c].dtype == np.float64 for c in FEATURE_COLUMNS)
     assert np.isfinite(df[FEATURE_COLUMNS].to_numpy()).all()
@@ -166,7 +166,7 @@ def test_parameters_change_columns(scene):
     v, f, c, s, table, _ = scene
     params = FeatureParams(hue_bins=6, multiscale_radii_m=(5.0, 15.0))
     df = segment_features(v, f, c, s, table, params)
-    assert df.shape[1] == 1 + 44 - 15 + 6 - 3 + 2
+    assert df.shape[1] == 1 + 53 - 15 + 6 - 3 + 2
     assert "hue_hist_05" in df.columns and "elevation_rel_15m" in df.columns
 
 
@@ -178,3 +178,50 @@ def test_inconsistent_inputs_raise(scene):
         segment_features(v, f, c, s, pd.DataFrame({"segment_id": np.arange(5)}))
     with pytest.raises(InputError, match="face_colors"):
         segment_features(v, f, c[:-1], s, table)
+
+
+def _terrain_with_basin_and_block():
+    """One connected 40 x 40 m grid (1 m cells): a 10 x 10 m basin 0.5 m deep (segment 1), a 10 x 10 m
+    block 6 m high (its top is segment 2), everything else segment 0 (ground and the block's walls)."""
+    v, f = grid(40, 40, 40.0, 40.0)
+    x, y = v[:, 0], v[:, 1]
+    basin = (x > 5) & (x < 15) & (y > 5) & (y < 15)
+    block = (x > 25) & (x < 35) & (y > 25) & (y < 35)
+    v[basin, 2] = -0.5
+    v[block, 2] = 6.0
+    seg = np.where(basin[f].all(axis=1), 1, np.where(block[f].all(axis=1), 2, 0))
+    return v, f, seg
+
+
+def test_rim_features_see_a_basin_and_a_roof():
+    v, f, seg = _terrain_with_basin_and_block()
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2]}))
+    basin, roof = df.iloc[1], df.iloc[2]
+    # Water-like: its surroundings rise from its whole rim, gently (banks, not walls).
+    assert 0.1 < basin["rim_rise"] < 0.5 and basin["rim_higher_fraction"] == pytest.approx(1.0)
+    assert basin["rim_wall_down_fraction"] == 0.0 and basin["z_std"] < 1e-9
+    # Roof-like: walls fall from its whole rim.
+    assert roof["rim_rise"] < -1.0 and roof["rim_wall_down_fraction"] == pytest.approx(1.0)
+    assert roof["rim_higher_fraction"] == 0.0
+
+
+def test_relative_elevation_of_the_basin_and_block():
+    v, f, seg = _terrain_with_basin_and_block()
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2]}))
+    assert df["relative_elevation"][2] == pytest.approx(6.0, abs=0.1)
+    assert abs(df["relative_elevation"][1]) < 0.6
+    # Segment 0 holds the block's walls too (mean height > 0), over ground level 0.
+    assert df["relative_elevation"][0] == pytest.approx(df["mean_height"][0], abs=0.05)
+
+
+def test_tile_normalised_colours_ignore_exposure():
+    v, f, seg = _terrain_with_basin_and_block()
+    rng = np.random.default_rng(0)
+    colours = np.where(seg[:, None] == 1, 0.15, 0.55) + rng.normal(0, 0.03, (len(f), 3))
+    table = pd.DataFrame({"segment_id": [0, 1, 2]})
+    bright = segment_features(v, f, np.clip(colours, 0, 1), seg, table)
+    dark = segment_features(v, f, np.clip(colours * 0.6, 0, 1), seg, table)
+    assert dark["mean_value"][1] < 0.7 * bright["mean_value"][1]  # the absolute feature moves ...
+    for col in ("value_rel", "texture_var_rel", "saturation_rel"):  # ... the tile-relative ones do not
+        np.testing.assert_allclose(dark[col], bright[col], atol=0.05)
+    assert bright["value_rel"][1] < 0.4  # the basin is dark for its tile
