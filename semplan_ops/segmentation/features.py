@@ -1,7 +1,7 @@
 """Per-segment handcrafted features for the semantic random forest (§3.3.2, after Gao et al.'s SUM RF).
 
-One row per plane segment (§3.3.1), 53 float64 columns in this fixed order (`FEATURE_COLUMNS`): the
-44 of Gao et al.'s SUM RF, then 5 water / local-shape features and 4 tile-normalised colours. All
+One row per plane segment (§3.3.1), 57 float64 columns in this fixed order (`FEATURE_COLUMNS`): the
+44 of Gao et al.'s SUM RF, then 9 water / local-shape features and 4 tile-normalised colours. All
 lengths in metres, areas in m^2, heights along +z of the LOCAL frame. "Area-weighted" means each face
 counts with its triangle area, so a segment's statistics do not depend on how finely it is meshed.
 
@@ -41,7 +41,7 @@ Multiscale elevation (3)
                         mean_height minus the area-weighted mean z of all the mesh's face centroids within
                         10, 20 and 40 m (XY) of the segment centroid, m (grid of cell ~ smallest radius/8).
 
-Water and local shape (5): water is flat, horizontal and locally lowest, i.e. its surroundings rise
+Water and local shape (5 + 4): water is flat, horizontal and locally lowest, i.e. its surroundings rise
 from its rim; a roof's fall away in walls. The "rim" is the set of the segment's boundary edges shared
 with a face of another segment (mesh-border edges are not part of it); across a rim edge, the rise is
 the neighbouring face's centroid z minus the edge midpoint's z, m, and the rim slope that rise over the
@@ -54,6 +54,14 @@ horizontal distance between the two (at least `_MIN_RUN_M`). Statistics are weig
   rim_wall_up_fraction  fraction of the rim where the neighbour rises steeper than `_WALL_SLOPE` (a wall
                         or quay going up: ground beside buildings, harbour basins).
   rim_wall_down_fraction fraction of the rim where it falls steeper than `_WALL_SLOPE` (roof edges).
+Level regions (4): a water body is often split into several plane segments (colour, reflections), so the
+same statistics are also taken over its level region: connected faces within `_LEVEL_TILT_DEG` of
+horizontal whose centroids differ by less than `_LEVEL_DZ_M` across each shared edge. Per face the
+values of its level region (0 for faces that are not horizontal), area-weighted over the segment:
+  level_area            area of the level region, m^2.
+  level_z_std           standard deviation of the level region's face heights, m.
+  level_rim_rise        rim_rise of the level region, m.
+  level_rim_higher_fraction rim_higher_fraction of the level region.
 Tile-normalised colour (4), against the area-weighted medians over all faces of the mesh (a tile's
 palette, exposure and white balance then shift its own reference, not the features):
   value_rel             mean_value / the tile's median value (brightness relative to the tile).
@@ -63,7 +71,7 @@ palette, exposure and white balance then shift its own reference, not the featur
                         + 1e-5): texture variance relative to the tile (water is smooth).
 
 Bin counts and radii come from `FeatureParams`; with other values the histogram / multiscale column
-names follow them (`feature_columns(params)`), the defaults give exactly the 53 columns above.
+names follow them (`feature_columns(params)`), the defaults give exactly the 57 columns above.
 """
 
 from __future__ import annotations
@@ -71,6 +79,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from scipy import ndimage, signal
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from semplan_ops.core.params import FeatureParams
@@ -87,6 +97,10 @@ _MAX_GRID_SIDE = 1500
 _PMF_DH0_M = 0.5
 _PMF_SLOPE = 0.3
 _PMF_DH_MAX_M = 2.5
+#: Level regions: faces within this tilt of horizontal, degrees, whose centroids differ by less than
+#: this height across a shared edge, m (water is level to a few cm; noisy ground is not).
+_LEVEL_TILT_DEG = 3.0
+_LEVEL_DZ_M = 0.03
 #: Rim slopes use at least this horizontal run, m (a vertical wall face has ~0 run).
 _MIN_RUN_M = 0.05
 #: Rim rises are clipped to +- this, m (a tall wall says "wall", not how tall).
@@ -98,7 +112,7 @@ _WALL_SLOPE = 1.0
 
 
 def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
-    """Feature column names in model order for `params` (53 names for the defaults)."""
+    """Feature column names in model order for `params` (57 names for the defaults)."""
     cols = ["mean_height", "medial_radius", "area", "relative_elevation", "triangle_density",
             "verticality", "linearity", "sphericity", "curvature",
             "mean_hue", "mean_saturation", "mean_value", "greenness",
@@ -108,11 +122,12 @@ def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
     cols += [f"val_hist_{i}" for i in range(params.value_bins)]
     cols += [f"elevation_rel_{r:g}m" for r in params.multiscale_radii_m]
     cols += ["z_std", "rim_rise", "rim_higher_fraction", "rim_wall_up_fraction", "rim_wall_down_fraction",
+             "level_area", "level_z_std", "level_rim_rise", "level_rim_higher_fraction",
              "value_rel", "saturation_rel", "greenness_rel", "texture_var_rel"]
     return cols
 
 
-#: The 53 feature names for the default `FeatureParams`, in model order.
+#: The 57 feature names for the default `FeatureParams`, in model order.
 FEATURE_COLUMNS: list[str] = feature_columns()
 
 
@@ -194,19 +209,62 @@ def _weighted_median(group: np.ndarray, values: np.ndarray, weights: np.ndarray,
     return out
 
 
-def _rim_features(vertices, faces, centroids, face_segment, k) -> np.ndarray:
-    """(k, 4) rim_rise, rim_higher_fraction, rim_wall_up_fraction, rim_wall_down_fraction (module doc)."""
+def _manifold_edges(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Edges shared by exactly two faces: (fa (E,), fb (E,), vertex pairs (E, 2)); border and
+    non-manifold edges are left out."""
     edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1).reshape(-1, 2), axis=1)
     owner = np.repeat(np.arange(len(faces)), 3)
-    key = edges[:, 0] * len(vertices) + edges[:, 1]
+    key = edges[:, 0] * n_vertices + edges[:, 1]
     order = np.argsort(key, kind="stable")
     ks = key[order]
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     n_per = np.diff(np.r_[starts, len(ks)])
-    two = starts[n_per == 2]  # manifold edges; border and non-manifold edges are not rim
-    fa, fb = owner[order[two]], owner[order[two + 1]]
-    cross = face_segment[fa] != face_segment[fb]
-    fa, fb, e = fa[cross], fb[cross], edges[order[two[cross]]]
+    two = starts[n_per == 2]
+    return owner[order[two]], owner[order[two + 1]], edges[order[two]]
+
+
+def _level_regions(faces, centroids, normal_z, edges) -> np.ndarray:
+    """Level region id (F,) of every face: connected faces that are horizontal within `_LEVEL_TILT_DEG`
+    and whose centroids differ by less than `_LEVEL_DZ_M` in height across their shared edge (a water
+    surface, a flat roof or a flat, noise-free yard); -1 for faces that are not horizontal."""
+    fa, fb, _ = edges
+    level = np.abs(normal_z) >= np.cos(np.radians(_LEVEL_TILT_DEG))
+    link = level[fa] & level[fb] & (np.abs(centroids[fa, 2] - centroids[fb, 2]) < _LEVEL_DZ_M)
+    n = len(faces)
+    graph = coo_matrix((np.ones(int(link.sum())), (fa[link], fb[link])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    return np.where(level, comp, -1)
+
+
+def _level_features(vertices, faces, centroids, face_area, normal_z, seg, k, w, wsum, edges) -> np.ndarray:
+    """(k, 4) level_area, level_z_std, level_rim_rise, level_rim_higher_fraction (module doc)."""
+    region = _level_regions(faces, centroids, normal_z, edges)
+    on = region >= 0
+    out = np.zeros((k, 4))
+    if not on.any():
+        return out
+    _, r = np.unique(region[on], return_inverse=True)
+    n_r = int(r.max()) + 1
+    r_face = np.full(len(faces), -1)
+    r_face[on] = r
+    r_area = np.bincount(r, weights=face_area[on], minlength=n_r)
+    r_w = np.where(r_area > 0, r_area, 1.0)
+    r_z = np.bincount(r, weights=face_area[on] * centroids[on, 2], minlength=n_r) / r_w
+    r_var = np.bincount(r, weights=face_area[on] * (centroids[on, 2] - r_z[r]) ** 2, minlength=n_r) / r_w
+    # Rim of the level regions: group ids n_r for every non-level face keep them out of the statistics.
+    group = np.where(on, r_face, n_r)
+    rim = _rim_features(vertices, centroids, group, n_r + 1, edges)[:n_r]
+    per_face = np.zeros((len(faces), 4))
+    per_face[on] = np.column_stack([r_area, np.sqrt(r_var), rim[:, 0], rim[:, 1]])[r]
+    return _group_sum(seg, per_face * w[:, None], k) / wsum[:, None]
+
+
+def _rim_features(vertices, centroids, group, k, edges) -> np.ndarray:
+    """(k, 4) rim_rise, rim_higher_fraction, rim_wall_up_fraction, rim_wall_down_fraction (module doc) of
+    the face groups `group` (F,) in 0..k-1 (segments or level regions), over the manifold `edges`."""
+    fa, fb, e = edges
+    cross = group[fa] != group[fb]
+    fa, fb, e = fa[cross], fb[cross], e[cross]
     out = np.zeros((k, 4))
     if not len(e):
         return out
@@ -219,7 +277,7 @@ def _rim_features(vertices, faces, centroids, face_segment, k) -> np.ndarray:
     rise = centroids[other, 2] - mid2[:, 2]
     run = np.maximum(np.linalg.norm(centroids[other, :2] - mid2[:, :2], axis=1), _MIN_RUN_M)
     slope = rise / run
-    seg = face_segment[own]
+    seg = group[own]
     rim_len = np.bincount(seg, weights=w, minlength=k)
     safe = np.where(rim_len > 0, rim_len, 1.0)
     out[:, 0] = _weighted_median(seg, np.clip(rise, -_RISE_CLIP_M, _RISE_CLIP_M), w, k)
@@ -327,7 +385,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     face_segment (F,) int64 segment id of each face; segments: the plane-segment table with a
     `segment_id` column (one row per segment, every face's id among them).
     Returns a DataFrame in the table's row order: `segment_id` (int64) then `feature_columns(params)`
-    (float64; 53 columns for the defaults, documented in the module docstring).
+    (float64; 57 columns for the defaults, documented in the module docstring).
     Raises InputError on inconsistent shapes, ids or empty segments.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -398,7 +456,11 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     rel, multi = _neighbourhood_features(vertices, centroids, face_area, centre[:, :2], mean_height, params)
 
     z_std = np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
-    rim = _rim_features(vertices, faces, centroids, seg, k)
+    edges = _manifold_edges(faces, len(vertices))
+    rim = _rim_features(vertices, centroids, seg, k, edges)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal_z = cross[:, 2] / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)
+    level = _level_features(vertices, faces, centroids, face_area, normal_z, seg, k, w, wsum, edges)
     tile_value = max(_tile_weighted_median(hsv[:, 2], face_area), 0.02)
     tile_sat = _tile_weighted_median(hsv[:, 1], face_area)
     tile_green = _tile_weighted_median(exg, face_area)
@@ -410,7 +472,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
         mean_height, medial, area, rel, density,
         verticality, linearity, sphericity, curvature,
         mean_hue, mean_sv[:, 0], mean_sv[:, 1], greenness, var_hue, var_sv[:, 0], var_sv[:, 1],
-        hist_h, hist_s, hist_v, multi, z_std, rim, colour_rel,
+        hist_h, hist_s, hist_v, multi, z_std, rim, level, colour_rel,
     ])[ids]
     out = pd.DataFrame(table, columns=feature_columns(params))
     out.insert(0, "segment_id", ids)

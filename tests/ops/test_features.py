@@ -47,8 +47,8 @@ def scene():
     return v, f, c, s, table, segment_features(v, f, c, s, table)
 
 
-def test_53_named_columns_each_documented():
-    assert len(FEATURE_COLUMNS) == 53 and len(set(FEATURE_COLUMNS)) == 53
+def test_57_named_columns_each_documented():
+    assert len(FEATURE_COLUMNS) == 57 and len(set(FEATURE_COLUMNS)) == 57
     for name in FEATURE_COLUMNS:
         stem = name.rsplit("_", 1)[0] if "hist" in name else name
         assert stem in feat.__doc__, name
@@ -57,7 +57,7 @@ def test_53_named_columns_each_documented():
 def test_table_shape_dtypes_and_order(scene):
     *_, df = scene
     assert list(df.columns) == ["segment_id"] + FEATURE_COLUMNS
-    assert df.shape == (4, 54)
+    assert df.shape == (4, 58)
     assert df["segment_id"].tolist() == [0, 1, 2, 3]
     assert all(df[c].dtype == np.float64 for c in FEATURE_COLUMNS)
     assert np.isfinite(df[FEATURE_COLUMNS].to_numpy()).all()
@@ -166,7 +166,7 @@ def test_parameters_change_columns(scene):
     v, f, c, s, table, _ = scene
     params = FeatureParams(hue_bins=6, multiscale_radii_m=(5.0, 15.0))
     df = segment_features(v, f, c, s, table, params)
-    assert df.shape[1] == 1 + 53 - 15 + 6 - 3 + 2
+    assert df.shape[1] == 1 + 57 - 15 + 6 - 3 + 2
     assert "hue_hist_05" in df.columns and "elevation_rel_15m" in df.columns
 
 
@@ -225,3 +225,18 @@ def test_tile_normalised_colours_ignore_exposure():
     for col in ("value_rel", "texture_var_rel", "saturation_rel"):  # ... the tile-relative ones do not
         np.testing.assert_allclose(dark[col], bright[col], atol=0.05)
     assert bright["value_rel"][1] < 0.4  # the basin is dark for its tile
+
+
+def test_level_region_joins_a_basin_split_into_two_segments():
+    v, f, seg = _terrain_with_basin_and_block()
+    west = (seg == 1) & (v[f][:, :, 0].mean(axis=1) < 10.0)
+    seg = np.where(west, 3, seg)
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2, 3]}))
+    halves = df.iloc[[1, 3]]
+    # Each half's own rim is half water (its other half): the level region's rim is all bank.
+    assert (halves["rim_higher_fraction"] < 0.8).all()
+    np.testing.assert_allclose(halves["level_rim_higher_fraction"], 1.0)
+    np.testing.assert_allclose(halves["level_area"], halves["area"].sum())
+    assert (halves["level_rim_rise"] > 0.1).all() and (halves["level_z_std"] < 1e-9).all()
+    # The block's flat top is level too, but its rim falls; sloped or vertical faces have no level region.
+    assert df["level_rim_rise"][2] < -1.0 and df["level_rim_higher_fraction"][2] == 0.0
