@@ -9,8 +9,6 @@ projected offsets (UTM) lose no precision and heights stay absolute for ordinary
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +20,8 @@ import trimesh
 from PIL import Image
 from trimesh.exchange.ply import load_ply
 
+from semplan_ops.core import geometry
+from semplan_ops.core.fileio import atomic_write_bytes
 from semplan_ops.core.labels import SUM_BOAT, class_colors, fold_sum_labels
 from semplan_ops.core.texture import mip_pyramid, texture_face_colors
 from semplan_ops.core.params import MeshParams
@@ -63,20 +63,15 @@ class ProxyMesh:
 
     def face_areas(self) -> np.ndarray:
         """Triangle areas (F,) m^2."""
-        return 0.5 * np.linalg.norm(self._cross(), axis=1)
+        return geometry.face_areas(self.vertices, self.faces)
 
     def face_normals(self) -> np.ndarray:
         """Unit face normals (F,3), right-hand rule on the face's vertex order."""
-        n = self._cross()
-        return n / np.linalg.norm(n, axis=1, keepdims=True)
+        return geometry.face_normals(self.vertices, self.faces)
 
     def face_centroids(self) -> np.ndarray:
         """Face centroids (F,3), LOCAL metres."""
-        return self.vertices[self.faces].mean(axis=1)
-
-    def _cross(self) -> np.ndarray:
-        v = self.vertices[self.faces]
-        return np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+        return geometry.face_centroids(self.vertices, self.faces)
 
     def input_triangles(self) -> np.ndarray:
         """All triangles of the input's triangulated face list (n_input_faces, 3), kept and dropped, in
@@ -92,22 +87,6 @@ class ProxyMesh:
         out[kept] = self.faces
         out[~kept] = self.dropped_faces
         return out
-
-
-def _atomic_write(path: str | Path, data: bytes) -> Path:
-    """Write bytes to a temp file in the target folder, then os.replace it over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600; artifacts are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _rgb_uint8(colors: np.ndarray) -> np.ndarray:
@@ -146,13 +125,13 @@ def write_labelled_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray
     data = _triangle_ply_bytes(vertices, faces, _rgb_uint8(face_colors), np.asarray(face_labels),
                               ("label -1 unclassified", "label 1 ground", "label 2 vegetation",
                                "label 3 building", "label 4 water"))
-    return _atomic_write(path, data)
+    return atomic_write_bytes(path, data)
 
 
 def write_site_toml(path: str | Path, site: dict, comment: str = "") -> Path:
     """Write a `site.toml` holding the `[site]` table `site` (atomic); `comment` becomes a leading # line."""
     text = (f"# {comment}\n" if comment else "") + tomli_w.dumps({"site": site})
-    return _atomic_write(path, text.encode("utf-8"))
+    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -794,8 +773,7 @@ def _validate(path: Path, raw: _RawMesh, params: MeshParams) -> ProxyMesh:
                        np.round(lo[2]) if abs(lo[2]) > 1000.0 else 0.0], dtype=np.float64)
     local = vertices - origin
 
-    v = local[tri]
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    area = geometry.face_areas(local, tri)
     repeated = (tri[:, 0] == tri[:, 1]) | (tri[:, 1] == tri[:, 2]) | (tri[:, 0] == tri[:, 2])
     keep = ~repeated & (area > _MIN_AREA_M2)
     kept_index = np.flatnonzero(keep)
@@ -850,5 +828,5 @@ def write_segmentation_ply(path: str | Path, mesh: ProxyMesh, face_labels: np.nd
     data = _triangle_ply_bytes(mesh.vertices + mesh.origin, mesh.input_triangles(), class_colors(labels), labels,
                               ("semplan semantic segmentation", "label 0 unclassified", "label 1 ground",
                                "label 2 vegetation", "label 3 building", "label 4 water"))
-    return _atomic_write(path, data)
+    return atomic_write_bytes(path, data)
 

@@ -83,7 +83,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from semplan_ops.core.geometry import check_mesh_arrays, check_per_face, face_areas
+from semplan_ops.core.geometry import check_mesh_arrays, check_per_face, face_areas, face_normals
 from semplan_ops.core.params import FeatureParams
 from semplan_ops.core.errors import InputError
 
@@ -454,8 +454,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     z_std = np.sqrt(np.clip(cov[:, 2, 2], 0.0, None))
     edges = _manifold_edges(faces, len(vertices))
     rim = _rim_features(vertices, centroids, seg, k, edges)
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal_z = cross[:, 2] / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)
+    normal_z = face_normals(vertices, faces)[:, 2]
     level = _level_features(vertices, faces, centroids, face_area, normal_z, seg, k, w, wsum, edges)
     tile_value = max(_tile_weighted_median(hsv[:, 2], face_area), 0.02)
     tile_sat = _tile_weighted_median(hsv[:, 1], face_area)
