@@ -181,8 +181,6 @@ class FeatureParams(ParamGroup):
     multiscale_radii_m: tuple = _p((10.0, 20.0, 40.0), 0.0, lo_open=True, doc="neighbourhood radii, m")
     ground_radius_m: float = _p(20.0, 0.0, lo_open=True, doc="radius for the local ground level, m")
     hue_bins: int = _p(15, 1)
-    saturation_bins: int = _p(5, 1)
-    value_bins: int = _p(5, 1)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,10 @@
 """Per-segment handcrafted features for the semantic random forest (§3.3.2, after Gao et al.'s SUM RF).
 
-One row per plane segment (§3.3.1), 57 float64 columns in this fixed order (`FEATURE_COLUMNS`): the
-44 of Gao et al.'s SUM RF, then 9 water / local-shape features and 4 tile-normalised colours. All
+One row per plane segment (§3.3.1), 42 float64 columns in this fixed order (`FEATURE_COLUMNS`): Gao et
+al.'s SUM RF features (geometry, hue, multiscale elevation) except their absolute brightness and
+saturation statistics, then 9 water / local-shape features and 4 tile-normalised colours that take the
+place of those (a synthetic palette or a photo's exposure moved the absolute ones: with them the real SUM
+tile scored accuracy 0.79 / building IoU 0.62, without 0.88 / 0.75, bench/bench_classify.py). All
 lengths in metres, areas in m^2, heights along +z of the LOCAL frame. "Area-weighted" means each face
 counts with its triangle area, so a segment's statistics do not depend on how finely it is meshed.
 
@@ -25,17 +28,10 @@ Eigen (4), from the covariance of the segment's surface (its triangles, uniforml
   linearity             (l1 - l2) / l1.
   sphericity            l3 / l1.
   curvature             change of curvature l3 / (l1 + l2 + l3).
-Colour (32), from the per-face RGB in [0, 1] converted to HSV (hue, saturation, value all in [0, 1])
+Hue (17), from the per-face RGB in [0, 1] converted to HSV (hue, saturation, value all in [0, 1])
   mean_hue              area-weighted circular mean hue, in [0, 1) (red at 0 and 1 is one colour).
-  mean_saturation       area-weighted mean saturation.
-  mean_value            area-weighted mean value (brightness).
-  greenness             area-weighted mean excess green 2G - R - B, in [-2, 2].
   var_hue               circular variance of hue, 1 - |mean resultant|, in [0, 1].
-  var_saturation        area-weighted variance of saturation.
-  var_value             area-weighted variance of value.
   hue_hist_00..14       area fraction of the segment in each of 15 equal hue bins over [0, 1).
-  sat_hist_0..4         area fraction in each of 5 equal saturation bins over [0, 1].
-  val_hist_0..4         area fraction in each of 5 equal value bins over [0, 1].
 Multiscale elevation (3)
   elevation_rel_10m, elevation_rel_20m, elevation_rel_40m
                         mean_height minus the area-weighted mean z of all the mesh's face centroids within
@@ -63,15 +59,17 @@ values of its level region (0 for faces that are not horizontal), area-weighted 
   level_rim_rise        rim_rise of the level region, m.
   level_rim_higher_fraction rim_higher_fraction of the level region.
 Tile-normalised colour (4), against the area-weighted medians over all faces of the mesh (a tile's
-palette, exposure and white balance then shift its own reference, not the features):
-  value_rel             mean_value / the tile's median value (brightness relative to the tile).
-  saturation_rel        mean_saturation - the tile's median saturation.
-  greenness_rel         greenness - the tile's median excess green.
-  texture_var_rel       log10 of (var_value + 1e-5) / (the tile's segment-area-weighted median var_value
-                        + 1e-5): texture variance relative to the tile (water is smooth).
+palette, exposure and white balance then shift its own reference, not the features). With the segment's
+area-weighted mean value V, mean saturation S, mean excess green G = 2G - R - B and variance of value
+var_V:
+  value_rel             V / the tile's median value (brightness relative to the tile).
+  saturation_rel        S - the tile's median saturation.
+  greenness_rel         G - the tile's median excess green.
+  texture_var_rel       log10 of (var_V + 1e-5) / (the tile's segment-area-weighted median var_V + 1e-5):
+                        texture variance relative to the tile (water is smooth).
 
 Bin counts and radii come from `FeatureParams`; with other values the histogram / multiscale column
-names follow them (`feature_columns(params)`), the defaults give exactly the 57 columns above.
+names follow them (`feature_columns(params)`), the defaults give exactly the 42 columns above.
 """
 
 from __future__ import annotations
@@ -113,14 +111,10 @@ _WALL_SLOPE = 1.0
 
 
 def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
-    """Feature column names in model order for `params` (57 names for the defaults)."""
+    """Feature column names in model order for `params` (42 names for the defaults)."""
     cols = ["mean_height", "medial_radius", "area", "relative_elevation", "triangle_density",
-            "verticality", "linearity", "sphericity", "curvature",
-            "mean_hue", "mean_saturation", "mean_value", "greenness",
-            "var_hue", "var_saturation", "var_value"]
+            "verticality", "linearity", "sphericity", "curvature", "mean_hue", "var_hue"]
     cols += [f"hue_hist_{i:02d}" for i in range(params.hue_bins)]
-    cols += [f"sat_hist_{i}" for i in range(params.saturation_bins)]
-    cols += [f"val_hist_{i}" for i in range(params.value_bins)]
     cols += [f"elevation_rel_{r:g}m" for r in params.multiscale_radii_m]
     cols += ["z_std", "rim_rise", "rim_higher_fraction", "rim_wall_up_fraction", "rim_wall_down_fraction",
              "level_area", "level_z_std", "level_rim_rise", "level_rim_higher_fraction",
@@ -128,7 +122,7 @@ def feature_columns(params: FeatureParams = FeatureParams()) -> list[str]:
     return cols
 
 
-#: The 57 feature names for the default `FeatureParams`, in model order.
+#: The 42 feature names for the default `FeatureParams`, in model order.
 FEATURE_COLUMNS: list[str] = feature_columns()
 
 
@@ -386,7 +380,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     face_segment (F,) int64 segment id of each face; segments: the plane-segment table with a
     `segment_id` column (one row per segment, every face's id among them).
     Returns a DataFrame in the table's row order: `segment_id` (int64) then `feature_columns(params)`
-    (float64; 57 columns for the defaults, documented in the module docstring).
+    (float64; 42 columns for the defaults, documented in the module docstring).
     Raises InputError on inconsistent shapes, ids or empty segments.
     """
     where = "segment_features"
@@ -446,8 +440,6 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     greenness = _group_sum(seg, exg * w, k) / wsum
 
     hist_h = _weighted_hist(seg, hsv[:, 0], w, params.hue_bins, k, wsum)
-    hist_s = _weighted_hist(seg, hsv[:, 1], w, params.saturation_bins, k, wsum)
-    hist_v = _weighted_hist(seg, hsv[:, 2], w, params.value_bins, k, wsum)
 
     rel, multi = _neighbourhood_features(vertices, centroids, face_area, centre[:, :2], mean_height, params)
 
@@ -466,8 +458,7 @@ def segment_features(vertices: np.ndarray, faces: np.ndarray, face_colors: np.nd
     table = np.column_stack([
         mean_height, medial, area, rel, density,
         verticality, linearity, sphericity, curvature,
-        mean_hue, mean_sv[:, 0], mean_sv[:, 1], greenness, var_hue, var_sv[:, 0], var_sv[:, 1],
-        hist_h, hist_s, hist_v, multi, z_std, rim, level, colour_rel,
+        mean_hue, var_hue, hist_h, multi, z_std, rim, level, colour_rel,
     ])[ids]
     out = pd.DataFrame(table, columns=feature_columns(params))
     out.insert(0, "segment_id", ids)

@@ -47,8 +47,8 @@ def scene():
     return v, f, c, s, table, segment_features(v, f, c, s, table)
 
 
-def test_57_named_columns_each_documented():
-    assert len(FEATURE_COLUMNS) == 57 and len(set(FEATURE_COLUMNS)) == 57
+def test_42_named_columns_each_documented():
+    assert len(FEATURE_COLUMNS) == 42 and len(set(FEATURE_COLUMNS)) == 42
     for name in FEATURE_COLUMNS:
         stem = name.rsplit("_", 1)[0] if "hist" in name else name
         assert stem in feat.__doc__, name
@@ -57,7 +57,7 @@ def test_57_named_columns_each_documented():
 def test_table_shape_dtypes_and_order(scene):
     *_, df = scene
     assert list(df.columns) == ["segment_id"] + FEATURE_COLUMNS
-    assert df.shape == (4, 58)
+    assert df.shape == (4, 43)
     assert df["segment_id"].tolist() == [0, 1, 2, 3]
     assert all(df[c].dtype == np.float64 for c in FEATURE_COLUMNS)
     assert np.isfinite(df[FEATURE_COLUMNS].to_numpy()).all()
@@ -94,15 +94,15 @@ def test_colour_features(scene):
     lawn = df.iloc[1]
     assert lawn["hue_hist_05"] == pytest.approx(1.0)  # pure green: hue 1/3 -> bin 5 of 15
     assert lawn["mean_hue"] == pytest.approx(1 / 3)
-    assert lawn["sat_hist_4"] == pytest.approx(1.0) and lawn["val_hist_4"] == pytest.approx(1.0)
-    assert lawn["greenness"] == pytest.approx(2.0)
     assert lawn["var_hue"] == pytest.approx(0.0, abs=1e-12)
+    # Against the tile (area-weighted medians: the grey ground, 3600 of 4040 m^2: value 0.5, saturation 0,
+    # excess green 0): the lawn is twice as bright, fully saturated and 2 greener.
+    assert lawn["value_rel"] == pytest.approx(2.0) and lawn["saturation_rel"] == pytest.approx(1.0)
+    assert lawn["greenness_rel"] == pytest.approx(2.0)
     grey = df.iloc[0]
-    assert grey["mean_saturation"] == pytest.approx(0.0) and grey["mean_value"] == pytest.approx(0.5)
-    assert grey["greenness"] == pytest.approx(0.0)
-    cols = df.columns
-    for prefix in ("hue_hist_", "sat_hist_", "val_hist_"):
-        np.testing.assert_allclose(df[[c for c in cols if c.startswith(prefix)]].sum(axis=1), 1.0)
+    assert grey["value_rel"] == pytest.approx(1.0) and grey["saturation_rel"] == pytest.approx(0.0)
+    assert grey["greenness_rel"] == pytest.approx(0.0)
+    np.testing.assert_allclose(df[[c for c in df.columns if c.startswith("hue_hist_")]].sum(axis=1), 1.0)
 
 
 def test_hue_is_circular_and_histograms_area_weighted():
@@ -166,7 +166,7 @@ def test_parameters_change_columns(scene):
     v, f, c, s, table, _ = scene
     params = FeatureParams(hue_bins=6, multiscale_radii_m=(5.0, 15.0))
     df = segment_features(v, f, c, s, table, params)
-    assert df.shape[1] == 1 + 57 - 15 + 6 - 3 + 2
+    assert df.shape[1] == 1 + 42 - 15 + 6 - 3 + 2
     assert "hue_hist_05" in df.columns and "elevation_rel_15m" in df.columns
 
 
@@ -221,8 +221,7 @@ def test_tile_normalised_colours_ignore_exposure():
     table = pd.DataFrame({"segment_id": [0, 1, 2]})
     bright = segment_features(v, f, np.clip(colours, 0, 1), seg, table)
     dark = segment_features(v, f, np.clip(colours * 0.6, 0, 1), seg, table)
-    assert dark["mean_value"][1] < 0.7 * bright["mean_value"][1]  # the absolute feature moves ...
-    for col in ("value_rel", "texture_var_rel", "saturation_rel"):  # ... the tile-relative ones do not
+    for col in ("value_rel", "texture_var_rel", "saturation_rel"):
         np.testing.assert_allclose(dark[col], bright[col], atol=0.05)
     assert bright["value_rel"][1] < 0.4  # the basin is dark for its tile
 
