@@ -398,12 +398,28 @@ class MissionParams(ParamGroup):
                                           "split into <stem>_part<p> files")
     geofence: bool = True
     fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
-                                              "fence (built around the route), m")
+                                              "fence, m")
+    fence_polygon: tuple = _p((), doc="your inclusion fence [[lat, lon], ...] (WGS84 degrees, >= 3 corners); "
+                                      "empty = a fence built around the route")
     settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
                                        "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")
+
+    def check(self):
+        if not self.fence_polygon:
+            return
+        where = f"[mission] fence_polygon = {list(map(list, self.fence_polygon))[:4]}"
+        try:
+            ring = tuple((float(lat), float(lon)) for lat, lon in self.fence_polygon)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: give [[lat, lon], ...] pairs of numbers (WGS84 degrees)") from None
+        if len(ring) < 3:
+            raise ParameterError(f"{where}: a fence needs >= 3 corners")
+        if not all(math.isfinite(a) and math.isfinite(b) and -90 <= a <= 90 and -180 <= b <= 180 for a, b in ring):
+            raise ParameterError(f"{where}: latitudes must be within [-90, 90], longitudes within [-180, 180] degrees")
+        object.__setattr__(self, "fence_polygon", ring)
 
 
 @dataclass(frozen=True)
@@ -431,18 +447,21 @@ class ClosureParams(ParamGroup):
 
     section: ClassVar[str] = "closure"
     building_target: float = _p(0.97, 0.0, 1.0, doc="per building")
-    ground_target: float = _p(0.90, 0.0, 1.0)
+    # ground holes are mostly wall feet and yard corners seen by too few views at 30 m; measured on the
+    # demo and generated sites (ground 0.87-0.89 after safety), closing them to 0.90 took 23-54 views
+    # for < 1 point: the default only repairs large losses
+    ground_target: float = _p(0.85, 0.0, 1.0)
     vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
     water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
-    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the target samples")
+    samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the building target samples; other classes / multiplier^2")
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
-    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
     turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
-    min_gain_m2: float = _p(0.05, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+    min_gain_m2: float = _p(0.5, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
 
     def target(self, cls: str) -> float:
         """Coverage target of a class (fraction of its target area with H >= H_T)."""
