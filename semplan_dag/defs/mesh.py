@@ -12,13 +12,16 @@ from semplan_ops.segmentation.planes import segment_planes
 
 
 @site_asset(group="mesh", params=("mesh",), ops=("core.mesh_io",), deps=["site_mesh"],
-            description="The validated proxy mesh: vertices relative to a float64 origin, faces, colours, labels.")
+            description="The validated proxy mesh: vertices relative to a float64 origin, faces, colours (texture "
+                        "mean per triangle where textured; colour_source says which), labels.")
 def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output[ArrayBundle]:
     site = sites.site(context)
     mesh = load_mesh(site.mesh, sites.params(context).mesh)
     metadata = {k: v for k, v in mesh.report.items() if isinstance(v, (int, float, str))}
     metadata.update(source=str(site.mesh), n_vertices=len(mesh.vertices), n_faces=len(mesh.faces),
-                    origin=[float(v) for v in mesh.origin], has_ground_truth=mesh.gt_labels is not None)
+                    origin=[float(v) for v in mesh.origin], has_ground_truth=mesh.gt_labels is not None,
+                    colour_source=mesh.colour_source, texture_files=list(mesh.report.get("texture_files", [])),
+                    colour_source_faces=dg.MetadataValue.json(mesh.report.get("colour_source_faces", {})))
     return versioned(mesh_to_bundle(mesh), **metadata)
 
 

@@ -27,14 +27,16 @@ from semplan_ops.segmentation.features import segment_features
 from semplan_ops.core.geometry import face_adjacency_pairs, face_areas
 from semplan_ops.core.labels import BUILDING, CLASS_CODES, CLASS_NAMES, GROUND, UNCLASSIFIED, fold_sum_labels
 from semplan_ops.core.mesh_io import load_mesh
-from semplan_ops.core.params import (ClassificationParams, FeatureParams, ModelParams, SegmentationParams,
-                                SynthParams)
+from semplan_ops.core.params import (ClassificationParams, FeatureParams, MeshParams, ModelParams,
+                                     SegmentationParams, SynthParams)
 from semplan_ops.segmentation.planes import segment_planes
 from semplan_ops.synthetic.generator import generate_site
 from semplan_ops.core.errors import InputError
 
 #: Number of planner class codes (0 unclassified .. 4 water); probability columns follow these codes.
 N_CLASSES = len(CLASS_CODES)
+#: A labelled training tile teaches at any size: no minimum face count (a site to plan needs one).
+_TRAINING_TILE_MESH = MeshParams(min_faces=1)
 #: Module prefixes of the types a model file may contain.
 _TRUSTED_PREFIXES = ("sklearn.", "numpy.")
 
@@ -99,8 +101,9 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
     `synth_params`, default `training_tile_params()`, a 200 m tile) and, when `params.training_dir` is
     set, every `*.ply` in it read as a SUM-format tile (labels folded: vehicle -> ground, boat -> water).
 
-    Raises InputError when the folder does not exist, holds no tile with labels, or a tile
-    cannot be read or has labels outside SUM's range; and when there is no tile at all.
+    Raises InputError when the folder does not exist, holds no tile with classified labels (labels
+    outside SUM's range are warned about and read as unclassified), or a tile cannot be read; and when
+    there is no tile at all.
     """
     synth_params = synth_params or training_tile_params()
     tiles = []
@@ -117,10 +120,10 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
         n_labelled = 0
         for path in sorted(folder.glob("*.ply")):
             try:
-                mesh = load_mesh(path)
-            except InputError as exc:  # unreadable tile or labels outside SUM's range
+                mesh = load_mesh(path, _TRAINING_TILE_MESH)
+            except InputError as exc:  # unreadable or inconsistent tile
                 raise InputError(f"training tile {path}: {exc}") from exc
-            if mesh.gt_labels is None:
+            if mesh.gt_labels is None or not (mesh.gt_labels != UNCLASSIFIED).any():
                 continue
             tiles.append(LabelledTile(path.name, mesh.vertices, mesh.faces,
                                       np.asarray(mesh.face_colors, np.float64), np.asarray(mesh.gt_labels, np.int8)))

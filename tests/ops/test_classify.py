@@ -162,7 +162,8 @@ def test_training_folder_errors(tmp_path):
                    "property double z\nelement face 1\nproperty list uchar int vertex_indices\nproperty int label\n"
                    "property uchar red\nproperty uchar green\nproperty uchar blue\n"
                    "end_header\n0 0 0\n10 0 0\n0 10 1\n3 0 1 2 9 90 90 90\n")
-    with pytest.raises(InputError, match="bad_labels.ply.*out of SUM range"):
+    with pytest.warns(UserWarning, match="bad_labels.ply.*outside SUM's"), \
+            pytest.raises(InputError, match="no labelled"):
         training_meshes(ModelParams(training_dir=str(tmp_path), **no_synth))
 
 
