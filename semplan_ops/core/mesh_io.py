@@ -137,7 +137,7 @@ def write_site_toml(path: str | Path, site: dict, comment: str = "") -> Path:
 # --------------------------------------------------------------------------------------------------
 # Reading
 #
-# Readers: trimesh's PLY parser for PLY (its vectorised path; measured 0.016 s for a 500k-face binary PLY,
+# Readers: trimesh's PLY parser for PLY (its vectorised path; measured 0.016-0.043 s for a 500k-face binary PLY,
 # bench/bench_mesh_io.py), with our numba record scan only for binary PLY whose list properties vary in
 # length, which trimesh cannot read (0.8-1.4 s for 500k faces against 5.7-6.4 s for plyfile's per-record
 # path). OBJ and OFF are parsed here because trimesh re-triangulates quads in another order (the
@@ -671,12 +671,22 @@ def load_mesh(path: str | Path, params: MeshParams = MeshParams()) -> ProxyMesh:
 
 def _label_display_colours(colors: np.ndarray, labels: np.ndarray) -> bool:
     """True when per-face colours are a label legend: at least two labels, each with one colour of its own."""
-    u = np.unique(labels)
-    if len(u) < 2:
+    labels = np.asarray(labels, dtype=np.int64)
+    lo = int(labels.min())
+    n_labels = int(np.count_nonzero(np.bincount(labels - lo)))
+    if n_labels < 2:
         return False
     rgb = np.rint(colors * 255.0).astype(np.int64)
-    pairs = np.unique(np.column_stack([labels, rgb]), axis=0)
-    return len(pairs) == len(u) and len(np.unique(pairs[:, 1:], axis=0)) == len(u)
+    key = ((labels - lo) << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+    # One colour per label: as many distinct (label, colour) pairs as labels, and as many colours.
+    pairs = _sorted_unique(key)
+    return len(pairs) == n_labels and len(_sorted_unique(pairs & 0xFFFFFF)) == n_labels
+
+
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """Distinct values of an int array, sorted (np.sort + run starts; faster than hashing for 1e6 values)."""
+    s = np.sort(values)
+    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
 
 
 def _texture_pyramids(path: Path, raw: _RawMesh) -> tuple[list, list[str]]:
@@ -757,7 +767,9 @@ def _validate(path: Path, raw: _RawMesh, params: MeshParams) -> ProxyMesh:
     if tri.min() < 0 or tri.max() >= len(vertices):
         raise InputError(f"{path}: faces reference vertex indices [{int(tri.min())}, {int(tri.max())}] but the "
                         f"file declares {len(vertices)} vertices; the file is corrupt, re-export it")
-    used = vertices[np.unique(tri)]
+    is_used = np.zeros(len(vertices), dtype=bool)
+    is_used[tri.ravel()] = True
+    used = vertices[is_used]
     lo, hi = used.min(axis=0), used.max(axis=0)
     extent = float((hi - lo).max())
     dims = " x ".join(f"{v:.6g}" for v in hi - lo)
