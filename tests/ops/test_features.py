@@ -47,8 +47,8 @@ def scene():
     return v, f, c, s, table, segment_features(v, f, c, s, table)
 
 
-def test_44_named_columns_each_documented():
-    assert len(FEATURE_COLUMNS) == 44 and len(set(FEATURE_COLUMNS)) == 44
+def test_42_named_columns_each_documented():
+    assert len(FEATURE_COLUMNS) == 42 and len(set(FEATURE_COLUMNS)) == 42
     for name in FEATURE_COLUMNS:
         stem = name.rsplit("_", 1)[0] if "hist" in name else name
         assert stem in feat.__doc__, name
@@ -57,7 +57,7 @@ def test_44_named_columns_each_documented():
 def test_table_shape_dtypes_and_order(scene):
     *_, df = scene
     assert list(df.columns) == ["segment_id"] + FEATURE_COLUMNS
-    assert df.shape == (4, 45)
+    assert df.shape == (4, 43)
     assert df["segment_id"].tolist() == [0, 1, 2, 3]
     assert all(df[c].dtype == np.float64 for c in FEATURE_COLUMNS)
     assert np.isfinite(df[FEATURE_COLUMNS].to_numpy()).all()
@@ -94,15 +94,15 @@ def test_colour_features(scene):
     lawn = df.iloc[1]
     assert lawn["hue_hist_05"] == pytest.approx(1.0)  # pure green: hue 1/3 -> bin 5 of 15
     assert lawn["mean_hue"] == pytest.approx(1 / 3)
-    assert lawn["sat_hist_4"] == pytest.approx(1.0) and lawn["val_hist_4"] == pytest.approx(1.0)
-    assert lawn["greenness"] == pytest.approx(2.0)
     assert lawn["var_hue"] == pytest.approx(0.0, abs=1e-12)
+    # Against the tile (area-weighted medians: the grey ground, 3600 of 4040 m^2: value 0.5, saturation 0,
+    # excess green 0): the lawn is twice as bright, fully saturated and 2 greener.
+    assert lawn["value_rel"] == pytest.approx(2.0) and lawn["saturation_rel"] == pytest.approx(1.0)
+    assert lawn["greenness_rel"] == pytest.approx(2.0)
     grey = df.iloc[0]
-    assert grey["mean_saturation"] == pytest.approx(0.0) and grey["mean_value"] == pytest.approx(0.5)
-    assert grey["greenness"] == pytest.approx(0.0)
-    cols = df.columns
-    for prefix in ("hue_hist_", "sat_hist_", "val_hist_"):
-        np.testing.assert_allclose(df[[c for c in cols if c.startswith(prefix)]].sum(axis=1), 1.0)
+    assert grey["value_rel"] == pytest.approx(1.0) and grey["saturation_rel"] == pytest.approx(0.0)
+    assert grey["greenness_rel"] == pytest.approx(0.0)
+    np.testing.assert_allclose(df[[c for c in df.columns if c.startswith("hue_hist_")]].sum(axis=1), 1.0)
 
 
 def test_hue_is_circular_and_histograms_area_weighted():
@@ -166,7 +166,7 @@ def test_parameters_change_columns(scene):
     v, f, c, s, table, _ = scene
     params = FeatureParams(hue_bins=6, multiscale_radii_m=(5.0, 15.0))
     df = segment_features(v, f, c, s, table, params)
-    assert df.shape[1] == 1 + 44 - 15 + 6 - 3 + 2
+    assert df.shape[1] == 1 + 42 - 15 + 6 - 3 + 2
     assert "hue_hist_05" in df.columns and "elevation_rel_15m" in df.columns
 
 
@@ -178,3 +178,64 @@ def test_inconsistent_inputs_raise(scene):
         segment_features(v, f, c, s, pd.DataFrame({"segment_id": np.arange(5)}))
     with pytest.raises(InputError, match="face_colors"):
         segment_features(v, f, c[:-1], s, table)
+
+
+def _terrain_with_basin_and_block():
+    """One connected 40 x 40 m grid (1 m cells): a 10 x 10 m basin 0.5 m deep (segment 1), a 10 x 10 m
+    block 6 m high (its top is segment 2), everything else segment 0 (ground and the block's walls)."""
+    v, f = grid(40, 40, 40.0, 40.0)
+    x, y = v[:, 0], v[:, 1]
+    basin = (x > 5) & (x < 15) & (y > 5) & (y < 15)
+    block = (x > 25) & (x < 35) & (y > 25) & (y < 35)
+    v[basin, 2] = -0.5
+    v[block, 2] = 6.0
+    seg = np.where(basin[f].all(axis=1), 1, np.where(block[f].all(axis=1), 2, 0))
+    return v, f, seg
+
+
+def test_rim_features_see_a_basin_and_a_roof():
+    v, f, seg = _terrain_with_basin_and_block()
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2]}))
+    basin, roof = df.iloc[1], df.iloc[2]
+    # Water-like: its surroundings rise from its whole rim, gently (banks, not walls).
+    assert 0.1 < basin["rim_rise"] < 0.5 and basin["rim_higher_fraction"] == pytest.approx(1.0)
+    assert basin["rim_wall_down_fraction"] == 0.0 and basin["z_std"] < 1e-9
+    # Roof-like: walls fall from its whole rim.
+    assert roof["rim_rise"] < -1.0 and roof["rim_wall_down_fraction"] == pytest.approx(1.0)
+    assert roof["rim_higher_fraction"] == 0.0
+
+
+def test_relative_elevation_of_the_basin_and_block():
+    v, f, seg = _terrain_with_basin_and_block()
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2]}))
+    assert df["relative_elevation"][2] == pytest.approx(6.0, abs=0.1)
+    assert abs(df["relative_elevation"][1]) < 0.6
+    # Segment 0 holds the block's walls too (mean height > 0), over ground level 0.
+    assert df["relative_elevation"][0] == pytest.approx(df["mean_height"][0], abs=0.05)
+
+
+def test_tile_normalised_colours_ignore_exposure():
+    v, f, seg = _terrain_with_basin_and_block()
+    rng = np.random.default_rng(0)
+    colours = np.where(seg[:, None] == 1, 0.15, 0.55) + rng.normal(0, 0.03, (len(f), 3))
+    table = pd.DataFrame({"segment_id": [0, 1, 2]})
+    bright = segment_features(v, f, np.clip(colours, 0, 1), seg, table)
+    dark = segment_features(v, f, np.clip(colours * 0.6, 0, 1), seg, table)
+    for col in ("value_rel", "texture_var_rel", "saturation_rel"):
+        np.testing.assert_allclose(dark[col], bright[col], atol=0.05)
+    assert bright["value_rel"][1] < 0.4  # the basin is dark for its tile
+
+
+def test_level_region_joins_a_basin_split_into_two_segments():
+    v, f, seg = _terrain_with_basin_and_block()
+    west = (seg == 1) & (v[f][:, :, 0].mean(axis=1) < 10.0)
+    seg = np.where(west, 3, seg)
+    df = segment_features(v, f, np.full((len(f), 3), 0.4), seg, pd.DataFrame({"segment_id": [0, 1, 2, 3]}))
+    halves = df.iloc[[1, 3]]
+    # Each half's own rim is half water (its other half): the level region's rim is all bank.
+    assert (halves["rim_higher_fraction"] < 0.8).all()
+    np.testing.assert_allclose(halves["level_rim_higher_fraction"], 1.0)
+    np.testing.assert_allclose(halves["level_area"], halves["area"].sum())
+    assert (halves["level_rim_rise"] > 0.1).all() and (halves["level_z_std"] < 1e-9).all()
+    # The block's flat top is level too, but its rim falls; sloped or vertical faces have no level region.
+    assert df["level_rim_rise"][2] < -1.0 and df["level_rim_higher_fraction"][2] == 0.0
