@@ -7,8 +7,10 @@ import os
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from semplan_ops.core.errors import InputError, ParameterError
+from semplan_ops.core.params import SYNTH_STYLES
 
 
 def _setup_home() -> None:
@@ -116,15 +118,21 @@ def cmd_plan(args) -> int:
 
 def cmd_synth(args) -> int:
     from semplan_ops.core.params import SynthParams
-    from semplan_ops.synthetic.generator import synth_site_dir
+    from semplan_ops.synthetic.generator import generate_site, write_site
 
     try:
-        overrides = {k: v for k, v in (("size_m", args.size), ("n_buildings", args.buildings)) if v is not None}
-        params = SynthParams(**overrides)
-        path = synth_site_dir(args.seed, Path(args.out), params)
+        overrides = {k: v for k, v in (("size_m", args.size), ("n_buildings", args.buildings),
+                                       ("style", args.style)) if v is not None}
+        params = SynthParams(**overrides, randomise=args.randomise, utm_offsets=args.utm)
+        site = generate_site(args.seed, params)
+        path = write_site(site, Path(args.out), Path(args.out).name)
     except (ParameterError, ValueError, OSError) as exc:
         return _fail(str(exc))
-    print(f"wrote synthetic site (seed {args.seed}) to {path}")
+    roofs = ", ".join(f"{n} {r}" for r, n in sorted(Counter(b.roof for b in site.buildings).items()))
+    print(f"wrote synthetic site (style {params.style}, seed {args.seed}) to {path}: {len(site.faces)} faces, "
+          f"{len(site.buildings)} buildings ({roofs}), {len(site.waters)} water bodies, {len(site.trees)} trees")
+    if site.dropped:
+        print("  did not fit: " + ", ".join(f"{n} {k}" for k, n in site.dropped.items()))
     return 0
 
 
@@ -156,7 +164,11 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--seed", type=int, required=True)
     synth.add_argument("--out", required=True, help="site folder to write (mesh.ply + site.toml)")
     synth.add_argument("--size", type=float, help="site edge length, m")
-    synth.add_argument("--buildings", type=int, help="number of buildings")
+    synth.add_argument("--buildings", type=int, help="number of buildings (style suburb)")
+    synth.add_argument("--style", choices=SYNTH_STYLES, help="site layout (default suburb)")
+    synth.add_argument("--randomise", action="store_true",
+                       help="domain randomisation: palette, shading, resolution, noise, slope, tree shapes")
+    synth.add_argument("--utm", action="store_true", help="write the mesh in UTM coordinates (crs in site.toml)")
     synth.set_defaults(func=cmd_synth)
     ui = sub.add_parser("ui", help="start the Dagster UI on 127.0.0.1")
     ui.add_argument("--port", type=int, default=3000)

@@ -379,10 +379,16 @@ class ReportParams(ParamGroup):
     baselines: bool = True
 
 
+#: Site styles of the synthetic generator (one module each in semplan_ops/synthetic/styles/).
+SYNTH_STYLES: tuple[str, ...] = ("suburb", "courtyard", "street", "campus", "riverside", "harbour")
+
+
 @dataclass(frozen=True)
 class SynthParams(ParamGroup):
     """`[synth]`: synthetic proxy-mesh generator (`semplan_ops.synthetic.generator`); not part of a site's plan.
-    Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1])."""
+    Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1]).
+    n_buildings, include_tower, n_water, n_roads and building_gap_m lay out the "suburb" style; the other
+    styles place their own building set, water body and streets (see their modules) and use the rest."""
 
     section: ClassVar[str] = "synth"
     size_m: float = _p(200.0, 40.0, 2000.0, doc="side of the square site, m")
@@ -397,6 +403,11 @@ class SynthParams(ParamGroup):
     color_noise: float = _p(0.04, 0.0, 0.5)
     terrain_amplitude_m: float = _p(2.0, 0.0, 20.0, doc="height range of the gentle terrain, m")
     building_gap_m: float = _p(15.0, 0.0, 100.0, doc="clearance between buildings and to the site border, m")
+    style: str = _p("suburb", choices=SYNTH_STYLES, doc="site layout (semplan_ops.synthetic.styles)")
+    randomise: bool = False  # domain randomisation: palette, shading, resolution, noise, slope, tree shapes
+    terrain_rise_m: float = _p(20.0, 0.0, 200.0, doc="riverside style: terrain rise across the site, m")
+    utm_offsets: bool = False  # write the mesh in UTM (crs = EPSG:326zz) instead of local ENU metres
+
 
 GROUPS: tuple[type[ParamGroup], ...] = (
     SiteParams, MeshParams, SegmentationParams, FeatureParams, ClassificationParams, TargetParams,

@@ -9,6 +9,7 @@ import shapely
 from semplan_ops.core.labels import BUILDING, GROUND, VEGETATION, WATER
 from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import PlanParams, SynthParams
+from semplan_ops.synthetic.buildings import SUBURB_KINDS
 from semplan_ops.synthetic.generator import BUILDING_KINDS, building_scene, generate_site, write_site
 from semplan_ops.core.errors import ParameterError
 
@@ -27,7 +28,8 @@ def _edge_lengths(vertices, faces):
 
 
 def _noise_free(kind, seed=0):
-    return building_scene(kind, seed, SynthParams(size_m=60.0, n_buildings=1, n_trees=0, n_water=0, n_roads=0,
+    size = 100.0 if kind in ("hall", "block", "row") else 60.0
+    return building_scene(kind, seed, SynthParams(size_m=size, n_buildings=1, n_trees=0, n_water=0, n_roads=0,
                                                   n_cars=0, terrain_amplitude_m=0.5, noise_m=0.0))
 
 
@@ -41,7 +43,7 @@ def test_same_seed_gives_identical_arrays_and_other_seed_differs():
 def test_site_has_all_classes_buildings_and_a_tower(site):
     assert set(np.unique(site.labels)) == {GROUND, VEGETATION, BUILDING, WATER}
     kinds = [b.kind for b in site.buildings]
-    assert len(kinds) == 6 and set(kinds) == set(BUILDING_KINDS)
+    assert len(kinds) == 6 and set(kinds) == set(SUBURB_KINDS)
     assert max(b.ridge_height for b in site.buildings) >= 30.0
     assert {b.roof for b in site.buildings} == {"flat", "gable", "hipped"}
     lo, hi = site.vertices.min(axis=0), site.vertices.max(axis=0)
@@ -117,9 +119,11 @@ def test_building_scene_facets_are_planar_and_truth_is_watertight(kind):
     assert b.surface.is_watertight and b.surface.is_volume
     n = _normals(s)
     facets = np.unique(s.face_facet[s.face_facet >= 0])
-    n_roof = {"flat": 1, "gable": 2, "hipped": 4}[b.roof]
-    assert len(facets) == len(b.footprint.exterior.coords) - 1 + n_roof
-    for fid in facets:
+    n_roof = {"flat": 1, "gable": 2, "hipped": 8 if kind == "block" else 4, "mono-pitch": 1, "dome": 2}[b.roof]
+    n_walls = sum(len(r.coords) - 1 for r in [b.footprint.exterior, *b.footprint.interiors])
+    assert len(facets) == n_walls + n_roof
+    curved = facets[-1] if b.roof == "dome" else None  # the dome's cap is the last roof facet
+    for fid in facets[facets != curved]:
         nn = n[s.face_facet == fid]
         assert np.abs(nn - nn[0]).max() < 1e-6, f"facet {fid} of {kind} is not planar"
     top = s.vertices[s.faces[s.face_building == 0]][..., 2].max()
