@@ -213,7 +213,8 @@ def make_building(kind: str, rng: np.random.Generator, center=(0.0, 0.0), angle:
     shed: 14-30 x 8-14 m, eaves 3.5-5.5 m, mono-pitch roof at 8-15 deg;
     hall: 40-60 x 18-26 m, eaves 7-10 m, gable at 15-25 deg;
     slab: six storeys (eaves 18-19.5 m), 30-50 x 12-16 m, flat;
-    domed_tower: 14-18 m square, eaves 24-29 m, flat roof with a dome reaching 33-37 m;
+    domed_tower: 14-18 m square, flat roof at 27-33.5 m carrying a dome (radius 0.42 x the side, rise
+    0.6-0.9 x its radius) that reaches 33-37 m;
     block: closed perimeter block around a yard of 14-20 m a side (`yard=(a, b)`), wings 9-12 m, eaves
     14.5-15.5 m, ring hipped roof (or flat);
     row: street block `length` x `width` (defaults 30-60 x 12-16 m), eaves 14.5-15.5 m, gable/hipped/flat.
@@ -253,10 +254,12 @@ def make_building(kind: str, rng: np.random.Generator, center=(0.0, 0.0), angle:
         ridge = eave
     elif kind == "domed_tower":
         length = width = size.get("length", rng.uniform(14.0, 18.0))
-        eave = size.get("eave", rng.uniform(24.0, 29.0))
         roof = "dome"
         dome_r = 0.42 * width
+        # A cap no higher than its radius (at most a hemisphere), so the dome never overhangs.
         ridge = rng.uniform(33.0, 37.0)
+        eave = size.get("eave", ridge - rng.uniform(0.6, 0.9) * dome_r)
+        ridge = eave + min(ridge - eave, dome_r)
     elif kind == "block":
         a, b = size.get("yard", (rng.uniform(14.0, 20.0), rng.uniform(14.0, 20.0)))
         a, b = max(a, b), min(a, b)

@@ -320,8 +320,18 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
         bottom = g_z[ids]
         base_z = float(ground_z[ids].min())
         roof_line = base_z + ext.eave_h + ext.roof_offset(uv)
-        top = np.maximum(roof_line, bottom)  # a crown higher than the roof edge covers the wall
-        n_rows = max(1, math.ceil((top.max() - bottom.min()) / s - 1e-9))
+        # A crown over the wall foot hides the wall from above: the column collapses onto the crown or,
+        # where the crown is lower, onto the roof edge (the crown then leans against the building).
+        collapsed = (bottom - ground_z[ids] > CANOPY_LABEL_M) | (bottom >= roof_line)
+        if collapsed.any():
+            bottom = np.where(collapsed, np.maximum(roof_line, bottom), bottom)
+            g_z[ids] = bottom
+            bld.vertices[0][ids, 2] = bottom
+        top = np.where(collapsed, bottom, roof_line)
+        open_cols = ~collapsed
+        span = (top.max() - bottom.min()) if not open_cols.any() or not collapsed.any() else \
+            (top[open_cols].max() - bottom[open_cols].min())
+        n_rows = max(1, math.ceil(span / s - 1e-9))
         frac = np.arange(1, n_rows)[:, None] / n_rows
         mid_z = bottom + frac * (top - bottom)
         mid_base = bld.add_vertices(np.column_stack([np.tile(xy, (n_rows - 1, 1)), mid_z.ravel()]))
@@ -339,7 +349,6 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
         roof_base = bld.add_vertices(np.column_stack([r_xy, r_z]))
         roof_raised = r_z - r_true > CANOPY_LABEL_M
         raised.append(roof_raised)
-        collapsed = top - bottom < 1e-9
         if collapsed.any() and n_rows > 1:
             col = np.flatnonzero(collapsed)
             mids = mid_base + (np.arange(n_rows - 1)[:, None] * m + col).ravel()

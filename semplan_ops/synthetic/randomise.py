@@ -35,16 +35,17 @@ class Variety:
 
 def variety(seed: int, params: SynthParams) -> tuple[SynthParams, Variety]:
     """(params to build with, looks). Without `params.randomise`: params unchanged, the default palette
-    and dome crowns. With it: mesh resolution 0.5-2 m edges (log-uniform), vertex noise 0-8 cm, colour
+    and dome crowns. With it: mesh resolution 0.5-2 m edges (log-uniform), vertex noise 0-8 cm (at most 10 % of the edge), colour
     noise 0.02-0.08, terrain range 0.5-8 m (the riverside rise 10-30 m), a random palette (roofs, facades,
     ground materials, sun, wall shading, shadows, texture) and a random mix of crown shapes."""
     if not params.randomise:
         return params, Variety(DEFAULT_PALETTE, ("dome",))
     aux = np.random.default_rng([int(seed), _STREAM])
+    edge = float(np.exp(aux.uniform(np.log(0.5), np.log(2.0))))
     drawn = replace(
         params,
-        edge_m=float(np.exp(aux.uniform(np.log(0.5), np.log(2.0)))),
-        noise_m=float(aux.uniform(0.0, 0.08)),
+        edge_m=edge,
+        noise_m=float(aux.uniform(0.0, min(0.08, 0.1 * edge))),
         color_noise=float(aux.uniform(0.02, 0.08)),
         terrain_amplitude_m=float(aux.uniform(0.5, 8.0)),
         terrain_rise_m=float(aux.uniform(10.0, 30.0)),

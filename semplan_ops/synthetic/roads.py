@@ -31,12 +31,13 @@ def place_roads(rng, n_roads: int, half: float, obstacles, width=(6.0, 7.5)) -> 
     return roads
 
 
-def place_cars(rng, n_cars: int, roads, buildings, clear: float = 3.0) -> list[Extrusion]:
-    """Cars on the roads, aligned with them, 1 m apart and `clear` m from footprints."""
+def place_cars(rng, n_cars: int, roads, buildings, half: float, clear: float = 3.0) -> list[Extrusion]:
+    """Cars on the roads, aligned with them, 1 m apart, `clear` m from footprints and 1 m inside the site."""
     cars: list[Extrusion] = []
     if not roads:
         return cars
     fps = [b.footprint for b in buildings]
+    inner = box(-half, -half, half, half).buffer(-1.0)
     for _ in range(n_cars):
         for _ in range(100):
             line, width = roads[rng.integers(len(roads))]
@@ -50,7 +51,7 @@ def place_cars(rng, n_cars: int, roads, buildings, clear: float = 3.0) -> list[E
             car = Extrusion("car", "flat", (float(p[0]), float(p[1])), heading, ring, length, w, h, h, GROUND)
             fp = car.footprint
             road = line.buffer(width / 2, cap_style="flat")
-            if road.contains(fp) and all(fp.distance(o.footprint) > 1.0 for o in cars) and \
+            if road.contains(fp) and inner.contains(fp) and all(fp.distance(o.footprint) > 1.0 for o in cars) and \
                     all(fp.distance(f) > clear for f in fps):
                 cars.append(car)
                 break

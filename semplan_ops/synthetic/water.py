@@ -82,7 +82,7 @@ def river(rng, half: float, direction: np.ndarray, offset: float, width=(18.0, 2
     n = np.array([-d[1], d[0]])
     s = np.linspace(-1.6 * half, 1.6 * half, 161)
     wl = rng.uniform(120.0, 260.0)
-    centre = offset + rng.uniform(2.0, 6.0) * np.sin(2 * np.pi * s / wl + rng.uniform(0, 2 * np.pi))
+    centre = offset + rng.uniform(1.0, 4.0) * np.sin(2 * np.pi * s / wl + rng.uniform(0, 2 * np.pi))
     lo, hi = width
     w = lo + (hi - lo) * (0.5 + 0.5 * np.sin(2 * np.pi * s / rng.uniform(90.0, 200.0) + rng.uniform(0, 2 * np.pi)))
     axis = s[:, None] * d + centre[:, None] * n
@@ -95,8 +95,9 @@ def river(rng, half: float, direction: np.ndarray, offset: float, width=(18.0, 2
     return poly
 
 
-def river_widths(outline: Polygon, direction: np.ndarray, step: float = 5.0) -> np.ndarray:
-    """Widths (k,) of a river outline measured across `direction` every `step` m along it, m."""
+def river_widths(outline: Polygon, direction: np.ndarray, within: Polygon, step: float = 5.0) -> np.ndarray:
+    """Widths (k,) of a river outline measured across `direction` every `step` m along it, m; only cuts
+    lying wholly in `within` (e.g. the site, where the outline is not clipped) count."""
     d = np.asarray(direction, dtype=np.float64) / np.linalg.norm(direction)
     n = np.array([-d[1], d[0]])
     minx, miny, maxx, maxy = outline.bounds
@@ -106,6 +107,6 @@ def river_widths(outline: Polygon, direction: np.ndarray, step: float = 5.0) -> 
     for s in np.arange(-r, r, step):
         p = c + s * d
         cut = LineString([p - r * n, p + r * n]).intersection(outline)
-        if not cut.is_empty and cut.length > 0:
+        if not cut.is_empty and cut.length > 0 and within.contains(cut):
             out.append(cut.length)
     return np.asarray(out)

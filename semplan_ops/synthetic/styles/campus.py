@@ -1,4 +1,4 @@
-"""Style "campus": an L block and a U block (flat roofs), a domed tower (eaves 24-29 m, dome top 33-37 m),
+"""Style "campus": an L block and a U block (flat roofs), a domed tower (dome top 33-37 m),
 a gabled hall (40-60 x 18-26 m) and a six-storey slab, 12 m apart, a pond 5-9 m beside one of them, a
 paved plaza round the tower, roads with cars, trees overhanging the hall and the L block, and tree
 clusters, on gentle terrain."""
@@ -53,7 +53,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     over = overhanging_trees(rng, [buildings[KINDS.index("hall")], buildings[KINDS.index("L")]], 3, half,
                              avoid=ponds + [plaza], shapes=variety.tree_shapes)
     roads = place_roads(rng, min(params.n_roads, 2), half, fps + ponds + [plaza] + [t.crown for t in over])
-    cars = place_cars(rng, params.n_cars, roads, buildings)
+    cars = place_cars(rng, params.n_cars, roads, buildings, half)
     regular = place_trees(rng, params.n_trees, half, buildings, ponds + [plaza], roads, cars, variety.tree_shapes)
     waters = [WaterBody(p, "pond", variety.water_colour("green"), bank=3.0) for p in ponds]
     dropped = count_dropped(pond=(1, len(ponds)), overhanging_trees=(3, len(over)),

@@ -65,7 +65,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     over = overhanging_trees(rng, houses, 3, half, avoid=ponds, shapes=variety.tree_shapes)
     trees += over
     roads = place_roads(rng, 1, half, fps + ponds + [t.crown for t in trees])
-    cars = place_cars(rng, min(params.n_cars, 4), roads, buildings)
+    cars = place_cars(rng, min(params.n_cars, 4), roads, buildings, half)
     regular = place_trees(rng, params.n_trees, half, buildings, ponds, roads, cars, variety.tree_shapes)
     trees += regular
     waters = [WaterBody(p, "pond", variety.water_colour("dark")) for p in ponds]

@@ -75,7 +75,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     fps = [b.footprint for b in buildings]
     paved = [(quay, "paving" if rng.uniform() < 0.5 else "asphalt")]
     roads = place_roads(rng, 1, half, fps + [water])
-    cars = place_cars(rng, params.n_cars, roads, buildings)
+    cars = place_cars(rng, params.n_cars, roads, buildings, half)
     n_trees = max(0, params.n_trees // 3)
     trees = place_trees(rng, n_trees, half, buildings, [water, quay], roads, cars, variety.tree_shapes)
     waters = [WaterBody(water, "basin", variety.water_colour("dark" if rng.uniform() < 0.5 else "reflecting grey"),

@@ -78,7 +78,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     sheds = buildings[:n_sheds_placed]
     over = overhanging_trees(rng, sheds, 2, half, avoid=[water], shapes=variety.tree_shapes)
     roads = place_roads(rng, 1, half, fps + [water] + [t.crown for t in over])
-    cars = place_cars(rng, min(params.n_cars, 4), roads, buildings)
+    cars = place_cars(rng, min(params.n_cars, 4), roads, buildings, half)
     regular = place_trees(rng, params.n_trees, half, buildings, [water], roads, cars, variety.tree_shapes)
     waters = [WaterBody(water, "river", variety.water_colour("brown"), bank=5.0)]
     dropped = count_dropped(sheds=(n_sheds, n_sheds_placed), hillside_buildings=(wanted_up, len(buildings) - n_sheds_placed),

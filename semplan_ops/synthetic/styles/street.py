@@ -65,7 +65,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
         roads.append((LineString([c * u + lo * v, c * u + hi * v]), w))
     site = box(-half, -half, half, half)
     roads = [(line.intersection(site), w) for line, w in roads]
-    cars = place_cars(rng, params.n_cars, roads[:len(rows) - 1], buildings, clear=0.8)
+    cars = place_cars(rng, params.n_cars, roads[:len(rows) - 1], buildings, half, clear=0.8)
     # Street trees: on a street's centre line, crowns 2.5-3.5 m, below the eaves, in front of the facades.
     street_trees = []
     n_street = min(8, 2 * (len(rows) - 1))

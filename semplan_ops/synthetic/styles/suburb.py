@@ -61,7 +61,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     buildings = place_buildings(rng, params, half)
     ponds = place_ponds(rng, params.n_water, half, buildings)
     roads = place_roads(rng, params.n_roads, half, [b.footprint for b in buildings] + ponds)
-    cars = place_cars(rng, params.n_cars, roads, buildings)
+    cars = place_cars(rng, params.n_cars, roads, buildings, half)
     trees = place_trees(rng, params.n_trees, half, buildings, ponds, roads, cars, variety.tree_shapes)
     waters = [WaterBody(p, "pond", variety.water_colour("blue-grey")) for p in ponds]
     dropped = {"ponds": params.n_water - len(ponds), "roads": params.n_roads - len(roads),
