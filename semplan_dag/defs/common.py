@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
 import importlib.util
 from collections.abc import Sequence
+from pathlib import Path
 
 import dagster as dg
 
 from semplan_dag.artifacts import content_version
+from semplan_dag.previews import preview_metadata
 
 site_partitions = dg.DynamicPartitionsDefinition(name="site")
 
@@ -20,23 +24,83 @@ def param_key(name: str) -> dg.AssetKey:
     return dg.AssetKey(f"{name}_params")
 
 
+def _module_file(module: str) -> Path | None:
+    """The source file of a semplan_ops module (a package -> its __init__.py), found on disk without
+    importing anything; None when `module` is not a semplan_ops module (e.g. a function name)."""
+    root = Path(importlib.util.find_spec("semplan_ops").origin).parent
+    parts = module.split(".")
+    if parts[0] != "semplan_ops":
+        return None
+    base = root.joinpath(*parts[1:])
+    for candidate in (base.with_suffix(".py"), base / "__init__.py"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+@functools.cache
+def ops_imports(module: str) -> frozenset[str]:
+    """The semplan_ops modules `module` imports directly, function-level imports included (from its source)."""
+    path = _module_file(module)
+    if path is None:
+        return frozenset()
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found |= {alias.name for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[: len(parts) - node.level + 1] + ([base] if base else []))
+            found.add(base)
+            # `from semplan_ops.core import labels` imports the submodule labels
+            found |= {f"{base}.{alias.name}" for alias in node.names}
+    if path.name == "__init__.py":
+        # a package (e.g. targets.polyfit) is all of its modules
+        found |= {f"{module}.{p.stem}" for p in path.parent.glob("*.py") if p.name != "__init__.py"}
+        found |= {f"{module}.{p.parent.name}" for p in path.parent.glob("*/__init__.py")}
+    return frozenset(m for m in found if _module_file(m) is not None)
+
+
+def ops_closure(*modules: str) -> list[str]:
+    """Sorted transitive closure of the semplan_ops modules imported by `modules` (names relative to
+    semplan_ops, e.g. "segmentation.classify"), the modules themselves included."""
+    seen: set[str] = set()
+    frontier = [f"semplan_ops.{m}" for m in modules]
+    while frontier:
+        module = frontier.pop()
+        if module not in seen:
+            seen.add(module)
+            frontier.extend(ops_imports(module) - seen)
+    return sorted(seen)
+
+
 def ops_code_version(*modules: str) -> str:
-    """Code version = hash of the semplan_ops modules an asset runs, so editing them marks it stale."""
+    """Code version = hash of the semplan_ops modules an asset runs and of everything they import,
+    transitively (so editing core/labels.py marks every asset whose ops use the labels stale)."""
     h = hashlib.sha256()
-    for module in ("core.params", *modules):
-        spec = importlib.util.find_spec(f"semplan_ops.{module}")
-        with open(spec.origin, "rb") as fh:
-            h.update(fh.read())
+    for module in ops_closure("core.params", *modules):
+        h.update(module.encode())
+        h.update(_module_file(module).read_bytes())
     return h.hexdigest()[:12]
 
 
 def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (), deps=(),
                automation: dg.AutomationCondition | None = None, **kwargs):
     """Decorator for a per-site asset: site partitions, eager automation (or `automation`), Parquet/Zarr
-    IO manager, parameter-source dependencies and a code version derived from the ops it calls."""
+    IO manager, parameter-source dependencies and a code version derived from the ops it calls. Every
+    asset gets kinds shown in the UI (`asset_kinds`: its stage and its storage) and needs a description
+    (the `description` argument or the function's docstring)."""
 
     def decorate(fn):
+        description = kwargs.pop("description", None) or (fn.__doc__ or "").strip()
+        if not description:
+            raise TypeError(f"asset {fn.__name__} has no description: pass description= or write a docstring")
         return dg.asset(
+            description=description,
+            kinds=asset_kinds(group, fn),
             partitions_def=site_partitions,
             deps=[*(param_key(p) for p in params), *deps],
             automation_condition=automation or dg.AutomationCondition.eager(),
@@ -49,9 +113,29 @@ def site_asset(*, group: str, params: Sequence[str] = (), ops: Sequence[str] = (
     return decorate
 
 
+#: Dagster UI kind of each stored value type (the IO manager's format).
+_STORAGE_KINDS = {"DataFrame": ("pandas", "parquet"), "ArrayBundle": ("numpy", "zarr"), "FileBundle": ("file",),
+                  "dict": ("json",)}
+
+
+def asset_kinds(group: str, fn) -> set[str]:
+    """Kinds of an asset for the UI: "semplan", its stage (group) and its storage, read from the return
+    annotation `dg.Output[<type>]`."""
+    ret = str(fn.__annotations__.get("return", ""))
+    storage = next((k for name, k in _STORAGE_KINDS.items() if name in ret), ())
+    return {"semplan", group, *storage}
+
+
+def kind_tags(*kinds: str) -> dict[str, str]:
+    """Kinds as tags, for the source-asset decorators that take no `kinds` argument."""
+    return {f"dagster/kind/{k}": "" for k in ("semplan", *kinds)}
+
+
 def versioned(value, **metadata) -> dg.Output:
-    """Wrap an asset value with a data version hashed from its content, plus metadata."""
-    return dg.Output(value, data_version=dg.DataVersion(content_version(value)), metadata=metadata)
+    """Wrap an asset value with a data version hashed from its content, plus metadata (over the UI preview
+    of `previews.preview_metadata`: row count, head, per-class counts, a top-view plot)."""
+    return dg.Output(value, data_version=dg.DataVersion(content_version(value)),
+                     metadata={**preview_metadata(value), **metadata})
 
 
 def table_preview(df, n: int = 5) -> dg.MetadataValue:

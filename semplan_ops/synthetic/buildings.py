@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from shapely.geometry import Polygon
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.labels import BUILDING
 
 #: Roof types the generator builds.
@@ -276,9 +277,9 @@ def make_building(kind: str, rng: np.random.Generator, center=(0.0, 0.0), angle:
         roof = roof or ("gable", "hipped", "flat")[int(rng.integers(3))]
         ridge = _pitched_ridge(rng, eave, width / 2.0, 25.0, 38.0) if roof != "flat" else eave
     else:
-        raise ValueError(f"make_building: unknown kind {kind!r}; choose one of {list(BUILDING_KINDS)}")
+        raise ParameterError(f"make_building: unknown kind {kind!r}; choose one of {list(BUILDING_KINDS)}")
     if roof not in ROOF_TYPES:
-        raise ValueError(f"make_building: unknown roof {roof!r}; choose one of {list(ROOF_TYPES)}")
+        raise ParameterError(f"make_building: unknown roof {roof!r}; choose one of {list(ROOF_TYPES)}")
     if roof == "flat":
         ridge = eave
     length, width = length * scale, width * scale

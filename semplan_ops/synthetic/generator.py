@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pyproj
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.mesh_io import write_labelled_ply, write_site_toml
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import BUILDING_KINDS, ROOF_OF_KIND, ROOF_TYPES, make_building
@@ -36,7 +37,7 @@ def generate_site(seed: int, params: SynthParams = SynthParams(), style: str | N
     """Generate a synthetic site of `params.size_m` x `params.size_m` metres centred on (0, 0) in the
     layout `style` (default `params.style`; one of STYLES).
 
-    The same seed and params give identical arrays. Raises ValueError when the buildings do not fit.
+    The same seed and params give identical arrays. Raises ParameterError when the buildings do not fit.
     Water bodies, roads, cars and trees are placed as far as they fit; what did not is counted in
     `site.dropped`.
     """
@@ -55,7 +56,7 @@ def building_scene(kind: str, seed: int = 0, params: SynthParams | None = None, 
     The building's long side runs along x; its true surface is `site.buildings[0].surface`. `roof`
     overrides the roof type where the kind draws one (house, shed, hall, slab, block, row)."""
     if kind not in BUILDING_KINDS:
-        raise ValueError(f"building_scene: unknown kind {kind!r}; choose one of {list(BUILDING_KINDS)}")
+        raise ParameterError(f"building_scene: unknown kind {kind!r}; choose one of {list(BUILDING_KINDS)}")
     size = 100.0 if kind in ("hall", "block", "row") else 60.0
     params = params or SynthParams(size_m=size, n_buildings=1, n_trees=0, n_water=0, n_roads=0, n_cars=0,
                                    terrain_amplitude_m=0.5)

@@ -38,9 +38,11 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
-from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.viewpoints.camera import camera_basis, footprint_m, gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.core.geometry import plane_axes
+from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.core.params import CameraParams, ViewpointParams
+from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
                                             reconstructability, visibility)
 from semplan_ops.core.errors import InputError, ParameterError
@@ -49,16 +51,24 @@ from semplan_ops.core.errors import InputError, ParameterError
 VIEW_COLUMNS: tuple[str, ...] = (
     "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
     "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
-    "target_id", "building_id", "distance_m",
+    "target_id", "building_id", "distance_m", "capture",
 )
-TARGET_COLUMNS: tuple[str, ...] = ("target_id", "kind", "class", "geometry", "nx", "ny", "nz", "area_m2",
-                                   "length_m", "building_id")
+#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16 and `capture`.
+VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = (*VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1], "capture")
+#: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
+TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
+#: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
+#: distance trigger (DESIGN.md viewpoints.parquet). A table without the column is all "stop".
+CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
+#: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
+_GIMBAL_FIXED_DEG = 0.5
 #: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
 H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
-__all__ = ["VIEW_COLUMNS", "InputError", "strip_spacings", "class_view_settings", "surface_strips", "line_strip",
+__all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
+           "InputError", "strip_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
            "merge_viewpoints", "surface_reconstructability"]
 
@@ -67,8 +77,30 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
                    side_overlap: float) -> tuple[float, float]:
     """(strip_spacing_m, sample_spacing_m) at a photography distance (m): (1 - w_overlap) GSD pixels_w
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
-    gsd = float(gsd_from_distance(distance_m, camera))
-    return (1.0 - side_overlap) * gsd * camera.width_px, (1.0 - forward_overlap) * gsd * camera.height_px
+    width_m, height_m = footprint_m(float(distance_m), camera)
+    return float((1.0 - side_overlap) * width_m), float((1.0 - forward_overlap) * height_m)
+
+
+def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
+    """Capture mode (N,) object of views: "distance" for the views of a strip (strip_id >= 0, >= 2 views)
+    whose gimbal is fixed along it (every pitch and yaw within 0.5 deg of the strip's first), else "stop".
+    strip_id (N,) int, pitch_deg (N,), yaw_deg (N,) degrees."""
+    sid = np.asarray(strip_id, dtype=np.int64)
+    pitch = np.asarray(pitch_deg, dtype=np.float64)
+    yaw = np.asarray(yaw_deg, dtype=np.float64)
+    out = np.full(len(sid), CAPTURE_STOP, dtype=object)
+    on = np.flatnonzero(sid >= 0)
+    if len(on) == 0:
+        return out
+    _, inv, count = np.unique(sid[on], return_inverse=True, return_counts=True)
+    first = np.zeros(len(count), dtype=np.int64)
+    first[inv[::-1]] = on[::-1]
+    dyaw = np.abs((yaw[on] - yaw[first[inv]] + 180.0) % 360.0 - 180.0)
+    off = (np.abs(pitch[on] - pitch[first[inv]]) > _GIMBAL_FIXED_DEG) | (dyaw > _GIMBAL_FIXED_DEG)
+    bad = np.bincount(inv, weights=off, minlength=len(count)) > 0
+    ok = (count >= 2) & ~bad
+    out[on[ok[inv]]] = CAPTURE_DISTANCE
+    return out
 
 
 def _unit(v, what: str) -> np.ndarray:
@@ -77,14 +109,6 @@ def _unit(v, what: str) -> np.ndarray:
     if not np.isfinite(norm) or norm < 1e-9:
         raise InputError(f"{what}: normal {v.tolist()} is zero or not finite; targets need a unit normal")
     return v / norm
-
-
-def _plane_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two in-plane unit axes (e1, e2) with e2 = n x e1."""
-    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(ref, n)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
 
 
 def _views_for_plane(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
@@ -156,7 +180,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     if ext.shape[1] != 3:
         raise InputError("surface target: polygon must be 3D (Polygon Z)")
     centre = ext[:-1].mean(axis=0)
-    e1, e2 = _plane_frame(n)
+    e1, e2 = plane_axes(n)
 
     def to2d(c):
         rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
@@ -266,10 +290,7 @@ def point_candidates(samples, normals, distance_m, tilt_deg: float = 20.0,
     dist = np.broadcast_to(np.asarray(distance_m, dtype=np.float64), (len(samples),))
     dirs, owner = [normals], [np.arange(len(samples))]
     if tilt_deg > 0 and len(samples):
-        ref = np.where(np.abs(normals[:, 2:3]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
-        e1 = np.cross(ref, normals)
-        e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-        e2 = np.cross(normals, e1)
+        e1, e2 = plane_axes(normals)
         c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
         for side in (e1, -e1, e2, -e2):
             dirs.append(c * normals + s * side)
@@ -383,7 +404,7 @@ def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
     n = _unit(normal, "surface target")
     ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
     centre = ext[:-1].mean(axis=0)
-    e1, e2 = _plane_frame(n)
+    e1, e2 = plane_axes(n)
 
     def to2d(c):
         rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
@@ -414,7 +435,7 @@ def _check_targets(targets: pd.DataFrame) -> None:
 def _empty_views() -> pd.DataFrame:
     dtypes = {c: "float64" for c in VIEW_COLUMNS}
     dtypes.update({c: "int64" for c in ("view_id", "strip_id", "strip_order", "target_id", "building_id")})
-    dtypes.update({"class": "object", "kind": "object"})
+    dtypes.update({"class": "object", "kind": "object", "capture": "object"})
     return pd.DataFrame({c: pd.Series(dtype=dtypes[c]) for c in VIEW_COLUMNS})
 
 
@@ -437,26 +458,20 @@ def _rows(res: dict, n: np.ndarray, cls: str, kind: str, gsd: float, d: float, s
             "class": np.full(m, cls, dtype=object), "kind": np.full(m, kind, dtype=object),
             "gsd_m": np.full(m, gsd), "strip_id": res["strip"] + strip_offset, "strip_order": res["order"],
             "target_id": np.full(m, target_id, dtype=np.int64),
-            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d)}
-
-
-def class_view_settings(params: ViewpointParams, cls: str) -> dict:
-    """The ViewpointParams values `class_viewpoints(..., cls, ...)` depends on (for per-class data
-    versions: changing vegetation_multiplier changes only the vegetation entry). Raises ParameterError for an
-    unknown class."""
-    return {"distance_m": params.class_distance(cls), "forward_overlap": params.forward_overlap,
-            "side_overlap": params.side_overlap, "nadir_tolerance_deg": params.nadir_tolerance_deg,
-            "enabled": cls in params.classes}
+            "building_id": np.full(m, building_id, dtype=np.int64), "distance_m": np.full(m, d),
+            "capture": strip_capture(res["strip"], res["pitch_deg"], res["yaw_deg"])}
 
 
 def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = ViewpointParams(),
-                     camera: CameraParams = CameraParams()) -> pd.DataFrame:
+                     camera: CameraParams = CameraParams(), safety: SafetyParams | None = None) -> pd.DataFrame:
     """Strip viewpoints of one class's surface and line targets -> viewpoint table (VIEW_COLUMNS).
 
     targets: the photo_targets table (geometry = WKB, LOCAL m). The class flies at
     params.class_distance(cls) with GSD = gsd_from_distance of it. view_id and strip_id are local to this
     table (0-based, in target order). Targets whose view pitch is outside the gimbal range get no views;
-    their count is in `df.attrs["skipped_out_of_gimbal"]`. Raises ParameterError for an unknown class.
+    their count is in `df.attrs["skipped_out_of_gimbal"]`. With `safety`, building views are made where
+    the safety shell can hold them (`hold_low_views`; count in `df.attrs["raised_low_views"]`). Raises
+    ParameterError for an unknown class.
     """
     d = params.class_distance(cls)
     _check_targets(targets)
@@ -482,7 +497,54 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
         offset += int(res["strip"].max()) + 1
     df = _table(parts)
     df.attrs["skipped_out_of_gimbal"] = skipped
+    if safety is not None and cls == "building":
+        df = hold_low_views(df, targets, safety, camera)
     return df
+
+
+def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyParams,
+                   camera: CameraParams = CameraParams()) -> pd.DataFrame:
+    """Building views that the safety shell could not hold, made safe when they are made (issue 14).
+
+    A facade view of Eq. (6) is as low as its sample; near the foot of a wall its 2 d_safe box reaches
+    into the ground, and the safety step (§3.5.1) would have to rotate or drop it. Every building view
+    lower than base + d_safe + cell_size_m (base = its building's lowest target vertex z, m; the DSM cell
+    of the ground beside a wall can hold that much more) is rotated upwards about its sample in its
+    vertical plane, keeping its distance, to that height (tilted down at its sample), unless that needs
+    more than max_rotation_deg or a pitch outside the gimbal range (then the safety step decides).
+    views: class_viewpoints table (LOCAL m). Returns a copy; attrs["raised_low_views"] = views raised.
+    """
+    out = views.copy()
+    out.attrs["raised_low_views"] = 0
+    bld = targets[targets["class"] == "building"]
+    if not len(out) or not len(bld):
+        return out
+    geoms = shapely.from_wkb(bld["geometry"].to_numpy())
+    zmin = np.array([shapely.get_coordinates(g, include_z=True)[:, 2].min() for g in geoms])
+    base = pd.Series(zmin).groupby(bld["building_id"].to_numpy()).min()
+    floor = out["building_id"].map(base).to_numpy(np.float64) + safety.d_safe + safety.cell_size_m
+    pos = out[["x", "y", "z"]].to_numpy(np.float64)
+    sample = out[["target_x", "target_y", "target_z"]].to_numpy(np.float64)
+    offset = pos - sample
+    dist = np.linalg.norm(offset, axis=1)
+    horizontal = np.hypot(offset[:, 0], offset[:, 1])
+    low = np.isfinite(floor) & (pos[:, 2] < floor) & (horizontal > 1e-9) & (dist > 0)
+    need = np.where(low, (floor - sample[:, 2]) / np.where(dist > 0, dist, 1.0), 0.0)
+    elev = np.arctan2(offset[:, 2], horizontal)
+    new_elev = np.arcsin(np.clip(need, -1.0, 1.0))
+    low &= (need < 1.0) & (np.degrees(new_elev - elev) <= safety.max_rotation_deg)
+    if not low.any():
+        return out
+    u = offset[low, :2] / horizontal[low, None]
+    new = sample[low] + np.column_stack([u * (dist[low] * np.cos(new_elev[low]))[:, None], dist[low] * np.sin(new_elev[low])])
+    pitch, yaw = pitch_yaw_from_direction(sample[low] - new, out["yaw_deg"].to_numpy(np.float64)[low])
+    ok = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
+    idx = np.flatnonzero(low)[ok]
+    out.loc[out.index[idx], ["x", "y", "z"]] = new[ok]
+    out.loc[out.index[idx], "pitch_deg"] = pitch[ok]
+    out.loc[out.index[idx], "yaw_deg"] = yaw[ok]
+    out.attrs["raised_low_views"] = int(len(idx))
+    return out
 
 
 def _d_max(classes: np.ndarray, params: ViewpointParams) -> np.ndarray:
@@ -512,6 +574,8 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         if cls not in class_tables:
             continue
         t = class_tables[cls].copy()
+        if "capture" not in t.columns:
+            t["capture"] = CAPTURE_STOP
         skipped[cls] = int(class_tables[cls].attrs.get("skipped_out_of_gimbal", 0))
         if len(t):
             t["strip_id"] = t["strip_id"] + strip_offset

@@ -20,7 +20,6 @@ import pytest
 from upath import UPath
 
 from semplan_dag.io_manager import load_artifact
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.cluster
 
@@ -37,7 +36,7 @@ def _missing_services() -> str:
 
 
 @pytest.fixture()
-def cluster(tmp_path, small_site_params):
+def cluster(tmp_path, small_site_params, make_site):
     reason = _missing_services()
     if reason:
         pytest.skip(f"cluster services unavailable: {reason}")
@@ -46,8 +45,7 @@ def cluster(tmp_path, small_site_params):
         shutil.copytree(REPO / package, code / package, ignore=shutil.ignore_patterns("__pycache__"))
     sites = tmp_path / "sites"
     for i, name in enumerate(SITES):
-        # coverage on these tiny sites is not what this test is about: the blocking coverage check is disabled
-        make_site(sites, name, 61 + i, small_site_params, "[report]\nbuilding_coverage_min = 0.0")
+        make_site(sites, name, 61 + i, small_site_params)
     env = {**os.environ, **MODEL_ENV, "PYTHONPATH": str(code), "SEMPLAN_SITES_DIR": str(sites), "SEMPLAN_ARTIFACTS": str(tmp_path / "artifacts"),
            "SEMPLAN_STATE_DIR": str(tmp_path / "state")}
     start = subprocess.run(["bash", str(CLUSTER), "start"], env=env, capture_output=True, text=True, timeout=300)

@@ -3,50 +3,50 @@ re-planning: a [mission] change re-materialises only flight_mission; a [route] c
 what follows it."""
 
 import json
-import zipfile
-import xml.etree.ElementTree as ET
+import re
 
-import numpy as np
 import pandas as pd
 import pytest
-from pymavlink import mavutil, mavwp
 
 from semplan_dag.definitions import build_definitions
 from semplan_dag.export import ROUTE_COLUMNS, VIEWPOINT_COLUMNS, export_site
 from semplan_dag.planner import plan_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
-from tests.dag.test_replanning import TEST_MODEL, _set_key
+from semplan_ops.core.params import PlanParams
+from semplan_ops.mission.validate import check_mission_files
 
 pytestmark = pytest.mark.slow
 
-ROUTE_AND_AFTER = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric",
-                   "baseline_oblique"}
-
-
-def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_params):
+def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_params, make_site, set_key,
+                                          test_model, route_and_after):
     instance, _ = isolated_state
     sites_dir = tmp_path / "sites"
     make_site(sites_dir, "e2e", 31, small_site_params)
     artifacts = tmp_path / "artifacts"
-    defs = build_definitions(str(sites_dir), str(artifacts), model=TEST_MODEL)
+    defs = build_definitions(str(sites_dir), str(artifacts), model=test_model)
     site = discover_sites(sites_dir)["e2e"]
 
     toml = sites_dir / "e2e" / "site.toml"
-    # A coverage requirement the plan cannot meet: the blocking check stops the mission files, names
-    # itself, and keeps doing so on the next plan (the mission is not written just because it is missing).
-    _set_key(toml, "report", "building_coverage_min", "0.999")
+    # A coverage requirement the plan cannot meet, made a veto by [checks] require_coverage: the blocking
+    # check stops the mission files, names itself, and keeps doing so on the next plan (the mission is
+    # not written just because it is missing).
+    set_key(toml, "report", "building_coverage_min", "0.999")
+    set_key(toml, "checks", "require_coverage", "true")
     for _ in range(2):
         blocked = plan_site(defs, instance, site)
         assert not blocked.success and "building_coverage" in blocked.error
         assert not (artifacts / "flight_mission" / "e2e.files").exists()
-    # The small 80 m test site reaches ~0.91 building coverage (the demo ~0.99); require 0.85 here.
-    _set_key(toml, "report", "building_coverage_min", "0.85")
+    # By default a shortfall after coverage closure is a warning: the mission is written.
+    set_key(toml, "checks", "require_coverage", "false")
+    warned = plan_site(defs, instance, site)
+    assert warned.success, warned.error
+    assert "flight_mission" in warned.planned and "aco_route" not in warned.planned
+    # ... and with the default threshold (no lowered coverage requirement) too
+    set_key(toml, "report", "building_coverage_min", "0.95")
     run = plan_site(defs, instance, site)
     assert run.success, run.error
-    assert "flight_mission" in run.planned and "aco_route" not in run.planned
     out = tmp_path / "out"
-    written = export_site(str(artifacts), site, out)
+    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera)
     for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
                  "report.json", "report.html"):
         assert name in written, name
@@ -62,28 +62,29 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
                 "coverage_by_class", "min_clearance_m", "stage_seconds"):
         assert key in report, key
     assert report["n_images"] == len(views)
+    # every building has a model (Polyfit or a fallback) and a closure coverage; the CLI lines name them
+    assert report["buildings"] and all(b["model"] in ("polyfit", "2.5d", "segments") for b in report["buildings"])
+    assert report["plan_lines"][0].startswith(f"{len(report['buildings'])} building")
     assert report["min_clearance_m"] >= 5.0 - 1e-6
 
+    # one file set per sortie, split into parts that fit the autopilot's item budget (DESIGN.md)
     stems = sorted({p.name.rsplit(".", 1)[0] for p in out.glob("mission*.waypoints")})
-    assert stems == (["mission"] if report["n_sorties"] == 1 else [f"mission_s{k}" for k in range(1, report["n_sorties"] + 1)])
-    captures = 0
-    for stem in stems:
-        loader = mavwp.MAVWPLoader()
-        loader.load(str(out / f"{stem}.waypoints"))
-        captures += sum(loader.wp(i).command == mavutil.mavlink.MAV_CMD_IMAGE_START_CAPTURE for i in range(loader.count()))
-        plan = json.loads((out / f"{stem}.plan").read_text())
-        assert plan["fileType"] == "Plan"
-        with zipfile.ZipFile(out / f"{stem}.kmz") as kmz:
-            ET.fromstring(kmz.read("wpmz/waylines.wpml"))
-            ET.fromstring(kmz.read("wpmz/template.kml"))
-    assert captures == len(views)
+    pattern = r"mission(_part\d+)?" if report["n_sorties"] == 1 else r"mission_s(\d+)(_part\d+)?"
+    assert stems and all(re.fullmatch(pattern, s) for s in stems)
+    if report["n_sorties"] > 1:
+        assert {int(re.fullmatch(pattern, s).group(1)) for s in stems} == set(range(1, report["n_sorties"] + 1))
+    files = {p.name: p.read_bytes() for p in out.glob("mission*.*")}
+    assert set(files) == {f"{s}.{ext}" for s in stems for ext in ("waypoints", "plan", "kmz")}
+    params = PlanParams.from_toml(toml).mission
+    problems, figures = check_mission_files(files, 700, params.settle_s, params.fence_margin_m)
+    assert problems == [] and figures["n_images"] == {"waypoints": len(views), "kmz": len(views)}
 
-    _set_key(toml, "mission", "geofence_margin_m", "30.0")
+    set_key(toml, "mission", "fence_margin_m", "30.0")
     mission = plan_site(defs, instance, site)
     assert mission.success, mission.error
     assert mission.planned == ["flight_mission"]
 
-    _set_key(toml, "route", "speed_m_s", "6.0")
+    set_key(toml, "route", "speed_m_s", "6.0")
     rerouted = plan_site(defs, instance, site)
     assert rerouted.success, rerouted.error
-    assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= ROUTE_AND_AFTER
+    assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= route_and_after

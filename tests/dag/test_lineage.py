@@ -35,7 +35,6 @@ from semplan_dag.definitions import build_definitions
 from semplan_dag.deploy import write_instance_config
 from semplan_dag.planner import observe_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
@@ -72,26 +71,34 @@ DESIGN_EDGES: dict[str, set[str]] = {
     "viewpoints": {f"viewpoints_{c}" for c in ("building", "ground", "vegetation", "water")},
     "safe_viewpoints": {"viewpoints", "dsm_shell"},
     "sky_view_ratios": {"safe_viewpoints", "proxy_mesh"},
-    "energy_graph": {"sky_view_ratios", "dsm_shell"},
+    "coverage_closure": {"sky_view_ratios", "photo_targets", "proxy_mesh", "dsm_shell"},
+    "energy_graph": {"coverage_closure", "dsm_shell"},
     "aco_route": {"energy_graph"},
     "flight_mission": {"aco_route"},
-    "plan_report": {"aco_route", "sky_view_ratios"},
+    "plan_report": {"aco_route", "coverage_closure"},
 }
 #: Deliberate deviation from DESIGN.md's table: the mission is written after the measured plan, whose
 #: blocking checks (clearance, battery, building coverage) guard it while the report itself is kept.
-DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"}}
+DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"},
+                                        # terrain sweeps fly terrain-following on the DSM (issue 16)
+                                        **{f"viewpoints_{c}": {"dsm_shell"} for c in ("ground", "vegetation", "water")}}
 #: Assets beyond DESIGN.md's table, with their inputs: the comparison baselines of the plan report (§4 of the
-#: paper), flown with the same energy model over the same shell.
+#: paper) flown over the same shell from the same home, and the cached evaluations of each plan's views
+#: (coverage depends on the poses, not on the flight order).
 EXTRA_EDGES: dict[str, set[str]] = {
-    "baseline_geometric": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
-    "baseline_oblique": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
+    **{f"baseline_{k}": {"segmented_mesh", "dsm_shell", "proxy_mesh"} for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_coverage": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_route": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    "plan_coverage": {"coverage_closure", "segmented_mesh", "dsm_shell", "proxy_mesh"},
 }
 SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
-#: (plus the baselines, whose routes use the same energy model).
-ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric", "baseline_oblique"}
-#: Coverage on these tiny sites is not what this test is about: the report's blocking coverage check is disabled.
-SITE_TOML = "[report]\nbuilding_coverage_min = 0.0"
+#: (the baselines are flown with the paper's route settings and are not re-flown).
+ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report"}
+#: Default parameters (a coverage shortfall is a warning, the mission is written).
+SITE_TOML = ""
 
 ASSET_GRAPH_QUERY = """
 query { assetNodes { assetKey { path } dependencyKeys { path } isMaterializable isObservable isPartitioned } }
@@ -186,7 +193,7 @@ def snapshot_code(dest: Path) -> Path:
 
 
 @pytest.fixture()
-def env(tmp_path, monkeypatch):
+def env(tmp_path, monkeypatch, make_site):
     """Two small sites, a DAGSTER_HOME with the deployment's dagster.yaml, a code snapshot, and the
     environment the planner, the webserver and the daemon load the code location with."""
     code = snapshot_code(tmp_path / "code")
@@ -331,7 +338,7 @@ def test_lineage_staleness_and_automation(env, tmp_path):
                           if graph.get(k).is_materializable and skyview in graph.get(k).parent_keys}
         expected_runs = {k.to_user_string() for k in graph.get_all_asset_keys()
                          if graph.get(k).is_materializable and skyview in graph.get_ancestor_asset_keys(k)}
-        assert expected_stale == {"sky_view_ratios"}
+        assert expected_stale == {"sky_view_ratios", "coverage_closure"}   # the closure runs the sky-view test too
         assert "safe_viewpoints" not in expected_runs and "viewpoints" not in expected_runs
         stale = _stale(gql, "alpha")
         assert {k for k, v in stale.items() if v == "STALE"} == expected_stale, stale

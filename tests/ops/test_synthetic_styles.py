@@ -247,5 +247,5 @@ def test_style_parameter_is_validated():
         SynthParams(style="igloo")
     with pytest.raises(ParameterError, match="terrain_rise_m"):
         SynthParams(terrain_rise_m=-1.0)
-    with pytest.raises(ValueError, match="courtyard site"):
+    with pytest.raises(ParameterError, match="courtyard site"):
         generate_site(0, replace(SynthParams(style="courtyard"), size_m=40.0))

@@ -10,6 +10,7 @@ import math
 import numpy as np
 from shapely.geometry import box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -40,7 +41,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
         if len(buildings) == len(KINDS):
             break
     else:
-        raise ValueError(f"campus site: {', '.join(KINDS)} do not fit {_GAP} m apart on a {params.size_m} m "
+        raise ParameterError(f"campus site: {', '.join(KINDS)} do not fit {_GAP} m apart on a {params.size_m} m "
                          "site, even at 44 % of their size; raise [synth] size_m (>= 150 m)")
     fps = [b.footprint for b in buildings]
     tower = buildings[KINDS.index("domed_tower")]

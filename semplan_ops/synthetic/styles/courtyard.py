@@ -10,6 +10,7 @@ import math
 import numpy as np
 from shapely.geometry import Point, box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -29,7 +30,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     block = place(rng, lambda: make_building("block", rng, rng.uniform(-0.15, 0.15, 2) * half, angle),
                   lambda b: inner.contains(b.footprint), 100)
     if block is None:
-        raise ValueError(f"courtyard site: a perimeter block does not fit on a {params.size_m} m site; "
+        raise ParameterError(f"courtyard site: a perimeter block does not fit on a {params.size_m} m site; "
                          "raise [synth] size_m (>= 70 m)")
     buildings = [block]
     u, v = frame(angle)

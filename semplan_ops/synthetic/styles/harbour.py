@@ -11,6 +11,7 @@ import numpy as np
 import shapely
 from shapely.geometry import box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -70,7 +71,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     if slab is not None:
         buildings.append(slab)
     if not buildings:
-        raise ValueError(f"harbour site: no building fits beside the basin on a {params.size_m} m site; "
+        raise ParameterError(f"harbour site: no building fits beside the basin on a {params.size_m} m site; "
                          "raise [synth] size_m (>= 120 m)")
     fps = [b.footprint for b in buildings]
     paved = [(quay, "paving" if rng.uniform() < 0.5 else "asphalt")]

@@ -10,6 +10,7 @@ import math
 import numpy as np
 from shapely.geometry import box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -73,7 +74,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
             if b is not None:
                 buildings.append(b)
     if not buildings:
-        raise ValueError(f"riverside site: no building fits on a {params.size_m} m site; raise [synth] size_m")
+        raise ParameterError(f"riverside site: no building fits on a {params.size_m} m site; raise [synth] size_m")
     fps = [b.footprint for b in buildings]
     sheds = buildings[:n_sheds_placed]
     over = overhanging_trees(rng, sheds, 2, half, avoid=[water], shapes=variety.tree_shapes)

@@ -10,6 +10,7 @@ import math
 import numpy as np
 from shapely.geometry import LineString, box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -38,7 +39,7 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
         rows.append((pos, depth))
         pos += depth + rng.uniform(*STREET_WIDTH)
     if len(rows) < 2:
-        raise ValueError(f"street site: {params.size_m} m holds fewer than two rows of blocks; raise [synth] "
+        raise ParameterError(f"street site: {params.size_m} m holds fewer than two rows of blocks; raise [synth] "
                          "size_m (>= 80 m)")
     shift_v = (side - (rows[-1][0] + rows[-1][1])) / 2 - a
     # Cross streets: the same positions for every row, so they run straight across the grid.

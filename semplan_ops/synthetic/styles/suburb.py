@@ -9,6 +9,7 @@ import math
 import numpy as np
 from shapely.geometry import box
 
+from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import Extrusion, make_building
 from semplan_ops.synthetic.mesh import Layout
@@ -49,7 +50,7 @@ def place_buildings(rng, params: SynthParams, half: float) -> list[Extrusion]:
                 break
         if len(placed) == len(kinds):
             return placed
-    raise ValueError(
+    raise ParameterError(
         f"synthetic site: could not place {len(kinds)} buildings ({', '.join(kinds)}) with "
         f"{params.building_gap_m} m gaps on a {params.size_m} m site, even at 38 % of their size; lower [synth] "
         "n_buildings or building_gap_m, or raise size_m")
