@@ -44,6 +44,7 @@ class Palette:
     paving: np.ndarray
     gravel: np.ndarray
     sun: np.ndarray
+    foliage: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ambient: float = 0.65
     shadow: float = 1.0
     texture: float = 1.0
@@ -81,6 +82,9 @@ _FACADE_FAMILIES = _rgb(
     [0.55, 0.56, 0.58], [0.80, 0.72, 0.52], [0.66, 0.70, 0.66],
 )
 
+_FOLIAGE = _rgb([0.0, 0.0, 0.0], [0.08, 0.10, 0.0], [-0.06, -0.08, -0.04], [0.25, 0.05, -0.04],
+                [0.12, 0.08, 0.04])  # summer, spring, dark conifer, autumn, dry
+
 
 def random_palette(rng: np.random.Generator) -> Palette:
     """A domain-randomised palette (see the module docstring)."""
@@ -90,6 +94,7 @@ def random_palette(rng: np.random.Generator) -> Palette:
 
     az, el = rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(30.0, 70.0))
     sun = np.array([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)])
+    foliage = _FOLIAGE[int(rng.integers(len(_FOLIAGE)))] + rng.normal(0, 0.015, 3)
     jitter = lambda c, s=0.05: np.clip(np.asarray(c) + rng.normal(0, s, 3), 0.02, 0.98)  # noqa: E731
     return Palette(
         roof_pitched=pick(_ROOF_FAMILIES, 4), roof_flat=pick(_ROOF_FAMILIES, 3),
@@ -98,7 +103,7 @@ def random_palette(rng: np.random.Generator) -> Palette:
         grass=jitter([0.30, 0.46, 0.20], 0.06), asphalt=jitter([0.30, 0.30, 0.32] if rng.uniform() < 0.5
                                                                else [0.44, 0.44, 0.45], 0.03),
         paving=jitter([0.60, 0.55, 0.50], 0.06), gravel=jitter([0.64, 0.61, 0.55], 0.05),
-        sun=sun, ambient=float(rng.uniform(0.45, 0.8)), shadow=float(rng.uniform(0.45, 0.9)),
+        sun=sun, foliage=tuple(float(x) for x in foliage), ambient=float(rng.uniform(0.45, 0.8)), shadow=float(rng.uniform(0.45, 0.9)),
         texture=float(rng.uniform(0.5, 1.6)), noise=float(rng.uniform(0.5, 2.0)))
 
 
@@ -157,6 +162,8 @@ def face_colors(rng, params, palette: Palette, vertices, faces, part, base, norm
     water = part == P_WATER
     col[water] = base[water] + 0.03 * (smooth_field(rng, xy, 30.0)[water, None] - 0.5)
     tree = part == P_TREE
+    if any(palette.foliage):
+        col[tree] = np.clip(col[tree] + np.asarray(palette.foliage), 0.02, 0.98)
     col[tree] *= 0.85 + 0.3 * smooth_field(rng, xy, 3.0)[tree, None]
     sun, amb = palette.sun, palette.ambient
     shade = amb + (1 - amb) * np.clip(normals @ sun, 0, None)

@@ -67,3 +67,19 @@ def test_missing_target_and_nan_mesh(capsys, tmp_path, isolated_state):
     bad.write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n")
     code, _, err = _plan(capsys, str(bad), "--sites-dir", str(tmp_path))
     assert code != 0 and ("NaN" in err or "nan" in err)
+
+
+def test_synth_writes_a_style_and_says_what_it_made(capsys, tmp_path):
+    from semplan_ops.core.params import PlanParams
+
+    assert main(["synth", "--style", "courtyard", "--seed", "1", "--size", "120", "--utm",
+                 "--out", str(tmp_path / "yard")]) == 0
+    out, _ = capsys.readouterr()
+    assert "style courtyard, seed 1" in out and "buildings (" in out
+    assert PlanParams.from_toml(tmp_path / "yard" / "site.toml").site.crs.startswith("EPSG:326")
+    assert (tmp_path / "yard" / "mesh.ply").stat().st_size > 0
+    assert main(["synth", "--style", "campus", "--seed", "1", "--size", "60", "--out", str(tmp_path / "c")]) == 2
+    _, err = capsys.readouterr()
+    assert "campus site" in err and "size_m" in err
+    with pytest.raises(SystemExit):
+        main(["synth", "--style", "igloo", "--seed", "1", "--out", str(tmp_path / "x")])
