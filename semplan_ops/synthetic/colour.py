@@ -17,9 +17,6 @@ from shapely.affinity import translate
 # Face parts, used for colouring only.
 P_GROUND, P_WATER, P_TREE, P_WALL, P_ROOF, P_CAR = range(6)
 
-#: Ground materials a paved area can have.
-PAVED_MATERIALS: tuple[str, ...] = ("asphalt", "paving", "gravel")
-
 
 def _rgb(*rows) -> np.ndarray:
     return np.array(rows, dtype=np.float64)
@@ -103,7 +100,8 @@ def random_palette(rng: np.random.Generator) -> Palette:
         grass=jitter([0.30, 0.46, 0.20], 0.06), asphalt=jitter([0.30, 0.30, 0.32] if rng.uniform() < 0.5
                                                                else [0.44, 0.44, 0.45], 0.03),
         paving=jitter([0.60, 0.55, 0.50], 0.06), gravel=jitter([0.64, 0.61, 0.55], 0.05),
-        sun=sun, foliage=tuple(float(x) for x in foliage), ambient=float(rng.uniform(0.45, 0.8)), shadow=float(rng.uniform(0.45, 0.9)),
+        sun=sun, foliage=tuple(float(x) for x in foliage), ambient=float(rng.uniform(0.45, 0.8)),
+        shadow=float(rng.uniform(0.45, 0.9)),
         texture=float(rng.uniform(0.5, 1.6)), noise=float(rng.uniform(0.5, 2.0)))
 
 

@@ -50,7 +50,8 @@ def generate_site(seed: int, params: SynthParams = SynthParams(), style: str | N
     return assemble(rng, params, layout, seed, looks.palette, params.style)
 
 
-def building_scene(kind: str, seed: int = 0, params: SynthParams | None = None, roof: str | None = None) -> SyntheticSite:
+def building_scene(kind: str, seed: int = 0, params: SynthParams | None = None,
+                   roof: str | None = None) -> SyntheticSite:
     """One axis-aligned building of `kind` (one of BUILDING_KINDS) centred on (0, 0) of a 60 m x 60 m
     ground patch (terrain range 0.5 m; 100 m for a hall or block), same noise model as `generate_site`.
     The building's long side runs along x; its true surface is `site.buildings[0].surface`. `roof`

@@ -27,7 +27,7 @@ from semplan_ops.core.params import SynthParams
 from semplan_ops.synthetic.buildings import Extrusion
 from semplan_ops.synthetic.colour import (P_CAR, P_GROUND, P_ROOF, P_TREE, P_WALL, P_WATER, Palette,
                                           cast_shadows, face_colors)
-from semplan_ops.synthetic.vegetation import Tree, canopy as tree_canopy, crown_height
+from semplan_ops.synthetic.vegetation import TREE_COLOR, Tree, canopy as tree_canopy, crown_height
 from semplan_ops.synthetic.water import WATER_COLORS, WaterBody
 
 # Grid points closer than this many sample spacings to an outline or crease are removed, which makes
@@ -37,7 +37,6 @@ _CLEAR = 0.6
 _JITTER = 0.2
 # A vertex raised more than this by a canopy makes its faces vegetation, m.
 CANOPY_LABEL_M = 0.5
-_TREE = np.array([0.20, 0.33, 0.14])
 
 
 @dataclass(frozen=True)
@@ -301,7 +300,7 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
     g_label = np.where(wet, WATER, np.where(veg, VEGETATION, GROUND))
     g_part = np.where(wet, P_WATER, np.where(veg, P_TREE, P_GROUND))
     face_owner = owner[g_tri][np.arange(len(g_tri)), canopy[g_tri].argmax(axis=1)]
-    tints = np.array([t.tint for t in trees] + [tuple(_TREE)], dtype=np.float64)
+    tints = np.array([t.tint for t in trees] + [tuple(TREE_COLOR)], dtype=np.float64)
     g_color = tints[face_owner]
     if layout.waters:
         body = water_of[g_tri[:, 0]]
@@ -341,9 +340,10 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
         r_true = base_z + ext.eave_h + ext.roof_offset(r_uv)
         r_z = r_true.copy()
         r_z[:m] = top
+        r_owner = np.full(len(r_uv), -1, dtype=np.int64)
         if crowns is not None and crowns.intersects(ext.footprint):
             # A crown reaching over the roof: the sheet follows the crown where it is above the roof.
-            h, _ = crown_height(trees, r_xy[m:])
+            h, r_owner[m:] = crown_height(trees, r_xy[m:])
             h = np.where(h > 0, np.maximum(h + rng.normal(0, 0.35, len(h)) * np.minimum(h, 1.0), 0.0), 0.0)
             r_z[m:] = np.maximum(r_true[m:], terrain(r_xy[m:]) + h)
         roof_base = bld.add_vertices(np.column_stack([r_xy, r_z]))
@@ -385,7 +385,8 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
             roof_veg = roof_raised[r_tri].any(axis=1)
             bld.add_faces(roof_base + r_tri, np.where(roof_veg, VEGETATION, BUILDING),
                           np.where(roof_veg, P_TREE, P_ROOF), np.where(roof_veg, -1, b_id),
-                          np.where(roof_veg, -1, roof_facet), np.where(roof_veg[:, None], _TREE, roof_col))
+                          np.where(roof_veg, -1, roof_facet),
+                          np.where(roof_veg[:, None], tints[r_owner[r_tri].max(axis=1)], roof_col))
             truths.append(_truth(ext, xy, per, base_z, roof_line, r_xy, r_true, r_tri))
         else:
             car_col = palette.cars[rng.integers(len(palette.cars))]
@@ -412,7 +413,7 @@ def assemble(rng, params: SynthParams, layout: Layout, seed: int, palette: Palet
         part = np.where(wall_veg, P_TREE, part).astype(np.int8)
         face_building = np.where(wall_veg, -1, face_building)
         face_facet = np.where(wall_veg, -1, face_facet)
-        base_color = np.where(wall_veg[:, None], _TREE, base_color)
+        base_color = np.where(wall_veg[:, None], TREE_COLOR, base_color)
         faces, labels, part, face_building, face_facet, base_color = (
             a[ok] for a in (faces, labels, part, face_building, face_facet, base_color))
         used = np.unique(faces)

@@ -35,7 +35,8 @@ class Variety:
 
 def variety(seed: int, params: SynthParams) -> tuple[SynthParams, Variety]:
     """(params to build with, looks). Without `params.randomise`: params unchanged, the default palette
-    and dome crowns. With it: mesh resolution 0.5-2 m edges (log-uniform), vertex noise 0-8 cm (at most 10 % of the edge), colour
+    and dome crowns. With it: mesh resolution 0.5-2 m edges (log-uniform), vertex noise 0-8 cm (at most 10 % of
+    the edge), colour
     noise 0.02-0.08, terrain range 0.5-8 m (the riverside rise 10-30 m), a random palette (roofs, facades,
     ground materials, sun, wall shading, shadows, texture) and a random mix of crown shapes."""
     if not params.randomise:

@@ -10,7 +10,8 @@ from shapely.geometry import Point, box
 #: Crown shapes: "dome" (a broadleaf: a dome on a skirt), "cone" (a conifer), "flat" (an umbrella crown).
 TREE_SHAPES: tuple[str, ...] = ("dome", "cone", "flat")
 
-_TREE = np.array([0.20, 0.33, 0.14])
+#: Base crown colour (RGB in [0, 1]); each tree gets a tint around it.
+TREE_COLOR = np.array([0.20, 0.33, 0.14])
 
 #: Crowns reach at most this many radii from the trunk (the lobes of the outline).
 CROWN_REACH = 1.35
@@ -35,7 +36,7 @@ class Tree:
 
 def make_tree(rng, center, radius: float, height: float, shape: str = "dome") -> Tree:
     """A tree at `center` with a random tint and lobed outline (draws 3 tint offsets, then 3 phases)."""
-    tint = tuple(_TREE + rng.normal(0, 0.035, 3))
+    tint = tuple(TREE_COLOR + rng.normal(0, 0.035, 3))
     phases = tuple(rng.uniform(0, 2 * np.pi, 3))
     return Tree((float(center[0]), float(center[1])), float(radius), float(height), phases, tint, shape)
 
@@ -60,7 +61,7 @@ def place_trees(rng, n_trees: int, half: float, buildings, waters, roads, cars,
             crown = Point(c).buffer(radius * CROWN_REACH)
             if site_inner.contains(crown) and all(crown.distance(f) > 3.0 for f in fps) and \
                     all(crown.distance(o) > m for o, m in zip(others, clear)):
-                tint = tuple(_TREE + rng.normal(0, 0.035, 3))
+                tint = tuple(TREE_COLOR + rng.normal(0, 0.035, 3))
                 shape = shapes[0] if len(shapes) == 1 else shapes[int(rng.integers(len(shapes)))]
                 if shape == "cone":
                     radius = radius * 0.7

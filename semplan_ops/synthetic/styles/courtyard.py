@@ -43,7 +43,8 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
 
     def ok(h):
         fp = h.footprint
-        return fits(fp, inner, [b.footprint for b in buildings[1:]], 4.0) and 4.0 <= fp.distance(block.footprint) <= 12.0
+        others = [b.footprint for b in buildings[1:]]
+        return fits(fp, inner, others, 4.0) and 4.0 <= fp.distance(block.footprint) <= 12.0
 
     for _ in range(N_HOUSES):
         h = place(rng, propose, ok, 400)

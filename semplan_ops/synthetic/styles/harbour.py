@@ -67,7 +67,8 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
         s = rng.uniform(s0 + 20.0, half - 10.0)
         t = rng.uniform(-half, half)
         return make_building("slab", rng, s * seaward + t * across, angle + math.pi / 2 * rng.integers(2))
-    slab = place(rng, propose_slab, lambda b: fits(b.footprint, inner, [o.footprint for o in buildings] + [water], 12.0), 300)
+    taken = [o.footprint for o in buildings] + [water]
+    slab = place(rng, propose_slab, lambda b: fits(b.footprint, inner, taken, 12.0), 300)
     if slab is not None:
         buildings.append(slab)
     if not buildings:

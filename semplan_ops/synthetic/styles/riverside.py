@@ -70,7 +70,8 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
                 off = extent * (2 * rng.uniform(lo, 0.85) - 1)
                 return make_building(kind, rng, t * flow + off * d, angle + rng.normal(0, 0.1))
 
-            b = place(rng, propose, lambda b: fits(b.footprint, inner, [o.footprint for o in buildings] + [water], 12.0), 300)
+            taken = [o.footprint for o in buildings] + [water]
+            b = place(rng, propose, lambda b: fits(b.footprint, inner, taken, 12.0), 300)
             if b is not None:
                 buildings.append(b)
     if not buildings:
@@ -82,7 +83,8 @@ def layout(rng, params: SynthParams, half: float, variety) -> Layout:
     cars = place_cars(rng, min(params.n_cars, 4), roads, buildings, half)
     regular = place_trees(rng, params.n_trees, half, buildings, [water], roads, cars, variety.tree_shapes)
     waters = [WaterBody(water, "river", variety.water_colour("brown"), bank=5.0)]
-    dropped = count_dropped(sheds=(n_sheds, n_sheds_placed), hillside_buildings=(wanted_up, len(buildings) - n_sheds_placed),
+    dropped = count_dropped(sheds=(n_sheds, n_sheds_placed),
+                            hillside_buildings=(wanted_up, len(buildings) - n_sheds_placed),
                             overhanging_trees=(2, len(over)), road=(1, len(roads)),
                             cars=(min(params.n_cars, 4), len(cars)), trees=(params.n_trees, len(regular)))
     return Layout(half, terrain, buildings, waters, roads, cars, over + regular, dropped=dropped)
