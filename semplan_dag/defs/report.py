@@ -15,7 +15,7 @@ from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
-from semplan_ops.evaluation.completeness import completeness_html, plan_completeness
+from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
@@ -168,6 +168,12 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
         compared[kind] = combine_figures(baselines[f"baseline_{kind}_coverage"],
                                          evaluate_route(flight.tables["route"], flight.attrs["summary"], raycaster, collider))
     comparison = compare(plan, compared)
+    # the paper's distance-proportional energy (§3.6), the same model for every plan
+    paper = EnergyModel.from_params(params.route)
+    comparison["paper_energy_wh"] = float(paper.paper_energy_j(plan["path_length_m"]) / 3600.0)
+    for kind, figures in compared.items():
+        comparison["baselines"][kind]["figures"]["paper_energy_wh"] = float(
+            paper.paper_energy_j(figures["path_length_m"]) / 3600.0)
     comparison["comparison_lines"].append(
         f"note: oblique coverage is scored with d_max = {params.viewpoints.d_max_factor:g} x its "
         f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "
@@ -182,8 +188,7 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route,
                        site_name=context.partition_key, home=energy_graph["home"],
                        georef=LocalGeoref.from_site(params.site, mesh.origin), speed_m_s=params.route.speed_m_s,
-                       photo_stop_s=params.route.photo_stop_s)
-    html = html.replace("</body>", completeness_html(report) + "</body>", 1)
+                       photo_stop_s=params.route.photo_stop_s, completeness=report, origin=mesh.origin)
     png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"

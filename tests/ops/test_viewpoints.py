@@ -232,7 +232,7 @@ def test_bad_parameters_rejected_before_work():
 
 def test_class_keys_are_the_per_class_fields():
     changed = ViewpointParams(vegetation_multiplier=4.0)
-    assert ViewpointParams.class_keys("vegetation") == ("vegetation_multiplier",)
+    assert ViewpointParams.class_keys("vegetation") == ("vegetation_multiplier", "vegetation_sweep_forward_overlap")
     assert changed.class_distance("vegetation") == 60.0 and changed.class_distance("ground") == 30.0
     for cls in ("building", "ground", "water", "vegetation"):
         assert all(hasattr(changed, k) for k in ViewpointParams.class_keys(cls))
