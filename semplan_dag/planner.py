@@ -198,7 +198,7 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
             if batch and run.success:
                 # a check already evaluated in this pass (and passed, or the pass would have stopped) is
                 # not run again for a later wave: each check runs, and prints, once per plan
-                checks = guarding_checks(graph, batch) - run.checked
+                checks = guarding_checks(graph, batch, instance, site.name if partitioned else None) - run.checked
                 _materialize(defs, instance, batch, site.name if partitioned else None, run, progress, checks)
         # only what was waiting and what depends on this wave can have changed status
         rest = (pending.keys() - set(wave)) | descendants(graph, wave)
@@ -207,16 +207,36 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
     return run
 
 
-def guarding_checks(graph, keys: Sequence[dg.AssetKey]) -> set:
+def guarding_checks(graph, keys: Sequence[dg.AssetKey], instance: dg.DagsterInstance | None = None,
+                    partition: str | None = None) -> set:
     """Checks to run with `keys`: their own, plus the blocking checks of parents that are not re-run,
-    so a mission is never written past a failed check because only the mission was missing."""
+    so a mission is never written past a failed check because only the mission was missing. With an
+    instance, a parent's check that already passed on the parent's current materialization (of
+    `partition`) is not run again."""
     selected = set(keys)
     checks = {c for k in selected for c in graph.get(k).check_keys}
     for key in selected:
         for parent in graph.get(key).parent_keys - selected:
             if graph.has(parent):
-                checks |= {c for c in graph.get(parent).check_keys if graph.get_check_spec(c).blocking}
+                checks |= {c for c in graph.get(parent).check_keys if graph.get_check_spec(c).blocking
+                           and not (instance is not None and _passed_on_latest(instance, c, partition))}
     return checks
+
+
+def _passed_on_latest(instance: dg.DagsterInstance, check, partition: str | None) -> bool:
+    """Whether the latest evaluation of `check` for `partition` passed and was made on the latest
+    materialization of the asset it checks."""
+    from dagster._core.event_api import PartitionKeyFilter
+    from dagster._core.storage.asset_check_execution_record import AssetCheckExecutionRecordStatus
+
+    latest = instance.event_log_storage.get_latest_asset_check_execution_by_key(
+        [check], partition_filter=PartitionKeyFilter(key=partition)).get(check)
+    if latest is None or latest.status != AssetCheckExecutionRecordStatus.SUCCEEDED or latest.evaluation is None:
+        return False
+    target = latest.evaluation.target_materialization_data
+    done = instance.fetch_materializations(
+        dg.AssetRecordsFilter(asset_key=check.asset_key, asset_partitions=[partition] if partition else None), limit=1)
+    return target is not None and bool(done.records) and done.records[0].storage_id == target.storage_id
 
 
 def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks) -> None:
