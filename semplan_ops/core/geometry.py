@@ -138,7 +138,8 @@ def unit_normals(normals, where: str) -> np.ndarray:
     n = np.asarray(normals, dtype=np.float64)
     if n.shape[-1:] != (3,) or n.ndim > 2:
         raise InputError(f"{where}: normals must have shape (3,) or (K, 3), got {n.shape}")
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    # a single normal: numpy's plain 2-norm (sqrt of the dot product), as callers always computed it
+    norm = np.linalg.norm(n) if n.ndim == 1 else np.linalg.norm(n, axis=-1, keepdims=True)
     bad = ~np.isfinite(n).all(axis=-1, keepdims=True) | ~(norm >= 1e-9)
     if bad.any():
         first = n.reshape(-1, 3)[int(np.flatnonzero(bad.ravel())[0])]

@@ -241,11 +241,12 @@ def pair_contribution(sample, normal, p1, p2, d_max, k1=K1, alpha1=ALPHA1, k3=K3
                          np.asarray(p2, dtype=np.float64), float(d_max), k1, alpha1, k3, alpha3))
 
 
-def _check_visible(visible, n_s: int, n_v: int) -> sp.csr_matrix:
+def _check_visible(visible, n_s: int, n_v: int, sort: bool = True) -> sp.csr_matrix:
     vis = sp.csr_matrix(visible)
     if vis.shape != (n_s, n_v):
         raise InputError(f"visible: expected shape ({n_s}, {n_v}) (samples x views), got {vis.shape}")
-    vis.sort_indices()
+    if sort:
+        vis.sort_indices()
     return vis
 
 
@@ -270,14 +271,15 @@ class ViewGains:
     """Repeated gain queries for a greedy view selection: the inputs are checked and converted once.
 
     samples (S, 3) m, unit normals (S, 3), view positions (V, 3) m, visible (S, V) sparse bool
-    (`visibility`), d_max scalar or (S,) m; Smith et al. constants as in `reconstructability`.
+    (`visibility`), d_max scalar or (S,) m; Smith et al. constants as in `reconstructability`. The
+    gains sum over each sample's views in the order `visible` stores them (it is not re-sorted).
     """
 
     def __init__(self, samples, normals, positions, visible, d_max, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3):
         self.samples = _as_points("samples", samples)
         self.normals = _as_points("normals", normals, len(self.samples))
         self.positions = _as_points("positions", positions)
-        self.visible = _check_visible(visible, len(self.samples), len(self.positions))
+        self.visible = _check_visible(visible, len(self.samples), len(self.positions), sort=False)
         self._indptr = self.visible.indptr.astype(np.int64)
         self._indices = self.visible.indices.astype(np.int64)
         self.d_max = _broadcast_dmax(d_max, len(self.samples))
@@ -299,7 +301,8 @@ def reconstructability_gain(view: int, samples, normals, positions, visible: sp.
     `visible` (S, V) CSR bool, `selected` (V,) bool, d_max scalar or (S,) m; `rows` optionally restricts
     the samples. Returns (sample indices (k,), gains (k,)).
     """
-    gains = ViewGains(samples, normals, positions, visible, d_max, k1, alpha1, k3, alpha3)
+    vis = _check_visible(visible, np.shape(samples)[0], np.shape(positions)[0])
+    gains = ViewGains(samples, normals, positions, vis, d_max, k1, alpha1, k3, alpha3)
     if rows is None:
         rows = np.flatnonzero(gains.visible[:, view].toarray().ravel())
     rows = np.asarray(rows, dtype=np.int64)
