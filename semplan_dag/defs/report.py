@@ -168,6 +168,12 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
         compared[kind] = combine_figures(baselines[f"baseline_{kind}_coverage"],
                                          evaluate_route(flight.tables["route"], flight.attrs["summary"], raycaster, collider))
     comparison = compare(plan, compared)
+    # the paper's distance-proportional energy (§3.6), the same model for every plan
+    paper = EnergyModel.from_params(params.route)
+    comparison["paper_energy_wh"] = float(paper.paper_energy_j(plan["path_length_m"]) / 3600.0)
+    for kind, figures in compared.items():
+        comparison["baselines"][kind]["figures"]["paper_energy_wh"] = float(
+            paper.paper_energy_j(figures["path_length_m"]) / 3600.0)
     comparison["comparison_lines"].append(
         f"note: oblique coverage is scored with d_max = {params.viewpoints.d_max_factor:g} x its "
         f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "

@@ -46,6 +46,8 @@ from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, 
 
 #: Lines beyond ceil(W / s) (the strips.surface_strips rule: the outer lines lie up to s/2 outside).
 _EXTRA_LINES = 1
+#: Regions are simplified by the closing radius over this.
+_SIMPLIFY_FRACTION = 10.0
 #: Candidate sweep directions taken from the convex hull: its longest edges, at most this many.
 _HULL_DIRECTIONS = 12
 
@@ -62,7 +64,8 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     """Coverage regions of XY polygons (shapely, N) with mean heights (N,) m.
 
     Polygons within gap_m of each other whose heights differ by at most band_m are connected; each
-    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in).
+    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in),
+    simplified by a tenth of that.
     Returns (regions: list of shapely (Multi)Polygon, member (N,) int64 region index of each polygon).
     """
     polys = np.asarray(polygons, dtype=object)
@@ -80,7 +83,10 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     for r in range(int(member.max()) + 1):
         union = shapely.union_all(polys[member == r])
         closed = shapely.buffer(shapely.buffer(union, half, join_style="mitre"), -half, join_style="mitre")
-        regions.append(shapely.make_valid(closed) if not closed.is_empty else union)
+        region = closed if not closed.is_empty else union
+        # a tenth of the closing radius (~0.5-0.8 m) keeps the outline and drops the vertices of the
+        # discs and mitred corners that only slow the clipping down
+        regions.append(shapely.make_valid(shapely.simplify(region, half / _SIMPLIFY_FRACTION)))
     return regions, member.astype(np.int64)
 
 
@@ -201,7 +207,8 @@ def region_sweeps(region, distance_m: float, height, camera: CameraParams = Came
 def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointParams = ViewpointParams(),
                      camera: CameraParams = CameraParams()) -> pd.DataFrame:
     """Viewpoint table (VIEW_COLUMNS) of one class: its near-horizontal surface targets as sweeps (when
-    cls is in params.sweep_classes), everything else of the class by `strips.class_viewpoints`.
+    cls is in params.sweep_classes) at the class's sweep forward overlap
+    (`ViewpointParams.sweep_forward_overlap`), everything else of the class by `strips.class_viewpoints`.
 
     targets: the photo_targets table (LOCAL m); shell: the `DSMShell` (terrain heights). Sweep views
     carry target_id of the polygon nearest their sample, building_id -1, kind "surface". view_id and
@@ -221,7 +228,8 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     if np.any(~np.isfinite(norm) | (norm < 1e-9)):
         raise InputError("photo targets: a normal is zero or not finite; targets need a unit normal")
     slope = np.degrees(np.arccos(np.clip(n[:, 2] / norm, -1.0, 1.0)))
-    strip_sp, sample_sp = strip_spacings(d, camera, params.forward_overlap, params.side_overlap)
+    forward = params.sweep_forward_overlap(cls)
+    strip_sp, sample_sp = strip_spacings(d, camera, forward, params.side_overlap)
     of_class = (targets["class"] == cls).to_numpy()
     surface = of_class & (targets["kind"] == "surface").to_numpy()
     flat = surface & (slope <= params.sweep_max_slope_deg)
@@ -248,7 +256,7 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     tree = shapely.STRtree(polys) if len(polys) else None
     height = terrain_height(shell, polys, sample_sp / 2) if len(polys) else None
     for region in regions:
-        res = region_sweeps(region, d, height, camera, params.forward_overlap, params.side_overlap)
+        res = region_sweeps(region, d, height, camera, forward, params.side_overlap)
         m = len(res["samples"])
         if m == 0:
             continue
