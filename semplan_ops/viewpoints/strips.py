@@ -132,6 +132,25 @@ def _swept_across(poly, half: float):
     return shapely.union_all(pieces)
 
 
+def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pieces of the flight lines a = a_lines (k,) (along t) over a 2D polygon `rot` given in (a, t)
+    coordinates, m: each line is clipped to the polygon swept by +-spacing/2 across (`_swept_across`).
+    Returns (line (P,) index into a_lines, t0 (P,), t1 (P,)) of the pieces, sorted by line then t0."""
+    _, tmin, _, tmax = rot.bounds
+    k = len(a_lines)
+    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
+                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
+    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, spacing / 2)),
+                                        return_index=True)
+    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
+    parts, line_idx = parts[keep], line_idx[keep]
+    if len(parts) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+    b = shapely.bounds(parts)
+    srt = np.lexsort((b[:, 1], line_idx))
+    return line_idx[srt], b[srt, 1], b[srt, 3]
+
+
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
                    forward_overlap: float = 0.65, side_overlap: float = 0.5,
                    nadir_tolerance_deg: float = 5.0) -> dict:
@@ -176,17 +195,10 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
     k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
-    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
-                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
-    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_sp / 2)),
-                                        return_index=True)
-    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
-    parts, line_idx = parts[keep], line_idx[keep]
-    if len(parts) == 0:
+    li, t0, t1 = line_pieces(rot, a_lines, strip_sp)
+    if len(li) == 0:
         return out
-    b = shapely.bounds(parts)
-    srt = np.lexsort((b[:, 1], line_idx))
-    a_piece, t0, t1 = a_lines[line_idx[srt]], b[srt, 1], b[srt, 3]
+    a_piece = a_lines[li]
     piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
     t3 = t2[0] * e1 + t2[1] * e2
     a3 = a2[0] * e1 + a2[1] * e2

@@ -41,7 +41,7 @@ from scipy.sparse.csgraph import connected_components
 from semplan_ops.core.errors import InputError
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.camera import gsd_from_distance
-from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, _swept_across,
+from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, line_pieces,
                                            VIEW_COLUMNS, class_viewpoints, strip_capture, strip_spacings)
 
 #: Lines beyond ceil(W / s) (the strips.surface_strips rule: the outer lines lie up to s/2 outside).
@@ -100,21 +100,13 @@ def sweep_lines(region, heading: np.ndarray, strip_spacing: float, merge_gap: fl
     t2 = np.asarray(heading, dtype=np.float64) / np.linalg.norm(heading)
     a2 = np.array([-t2[1], t2[0]])
     rot = shapely.transform(region, lambda c: np.stack([c @ a2, c @ t2], axis=1))
-    amin, tmin, amax, tmax = rot.bounds
+    amin, _, amax, _ = rot.bounds
     width = amax - amin
     k = int(np.ceil(width / strip_spacing - _CEIL_EPS)) + _EXTRA_LINES
     a_lines = amin + (width - (k - 1) * strip_spacing) / 2 + np.arange(k) * strip_spacing
-    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
-                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
-    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_spacing / 2)),
-                                        return_index=True)
-    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
-    parts, line_idx = parts[keep], line_idx[keep]
-    if len(parts) == 0:
+    li, t0, t1 = line_pieces(rot, a_lines, strip_spacing)
+    if len(li) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    b = shapely.bounds(parts)
-    srt = np.lexsort((b[:, 1], line_idx))
-    li, t0, t1 = line_idx[srt], b[srt, 1], b[srt, 3]
     # Join consecutive pieces of one line separated by less than merge_gap.
     new = np.r_[True, (li[1:] != li[:-1]) | (t0[1:] - t1[:-1] >= merge_gap)]
     g_t0 = t0[new]
