@@ -39,7 +39,8 @@ ROOF_OF_KIND: dict[str, str] = {
 @dataclass(frozen=True)
 class Extrusion:
     """A footprint extruded to a roof (a building or a car). local: (k,2) CCW outer outline, not closed;
-    holes: CW inner outlines (a yard); eave_h / ridge_h above the base, m; dome_r: dome radius, m."""
+    holes: CW inner outlines (a yard: one rectangle centred in the block, so a hipped ring roof has wings of
+    one width); eave_h / ridge_h above the base, m; dome_r: dome radius, m."""
 
     kind: str
     roof: str
@@ -121,8 +122,8 @@ class Extrusion:
         d = np.column_stack(d)
         dist, facet = d.min(axis=1), d.argmin(axis=1).astype(np.int64)
         if self.holes:
-            # Around a convex yard the roof rises with the mitred distance from the yard: the largest
-            # signed distance beyond one of its edges (top, bottom, right, left).
+            # Around the yard (a rectangle centred in the block, wings of one width) the roof rises with the
+            # mitred distance from the yard: the largest signed distance beyond one of its edges.
             hx, hy = np.abs(self.holes[0][:, 0]).max(), np.abs(self.holes[0][:, 1]).max()
             e = np.column_stack([uv[:, 1] - hy, -hy - uv[:, 1], uv[:, 0] - hx, -hx - uv[:, 0]])
             e_dist, e_facet = e.max(axis=1), 4 + e.argmax(axis=1)
