@@ -7,6 +7,7 @@ the file flies as planned) and the figures it measured. Used by the tests and by
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -31,10 +32,15 @@ _KML = "{http://www.opengis.net/kml/2.2}"
 def _local_xy(lat, lon, lat0: float, lon0: float) -> np.ndarray:
     """(N, 2) metres east/north of (lat0, lon0) on the WGS84 ellipsoid (azimuthal equidistant: true
     ground distances within mm over a site)."""
-    aeqd = pyproj.Transformer.from_crs("EPSG:4326", pyproj.CRS.from_proj4(
-        f"+proj=aeqd +lat_0={float(lat0)!r} +lon_0={float(lon0)!r} +ellps=WGS84 +units=m"), always_xy=True)
-    x, y = aeqd.transform(np.asarray(lon, dtype=np.float64), np.asarray(lat, dtype=np.float64))
+    x, y = _aeqd(float(lat0), float(lon0)).transform(np.asarray(lon, dtype=np.float64),
+                                                     np.asarray(lat, dtype=np.float64))
     return np.column_stack([x, y])
+
+
+@functools.lru_cache(maxsize=64)
+def _aeqd(lat0: float, lon0: float) -> pyproj.Transformer:
+    return pyproj.Transformer.from_crs("EPSG:4326", pyproj.CRS.from_proj4(
+        f"+proj=aeqd +lat_0={lat0!r} +lon_0={lon0!r} +ellps=WGS84 +units=m"), always_xy=True)
 
 
 def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, fence_margin_m: float | None
