@@ -7,7 +7,7 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
-from semplan_dag.defs.common import site_asset, table_preview, versioned
+from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.route.aco import solve_route
 from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph, check_home
@@ -48,8 +48,8 @@ def aco_route(context: dg.AssetExecutionContext, sites: SiteStore, energy_graph:
     per_sortie = table.groupby("sortie").agg(rows=("order", "size"), photos=("view_id", lambda v: int((v >= 0).sum())),
                                              energy_wh=("leg_energy_j", lambda e: float(e.sum()) / 3600.0))
     per_sortie["battery_pct"] = 100.0 * per_sortie["energy_wh"] / params.battery_wh
+    per_sortie["usable_battery_pct"] = 100.0 * per_sortie["energy_wh"] * 3600.0 / params.usable_battery_j
     return versioned(table, solver=tour.solver, solver_seconds=float(tour.seconds), iterations=int(tour.iterations),
                      tour_energy_wh=float(tour.energy_j / 3600.0),
                      per_sortie=dg.MetadataValue.md(per_sortie.round(2).reset_index().to_markdown(index=False)),
-                     preview=table_preview(table),
                      **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
