@@ -24,7 +24,8 @@ from semplan_ops.evaluation.evaluate import compare, evaluate_plan, surface_samp
 from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, SafetyParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
-from semplan_ops.evaluation.report import report_figures_png, report_html, report_json
+from semplan_ops.evaluation.report import report_figures_png, report_json
+from semplan_ops.evaluation.report_html import report_html
 from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, route_table
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
 

@@ -1,7 +1,7 @@
 """Re-planning speed (issue 18): wall time of `semplan plan` (a fresh process, as a user runs it) after
 each kind of change, beside a plan with nothing changed, median of --runs, and the assets each ran.
 
-Kinds of change: [route] speed_m_s, [mission] geofence_margin_m, [viewpoints] vegetation_multiplier
+Kinds of change: [route] speed_m_s, [mission] fence_margin_m, [viewpoints] vegetation_multiplier
 (a class multiplier), [segmentation] tau_d, and the mesh itself (one vertex moved 5 cm up). Each run
 of a kind sets a new value (so every run re-plans); the no-change plan follows each changed plan.
 The site (default: the bundled demo) is copied to a temporary folder with its own Dagster instance
@@ -33,7 +33,7 @@ STEP = re.compile(r"^  (\S+)\s+([0-9.]+) s  (ok|FAILED)$")
 #: kind -> (section, key, values of successive runs)
 PARAM_CHANGES = {
     "route": ("route", "speed_m_s", (5.5, 6.0, 6.5, 7.0, 4.5)),
-    "mission": ("mission", "geofence_margin_m", (25.0, 30.0, 35.0, 40.0, 45.0)),
+    "mission": ("mission", "fence_margin_m", (25.0, 30.0, 35.0, 40.0, 45.0)),
     "class": ("viewpoints", "vegetation_multiplier", (2.5, 3.5, 4.0, 2.8, 3.2)),
     "segmentation": ("segmentation", "tau_d", (0.35, 0.4, 0.45, 0.3, 0.5)),
 }

@@ -19,7 +19,8 @@ from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
-from semplan_ops.evaluation.report import report_figures_png, report_html, report_json, report_markdown
+from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
+from semplan_ops.evaluation.report_html import report_html
 from semplan_ops.core.params import RouteParams
 from semplan_ops.route.energy import EnergyModel, check_home
 from semplan_ops.route.sorties import home_point, route_summary, route_views
@@ -137,7 +138,8 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
 
 
 @site_asset(group="report", params=("report", "route", "site", "viewpoints"),
-            ops=("evaluation.evaluate", "evaluation.report", "evaluation.completeness"),
+            ops=("evaluation.evaluate", "evaluation.report", "evaluation.report_html", "evaluation.report_template",
+                 "evaluation.completeness"),
             ins={**{f"baseline_{k}_coverage": dg.AssetIn() for k in BASELINE_KINDS},
                  **{f"baseline_{k}_route": dg.AssetIn() for k in BASELINE_KINDS}},
             description="The plan measured against both baselines with one evaluator (coverage by "

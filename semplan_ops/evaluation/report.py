@@ -1,11 +1,9 @@
-"""Plan report: `report.json` content, a self-contained `report.html`, a PNG figure and a markdown
-table for the Dagster UI (DESIGN.md output folder).
+"""Plan report: `report.json` content, the comparison table, the plotly figures of `report_html`, a PNG
+figure and a markdown table for the Dagster UI (DESIGN.md output folder).
 
 Inputs are the `evaluate.evaluate_plan` dict of the plan and the `evaluate.compare` dict against the
 baselines (which repeats the baselines' figures), plus, for the maps, the mesh, the views and the route
-table in LOCAL coordinates. The HTML inlines plotly.js (offline bundle) and all data: no network.
-It marks script errors on <html data-report-errors="..."> and sets data-report-ready="1" once every
-figure is drawn, so a headless browser can check it (bench/report_screenshot.py).
+table in LOCAL coordinates. report.html itself is `evaluation.report_html` (jinja2).
 """
 
 from __future__ import annotations
@@ -13,17 +11,14 @@ from __future__ import annotations
 import io
 import json
 
-import jinja2
 import numpy as np
 import open3d as o3d
 import pandas as pd
 import plotly.graph_objects as go
-import plotly.offline
 # A bare Figure renders with Agg and leaves pyplot's global backend alone.
 from matplotlib.figure import Figure
 
 from semplan_ops.core.labels import CLASS_COLORS, CLASS_NAMES, PHOTO_CLASSES
-from semplan_ops.mission.registry import CONTRACT_FILES
 
 #: report.json keys (DESIGN.md), in order, before "comparison".
 REPORT_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_length_m", "images_by_class",
@@ -188,20 +183,7 @@ def _photo_views(views: pd.DataFrame, route: pd.DataFrame) -> pd.DataFrame:
     return views[views["view_id"].isin(ids)]
 
 
-def _open_patches_local(completeness: dict | None, origin) -> pd.DataFrame | None:
-    """Open patches of closure's report fields (input frame) as LOCAL x, y with their reason, or None."""
-    closure = (completeness or {}).get("closure")
-    rows = closure.get("open_patches") if isinstance(closure, dict) else None
-    if origin is None or not rows:
-        return None
-    df = pd.DataFrame(rows)
-    if not {"x", "y"} <= set(df.columns):
-        return None
-    o = np.asarray(origin, dtype=np.float64)
-    return df.assign(x=df["x"] - o[0], y=df["y"] - o[1])
-
-
-def _map_figure(vertices, faces, face_labels, views, route, home=None, patches=None) -> go.Figure:
+def map_figure(vertices, faces, face_labels, views, route, home=None, patches=None) -> go.Figure:
     grid, x0, y0, cell = class_map(vertices, faces, face_labels)
     codes = sorted(CLASS_COLORS)
     # Discrete colour scale: code k maps to the band [k, k+1) / n; empty cells white.
@@ -239,7 +221,7 @@ def _map_figure(vertices, faces, face_labels, views, route, home=None, patches=N
     return fig
 
 
-def _scene_figure(vertices, faces, face_labels, views, route, max_faces: int) -> go.Figure:
+def scene_figure(vertices, faces, face_labels, views, route, max_faces: int) -> go.Figure:
     v, f, lab = decimate_by_class(vertices, faces, face_labels, max_faces)
     colors = [_CLASS_HEX[CLASS_NAMES.get(int(c), "unclassified")] for c in lab]
     fig = go.Figure()
@@ -259,7 +241,7 @@ def _scene_figure(vertices, faces, face_labels, views, route, max_faces: int) ->
     return fig
 
 
-def _bar_figures(evaluation: dict, comparison: dict) -> tuple[go.Figure, go.Figure]:
+def bar_figures(evaluation: dict, comparison: dict) -> tuple[go.Figure, go.Figure]:
     plans = _plans(evaluation, comparison)
     classes = _classes(evaluation)
     cov, gsd = go.Figure(), go.Figure()
@@ -276,211 +258,7 @@ def _bar_figures(evaluation: dict, comparison: dict) -> tuple[go.Figure, go.Figu
     return cov, gsd
 
 
-_HEAD_SCRIPT = """<script>
-(function () {
-  var errors = [];
-  function mark(msg) {
-    errors.push(String(msg));
-    document.documentElement.setAttribute('data-report-errors', errors.join(' | '));
-  }
-  window.addEventListener('error', function (e) { mark(e.message || e); });
-  window.addEventListener('unhandledrejection', function (e) { mark(e.reason); });
-})();
-</script>"""
-
-_READY_SCRIPT = """<script>
-Promise.all(Array.prototype.map.call(document.querySelectorAll('.plotly-graph-div'), function (d) {
-  return d._fullLayout ? Promise.resolve() : new Promise(function (r) { d.on('plotly_afterplot', r); });
-})).then(function () { document.documentElement.setAttribute('data-report-ready', '1'); });
-</script>"""
-
-_STYLE = """<style>
-body { font-family: sans-serif; margin: 16px; color: #222; }
-table { border-collapse: collapse; margin: 8px 0 24px; }
-th, td { border: 1px solid #bbb; padding: 3px 8px; text-align: right; }
-td:first-child, th:first-child { text-align: left; }
-th { background: #eee; }
-td.ok { color: #070; } td.missed { color: #b00; font-weight: bold; }
-.lines { font-family: monospace; white-space: pre; background: #f6f6f6; padding: 8px; }
-</style>"""
-
-
-_TEMPLATE = jinja2.Environment(autoescape=True, undefined=jinja2.StrictUndefined).from_string("""\
-<!DOCTYPE html>
-<html lang="en">
-<head>
-<meta charset="utf-8">
-<title>{{ title }}</title>
-{{ head_script | safe }}
-{{ style | safe }}
-<script>{{ plotly_js | safe }}</script>
-</head>
-<body>
-<h1>{{ title }}</h1>
-<p id="summary">{{ summary }}</p>
-{% if home %}<p id="home">Take-off and landing (home): {{ home.lat }}, {{ home.lon }} (WGS84 lat, lon),
-{{ home.alt }} m above sea level; LOCAL x {{ home.x }} m, y {{ home.y }} m.</p>{% endif %}
-<h2>Sorties</h2>
-<table id="sortie-table"><thead><tr>{% for h in sortie_header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
-<tbody>{% for r in sortie_rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
-<h2>Comparison with the baselines</h2>
-<table id="comparison-table"><thead><tr>{% for h in header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
-<tbody>{% for r in rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
-{% if acceptance %}<table id="acceptance-table"><thead><tr><th>target</th><th>value</th><th>limit</th><th>status</th></tr></thead>
-<tbody>{% for a in acceptance %}<tr><td>{{ a.name }}</td><td>{{ a.value }}</td><td>{{ a.limit }}</td>
-<td class="{{ 'ok' if a.ok else 'missed' }}">{{ 'met' if a.ok else 'missed' }}</td></tr>{% endfor %}</tbody></table>{% endif %}
-<div class="lines">{{ lines }}</div>
-{% for section in extra %}<h2>{{ section.title }}</h2>
-<table class="extra"><thead><tr>{% for h in section.header %}<th>{{ h }}</th>{% endfor %}</tr></thead>
-<tbody>{% for r in section.rows %}<tr>{% for c in r %}<td>{{ c }}</td>{% endfor %}</tr>{% endfor %}</tbody></table>
-{% endfor %}
-<h2>Route map</h2>
-{{ divs["route-map"] | safe }}
-<h2>Coverage and GSD per class</h2>
-{{ divs["coverage-bars"] | safe }}
-{{ divs["gsd-bars"] | safe }}
-<h2>3D view</h2>
-{{ divs["scene-3d"] | safe }}
-<h2>Files</h2>
-<table id="file-table"><thead><tr><th>file</th><th>open with</th></tr></thead>
-<tbody>{% for name, app in files %}<tr><td>{{ name }}</td><td>{{ app }}</td></tr>{% endfor %}</tbody></table>
-{{ ready_script | safe }}
-</body>
-</html>
-""")
-
-
-def sortie_rows(evaluation: dict, route: pd.DataFrame, speed_m_s: float | None = None,
-                photo_stop_s: float = 0.0, home=None, home_wgs=None) -> tuple[list[str], list[list[str]]]:
-    """Per-sortie table for planning a field day: (header, rows of str). route: the route table (LOCAL;
-    optional `capture`: only 'stop' views hover; optional `speed_m_s`: the speed of the leg arriving at
-    each row, NaN = speed_m_s); evaluation: `evaluate_plan` dict (sortie_energy_wh, energy_wh,
-    battery_pct). Battery % of a sortie = its share of the plan's energy times the plan's battery_pct;
-    flight time = each leg (home -> rows -> home) at its speed + photo stops x photo_stop_s (s); take-off =
-    home lat, lon when home_wgs is given; home: (3,) LOCAL, m (the path then starts and ends there).
-    Missing inputs print "n/a"."""
-    energy = list(evaluation.get("sortie_energy_wh") or [])
-    total = evaluation.get("energy_wh") or 0.0
-    pct = evaluation.get("battery_pct")
-    header = ["sortie", "photos", "energy (Wh)", "battery (%)", "flight time (min)", "path (m)", "take-off"]
-    rows = []
-    for k, (s, g) in enumerate(route.groupby("sortie", sort=True)):
-        photos = g["view_id"].to_numpy() >= 0
-        stops = photos & (g["capture"].to_numpy() != "distance") if "capture" in g else photos
-        xyz = g[["x", "y", "z"]].to_numpy(np.float64)
-        start = xyz[:1] if home is None else np.asarray(home, dtype=np.float64).reshape(1, 3)
-        legs = np.linalg.norm(np.diff(np.vstack([start, xyz]), axis=0), axis=1)
-        if home is not None:
-            legs = np.r_[legs[:-1], legs[-1] + float(np.linalg.norm(xyz[-1] - start[0]))]
-        path = float(legs.sum())
-        v = g["speed_m_s"].to_numpy(np.float64) if "speed_m_s" in g else np.full(len(g), np.nan)
-        v = np.where(np.isfinite(v) & (v > 0), v, speed_m_s or np.nan)
-        e = energy[k] if k < len(energy) else None
-        share = None if e is None or not total or pct is None else e / total * pct
-        seconds = float((legs / v).sum()) + photo_stop_s * int(stops.sum())
-        minutes = seconds / 60.0 if np.isfinite(seconds) else None
-        take_off = "n/a" if home_wgs is None else f"{home_wgs[0]:.7f}, {home_wgs[1]:.7f}"
-        rows.append([str(int(s)), str(int(photos.sum())), _num(e, ".1f"), _num(share, ".0f"), _num(minutes, ".1f"),
-                     f"{path:.0f}", take_off])
-    return header, rows
-
-
-#: Columns of the completeness tables (closure's report.json fields), in order; others present are appended.
-_BUILDING_COLUMNS = ("building_id", "model", "model_reason", "footprint_m2", "height_m", "x", "y", "coverage")
-_PATCH_COLUMNS = ("patch_id", "class", "building_id", "open_area_m2", "reason", "x", "y", "z")
-
-
-def _table(title: str, records, first=()) -> dict | None:
-    """A list of dicts as a template table (None when empty): the `first` columns, then any others."""
-    if not isinstance(records, list) or not records or not all(isinstance(r, dict) for r in records):
-        return None
-    cols = [c for c in first if any(c in r for r in records)]
-    cols += [c for c in dict.fromkeys(k for r in records for k in r) if c not in cols]
-    return {"title": title, "header": cols, "rows": [[_cell(r.get(c)) for c in cols] for r in records]}
-
-
-def _extra_sections(evaluation: dict, comparison: dict, completeness: dict | None) -> list[dict]:
-    """Tables of what other stages add, rendered when present (defensively: a missing or odd-shaped field
-    is skipped): completeness = closure's report fields (`evaluation.completeness.plan_completeness`:
-    buildings with model kind and coverage, closure before -> after per class, open patches, under
-    target); energy per baseline from the comparison (energy_wh, energy_ratio, and any per-baseline
-    scalars other stages add)."""
-    c = completeness or {}
-    closure = c.get("closure") if isinstance(c.get("closure"), dict) else {}
-    out = [_table("Building models", c.get("buildings"), _BUILDING_COLUMNS)]
-    after, before, added = (closure.get(k) or {} for k in ("coverage_after", "coverage_before", "views_added"))
-    if isinstance(after, dict) and after:
-        out.append(_table("Coverage closure", [{"class": k, "coverage before": before.get(k), "coverage after": v,
-                                                "views added": (added or {}).get(k, 0)} for k, v in after.items()]))
-    out.append(_table("Open patches", closure.get("open_patches"), _PATCH_COLUMNS))
-    under = c.get("under_target")
-    if isinstance(under, list) and under:
-        out.append(_table("Under target", [{"item": str(u)} for u in under]))
-    base = comparison.get("baselines", {})
-    rows = []
-    for name, b in base.items():
-        row = {"baseline": name, "energy (Wh)": (b.get("figures") or {}).get("energy_wh"),
-               "plan / baseline energy": b.get("energy_ratio")}
-        row.update({k: v for k, v in b.items() if k.startswith("energy_") and k != "energy_ratio"
-                    and isinstance(v, (int, float))})
-        rows.append(row)
-    out.append(_table("Energy against the baselines", rows))
-    return [t for t in out if t is not None]
-
-
-def _cell(v) -> str:
-    if isinstance(v, float):
-        return format(v, ".3g")
-    if isinstance(v, (list, tuple, dict)):
-        return json.dumps(v, default=str)[:200]
-    return "n/a" if v is None else str(v)
-
-
-def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels, views: pd.DataFrame,
-                route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = 20000, *, home=None,
-                georef=None, speed_m_s: float | None = None, photo_stop_s: float = 0.0,
-                completeness: dict | None = None, origin=None) -> str:
-    """Self-contained report.html (str, rendered with jinja2): summary, take-off point in WGS84, per-sortie
-    table (id "sortie-table", `sortie_rows`), comparison table (id "comparison-table"), what other stages
-    added (`_extra_sections`), top-view route map by class and sortie with home (id "route-map"), 3D scene
-    of the decimated mesh (about max_mesh_faces faces), views and route (id "scene-3d"), coverage and GSD
-    bars per class for the plan and the baselines, and the output files with the app that opens each
-    (id "file-table"). vertices (V, 3) / faces (F, 3) / face_labels (F,) LOCAL m; views: final viewpoint
-    table; route: route table; home: (3,) LOCAL take-off point; georef: `LocalGeoref` for lat/lon;
-    speed_m_s, photo_stop_s: [route] figures for the flight times; completeness: closure's report fields
-    (buildings, closure, under_target; input frame), their patches drawn on the map when origin (3,) is
-    given."""
-    home = None if home is None else np.asarray(home, dtype=np.float64).reshape(3)
-    home_wgs = None if home is None or georef is None else tuple(float(v[0]) for v in georef.to_wgs84(home[None]))
-    patches = _open_patches_local(completeness, origin)
-    figs = [("route-map", _map_figure(vertices, faces, face_labels, views, route, home, patches)),
-            ("scene-3d", _scene_figure(vertices, faces, face_labels, views, route, max_mesh_faces))]
-    cov, gsd = _bar_figures(evaluation, comparison)
-    figs += [("coverage-bars", cov), ("gsd-bars", gsd)]
-    divs = {k: f.to_html(full_html=False, include_plotlyjs=False, div_id=k, config={"responsive": True})
-            for k, f in figs}
-    e = evaluation
-    summary = (f"{e['n_images']} images, {e['energy_wh']:.1f} Wh ({e['battery_pct']:.1f} % of one battery), "
-               f"{e['n_sorties']} sortie(s), {e['path_length_m']:.0f} m flown, minimum clearance to the mesh "
-               f"{_num(e['min_clearance_m'], '.2f')} m")
-    header, rows = comparison_rows(evaluation, comparison)
-    s_header, s_rows = sortie_rows(evaluation, route, speed_m_s, photo_stop_s, home, home_wgs)
-    acceptance = [{"name": k, "value": _num(a["value"], ".3f"), "limit": format(a["limit"], "g"), "ok": a["ok"]}
-                  for k, a in comparison.get("acceptance", {}).items()]
-    home_ctx = None if home is None else {
-        "x": f"{home[0]:.1f}", "y": f"{home[1]:.1f}",
-        "lat": "n/a" if home_wgs is None else f"{home_wgs[0]:.7f}",
-        "lon": "n/a" if home_wgs is None else f"{home_wgs[1]:.7f}",
-        "alt": "n/a" if home_wgs is None else f"{home_wgs[2]:.1f}"}
-    return _TEMPLATE.render(
-        title=f"semplan report {site_name}".strip(), head_script=_HEAD_SCRIPT, style=_STYLE,
-        plotly_js=plotly.offline.get_plotlyjs(), summary=summary, home=home_ctx, sortie_header=s_header,
-        sortie_rows=s_rows, header=header, rows=rows, acceptance=acceptance,
-        lines="\n".join(comparison.get("comparison_lines", [])), extra=_extra_sections(evaluation, comparison, completeness),
-        divs=divs, files=CONTRACT_FILES, ready_script=_READY_SCRIPT)
-
-
-def _num(v, f) -> str:
+def num(v, f) -> str:
     return "n/a" if v is None else format(v, f)
 
 

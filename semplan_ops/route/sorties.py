@@ -150,7 +150,7 @@ def home_legs(sortie: np.ndarray) -> np.ndarray:
     take-off point above it) or last (the leg lands on home). A route table (`route_table`) opens every
     sortie at the take-off point and closes it at home, so these are exactly the legs in home's column;
     everything else is en route. sortie (N,) per row, in flight order. The rows where the drone is at home
-    (mission export replaces them by return-to-launch) are the `last` rows of `sortie_ends`."""
+    (mission export replaces them by a land at home) are the `last` rows of `sortie_ends`."""
     first, last = sortie_ends(sortie)
     return first | last
 

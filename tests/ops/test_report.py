@@ -16,8 +16,9 @@ from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import SiteParams
-from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, sortie_rows, class_map, decimate_by_class, report_figures_png, report_html,
-                                report_json, report_markdown)
+from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, class_map, decimate_by_class, report_figures_png,
+                                          report_json, report_markdown)
+from semplan_ops.evaluation.report_html import report_html, sortie_rows
 
 ROOT = Path(__file__).resolve().parents[2]
 
