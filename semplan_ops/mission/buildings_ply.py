@@ -5,7 +5,9 @@ by all its faces (vertices of one building closer than `WELD_TOLERANCE_M` are on
 model is watertight as written; per face `building_id`, `polygon_id` (the model face it triangulates) and
 the building display colour and label. Each planar polygon is triangulated by ear clipping (mapbox_earcut)
 in its own plane without new vertices, so shared polygon edges stay shared. Triangles, not polygons:
-trimesh, MeshLab and CloudCompare all read triangle lists with per-face properties the same way.
+trimesh, MeshLab and CloudCompare all read triangle lists with per-face properties the same way. Written
+here rather than by trimesh's export_ply, which stores vertices as float32 (0.5 m steps at projected
+coordinates of ~7e6 m).
 """
 
 from __future__ import annotations

@@ -150,6 +150,14 @@ def distance_runs(rows: pd.DataFrame) -> np.ndarray:
     return np.where((run >= 0) & (sizes[np.maximum(run, 0)] >= 2), run, -1).astype(np.int64)
 
 
+def run_end(run: np.ndarray, i: int) -> int:
+    """Index of the last row of the distance strip run[i] (>= 0) that starts at or contains row i."""
+    j = i
+    while j + 1 < len(run) and run[j + 1] == run[i]:
+        j += 1
+    return j
+
+
 def trigger_spacing(strip: pd.DataFrame) -> tuple[float, float]:
     """(spacing, length) in m of a distance-triggered strip through its n >= 2 georeferenced rows (lat, lon,
     alt_amsl): length = the flown path through them on the WGS84 ellipsoid (what the vehicle measures; a

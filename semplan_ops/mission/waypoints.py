@@ -46,7 +46,8 @@ import pandas as pd
 from pymavlink import mavwp
 
 from semplan_ops.mission.common import (CAPTURE_COMMAND, GIMBAL_COMMAND, ML, ROI_COMMAND, TRIGGER_COMMAND,
-                                        MissionFormat, MissionPart, leg_speeds, trigger_spacing, wrap180)
+                                        MissionFormat, MissionPart, leg_speeds, run_end, trigger_spacing,
+                                        wrap180)
 
 REL = ML.MAV_FRAME_GLOBAL_RELATIVE_ALT
 CMD = ML.MAV_FRAME_MISSION
@@ -103,9 +104,7 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
                       (CMD, ML.MAV_CMD_NAV_DELAY, float(photo_stop_s - settle_s), -1.0, -1.0, -1.0, 0.0, 0.0, 0.0)]
             i += 1
             continue
-        j = i
-        while j + 1 < len(recs) and run[j + 1] == run[i]:
-            j += 1
+        j = run_end(run, i)
         spacing, _ = trigger_spacing(rows.iloc[i:j + 1])
         n_images += j - i + 1
         items += [_roi(r), _gimbal(r), _nav(r, settle_s), (CMD, TRIGGER_COMMAND, spacing, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)]

@@ -12,7 +12,7 @@ import pandas as pd
 
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.params import MissionParams
-from semplan_ops.mission.common import MissionFormat, MissionPart, leg_speeds, trigger_spacing, wrap180
+from semplan_ops.mission.common import MissionFormat, MissionPart, leg_speeds, run_end, trigger_spacing, wrap180
 
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"
 KML_NS = "http://www.opengis.net/kml/2.2"
@@ -126,9 +126,7 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
                 _stop_actions(pm, 3 * index, index, stops, params.settle_s)
             if strip_start:
                 k0 = strip_start[0]
-                k1 = k0
-                while k1 + 1 < len(recs) and run[k1 + 1] == run[k0]:
-                    k1 += 1
+                k1 = run_end(run, k0)
                 spacing, _ = trigger_spacing(rows.iloc[k0:k1 + 1])
                 _strip_actions(pm, 3 * index + 1, index, int(group_of_row[k1]), float(recs[k0].gimbal_pitch_deg),
                                spacing, int(recs[k0].strip_id), params.settle_s)
