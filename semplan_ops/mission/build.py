@@ -61,10 +61,6 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
         raise InfeasiblePlanError(f"home point must be 3 finite LOCAL coordinates (x, y, z), got {home.tolist()}")
     if not speed_m_s > 0:
         raise InfeasiblePlanError(f"speed_m_s = {speed_m_s}: the cruise speed must be > 0 m/s")
-    if not params.settle_s < photo_stop_s:
-        raise ParameterError(f"[mission] settle_s = {params.settle_s} must be < [route] photo_stop_s = {photo_stop_s}: "
-                             "a photo stop is the settle time, the shot, then the rest of the stop at rest; "
-                             "lower settle_s or raise photo_stop_s")
 
     at_home = np.linalg.norm(rows[["x", "y", "z"]].to_numpy() - home, axis=1) < HOME_TOLERANCE_M
     n_dropped = int(at_home.sum())
@@ -74,6 +70,10 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
 
     pitch = rows["pitch_deg"].to_numpy(np.float64)
     is_view = rows["view_id"].to_numpy() >= 0
+    if (is_view & (rows["capture"].to_numpy() == "stop")).any() and not params.settle_s < photo_stop_s:
+        raise ParameterError(f"[mission] settle_s = {params.settle_s} must be < [route] photo_stop_s = {photo_stop_s}: "
+                             "a photo stop is the settle time, the shot, then the rest of the stop at rest; "
+                             "lower settle_s or raise photo_stop_s")
     if not np.isfinite(pitch[is_view]).all():
         raise InfeasiblePlanError("route photo rows (view_id >= 0) need a finite pitch_deg; found NaN")
     gimbal = np.clip(pitch, camera.gimbal_pitch_min_deg, camera.gimbal_pitch_max_deg)
