@@ -17,7 +17,7 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT (altitude above home); DO items MAV_FRAME_MISSION.
                                      GIMBAL_MANAGER_FLAGS_YAW_LOCK in x), rates 0, gimbal id 0 (primary)
        MAV_CMD_NAV_WAYPOINT          param1 hold = [mission] settle_s: arrive, let gimbal and airframe settle
        MAV_CMD_IMAGE_START_CAPTURE   param3 = 1 image, param4 = capture sequence number (1-based)
-       MAV_CMD_NAV_DELAY             param1 = photo_stop_s - settle_s: stay at rest while the shot is taken
+       MAV_CMD_NAV_DELAY             param1 = photo_stop_s - settle_s (>= MIN_REST_S): at rest for the shot
     per distance-triggered strip of n views (n + 5 items, PLAN.md / DESIGN.md):
        ROI + GIMBAL of its first view, NAV_WAYPOINT (first view, hold settle_s),
        MAV_CMD_DO_SET_CAM_TRIGG_DIST (param1 spacing m, param3 = 1: one photo at once), then per further
@@ -57,6 +57,9 @@ PART_OVERHEAD_ITEMS = 5
 STOP_ITEMS = 5
 #: A gimbal pitch change (deg) along a strip that gets its own gimbal command.
 _PITCH_STEP_DEG = 0.5
+#: Shortest rest (s) after a capture trigger, for a lone view of a distance strip taken as a stop on a route
+#: without photo stops (photo_stop_s - settle_s otherwise).
+MIN_REST_S = 0.5
 #: A leg speed change (m/s) that gets its own DO_CHANGE_SPEED.
 _SPEED_STEP_M_S = 0.01
 
@@ -101,7 +104,8 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
             n_images += 1
             items += [_roi(r), _gimbal(r), _nav(r, settle_s),
                       (CMD, CAPTURE_COMMAND, 0.0, 0.0, 1.0, float(n_capture), 0.0, 0.0, 0.0),
-                      (CMD, ML.MAV_CMD_NAV_DELAY, float(photo_stop_s - settle_s), -1.0, -1.0, -1.0, 0.0, 0.0, 0.0)]
+                      (CMD, ML.MAV_CMD_NAV_DELAY, max(float(photo_stop_s - settle_s), MIN_REST_S), -1.0, -1.0, -1.0,
+                       0.0, 0.0, 0.0)]
             i += 1
             continue
         j = run_end(run, i)
