@@ -45,10 +45,9 @@ from semplan_ops.core.params import (CameraParams, ClosureParams, SafetyParams, 
 from semplan_ops.core.errors import InputError
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
-from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
-                                                       reconstructability, visibility)
-from semplan_ops.viewpoints.strips import _deficit, _views_for_plane, polygon_samples
+from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
+from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
 OPEN_REASONS = ("gimbal limit", "no safe pose", "no sight line", "sky view", "no gain")
@@ -65,7 +64,7 @@ _MAX_DOWN_DEG = 30.0
 
 def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
                    samples_per_m2: float, classes=None) -> dict:
-    """Grid samples (`strips.polygon_samples`) of the surface targets of `classes` (default
+    """Grid samples (`coverage.polygon_samples`) of the surface targets of `classes` (default
     params.classes) whose plane some view can face (gimbal range). A class's grid spacing is
     multiplier / sqrt(samples_per_m2) m: its images, GSD and footprint scale with its distance multiplier.
     Returns dict points (S, 3), normals (S, 3), cls (S,) object, building_id (S,) int64 (-1 for other
@@ -78,7 +77,7 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
                                    surf["building_id"].to_numpy(np.int64), surf["target_id"].to_numpy(np.int64),
                                    surf["area_m2"].to_numpy(np.float64)):
         n = n / np.linalg.norm(n)
-        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
+        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
             continue
         p = polygon_samples(geom, n, params.multiplier(c) / math.sqrt(samples_per_m2))
         k = len(p)
@@ -267,13 +266,12 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                          np.concatenate([kept["yaw_deg"].to_numpy(np.float64), yaw]), raycaster, camera,
                          d_max[hs], viewpoints.ray_offset_m)
         csc = vis.tocsc()
-        indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
         selected = np.zeros(len(allpos), dtype=np.bool_)
         selected[:n0] = True
         hh = h[hs].copy()
         area = s["area_m2"][hs]
         grp = group[hs]
-        sub_p, sub_n, sub_d = pts[hs], nrm[hs], d_max[hs]
+        gains = ViewGains(pts[hs], nrm[hs], allpos, vis, d_max[hs])
         nearest = cKDTree(pos0).query(cpos)[0] if n0 else np.zeros(len(cpos))
         cost = params.image_cost_m + nearest
         n_cand = np.asarray(vis[:, n0:].sum(axis=1)).ravel()
@@ -284,13 +282,13 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
 
         def gain(v):
             r = col_rows(v)
-            delta = _gain_rows(r, v, indptr, indices, selected, sub_p, sub_n, allpos, sub_d, K1, ALPHA1, K3, ALPHA3)
-            g = float(np.sum(area[r] * (_deficit(hh[r], h_t) - _deficit(hh[r] + delta, h_t))))
+            delta = gains.gain(v, r, selected)
+            g = float(np.sum(area[r] * (h_deficit(hh[r], h_t) - h_deficit(hh[r] + delta, h_t))))
             return g, r, delta
 
         def seed(v):
             r = col_rows(v)
-            return float(np.sum(area[r] * _deficit(hh[r], h_t) * (n_cand[r] >= 2)))
+            return float(np.sum(area[r] * h_deficit(hh[r], h_t) * (n_cand[r] >= 2)))
 
         # lazy greedy on gain / cost: a popped entry is re-evaluated (gains shrink as holes close and
         # groups meet their targets); candidates sharing samples with a chosen view are re-pushed (their
