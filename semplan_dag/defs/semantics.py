@@ -14,8 +14,8 @@ from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import IO_MANAGER_KEY, kind_tags, ops_code_version, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore, file_version
 from semplan_ops.segmentation.classify import (
-    build_training_set, evaluate_tile, label_metrics, postprocess_labels, predict_face_labels, train_semantic_model,
-    training_meshes, training_tile_params,
+    build_training_set, evaluate_tiles, heldout_tiles, label_metrics, postprocess_labels, predict_face_labels,
+    train_semantic_model, training_meshes, training_tile_params,
 )
 from semplan_ops.segmentation.features import segment_features as compute_segment_features
 from semplan_ops.core.labels import CLASS_NAMES
@@ -50,7 +50,8 @@ def training_data(model_config: ModelConfig) -> dg.DataVersion:
 
 
 @site_asset(group="semantics", params=("features",), ops=("segmentation.features",),
-            description="44 handcrafted features per plane segment (SUM random-forest features, §3.3.2).")
+            description="Handcrafted features per plane segment (SUM random-forest features, §3.3.2, with water "
+                        "and tile-normalised colour features; segmentation.features.FEATURE_COLUMNS).")
 def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle) -> dg.Output[pd.DataFrame]:
     mesh = bundle_to_mesh(proxy_mesh)
@@ -63,27 +64,39 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
           kinds={"semplan", "semantics", "scikitlearn", "skops"},
           code_version=ops_code_version("segmentation.classify", "segmentation.features", "segmentation.planes", "synthetic.generator"),
           automation_condition=dg.AutomationCondition.eager(),
-          description="Random forest (200 trees, depth 50, balanced classes) trained on labelled tiles; "
-                      "saved with skops. Metadata: per-class precision/recall/IoU on a held-out tile.")
+          description="Random forest (200 trees, depth 50, balanced classes) trained on domain-randomised "
+                      "synthetic tiles of every site style (+ SUM-format tiles of SEMPLAN_TRAINING_DIR); saved "
+                      "with skops. Metadata: per-class precision/recall/IoU on held-out synthetic tiles.")
 def semantic_model(context: dg.AssetExecutionContext, model_config: ModelConfig):
     params = model_config.params()
     synth = training_tile_params(model_config.tile_size_m)
     tiles = training_meshes(params, synth)
-    heldout = training_meshes(ModelParams(training_seeds=(params.heldout_seed,)), synth)[0]
     train = build_training_set(tiles)
     model = train_semantic_model(train.X, train.y, train.sample_weight, params)
-    metrics = evaluate_tile(model, heldout)
+    heldout = evaluate_tiles(model, heldout_tiles(params, synth))
+    metrics = heldout["pooled"]
     context.add_output_metadata({
         "training_tiles": [t.name for t in tiles], "segments": len(train.y),
-        "heldout_tile": heldout.name, "heldout_accuracy": metrics["accuracy"],
+        "heldout_tiles": list(heldout["tiles"]), "heldout_accuracy": metrics["accuracy"],
         "heldout_raw_accuracy": metrics["raw_accuracy"],
+        "heldout_iou": {name: m["iou"] for name, m in metrics["per_class"].items()},
         "heldout_per_class": dg.MetadataValue.md(_metrics_md(metrics)),
+        "heldout_per_tile": dg.MetadataValue.md(_tiles_md(heldout["tiles"])),
     })
     return model
 
 
 def _fmt(value) -> str:
     return "-" if value is None else f"{value:.3f}"
+
+
+def _tiles_md(per_tile: dict) -> str:
+    classes = sorted({c for m in per_tile.values() for c in m["per_class"]})
+    rows = ["| tile | accuracy | " + " | ".join(f"IoU {c}" for c in classes) + " |", "|---" * (2 + len(classes)) + "|"]
+    for name, m in per_tile.items():
+        ious = [_fmt(m["per_class"][c]["iou"]) if c in m["per_class"] else "-" for c in classes]
+        rows.append(f"| {name} | {_fmt(m['accuracy'])} | " + " | ".join(ious) + " |")
+    return "\n".join(rows)
 
 
 def _metrics_md(metrics: dict) -> str:

@@ -183,6 +183,10 @@ class FeatureParams(ParamGroup):
     hue_bins: int = _p(15, 1)
 
 
+#: Site styles of the synthetic generator (one module each in semplan_ops/synthetic/styles/).
+SYNTH_STYLES: tuple[str, ...] = ("suburb", "courtyard", "street", "campus", "riverside", "harbour")
+
+
 @dataclass(frozen=True)
 class ModelParams(ParamGroup):
     """Training of the (not partitioned) semantic model: SUM-RF settings of §3.3.2."""
@@ -191,10 +195,23 @@ class ModelParams(ParamGroup):
     n_estimators: int = _p(200, 1)
     max_depth: int = _p(50, 1)
     class_weight: str = _p("balanced", choices=("balanced", "balanced_subsample", "none"))
+    max_samples: float = _p(0.25, 0.0, 1.0, lo_open=True, doc="fraction of the segments each tree's bootstrap draws (1 = all)")
     training_dir: str = ""
-    training_seeds: tuple = _p((9101, 9102, 9103, 9104), 0)
-    heldout_seed: int = _p(9199, 0)
+    training_seeds: tuple = _p(tuple(range(9101, 9113)), 0, doc="one synthetic tile per seed")
+    training_styles: tuple = _p(SYNTH_STYLES, doc="site styles of the synthetic tiles, cycled over the seeds")
+    randomise: bool = True  # domain-randomised synthetic tiles (palettes, shading, resolution, noise, slope)
+    heldout_seed: int = _p(9199, 0, doc="held-out tiles: one per style, seeds heldout_seed, heldout_seed + 1, ...")
     random_state: int = _p(0, 0)
+
+    def check(self):
+        unknown = [s for s in self.training_styles if s not in SYNTH_STYLES]
+        if unknown or not self.training_styles:
+            raise ParameterError(f"[model] training_styles = {list(self.training_styles)}: give one or more of "
+                                 f"{list(SYNTH_STYLES)}")
+        held = set(range(self.heldout_seed, self.heldout_seed + len(self.training_styles)))
+        if held & set(self.training_seeds):
+            raise ParameterError(f"[model] training_seeds {sorted(held & set(self.training_seeds))} are held-out "
+                                 f"seeds (heldout_seed = {self.heldout_seed} + style index); choose others")
 
 
 @dataclass(frozen=True)
@@ -445,10 +462,6 @@ class ReportParams(ParamGroup):
     geometric_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, along strips")
     geometric_side_overlap: float = _p(0.70, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, between strips")
     baselines: bool = True
-
-
-#: Site styles of the synthetic generator (one module each in semplan_ops/synthetic/styles/).
-SYNTH_STYLES: tuple[str, ...] = ("suburb", "courtyard", "street", "campus", "riverside", "harbour")
 
 
 @dataclass(frozen=True)

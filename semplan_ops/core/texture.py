@@ -16,8 +16,10 @@ from __future__ import annotations
 import numpy as np
 from PIL import Image
 
-#: Each triangle is subdivided n x n times; a sample at every sub-triangle centroid (n^2 equal areas).
-SUBDIVISION = 3
+#: Each triangle is subdivided n x n times; a sample at every sub-triangle centroid (n^2 equal areas),
+#: each read from the mip level whose texel covers its sub-triangle, so 4 samples average the whole
+#: triangle (9 gave the same SUM class means to 0.3 levels at twice the time).
+SUBDIVISION = 2
 
 
 def _subdivision_barycentrics(n: int) -> np.ndarray:

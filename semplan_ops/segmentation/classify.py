@@ -1,8 +1,11 @@
 """Semantic classification of plane segments with a random forest, and its post-processing (§3.3.2).
 
-The paper follows Gao et al.'s SUM RF: one sample per plane segment, the 44 features of
-`semplan_ops.segmentation.features`, a 200-tree forest of depth <= 50 with class balancing, labels folded to the
-planner's five classes (`semplan_ops.core.labels`). A segment's training label is the area-majority label of
+The paper follows Gao et al.'s SUM RF: one sample per plane segment, the features of
+`semplan_ops.segmentation.features` (SUM's 44 plus water and tile-normalised colour features), a 200-tree
+forest of depth <= 50 with class balancing, labels folded to the planner's five classes
+(`semplan_ops.core.labels`). It is trained on domain-randomised synthetic tiles of every site style
+(`semplan_ops.synthetic`: palettes, shading, texture noise, mesh resolution, slope, tree shapes,
+building types and water bodies vary from tile to tile) and optionally on real SUM-format tiles. A segment's training label is the area-majority label of
 its faces; samples are weighted by segment area, so the forest optimises the area-weighted accuracy
 that is reported. Models are stored with skops and only loaded when every type in the file is a
 scikit-learn or numpy type (never an arbitrary pickle). The post-processing removes building regions
@@ -12,6 +15,7 @@ label.
 
 from __future__ import annotations
 
+import dataclasses
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +39,8 @@ from semplan_ops.core.errors import InputError
 
 #: Number of planner class codes (0 unclassified .. 4 water); probability columns follow these codes.
 N_CLASSES = len(CLASS_CODES)
+#: Ponds per 200 m synthetic training tile (styles that place ponds by count).
+_TRAINING_PONDS = 3
 #: A labelled training tile teaches at any size: no minimum face count (a site to plan needs one).
 _TRAINING_TILE_MESH = MeshParams(min_faces=1)
 #: Module prefixes of the types a model file may contain.
@@ -54,7 +60,7 @@ class LabelledTile:
 
 
 class TrainingSet(NamedTuple):
-    """Per-segment samples of all tiles: X (N, 44) DataFrame of features, y (N,) int8 planner codes,
+    """Per-segment samples of all tiles: X (N, n_features) DataFrame of features, y (N,) int8 planner codes,
     sample_weight (N,) segment area m^2, tile (N,) tile name of each sample."""
 
     X: pd.DataFrame
@@ -89,15 +95,38 @@ def training_tile_params(size_m: float = 200.0) -> SynthParams:
     (buildings, trees, cars per m^2 of the 200 m default site) scaled to the tile area, so small tiles
     still fit their buildings with the default gaps. The default 200 m is the generator's own default site
     (6 buildings incl. a tower): smaller tiles hold too few roof types (150 m tiles with 3 buildings
-    left pitched tile roofs under-represented: demo building IoU 0.94 instead of 1.00)."""
+    left pitched tile roofs under-represented: demo building IoU 0.94 instead of 1.00). Water bodies:
+    `_TRAINING_PONDS` per 200 m tile (at least 1) where the style places ponds by count, since a forest
+    that saw a dozen water segments learns water from colour instead of its level, rising rim."""
     base = SynthParams()
     scale = (size_m / base.size_m) ** 2
     return SynthParams(size_m=float(size_m), n_buildings=max(1, round(base.n_buildings * scale)),
-                       n_trees=round(base.n_trees * scale), n_cars=round(base.n_cars * scale))
+                       n_trees=round(base.n_trees * scale), n_cars=round(base.n_cars * scale),
+                       n_water=max(1, round(_TRAINING_PONDS * scale)))
+
+
+def synthetic_tile(seed: int, style: str, randomise: bool, synth_params: SynthParams | None = None) -> LabelledTile:
+    """One labelled synthetic tile: generate_site(seed) in `style`, domain-randomised when `randomise`,
+    with `synth_params` (default `training_tile_params()`). Named "synthetic-<style>-<seed>"."""
+    base = synth_params or training_tile_params()
+    site = generate_site(int(seed), dataclasses.replace(base, style=style, randomise=bool(randomise)))
+    return LabelledTile(f"synthetic-{style}-{seed}", np.asarray(site.vertices, np.float64),
+                        np.asarray(site.faces, np.int64), np.asarray(site.face_colors, np.float64),
+                        fold_sum_labels(site.labels))
+
+
+def heldout_tiles(params: ModelParams = ModelParams(), synth_params: SynthParams | None = None) -> list[LabelledTile]:
+    """The held-out synthetic tiles: one per style the training tiles use (the first
+    min(len(training_seeds), len(training_styles)) styles, at least one), seeds heldout_seed,
+    heldout_seed + 1, ... (never training seeds: ModelParams checks), randomised as the training tiles."""
+    n = max(1, min(len(params.training_seeds), len(params.training_styles)))
+    return [synthetic_tile(params.heldout_seed + i, style, params.randomise, synth_params)
+            for i, style in enumerate(params.training_styles[:n])]
 
 
 def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthParams | None = None) -> list[LabelledTile]:
-    """The training tiles: one synthetic site per `params.training_seeds` (generate_site with
+    """The training tiles: one synthetic site per `params.training_seeds`, the i-th in style
+    `params.training_styles[i % n]`, domain-randomised when `params.randomise` (`synthetic_tile` with
     `synth_params`, default `training_tile_params()`, a 200 m tile) and, when `params.training_dir` is
     set, every `*.ply` in it read as a SUM-format tile (labels folded: vehicle -> ground, boat -> water).
 
@@ -105,13 +134,9 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
     outside SUM's range are warned about and read as unclassified), or a tile cannot be read; and when
     there is no tile at all.
     """
-    synth_params = synth_params or training_tile_params()
-    tiles = []
-    for seed in params.training_seeds:
-        site = generate_site(int(seed), synth_params)
-        tiles.append(LabelledTile(f"synthetic-{seed}", np.asarray(site.vertices, np.float64),
-                                  np.asarray(site.faces, np.int64), np.asarray(site.face_colors, np.float64),
-                                  fold_sum_labels(site.labels)))
+    styles = params.training_styles
+    tiles = [synthetic_tile(int(seed), styles[i % len(styles)], params.randomise, synth_params)
+             for i, seed in enumerate(params.training_seeds)]
     if params.training_dir:
         folder = Path(params.training_dir)
         if not folder.is_dir():
@@ -170,6 +195,7 @@ def train_semantic_model(X: pd.DataFrame, y: np.ndarray, sample_weight: np.ndarr
                                 "the tiles need at least two classes")
     model = RandomForestClassifier(n_estimators=params.n_estimators, max_depth=params.max_depth,
                                    class_weight=None if params.class_weight == "none" else params.class_weight,
+                                   max_samples=None if params.max_samples >= 1.0 else params.max_samples,
                                    n_jobs=2, random_state=params.random_state)
     model.fit(X, y, sample_weight=sample_weight)
     return model
@@ -250,6 +276,25 @@ def evaluate_tile(model: RandomForestClassifier, tile: LabelledTile,
     metrics = label_metrics(final, tile.face_labels, areas)
     metrics["raw_accuracy"] = label_metrics(raw, tile.face_labels, areas)["accuracy"]
     return metrics
+
+
+def evaluate_tiles(model: RandomForestClassifier, tiles: Sequence[LabelledTile],
+                   seg_params: SegmentationParams = SegmentationParams(),
+                   feat_params: FeatureParams = FeatureParams(),
+                   cls_params: ClassificationParams = ClassificationParams()) -> dict:
+    """`evaluate_tile` on each tile and pooled: {"tiles": {name: metrics}, "pooled": metrics of all
+    tiles' faces together (area-weighted; per-class IoU over every tile's area of that class)}."""
+    per_tile, confusion = {}, np.zeros((N_CLASSES, N_CLASSES))
+    raw_correct = raw_total = 0.0
+    for tile in tiles:
+        m = evaluate_tile(model, tile, seg_params, feat_params, cls_params)
+        per_tile[tile.name] = m
+        confusion += np.asarray(m["confusion_m2"])
+        raw_correct += (m["raw_accuracy"] or 0.0) * m["evaluated_area_m2"]
+        raw_total += m["evaluated_area_m2"]
+    pooled = metrics_from_confusion(confusion)
+    pooled["raw_accuracy"] = raw_correct / raw_total if raw_total > 0 else None
+    return {"tiles": per_tile, "pooled": pooled}
 
 
 def _regions(n_faces: int, pairs: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -340,6 +385,13 @@ def label_metrics(pred: np.ndarray, gt: np.ndarray, face_areas: np.ndarray, igno
     keep = gt != UNCLASSIFIED if ignore_unclassified else np.ones(gt.shape, dtype=bool)
     conf = np.bincount(gt[keep] * N_CLASSES + pred[keep], weights=w[keep],
                        minlength=N_CLASSES * N_CLASSES).reshape(N_CLASSES, N_CLASSES)
+    return metrics_from_confusion(conf)
+
+
+def metrics_from_confusion(conf: np.ndarray) -> dict:
+    """`label_metrics`' dictionary from a (5, 5) confusion matrix of areas, m^2 (rows = ground truth
+    code, columns = predicted code)."""
+    conf = np.asarray(conf, dtype=np.float64)
     total = conf.sum()
 
     def ratio(a, b):

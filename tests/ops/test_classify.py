@@ -1,5 +1,6 @@
 """Random-forest classification, model files, post-processing and metrics (§3.3.2)."""
 
+import dataclasses
 import pickle
 
 import numpy as np
@@ -7,14 +8,14 @@ import pandas as pd
 import pytest
 
 from semplan_ops.segmentation.classify import (build_training_set, evaluate_tile, label_metrics, load_model,
-    postprocess_labels, predict_face_labels, save_model, segment_labels_from_faces, train_semantic_model,
-    training_meshes, training_tile_params)
+    postprocess_labels, predict_face_labels, save_model, segment_labels_from_faces, synthetic_tile,
+    train_semantic_model, training_meshes, training_tile_params)
 from semplan_ops.segmentation.features import FEATURE_COLUMNS
 from semplan_ops.core.labels import BUILDING, GROUND, VEGETATION, WATER
 from semplan_ops.core.params import ClassificationParams, ModelParams
 from semplan_ops.core.errors import InputError
 
-# Tiles for the held-out test: seeds used by neither the demo (1) nor the model defaults (9101..9104, 9199).
+# Tiles for the held-out test: seeds used by neither the demo (1) nor the model defaults (9101..9112, 9199..).
 TRAIN_SEEDS = (4201, 4202)
 HELDOUT_SEED = 4299
 SMALL_SITE = training_tile_params(120.0)
@@ -192,7 +193,7 @@ def test_training_set_one_sample_per_segment(heldout_run):
     ts, *_ = heldout_run
     assert list(ts.X.columns) == FEATURE_COLUMNS
     assert len(ts.X) == len(ts.y) == len(ts.sample_weight) == len(ts.tile)
-    assert set(ts.tile) == {f"synthetic-{s}" for s in TRAIN_SEEDS}
+    assert set(ts.tile) == {"synthetic-suburb-4201", "synthetic-courtyard-4202"}
     assert {GROUND, VEGETATION, BUILDING} <= set(np.unique(ts.y))
     np.testing.assert_allclose(ts.sample_weight, ts.X["area"])
 
@@ -204,3 +205,34 @@ def test_heldout_synthetic_accuracy(heldout_run):
     assert m["accuracy"] >= 0.95
     assert m["per_class"]["building"]["iou"] >= 0.92
     assert m["raw_accuracy"] >= 0.9
+
+
+@pytest.fixture(scope="module")
+def water_model():
+    """A 40-tree forest trained on four domain-randomised 160 m tiles of the styles that hold water."""
+    params = ModelParams(n_estimators=40, training_seeds=(4301, 4302, 4303, 4304),
+                         training_styles=("riverside", "harbour", "suburb", "campus"))
+    ts = build_training_set(training_meshes(params, WATER_SITE))
+    return train_semantic_model(ts.X, ts.y, ts.sample_weight, params)
+
+
+WATER_SITE = training_tile_params(160.0)
+
+
+def test_a_synthetic_river_is_labelled_water(water_model):
+    tile = synthetic_tile(4399, "riverside", True, WATER_SITE)
+    assert (tile.face_labels == WATER).sum() > 1000
+    m = evaluate_tile(water_model, tile)
+    assert m["per_class"]["water"]["iou"] >= 0.8, m["per_class"]["water"]
+
+
+def test_a_dark_pond_is_labelled_water(water_model):
+    tile = synthetic_tile(4398, "suburb", False, WATER_SITE)
+    water = tile.face_labels == WATER
+    assert water.sum() > 100
+    rng = np.random.default_rng(0)
+    colours = tile.face_colors.copy()
+    colours[water] = np.array([0.09, 0.11, 0.12]) + rng.normal(0.0, 0.01, (int(water.sum()), 3))
+    dark = dataclasses.replace(tile, face_colors=np.clip(colours, 0.0, 1.0))
+    m = evaluate_tile(water_model, dark)
+    assert m["per_class"]["water"]["iou"] >= 0.8, m["per_class"]["water"]
