@@ -17,11 +17,11 @@ Basic (5)
                         without boundary (a closed surface) gets the radius of the disc of its area.
   area                  summed triangle area, m^2.
   relative_elevation    mean_height minus the local ground level, m, read at the segment centroid. Ground
-                        level: a progressive morphological filter (openings with discs of radius 1, 2,
-                        4 .. `ground_radius_m` in XY) of the per-cell 10th-percentile vertex heights on
+                        level: a progressive morphological filter (openings with squares of half-side
+                        1, 2, 4 .. `ground_radius_m` in XY) of the per-cell 10th-percentile vertex heights on
                         a grid of cell ~ radius/8 marks cells that an opening lowers by more than a
                         slope-dependent tolerance as off-ground; those take the nearest ground cell's
-                        height. Objects narrower than the disc are removed, slopes are followed.
+                        height. Objects narrower than the square are removed, slopes are followed.
   triangle_density      faces per m^2 (proxy meshes are denser on detailed, non-planar objects).
 Eigen (4), from the covariance of the segment's surface (its triangles, uniformly), eigenvalues l1 >= l2 >= l3
   verticality           1 - |n_z| of the eigenvector of l3 (the fitted plane normal): 0 flat, 1 vertical.
@@ -92,7 +92,7 @@ _CELLS_PER_RADIUS = 8
 #: Neighbourhood grids never exceed this many cells per side (20 km sites stay small in memory).
 _MAX_GRID_SIDE = 1500
 #: Progressive morphological ground filter: height tolerance, m, and terrain slope allowed per metre
-#: of disc radius step, and the largest tolerance, m (lower than a one-storey building).
+#: of radius step, and the largest tolerance, m (lower than a one-storey building).
 _PMF_DH0_M = 0.5
 _PMF_SLOPE = 0.3
 _PMF_DH_MAX_M = 2.5
@@ -283,8 +283,12 @@ def _rim_features(vertices, centroids, group, k, edges) -> np.ndarray:
 
 
 def _tile_weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
-    """Weighted median of values (N,) with weights (N,) >= 0 (one group)."""
-    return float(_weighted_median(np.zeros(len(values), dtype=np.int64), values, weights, 1)[0])
+    """Weighted median of values (N,) with weights (N,) >= 0 (one group; 0 when empty)."""
+    if not len(values):
+        return 0.0
+    order = np.argsort(values, kind="stable")
+    cum = np.cumsum(weights[order])
+    return float(values[order[min(int(np.searchsorted(cum, 0.5 * cum[-1])), len(cum) - 1)]])
 
 
 def _grid_index(xy: np.ndarray, lo: np.ndarray, cell: float) -> np.ndarray:
@@ -298,18 +302,19 @@ def _disc(radius_cells: float) -> np.ndarray:
 
 
 def _opening(grid: np.ndarray, radius_cells: float) -> np.ndarray:
-    """Grey-scale opening (erosion then dilation with a disc) of a grid whose empty cells are +inf."""
-    disc = _disc(radius_cells)
-    eroded = ndimage.minimum_filter(grid, footprint=disc, mode="constant", cval=np.inf)
+    """Grey-scale opening (erosion then dilation) of a grid whose empty cells are +inf, with a square of
+    side 2 r + 1 cells (separable, so its cost does not grow with the radius; a disc's would)."""
+    size = 2 * int(np.ceil(radius_cells)) + 1
+    eroded = ndimage.minimum_filter(grid, size=size, mode="constant", cval=np.inf)
     eroded[~np.isfinite(eroded)] = -np.inf  # no data within the radius: ignored by the dilation
-    return ndimage.maximum_filter(eroded, footprint=disc, mode="constant", cval=-np.inf)
+    return ndimage.maximum_filter(eroded, size=size, mode="constant", cval=-np.inf)
 
 
 def _ground_level(low: np.ndarray, cell: float, radius_m: float) -> np.ndarray:
     """Ground height per cell (same shape as `low`, m) by a progressive morphological filter (after
-    Zhang et al. 2003): openings of the low-height grid with discs of radius 1, 2, 4, ... up to
+    Zhang et al. 2003): openings of the low-height grid with squares of half-side 1, 2, 4, ... up to
     radius_m; a cell is off the ground when an opening lowers it by more than `_PMF_DH0_M` +
-    `_PMF_SLOPE` x the radius step (capped at `_PMF_DH_MAX_M`): objects narrower than the disc stand
+    `_PMF_SLOPE` x the radius step (capped at `_PMF_DH_MAX_M`): objects narrower than the square stand
     out, while sloping ground, which an opening keeps, stays. Off-ground and empty cells take the height
     of the nearest ground cell. Empty cells of `low` are +inf; all-empty grids give +inf."""
     finite = np.isfinite(low)
