@@ -1,7 +1,7 @@
 """Energy benchmark (issue 16): the plan against the geometry-only baseline on varied synthetic sites.
 
-Each site is generated (`synthetic.generator`, varied seeds and parameters: size, buildings, trees,
-water, terrain relief), planned end to end with `semplan plan` (all sites share one artifact store, so
+Each site is generated (`synthetic.generator`, one site per style: campus, courtyard, riverside,
+street, harbour, suburb), planned end to end with `semplan plan` (all sites share one artifact store, so
 the semantic model is trained once) and measured from its output folder:
 
 - the three ratios against the geometric baseline (every surface at 15 m, 80 % / 70 % overlap, same
@@ -30,15 +30,14 @@ import pandas as pd
 
 from semplan_ops.core.params import PlanParams, SynthParams
 
-#: (name, seed, SynthParams overrides): varied layouts, densities and relief.
+#: (name, seed, SynthParams overrides): one site per style of `synthetic.styles` (unseen seeds).
 SITES = (
-    ("campus", 11, {"size_m": 220.0, "n_buildings": 7, "n_trees": 60, "n_water": 1}),
-    ("block", 12, {"size_m": 180.0, "n_buildings": 9, "n_trees": 20, "n_water": 0, "building_gap_m": 10.0}),
-    ("riverside", 13, {"size_m": 220.0, "n_buildings": 4, "n_trees": 40, "n_water": 3}),
-    ("hills", 14, {"size_m": 200.0, "n_buildings": 5, "n_trees": 50, "terrain_amplitude_m": 12.0}),
-    ("park", 15, {"size_m": 240.0, "n_buildings": 3, "n_trees": 150, "n_water": 2, "include_tower": False}),
-    ("sparse", 16, {"size_m": 200.0, "n_buildings": 2, "n_trees": 25, "n_water": 1, "include_tower": False}),
-    ("dense", 17, {"size_m": 200.0, "n_buildings": 10, "n_trees": 30, "n_water": 0, "building_gap_m": 8.0}),
+    ("campus", 31, {"style": "campus"}),
+    ("courtyard", 32, {"style": "courtyard"}),
+    ("riverside", 33, {"style": "riverside"}),
+    ("street", 34, {"style": "street"}),
+    ("harbour", 35, {"style": "harbour"}),
+    ("suburb", 36, {"style": "suburb"}),
 )
 
 
