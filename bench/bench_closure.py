@@ -11,7 +11,9 @@ Sites: the bundled demo, generated sites (`semplan_ops.synthetic.generator.gener
 styles of `semplan_ops.synthetic` when present), and the hard 2.5D scenes of tests/ops/hard_scenes.py
 (courtyard block + small gable house, a street canyon, a hillside).
 
-    .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...]
+    .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...,SITE_DIR]
+
+(a SITE_DIR is a folder with mesh.ply carrying ground-truth labels, e.g. from `semplan synth --style`).
 """
 
 from __future__ import annotations
@@ -44,10 +46,10 @@ from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints  # 
 
 def load(name: str):
     """(vertices, faces, face_colors, planner labels) of a named site."""
-    if name == "demo":
+    if name == "demo" or Path(name).is_dir():
         from semplan_ops.core.mesh_io import load_mesh
 
-        m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply")
+        m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply" if name == "demo" else Path(name) / "mesh.ply")
         return m.vertices, m.faces, m.face_colors, fold_sum_labels(m.gt_labels)
     if name.startswith("gen"):
         from semplan_ops.synthetic.generator import generate_site
@@ -107,7 +109,7 @@ def main():
         dropped = int((safe["safety_status"] == "dropped").sum())
         open_ = patches[(patches["status"] == "open") & (patches["reason"] != "target met")] if len(patches) else patches
         reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
-        print(f"{name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
+        print(f"{Path(name).name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
               f"{sum(s['views_added'].values()):>6} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
               f"terrain {terrain} (plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
 

@@ -446,7 +446,7 @@ class ClosureParams(ParamGroup):
     turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
-    min_gain_m2: float = _p(0.5, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
+    min_gain_m2: float = _p(1.0, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
 
     def target(self, cls: str) -> float:
         """Coverage target of a class (fraction of its target area with H >= H_T)."""

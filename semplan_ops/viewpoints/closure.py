@@ -32,6 +32,8 @@ import heapq
 import math
 import time
 
+import numba
+
 import numpy as np
 import pandas as pd
 import shapely
@@ -46,9 +48,9 @@ from semplan_ops.core.errors import InputError
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, _pair_c,
                                                        reconstructability, visibility)
-from semplan_ops.viewpoints.strips import _deficit, _views_for_plane, polygon_samples
+from semplan_ops.viewpoints.strips import _views_for_plane, polygon_samples
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
 OPEN_REASONS = ("gimbal limit", "no safe pose", "no sight line", "sky view", "no gain")
@@ -59,6 +61,8 @@ PATCH_COLUMNS = ("patch_id", "class", "building_id", "x", "y", "z", "nx", "ny", 
 _PATCH_NORMAL_DEG = 30.0
 #: A target sample is buried when the point this many DSM cells out along its normal is inside the shell.
 _BURIED_OFFSET_CELLS = 2.0
+#: Target samples move onto the first proxy surface within this many DSM cells in front of or behind them.
+_SNAP_CELLS = 2.0
 #: Elevation of candidate directions is kept within [-_MAX_DOWN_DEG, 90] deg (views from below a facade).
 _MAX_DOWN_DEG = 30.0
 
@@ -164,7 +168,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     centre) with view_ids after the largest planned one, and a column closure_patch (-1 for planned views).
     patches: PATCH_COLUMNS, one row per hole patch: status "closed" (no hole area of >= min_patch_area_m2
     left) or "open", reason (OPEN_REASONS, "target met" when its group reached its target first, or "").
-    Target samples under the shell (2 cells out along their normal) are left out (n_buried_samples).
+    Target samples under the shell (2 cells out along their normal) are left out (n_buried_samples); the
+    others move along their normal onto the first proxy surface within 2 cells in front of or behind them.
     summary: n_samples, n_buried_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
     building_coverage_before / building_coverage_after {building_id: fraction}, targets {class: target},
     groups_under_target [names], open_patches n, seconds.
@@ -183,6 +188,13 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     buried = collider.point_inside(s["points"] + _BURIED_OFFSET_CELLS * collider.shell.cell_size * s["normals"]) \
         if len(s["points"]) else np.zeros(0, bool)
     s = {k: v[~buried] for k, v in s.items()}
+    # a model face may lie a little inside the proxy (a pitched roof modelled flat, a wall set back):
+    # its samples move onto the proxy surface in front of them, which is what the views see
+    if len(s["points"]):
+        reach = _SNAP_CELLS * collider.shell.cell_size
+        hit = raycaster.first_hit_distance(s["points"] + reach * s["normals"], -s["normals"])
+        snap = hit <= 2.0 * reach
+        s["points"][snap] += ((reach - hit[snap]) * 1.0)[:, None] * s["normals"][snap]
     pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
     h_t = viewpoints.h_threshold
     dist_of = {c: viewpoints.class_distance(c) for c in PHOTO_CLASSES}
@@ -258,80 +270,17 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                                                  caim[live], sky[live])
 
     # greedy choice over the hole samples
-    chosen = []
+    chosen = np.zeros(0, dtype=np.int64)
     hs = hole
     if len(cpos) and len(hs):
         allpos = np.vstack([pos0, cpos])
-        n0 = len(pos0)
         vis = visibility(pts[hs], nrm[hs], allpos, np.concatenate([kept["pitch_deg"].to_numpy(np.float64), pitch]),
                          np.concatenate([kept["yaw_deg"].to_numpy(np.float64), yaw]), raycaster, camera,
                          d_max[hs], viewpoints.ray_offset_m)
-        csc = vis.tocsc()
-        indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
-        selected = np.zeros(len(allpos), dtype=np.bool_)
-        selected[:n0] = True
-        hh = h[hs].copy()
-        area = s["area_m2"][hs]
-        grp = group[hs]
-        sub_p, sub_n, sub_d = pts[hs], nrm[hs], d_max[hs]
-        nearest = cKDTree(pos0).query(cpos)[0] if n0 else np.zeros(len(cpos))
-        cost = params.image_cost_m + nearest
-        n_cand = np.asarray(vis[:, n0:].sum(axis=1)).ravel()
-
-        def col_rows(v):
-            r = csc.indices[csc.indptr[v]:csc.indptr[v + 1]].astype(np.int64)
-            return r[(hh[r] < h_t) & need[grp[r]]]
-
-        def gain(v):
-            r = col_rows(v)
-            delta = _gain_rows(r, v, indptr, indices, selected, sub_p, sub_n, allpos, sub_d, K1, ALPHA1, K3, ALPHA3)
-            g = float(np.sum(area[r] * (_deficit(hh[r], h_t) - _deficit(hh[r] + delta, h_t))))
-            return g, r, delta
-
-        def seed(v):
-            r = col_rows(v)
-            return float(np.sum(area[r] * _deficit(hh[r], h_t) * (n_cand[r] >= 2)))
-
-        # lazy greedy on gain / cost: a popped entry is re-evaluated (gains shrink as holes close and
-        # groups meet their targets); candidates sharing samples with a chosen view are re-pushed (their
-        # pair gains with it grow)
-        heap = [(-gain(v)[0] / cost[v - n0], v) for v in range(n0, len(allpos))]
-        heapq.heapify(heap)
-        while need.any():
-            v = -1
-            while heap:
-                _, u = heapq.heappop(heap)
-                if selected[u]:
-                    continue
-                g, r, delta = gain(u)
-                if g < params.min_gain_m2:
-                    continue
-                score = g / cost[u - n0]
-                if not heap or score >= -heap[0][0] - 1e-12:
-                    v = u
-                    break
-                heapq.heappush(heap, (-score, u))
-            if v < 0:
-                open_ = np.flatnonzero(~selected[n0:]) + n0
-                scores = np.array([seed(u) for u in open_]) if len(open_) else np.zeros(0)
-                if not len(scores) or scores.max() < params.min_gain_m2:
-                    break
-                v = int(open_[np.argmax(scores / cost[open_ - n0])])
-                _, r, delta = gain(v)
-            selected[v] = True
-            chosen.append(v - n0)
-            was_ok = hh[r] >= h_t
-            hh[r] += delta
-            n_cand[r] -= 1
-            crossed = r[(hh[r] >= h_t) & ~was_ok]
-            np.add.at(n_ok, grp[crossed], 1)
-            need = n_ok < target * n_in - 1e-9
-            touched = np.unique(vis[r].indices)
-            for u in touched[touched >= n0]:
-                if not selected[u]:
-                    heapq.heappush(heap, (-gain(u)[0] / cost[u - n0], int(u)))
-        h[hs] = hh
-    chosen = np.asarray(chosen, dtype=np.int64)
+        nearest = cKDTree(pos0).query(cpos)[0] if len(pos0) else np.zeros(len(cpos))
+        chosen, h[hs] = _greedy(vis, len(pos0), allpos, pts[hs], nrm[hs], d_max[hs], h[hs].copy(), s["area_m2"][hs],
+                                group[hs], n_ok, target * n_in, params.image_cost_m + nearest, h_t, params.min_gain_m2)
+        need = n_ok < target * n_in - 1e-9
 
     # the final table
     final = kept.copy()
@@ -392,6 +341,100 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                "open_patches": int((patches["status"] == "open").sum()),
                "seconds": time.perf_counter() - t0}
     return final, patches, summary
+
+
+@numba.njit(cache=True)
+def _candidate_gains(cands, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
+                     positions, dmax, h_t):
+    """Deficit decrease sum_s A_s ((exp(H_T - H) - 1)+ - (exp(H_T - H - dH) - 1)+) of each candidate view in
+    `cands` over the open hole samples it sees (CSC column), dH = its pair contributions with the selected
+    views that see the sample (CSR row)."""
+    out = np.zeros(len(cands))
+    for k in range(len(cands)):
+        u = cands[k]
+        p = positions[u]
+        g = 0.0
+        for e in range(col_ptr[u], col_ptr[u + 1]):
+            r = col_idx[e]
+            if hh[r] >= h_t or not open_row[r]:
+                continue
+            acc = 0.0
+            for i in range(row_ptr[r], row_ptr[r + 1]):
+                w = row_idx[i]
+                if w != u and selected[w]:
+                    acc += _pair_c(samples[r, 0], samples[r, 1], samples[r, 2], normals[r, 0], normals[r, 1],
+                                   normals[r, 2], p, positions[w], dmax[r], K1, ALPHA1, K3, ALPHA3)
+            if acc > 0.0:
+                g += area[r] * (max(0.0, math.expm1(h_t - hh[r])) - max(0.0, math.expm1(h_t - hh[r] - acc)))
+        out[k] = g
+    return out
+
+
+def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_ok, need_ok, cost, h_t: float,
+            min_gain: float) -> tuple[np.ndarray, np.ndarray]:
+    """Lazy greedy choice of candidate views (columns n0.. of vis (S, n0 + C) CSR) by deficit decrease per
+    cost (C,), until every group g has n_ok[g] >= need_ok[g] samples with H >= h_t (n_ok is updated in
+    place) or no candidate decreases the deficit by min_gain. A popped entry is re-evaluated (gains shrink
+    as holes close and groups meet their targets); candidates sharing samples with a chosen view are
+    re-evaluated at once (their pair gains with it grow). When no candidate gains, the one seeing the most
+    open deficit that another candidate also sees is taken as a seed. Returns (chosen candidate indices
+    (k,) in [0, C), final H of the samples (S,))."""
+    csc = vis.tocsc()
+    col_ptr, col_idx = csc.indptr.astype(np.int64), csc.indices.astype(np.int64)
+    row_ptr, row_idx = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    n_all = vis.shape[1]
+    selected = np.zeros(n_all, dtype=np.bool_)
+    selected[:n0] = True
+    cand_vis = csc[:, n0:]
+    n_cand = np.asarray(cand_vis.sum(axis=1)).ravel()
+    need = n_ok < need_ok - 1e-9
+
+    def gains(cands):
+        return _candidate_gains(np.asarray(cands, dtype=np.int64), col_ptr, col_idx, row_ptr, row_idx, selected, hh,
+                                need[grp], area, samples, normals, positions, d_max, h_t)
+
+    first = np.arange(n0, n_all)
+    heap = [(-g / cost[u - n0], int(u)) for u, g in zip(first, gains(first))]
+    heapq.heapify(heap)
+    chosen = []
+    while need.any():
+        v = -1
+        while heap:
+            _, u = heapq.heappop(heap)
+            if selected[u]:
+                continue
+            g = gains([u])[0]
+            if g < min_gain:
+                continue
+            score = g / cost[u - n0]
+            if not heap or score >= -heap[0][0] - 1e-12:
+                v = u
+                break
+            heapq.heappush(heap, (-score, u))
+        if v < 0:
+            # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
+            weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * np.maximum(0.0, np.expm1(h_t - hh)), 0.0)
+            raw = cand_vis.T @ weight
+            seed = np.where((raw >= min_gain) & ~selected[n0:], raw / cost, -np.inf)
+            if not len(seed) or not np.isfinite(seed.max()):
+                break
+            v = n0 + int(np.argmax(seed))
+        rows = col_idx[col_ptr[v]:col_ptr[v + 1]]
+        rows = rows[(hh[rows] < h_t) & need[grp[rows]]]
+        delta = _gain_rows(rows, v, row_ptr, row_idx, selected, samples, normals, positions, d_max,
+                           K1, ALPHA1, K3, ALPHA3)
+        selected[v] = True
+        chosen.append(v - n0)
+        was_ok = hh[rows] >= h_t
+        hh[rows] += delta
+        n_cand[rows] -= 1
+        np.add.at(n_ok, grp[rows[(hh[rows] >= h_t) & ~was_ok]], 1)
+        need = n_ok < need_ok - 1e-9
+        touched = np.unique(vis[rows].indices).astype(np.int64)
+        touched = touched[(touched >= n0) & ~selected[touched]]
+        for u, g in zip(touched, gains(touched)):
+            heapq.heappush(heap, (-g / cost[u - n0], int(u)))
+    return np.asarray(chosen, dtype=np.int64), hh
 
 
 def _patch_target(target_id: np.ndarray, patch: np.ndarray, n_patch: int) -> np.ndarray:

@@ -3,6 +3,7 @@ re-planning: a [mission] change re-materialises only flight_mission; a [route] c
 what follows it."""
 
 import json
+import re
 import zipfile
 import xml.etree.ElementTree as ET
 
@@ -74,7 +75,9 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     assert report["min_clearance_m"] >= 5.0 - 1e-6
 
     stems = sorted({p.name.rsplit(".", 1)[0] for p in out.glob("mission*.waypoints")})
-    assert stems == (["mission"] if report["n_sorties"] == 1 else [f"mission_s{k}" for k in range(1, report["n_sorties"] + 1)])
+    # one file set per sortie, split into _part<p> files where a sortie exceeds the autopilot's item budget
+    sorties = sorted({re.sub(r"_part\d+$", "", s) for s in stems})
+    assert sorties == (["mission"] if report["n_sorties"] == 1 else [f"mission_s{k}" for k in range(1, report["n_sorties"] + 1)])
     captures = 0
     for stem in stems:
         loader = mavwp.MAVWPLoader()
