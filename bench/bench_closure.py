@@ -7,8 +7,8 @@ as the segmentation (the closure's input does not depend on the classifier): pla
 polygons, Polyfit (or fallback) building models -> photo targets -> strips (building strips with the
 safety shell's floor) -> merged views -> safety shell -> sky view -> `close_coverage`.
 
-Sites: the bundled demo, generated sites (`semplan_ops.synthetic.generator.generate_site`, and the
-styles of `semplan_ops.synthetic` when present), and the hard 2.5D scenes of tests/ops/hard_scenes.py
+Sites: the bundled demo, generated sites (`generate_site`; `gen1e0.8` = seed 1 with 0.8 m edges, ~150k
+faces), site folders (e.g. from `semplan synth --style courtyard|street|campus|riverside`), and the hard 2.5D scenes of tests/ops/hard_scenes.py
 (courtyard block + small gable house, a street canyon, a hillside).
 
     .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...,SITE_DIR]
@@ -52,9 +52,12 @@ def load(name: str):
         m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply" if name == "demo" else Path(name) / "mesh.ply")
         return m.vertices, m.faces, m.face_colors, fold_sum_labels(m.gt_labels)
     if name.startswith("gen"):
+        # gen<seed> or gen<seed>e<edge_m> (a finer mesh: edge 0.8 m gives ~150k faces)
+        from semplan_ops.core.params import SynthParams
         from semplan_ops.synthetic.generator import generate_site
 
-        s = generate_site(int(name[3:]))
+        seed, _, edge = name[3:].partition("e")
+        s = generate_site(int(seed), SynthParams(edge_m=float(edge)) if edge else SynthParams())
         return s.vertices, s.faces, s.face_colors, fold_sum_labels(s.labels)
     v, f, lab = {"courtyard": courtyard_scene, "street": street_scene, "hillside": hillside_scene}[name]()
     colors = np.where((lab == 3)[:, None], [0.6, 0.5, 0.45], [0.35, 0.4, 0.3])

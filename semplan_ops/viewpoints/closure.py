@@ -252,22 +252,27 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     np.maximum.at(reach, cpatch[alive], 2)
     alive[alive] = ~sight_lines_blocked(collider, cpos[alive], caim[alive])
     np.maximum.at(reach, cpatch[alive], 3)
-    sky = np.full(len(cpos), np.nan)
     pcls = np.array([cls[hole[patch == p][0]] for p in range(n_patch)], dtype=object)
     pbid = np.array([bid[hole[patch == p][0]] for p in range(n_patch)], dtype=np.int64)
-    # low building views (as skyview.raise_low_views checks them): below height_fraction of their building
+    # low building views (as skyview.raise_low_views checks them): below height_fraction of their building;
+    # their sky-view ratio is computed when the greedy choice picks them (a fisheye per view is costly)
     base = np.array([building_heights.get(int(b), (np.nan, np.nan))[0] for b in pbid])
     top = np.array([building_heights.get(int(b), (np.nan, np.nan))[1] for b in pbid])
     cb, ct = base[cpatch], top[cpatch]
     with np.errstate(invalid="ignore"):
-        low = alive & (pcls[cpatch] == "building") & (cpos[:, 2] - cb < skyview.height_fraction * (ct - cb))
-    if low.any():
-        sky[low] = sky_view_ratio(raycaster, cpos[low], skyview.resolution_px)
-        alive[low] = sky[low] >= skyview.min_ratio
-    np.maximum.at(reach, cpatch[alive], 4)
+        low = (pcls[cpatch] == "building") & (cpos[:, 2] - cb < skyview.height_fraction * (ct - cb)) if n_patch \
+            else np.zeros(len(cpos), dtype=bool)
     live = np.flatnonzero(alive)
-    cpos, pitch, yaw, cpatch, cfac, caim, sky = (cpos[live], pitch[live], yaw[live], cpatch[live], cfac[live],
-                                                 caim[live], sky[live])
+    cpos, pitch, yaw, cpatch, cfac, caim, low = (cpos[live], pitch[live], yaw[live], cpatch[live], cfac[live],
+                                                 caim[live], low[live])
+    sky = np.full(len(cpos), np.nan)
+
+    def sky_ok(i: int) -> bool:
+        if not low[i]:
+            return True
+        if np.isnan(sky[i]):
+            sky[i] = sky_view_ratio(raycaster, cpos[i:i + 1], skyview.resolution_px)[0]
+        return bool(sky[i] >= skyview.min_ratio)
 
     # greedy choice over the hole samples
     chosen = np.zeros(0, dtype=np.int64)
@@ -279,8 +284,11 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                          d_max[hs], viewpoints.ray_offset_m)
         nearest = cKDTree(pos0).query(cpos)[0] if len(pos0) else np.zeros(len(cpos))
         chosen, h[hs] = _greedy(vis, len(pos0), allpos, pts[hs], nrm[hs], d_max[hs], h[hs].copy(), s["area_m2"][hs],
-                                group[hs], n_ok, target * n_in, params.image_cost_m + nearest, h_t, params.min_gain_m2)
+                                group[hs], n_ok, target * n_in, params.image_cost_m + nearest, h_t, params.min_gain_m2,
+                                sky_ok)
         need = n_ok < target * n_in - 1e-9
+    # a patch passed the sky-view test when one of its candidates is not low or was checked and passed
+    np.maximum.at(reach, cpatch[~low | (sky >= skyview.min_ratio)], 4)
 
     # the final table
     final = kept.copy()
@@ -371,20 +379,22 @@ def _candidate_gains(cands, col_ptr, col_idx, row_ptr, row_idx, selected, hh, op
 
 
 def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_ok, need_ok, cost, h_t: float,
-            min_gain: float) -> tuple[np.ndarray, np.ndarray]:
+            min_gain: float, accept) -> tuple[np.ndarray, np.ndarray]:
     """Lazy greedy choice of candidate views (columns n0.. of vis (S, n0 + C) CSR) by deficit decrease per
     cost (C,), until every group g has n_ok[g] >= need_ok[g] samples with H >= h_t (n_ok is updated in
     place) or no candidate decreases the deficit by min_gain. A popped entry is re-evaluated (gains shrink
     as holes close and groups meet their targets); candidates sharing samples with a chosen view are
     re-evaluated at once (their pair gains with it grow). When no candidate gains, the one seeing the most
-    open deficit that another candidate also sees is taken as a seed. Returns (chosen candidate indices
-    (k,) in [0, C), final H of the samples (S,))."""
+    open deficit that another candidate also sees is taken as a seed. A candidate about to be chosen is
+    dropped for good when accept(index in [0, C)) is False. Returns (chosen candidate indices (k,) in
+    [0, C), final H of the samples (S,))."""
     csc = vis.tocsc()
     col_ptr, col_idx = csc.indptr.astype(np.int64), csc.indices.astype(np.int64)
     row_ptr, row_idx = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
     n_all = vis.shape[1]
     selected = np.zeros(n_all, dtype=np.bool_)
     selected[:n0] = True
+    refused = np.zeros(n_all, dtype=bool)
     cand_vis = csc[:, n0:]
     n_cand = np.asarray(cand_vis.sum(axis=1)).ravel()
     need = n_ok < need_ok - 1e-9
@@ -401,7 +411,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         v = -1
         while heap:
             _, u = heapq.heappop(heap)
-            if selected[u]:
+            if selected[u] or refused[u]:
                 continue
             g = gains([u])[0]
             if g < min_gain:
@@ -415,10 +425,13 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
             # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
             weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * np.maximum(0.0, np.expm1(h_t - hh)), 0.0)
             raw = cand_vis.T @ weight
-            seed = np.where((raw >= min_gain) & ~selected[n0:], raw / cost, -np.inf)
+            seed = np.where((raw >= min_gain) & ~selected[n0:] & ~refused[n0:], raw / cost, -np.inf)
             if not len(seed) or not np.isfinite(seed.max()):
                 break
             v = n0 + int(np.argmax(seed))
+        if not accept(v - n0):
+            refused[v] = True
+            continue
         rows = col_idx[col_ptr[v]:col_ptr[v + 1]]
         rows = rows[(hh[rows] < h_t) & need[grp[rows]]]
         delta = _gain_rows(rows, v, row_ptr, row_idx, selected, samples, normals, positions, d_max,
@@ -431,7 +444,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         np.add.at(n_ok, grp[rows[(hh[rows] >= h_t) & ~was_ok]], 1)
         need = n_ok < need_ok - 1e-9
         touched = np.unique(vis[rows].indices).astype(np.int64)
-        touched = touched[(touched >= n0) & ~selected[touched]]
+        touched = touched[(touched >= n0) & ~selected[touched] & ~refused[touched]]
         for u, g in zip(touched, gains(touched)):
             heapq.heappush(heap, (-g / cost[u - n0], int(u)))
     return np.asarray(chosen, dtype=np.int64), hh
