@@ -7,7 +7,6 @@ name and renamed, so an export that fails part-way leaves earlier good files in 
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,11 @@ from semplan_dag.io_manager import load_artifact, parquet_bytes
 from semplan_ops.route.sorties import ROUTE_COLUMNS as ROUTE_OUTPUT_COLUMNS
 from semplan_ops.viewpoints.strips import VIEWPOINT_OUTPUT_COLUMNS
 from semplan_dag.sites import SiteInputs
+from semplan_ops.core.fileio import atomic_write_bytes
+from semplan_ops.core.mesh_io import write_segmentation_ply
+from semplan_ops.mission.buildings_ply import buildings_ply_bytes
+from semplan_ops.core.params import CameraParams
+from semplan_ops.viewpoints.camera import achieved_gsd_m
 
 VIEWPOINT_COLUMNS = list(VIEWPOINT_OUTPUT_COLUMNS)
 ROUTE_COLUMNS = list(ROUTE_OUTPUT_COLUMNS)
@@ -33,12 +37,6 @@ def artifact(base: str, asset: str, site: str):
     return None
 
 
-def _write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"), ("target_x", "target_y", "target_z"))):
     df = df.copy()
     for triple in columns:
@@ -48,11 +46,9 @@ def to_input_frame(df: pd.DataFrame, origin: np.ndarray, columns=(("x", "y", "z"
     return df
 
 
-def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
-    """Write every available contract file for a site into `out`; returns the file names written."""
-    from semplan_ops.core.mesh_io import write_segmentation_ply
-    from semplan_ops.mission.buildings_ply import buildings_ply_bytes
-
+def export_site(base: str, site: SiteInputs, out: Path, camera: CameraParams) -> list[str]:
+    """Write every available contract file for a site into `out`; returns the file names written.
+    camera: the site's [camera] (the achieved GSD of each photo)."""
     out.mkdir(parents=True, exist_ok=True)
     written: list[str] = []
     mesh_bundle = artifact(base, "proxy_mesh", site.name)
@@ -66,25 +62,20 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
     buildings = artifact(base, "building_polygons", site.name)
     if buildings is not None:
         polygons = [np.asarray(np.stack(v), dtype=np.float64) for v in buildings["vertices"]]
-        _write(out / "buildings.ply", buildings_ply_bytes(polygons, buildings["building_id"].to_numpy(), mesh.origin))
+        atomic_write_bytes(out / "buildings.ply", buildings_ply_bytes(polygons, buildings["building_id"].to_numpy(), mesh.origin))
         written.append("buildings.ply")
     route = artifact(base, "aco_route", site.name)
     closure = artifact(base, "coverage_closure", site.name)
     views = closure.tables["views"] if closure is not None else None
     if route is not None and views is not None:
-        from semplan_ops.viewpoints.camera import gsd_from_distance
-        from semplan_ops.core.params import PlanParams
-
         photos = views[views["view_id"].isin(route["view_id"])].copy()
-        # the achieved GSD at the final pose (moved and raised views are farther than planned)
-        distance = np.linalg.norm(photos[["x", "y", "z"]].to_numpy() - photos[["target_x", "target_y", "target_z"]].to_numpy(), axis=1)
-        photos["gsd_m"] = gsd_from_distance(distance, PlanParams.from_toml(site.params_file).camera)
+        photos["gsd_m"] = achieved_gsd_m(photos, camera)
         # how each photo is finally taken is decided with the route (a strip on the move or a stop)
         taken = route[route["view_id"] >= 0].set_index("view_id")
         photos["capture"] = (photos["view_id"].map(taken["capture"]).fillna("stop") if "capture" in taken
                              else "stop")
-        _write(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
-        _write(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
+        atomic_write_bytes(out / "viewpoints.parquet", parquet_bytes(to_input_frame(photos, mesh.origin)[VIEWPOINT_COLUMNS]))
+        atomic_write_bytes(out / "route.parquet", parquet_bytes(to_input_frame(route, mesh.origin)[ROUTE_COLUMNS]))
         written += ["viewpoints.parquet", "route.parquet"]
     missions = artifact(base, "flight_mission", site.name)
     if missions is not None:
@@ -96,7 +87,7 @@ def export_site(base: str, site: SiteInputs, out: Path) -> list[str]:
         bundle = artifact(base, asset, site.name)
         if bundle is not None and hasattr(bundle, "files"):
             for name, data in bundle.files.items():
-                _write(out / name, data)
+                atomic_write_bytes(out / name, data)
                 written.append(name)
     return written
 

@@ -149,11 +149,12 @@ class SiteParams(ParamGroup):
 
 @dataclass(frozen=True)
 class MeshParams(ParamGroup):
-    """`[mesh]`: plausibility limits for the proxy mesh extent (metres)."""
+    """`[mesh]`: plausibility limits for the proxy mesh: extent (metres) and size (triangles)."""
 
     section: ClassVar[str] = "mesh"
     min_extent_m: float = _p(1.0, 0.0, lo_open=True, doc="smaller extents suggest kilometres or degrees")
     max_extent_m: float = _p(20000.0, 0.0, lo_open=True, doc="larger extents suggest millimetres")
+    min_faces: int = _p(20, 1, doc="fewer triangles cannot hold ground and one building (walls + roof) to plan")
 
     def check(self):
         if self.min_extent_m >= self.max_extent_m:
@@ -180,8 +181,6 @@ class FeatureParams(ParamGroup):
     multiscale_radii_m: tuple = _p((10.0, 20.0, 40.0), 0.0, lo_open=True, doc="neighbourhood radii, m")
     ground_radius_m: float = _p(20.0, 0.0, lo_open=True, doc="radius for the local ground level, m")
     hue_bins: int = _p(15, 1)
-    saturation_bins: int = _p(5, 1)
-    value_bins: int = _p(5, 1)
 
 
 @dataclass(frozen=True)
@@ -296,6 +295,11 @@ class ViewpointParams(ParamGroup):
     sweep_classes: tuple = _p(("ground", "vegetation", "water"), doc="classes flown as terrain sweeps")
     sweep_max_slope_deg: float = _p(30.0, 0.0, 60.0, doc="steeper surface targets keep their own strips")
     sweep_band_m: float = _p(8.0, 0.0, lo_open=True, doc="adjacent polygons whose heights differ more are separate sweeps, m")
+    # Canopy matching needs more overlap (forest mapping flies >= 80 % forward); flown on the move, forward
+    # overlap costs images, not path. Measured on the demo: vegetation coverage 0.915 -> 0.937 with 11
+    # fewer scattered point-target stops, +11 images.
+    vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
+                                                 doc="forward overlap of the vegetation sweeps")
 
     def check(self):
         for key in ("classes", "sweep_classes"):
@@ -309,15 +313,20 @@ class ViewpointParams(ParamGroup):
 
     @staticmethod
     def class_keys(cls: str) -> tuple[str, ...]:
-        """The keys only class `cls`'s views depend on (its per-class data version): (f"{cls}_multiplier",)."""
+        """The keys only class `cls`'s views depend on (its per-class data version): (f"{cls}_multiplier",),
+        plus vegetation_sweep_forward_overlap for vegetation."""
         if cls not in PHOTO_CLASSES:
             raise ParameterError(f"[viewpoints] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
-        return (f"{cls}_multiplier",)
+        return (f"{cls}_multiplier",) + (("vegetation_sweep_forward_overlap",) if cls == "vegetation" else ())
 
     def multiplier(self, cls: str) -> float:
         if cls not in PHOTO_CLASSES:
             raise ParameterError(f"[viewpoints] unknown class {cls!r}; known: {list(PHOTO_CLASSES)}")
         return getattr(self, f"{cls}_multiplier")
+
+    def sweep_forward_overlap(self, cls: str) -> float:
+        """Forward overlap of a class's sweeps (viewpoints.sweeps)."""
+        return self.vegetation_sweep_forward_overlap if cls == "vegetation" else self.forward_overlap
 
     def class_distance(self, cls: str) -> float:
         """Photography distance (m) of a class."""
@@ -399,12 +408,28 @@ class MissionParams(ParamGroup):
                                           "split into <stem>_part<p> files")
     geofence: bool = True
     fence_margin_m: float = _p(10.0, 5.0, doc="every waypoint lies at least this far inside the .plan inclusion "
-                                              "fence (built around the route), m")
+                                              "fence, m")
+    fence_polygon: tuple = _p((), doc="your inclusion fence [[lat, lon], ...] (WGS84 degrees, >= 3 corners); "
+                                      "empty = a fence built around the route")
     settle_s: float = _p(1.0, 0.0, doc="hover after arriving at a photo stop before the shot (gimbal and "
                                        "airframe settle), s; part of [route] photo_stop_s")
     drone_enum: int = _p(77, 0, doc="DJI WPML droneEnumValue (77 = Mavic 3E/3T)")
     drone_sub_enum: int = _p(0, 0)
     payload_enum: int = _p(66, 0, doc="DJI WPML payloadEnumValue (66 = M3E camera)")
+
+    def check(self):
+        if not self.fence_polygon:
+            return
+        where = f"[mission] fence_polygon = {list(map(list, self.fence_polygon))[:4]}"
+        try:
+            ring = tuple((float(lat), float(lon)) for lat, lon in self.fence_polygon)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{where}: give [[lat, lon], ...] pairs of numbers (WGS84 degrees)") from None
+        if len(ring) < 3:
+            raise ParameterError(f"{where}: a fence needs >= 3 corners")
+        if not all(math.isfinite(a) and math.isfinite(b) and -90 <= a <= 90 and -180 <= b <= 180 for a, b in ring):
+            raise ParameterError(f"{where}: latitudes must be within [-90, 90], longitudes within [-180, 180] degrees")
+        object.__setattr__(self, "fence_polygon", ring)
 
 
 @dataclass(frozen=True)
@@ -420,6 +445,10 @@ class ReportParams(ParamGroup):
     geometric_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, along strips")
     geometric_side_overlap: float = _p(0.70, 0.0, 0.95, hi_open=True, doc="geometry-only baseline, between strips")
     baselines: bool = True
+
+
+#: Site styles of the synthetic generator (one module each in semplan_ops/synthetic/styles/).
+SYNTH_STYLES: tuple[str, ...] = ("suburb", "courtyard", "street", "campus", "riverside", "harbour")
 
 
 @dataclass(frozen=True)
@@ -467,7 +496,9 @@ class ChecksParams(ParamGroup):
 @dataclass(frozen=True)
 class SynthParams(ParamGroup):
     """`[synth]`: synthetic proxy-mesh generator (`semplan_ops.synthetic.generator`); not part of a site's plan.
-    Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1])."""
+    Lengths in metres; colour noise is the RMS length of the per-face RGB offset (RGB in [0, 1]).
+    n_buildings, include_tower, n_water, n_roads and building_gap_m lay out the "suburb" style; the other
+    styles place their own building set, water body and streets (see their modules) and use the rest."""
 
     section: ClassVar[str] = "synth"
     size_m: float = _p(200.0, 40.0, 2000.0, doc="side of the square site, m")
@@ -482,6 +513,11 @@ class SynthParams(ParamGroup):
     color_noise: float = _p(0.04, 0.0, 0.5)
     terrain_amplitude_m: float = _p(2.0, 0.0, 20.0, doc="height range of the gentle terrain, m")
     building_gap_m: float = _p(15.0, 0.0, 100.0, doc="clearance between buildings and to the site border, m")
+    style: str = _p("suburb", choices=SYNTH_STYLES, doc="site layout (semplan_ops.synthetic.styles)")
+    randomise: bool = False  # domain randomisation: palette, shading, resolution, noise, slope, tree shapes
+    terrain_rise_m: float = _p(20.0, 0.0, 200.0, doc="riverside style: terrain rise across the site, m")
+    utm_offsets: bool = False  # write the mesh in UTM (crs = EPSG:326zz) instead of local ENU metres
+
 
 GROUPS: tuple[type[ParamGroup], ...] = (
     SiteParams, MeshParams, SegmentationParams, FeatureParams, ClassificationParams, TargetParams,

@@ -14,8 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from semplan_ops.route.aco import Route
-from semplan_ops.route.energy import EnergyGraph, EnergyModel
+from semplan_ops.core.geometry import face_centroids
+from semplan_ops.core.labels import BUILDING, GROUND
+from semplan_ops.route.aco import Route, solve_route
+from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph
 from semplan_ops.core.params import CameraParams, RouteParams
 from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
@@ -264,8 +266,6 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
     vertices (V, 3), faces (F, 3), face_labels (F,) planner codes; shell: `DSMShell`.
     Raises InfeasiblePlanError naming `[site] takeoff` when no such point exists.
     """
-    from semplan_ops.core.labels import BUILDING, GROUND
-
     origin = np.asarray(origin, dtype=np.float64)
     elev = shell.elevation
     d = shell.cell_size
@@ -279,7 +279,7 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
         xy = p[:2] - origin[:2]
         if len(p) == 3:
             return np.array([xy[0], xy[1], p[2] - origin[2]])
-        centroids = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+        centroids = face_centroids(vertices, faces)
         near = np.linalg.norm(centroids[:, :2] - xy, axis=1) < max(d, 1.0)
         if near.any() and (np.asarray(face_labels)[near] == BUILDING).any():
             raise InfeasiblePlanError(f"[site] takeoff = {list(takeoff)}: lies on a building (its roof or wall); "
@@ -287,7 +287,7 @@ def home_point(vertices, faces, face_labels, shell, takeoff=(), origin=(0.0, 0.0
         i, j = cell(xy)
         return np.array([xy[0], xy[1], float(elev[i, j])])
     labels = np.asarray(face_labels)
-    centroids_all = np.asarray(vertices, dtype=np.float64)[np.asarray(faces)].mean(axis=1)
+    centroids_all = face_centroids(vertices, faces)
     # Open ground first; on cramped or poorly classified sites relax to any non-building surface and to
     # a smaller open radius before giving up.
     candidates = None
@@ -330,12 +330,28 @@ def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: Rout
     """Route a final viewpoint table (internal schema, LOCAL) from home with the §3.6 machinery: energy
     graph with safe detours, the configured solver, battery sorties. Used for the baselines, which are
     routed exactly like the plan."""
-    from semplan_ops.route.aco import solve_route
-    from semplan_ops.route.energy import build_energy_graph
-
     model = EnergyModel.from_params(params)
     graph = build_energy_graph(views, collider, d_safe, model, home, camera)
     tour = solve_route(graph, params)
     sorties = plan_sorties(graph, tour, params)
     table = route_table(graph, sorties, model)
     return PlannedRoute(graph, tour, sorties, table, route_summary(table, graph.home, model))
+
+
+def shell_violations(route: pd.DataFrame, home, collider, d_safe: float) -> dict:
+    """Where a route comes within d_safe (m) of the safety shell (`ShellCollider`): photo views (view_id
+    >= 0) whose clearance is below d_safe, and legs (`home_legs` excepted) that pass closer.
+
+    route: route table (order, view_id, x, y, z, sortie); home (3,). Returns min_view_clearance_m
+    (inf without photos), views_too_close (view_id array), legs_too_close (route `order` of the row each
+    such leg arrives at).
+    """
+    photos = route[route["view_id"] >= 0]
+    clearance = collider.clearance(photos[["x", "y", "z"]].to_numpy(np.float64))
+    b = route[["x", "y", "z"]].to_numpy(np.float64)
+    a = leg_starts(b, route["sortie"].to_numpy(), home)
+    flown = ~home_legs(route["sortie"].to_numpy())
+    blocked = collider.segments_blocked(a[flown], b[flown], d_safe)
+    return {"min_view_clearance_m": float(clearance.min()) if len(clearance) else float("inf"),
+            "views_too_close": photos["view_id"].to_numpy()[clearance < d_safe - 1e-6],
+            "legs_too_close": route["order"].to_numpy()[flown][blocked]}

@@ -47,10 +47,10 @@ from semplan_ops.core.params import (CameraParams, ClosureParams, SafetyParams, 
 from semplan_ops.core.errors import InputError
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
-from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
+from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, _pair_c,
                                                        reconstructability, visibility)
-from semplan_ops.viewpoints.strips import _views_for_plane, polygon_samples
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
 OPEN_REASONS = ("gimbal limit", "no safe pose", "no sight line", "sky view", "no gain")
@@ -69,7 +69,7 @@ _MAX_DOWN_DEG = 30.0
 
 def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
                    samples_per_m2: float, classes=None) -> dict:
-    """Grid samples (`strips.polygon_samples`) of the surface targets of `classes` (default
+    """Grid samples (`coverage.polygon_samples`) of the surface targets of `classes` (default
     params.classes) whose plane some view can face (gimbal range). A class's grid spacing is
     multiplier / sqrt(samples_per_m2) m: its images, GSD and footprint scale with its distance multiplier.
     Returns dict points (S, 3), normals (S, 3), cls (S,) object, building_id (S,) int64 (-1 for other
@@ -82,7 +82,7 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
                                    surf["building_id"].to_numpy(np.int64), surf["target_id"].to_numpy(np.int64),
                                    surf["area_m2"].to_numpy(np.float64)):
         n = n / np.linalg.norm(n)
-        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
+        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
             continue
         p = polygon_samples(geom, n, params.multiplier(c) / math.sqrt(samples_per_m2))
         k = len(p)
@@ -423,7 +423,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
             heapq.heappush(heap, (-score, u))
         if v < 0:
             # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
-            weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * np.maximum(0.0, np.expm1(h_t - hh)), 0.0)
+            weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * h_deficit(hh, h_t), 0.0)
             raw = cand_vis.T @ weight
             seed = np.where((raw >= min_gain) & ~selected[n0:] & ~refused[n0:], raw / cost, -np.inf)
             if not len(seed) or not np.isfinite(seed.max()):

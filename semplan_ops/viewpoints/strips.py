@@ -38,13 +38,13 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
-from semplan_ops.viewpoints.camera import camera_basis, footprint_m, gsd_from_distance, pitch_yaw_from_direction
-from semplan_ops.core.geometry import plane_axes
+from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
+from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows,
-                                            reconstructability, visibility)
+from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reconstructability
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
 #: Internal viewpoint table (one row per photo), see the helpers' brief / DESIGN.md viewpoints.parquet.
@@ -62,15 +62,12 @@ TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != 
 CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
 #: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
 _GIMBAL_FIXED_DEG = 0.5
-#: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
-H_REPORT_CAP = 5.0
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
-           "point_candidates", "select_point_views", "polygon_samples", "class_viewpoints",
-           "merge_viewpoints", "surface_reconstructability"]
+           "point_candidates", "select_point_views", "class_viewpoints", "merge_viewpoints"]
 
 
 def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: float,
@@ -101,28 +98,6 @@ def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
     ok = (count >= 2) & ~bad
     out[on[ok[inv]]] = CAPTURE_DISTANCE
     return out
-
-
-def _unit(v, what: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64).reshape(3)
-    norm = np.linalg.norm(v)
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise InputError(f"{what}: normal {v.tolist()} is zero or not finite; targets need a unit normal")
-    return v / norm
-
-
-def _views_for_plane(n: np.ndarray, camera: CameraParams, nadir_tolerance_deg: float):
-    """Camera pose class of a target plane: (nadir, pitch_deg, yaw_deg, strip_axis (3,) or None, in_gimbal).
-
-    Non-nadir planes: the strip axis is the camera's up vector (in the plane, since the axis is -n).
-    """
-    if math.degrees(math.acos(min(1.0, n[2]))) <= nadir_tolerance_deg:
-        return True, -90.0, None, None, camera.gimbal_pitch_min_deg <= -90.0
-    pitch, yaw = pitch_yaw_from_direction(-n)
-    _, _, up = camera_basis(pitch, yaw)
-    axis = up[0] - np.dot(up[0], n) * n
-    ok = camera.gimbal_pitch_min_deg <= pitch[0] <= camera.gimbal_pitch_max_deg
-    return False, float(pitch[0]), float(yaw[0]), axis / np.linalg.norm(axis), ok
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
@@ -157,6 +132,25 @@ def _swept_across(poly, half: float):
     return shapely.union_all(pieces)
 
 
+def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pieces of the flight lines a = a_lines (k,) (along t) over a 2D polygon `rot` given in (a, t)
+    coordinates, m: each line is clipped to the polygon swept by +-spacing/2 across (`_swept_across`).
+    Returns (line (P,) index into a_lines, t0 (P,), t1 (P,)) of the pieces, sorted by line then t0."""
+    _, tmin, _, tmax = rot.bounds
+    k = len(a_lines)
+    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
+                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
+    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, spacing / 2)),
+                                        return_index=True)
+    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
+    parts, line_idx = parts[keep], line_idx[keep]
+    if len(parts) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+    b = shapely.bounds(parts)
+    srt = np.lexsort((b[:, 1], line_idx))
+    return line_idx[srt], b[srt, 1], b[srt, 3]
+
+
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
                    forward_overlap: float = 0.65, side_overlap: float = 0.5,
                    nadir_tolerance_deg: float = 5.0) -> dict:
@@ -169,25 +163,14 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
     is outside the gimbal range and no views are made, e.g. the underside of a building model).
     """
-    n = _unit(normal, "surface target")
+    n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
-    nadir, pitch, yaw, axis, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    nadir, pitch, yaw, axis, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
         return out
-    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
-    if ext.shape[1] != 3:
-        raise InputError("surface target: polygon must be 3D (Polygon Z)")
-    centre = ext[:-1].mean(axis=0)
-    e1, e2 = plane_axes(n)
-
-    def to2d(c):
-        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
-        return np.stack([rel @ e1, rel @ e2], axis=1)
-
-    ext2 = to2d(ext)
-    poly2 = shapely.make_valid(shapely.Polygon(ext2, [to2d(r.coords) for r in polygon.interiors]))
+    poly2, ext2, centre, e1, e2 = polygon_in_plane(polygon, n)
     if poly2.area <= 0:
         return out
     if nadir:
@@ -212,17 +195,10 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
     k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
-    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
-                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
-    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_sp / 2)),
-                                        return_index=True)
-    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
-    parts, line_idx = parts[keep], line_idx[keep]
-    if len(parts) == 0:
+    li, t0, t1 = line_pieces(rot, a_lines, strip_sp)
+    if len(li) == 0:
         return out
-    b = shapely.bounds(parts)
-    srt = np.lexsort((b[:, 1], line_idx))
-    a_piece, t0, t1 = a_lines[line_idx[srt]], b[srt, 1], b[srt, 3]
+    a_piece = a_lines[li]
     piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
     t3 = t2[0] * e1 + t2[1] * e2
     a3 = a2[0] * e1 + a2[1] * e2
@@ -244,9 +220,9 @@ def line_strip(line, normal, distance_m: float, camera: CameraParams = CameraPar
     boundary ring is followed by its 3D arc length) with unit `normal` (3,). Samples are placed along the
     arc length like a strip piece (ceil(L / sample_spacing), centred); nadir views head along the local
     segment. Same dict as `surface_strips` (strip all 0; strip_direction = first segment's direction)."""
-    n = _unit(normal, "line target")
+    n = unit_normals(normal, "line target")
     _, sample_sp = strip_spacings(distance_m, camera, forward_overlap, 0.0)
-    nadir, pitch, yaw, _, ok = _views_for_plane(n, camera, nadir_tolerance_deg)
+    nadir, pitch, yaw, _, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
     out = _empty_strips()
     out.update(strip_spacing_m=np.nan, sample_spacing_m=sample_sp, in_gimbal=ok)
     coords = np.asarray(line.coords, dtype=np.float64)
@@ -302,11 +278,6 @@ def point_candidates(samples, normals, distance_m, tilt_deg: float = 20.0,
             "yaw_deg": yaw[ok], "target": owner[ok]}
 
 
-def _deficit(h: np.ndarray, h_t: float) -> np.ndarray:
-    """Paper's exp(H_T - H) - 1 clipped at 0: what a sample still lacks (0 once H >= H_T)."""
-    return np.maximum(0.0, np.expm1(h_t - h))
-
-
 def select_point_views(samples, normals, areas, d_max, visible, positions, n_existing: int,
                        h_threshold: float = 1.3) -> tuple[np.ndarray, np.ndarray]:
     """Greedy choice of point-target views (Eq. 7) among candidate views.
@@ -337,7 +308,7 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax,
                            h_cap=h_threshold) if n_existing else np.zeros(n_s)
     csc = vis.tocsc()
-    indptr, indices = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    gains = ViewGains(samples, normals, positions, vis, dmax)
     n_seen = np.asarray(vis[:, :n_existing].sum(axis=1)).ravel()
     n_cand = np.asarray(vis[:, n_existing:].sum(axis=1)).ravel()
     cand_vis = vis[:, n_existing:].tocsr().astype(np.float64)
@@ -348,13 +319,12 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     def gain(v):
         rows = col_rows(v)
         rows = rows[h[rows] < h_threshold]  # satisfied samples gain nothing
-        delta = _gain_rows(rows, v, indptr, indices, selected, samples, normals, positions, dmax,
-                           K1, ALPHA1, K3, ALPHA3)
-        return float(np.sum(areas[rows] * (_deficit(h[rows], h_threshold) - _deficit(h[rows] + delta, h_threshold)))), rows, delta
+        delta = gains.gain(v, rows, selected)
+        return float(np.sum(areas[rows] * (h_deficit(h[rows], h_threshold) - h_deficit(h[rows] + delta, h_threshold)))), rows, delta
 
     def seed_weight(rows):
         eligible = (n_seen[rows] == 0) & (n_cand[rows] >= 2)
-        return np.where(eligible, areas[rows] * _deficit(h[rows], h_threshold), 0.0)
+        return np.where(eligible, areas[rows] * h_deficit(h[rows], h_threshold), 0.0)
 
     version = np.zeros(n_all, dtype=np.int64)
     heap = []
@@ -395,32 +365,6 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
                 version[u] += 1
                 heapq.heappush(heap, (-gain(u)[0], int(u), int(version[u])))
     return np.asarray(chosen, dtype=np.int64), h
-
-
-def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
-    """Evaluation samples on a planar polygon (shapely Polygon Z, LOCAL m): a square grid of
-    spacing_m in the plane, points inside the polygon -> (k, 3); polygons too small to hold a grid
-    point get their representative point."""
-    n = _unit(normal, "surface target")
-    ext = np.asarray(polygon.exterior.coords, dtype=np.float64)
-    centre = ext[:-1].mean(axis=0)
-    e1, e2 = plane_axes(n)
-
-    def to2d(c):
-        rel = np.asarray(c, dtype=np.float64)[:, :3] - centre
-        return np.stack([rel @ e1, rel @ e2], axis=1)
-
-    poly2 = shapely.make_valid(shapely.Polygon(to2d(ext), [to2d(r.coords) for r in polygon.interiors]))
-    if poly2.is_empty:
-        return np.zeros((0, 3))
-    x0, y0, x1, y1 = poly2.bounds
-    gx, gy = np.meshgrid(np.arange(x0 + spacing_m / 2, x1, spacing_m), np.arange(y0 + spacing_m / 2, y1, spacing_m))
-    gx, gy = gx.ravel(), gy.ravel()
-    inside = shapely.contains_xy(poly2, gx, gy)
-    if not inside.any():
-        rp = shapely.get_coordinates(poly2.representative_point())
-        gx, gy, inside = rp[:, 0], rp[:, 1], np.ones(1, dtype=bool)
-    return centre + gx[inside, None] * e1 + gy[inside, None] * e2
 
 
 def _check_targets(targets: pd.DataFrame) -> None:
@@ -493,7 +437,7 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
         skipped += not res["in_gimbal"]
         if len(res["samples"]) == 0:
             continue
-        parts.append(_rows(res, _unit(n, f"target {tid}"), cls, kind, gsd, d, offset, int(tid), int(bid)))
+        parts.append(_rows(res, unit_normals(n, f"target {tid}"), cls, kind, gsd, d, offset, int(tid), int(bid)))
         offset += int(res["strip"].max()) + 1
     df = _table(parts)
     df.attrs["skipped_out_of_gimbal"] = skipped
@@ -547,10 +491,6 @@ def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyPar
     return out
 
 
-def _d_max(classes: np.ndarray, params: ViewpointParams) -> np.ndarray:
-    return np.array([params.d_max_factor * params.class_distance(c) for c in classes], dtype=np.float64)
-
-
 def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFrame, raycaster: MeshRaycaster,
                      params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
                      samples_per_m2: float = 1.0) -> tuple[pd.DataFrame, dict]:
@@ -595,7 +535,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         n_pts /= np.linalg.norm(n_pts, axis=1, keepdims=True)
         cls_pts = pts["class"].to_numpy()
         dist = np.array([params.class_distance(c) for c in cls_pts])
-        dmax = _d_max(cls_pts, params)
+        dmax = class_d_max(cls_pts, params)
         cand = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
         pos = np.vstack([views[["x", "y", "z"]].to_numpy(), cand["positions"]])
         pitch = np.concatenate([views["pitch_deg"].to_numpy(), cand["pitch_deg"]])
@@ -626,38 +566,3 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
                "reconstructability": surface_reconstructability(views, targets, raycaster, params, camera,
                                                                 samples_per_m2)}
     return views, summary
-
-
-def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
-                               params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
-                               samples_per_m2: float = 1.0) -> dict:
-    """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
-
-    Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
-    "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
-    accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
-    view sets cheap and the threshold test exact.
-    """
-    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
-    spacing = 1.0 / math.sqrt(samples_per_m2)
-    pts, nrm, cls = [], [], []
-    for geom, n, c in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
-                          surf[["nx", "ny", "nz"]].to_numpy(dtype=np.float64), surf["class"]):
-        n = _unit(n, "surface target")
-        if not _views_for_plane(n, camera, params.nadir_tolerance_deg)[4]:
-            continue
-        p = polygon_samples(geom, n, spacing)
-        pts.append(p)
-        nrm.append(np.broadcast_to(n, p.shape))
-        cls.append(np.full(len(p), c, dtype=object))
-    if not pts:
-        return {}
-    pts, nrm, cls = np.vstack(pts), np.vstack(nrm), np.concatenate(cls)
-    dmax = _d_max(cls, params)
-    pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
-    vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
-                     camera, dmax, params.ray_offset_m)
-    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
-    return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
-                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
-            for c in np.unique(cls)}

@@ -41,11 +41,13 @@ from scipy.sparse.csgraph import connected_components
 from semplan_ops.core.errors import InputError
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.camera import gsd_from_distance
-from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, _swept_across,
+from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, line_pieces,
                                            VIEW_COLUMNS, class_viewpoints, strip_capture, strip_spacings)
 
 #: Lines beyond ceil(W / s) (the strips.surface_strips rule: the outer lines lie up to s/2 outside).
 _EXTRA_LINES = 1
+#: Regions are simplified by the closing radius over this.
+_SIMPLIFY_FRACTION = 10.0
 #: Candidate sweep directions taken from the convex hull: its longest edges, at most this many.
 _HULL_DIRECTIONS = 12
 
@@ -62,7 +64,8 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     """Coverage regions of XY polygons (shapely, N) with mean heights (N,) m.
 
     Polygons within gap_m of each other whose heights differ by at most band_m are connected; each
-    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in).
+    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in),
+    simplified by a tenth of that.
     Returns (regions: list of shapely (Multi)Polygon, member (N,) int64 region index of each polygon).
     """
     polys = np.asarray(polygons, dtype=object)
@@ -80,7 +83,10 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     for r in range(int(member.max()) + 1):
         union = shapely.union_all(polys[member == r])
         closed = shapely.buffer(shapely.buffer(union, half, join_style="mitre"), -half, join_style="mitre")
-        regions.append(shapely.make_valid(closed) if not closed.is_empty else union)
+        region = closed if not closed.is_empty else union
+        # a tenth of the closing radius (~0.5-0.8 m) keeps the outline and drops the vertices of the
+        # discs and mitred corners that only slow the clipping down
+        regions.append(shapely.make_valid(shapely.simplify(region, half / _SIMPLIFY_FRACTION)))
     return regions, member.astype(np.int64)
 
 
@@ -94,21 +100,13 @@ def sweep_lines(region, heading: np.ndarray, strip_spacing: float, merge_gap: fl
     t2 = np.asarray(heading, dtype=np.float64) / np.linalg.norm(heading)
     a2 = np.array([-t2[1], t2[0]])
     rot = shapely.transform(region, lambda c: np.stack([c @ a2, c @ t2], axis=1))
-    amin, tmin, amax, tmax = rot.bounds
+    amin, _, amax, _ = rot.bounds
     width = amax - amin
     k = int(np.ceil(width / strip_spacing - _CEIL_EPS)) + _EXTRA_LINES
     a_lines = amin + (width - (k - 1) * strip_spacing) / 2 + np.arange(k) * strip_spacing
-    lines = shapely.linestrings(np.stack([np.stack([a_lines, np.full(k, tmin - 1)], 1),
-                                          np.stack([a_lines, np.full(k, tmax + 1)], 1)], axis=1))
-    parts, line_idx = shapely.get_parts(shapely.intersection(lines, _swept_across(rot, strip_spacing / 2)),
-                                        return_index=True)
-    keep = (shapely.get_type_id(parts) == 1) & (shapely.length(parts) > 0)
-    parts, line_idx = parts[keep], line_idx[keep]
-    if len(parts) == 0:
+    li, t0, t1 = line_pieces(rot, a_lines, strip_spacing)
+    if len(li) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    b = shapely.bounds(parts)
-    srt = np.lexsort((b[:, 1], line_idx))
-    li, t0, t1 = line_idx[srt], b[srt, 1], b[srt, 3]
     # Join consecutive pieces of one line separated by less than merge_gap.
     new = np.r_[True, (li[1:] != li[:-1]) | (t0[1:] - t1[:-1] >= merge_gap)]
     g_t0 = t0[new]
@@ -201,7 +199,8 @@ def region_sweeps(region, distance_m: float, height, camera: CameraParams = Came
 def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointParams = ViewpointParams(),
                      camera: CameraParams = CameraParams()) -> pd.DataFrame:
     """Viewpoint table (VIEW_COLUMNS) of one class: its near-horizontal surface targets as sweeps (when
-    cls is in params.sweep_classes), everything else of the class by `strips.class_viewpoints`.
+    cls is in params.sweep_classes) at the class's sweep forward overlap
+    (`ViewpointParams.sweep_forward_overlap`), everything else of the class by `strips.class_viewpoints`.
 
     targets: the photo_targets table (LOCAL m); shell: the `DSMShell` (terrain heights). Sweep views
     carry target_id of the polygon nearest their sample, building_id -1, kind "surface". view_id and
@@ -221,7 +220,8 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     if np.any(~np.isfinite(norm) | (norm < 1e-9)):
         raise InputError("photo targets: a normal is zero or not finite; targets need a unit normal")
     slope = np.degrees(np.arccos(np.clip(n[:, 2] / norm, -1.0, 1.0)))
-    strip_sp, sample_sp = strip_spacings(d, camera, params.forward_overlap, params.side_overlap)
+    forward = params.sweep_forward_overlap(cls)
+    strip_sp, sample_sp = strip_spacings(d, camera, forward, params.side_overlap)
     of_class = (targets["class"] == cls).to_numpy()
     surface = of_class & (targets["kind"] == "surface").to_numpy()
     flat = surface & (slope <= params.sweep_max_slope_deg)
@@ -248,7 +248,7 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     tree = shapely.STRtree(polys) if len(polys) else None
     height = terrain_height(shell, polys, sample_sp / 2) if len(polys) else None
     for region in regions:
-        res = region_sweeps(region, d, height, camera, params.forward_overlap, params.side_overlap)
+        res = region_sweeps(region, d, height, camera, forward, params.side_overlap)
         m = len(res["samples"])
         if m == 0:
             continue

@@ -35,7 +35,6 @@ from semplan_dag.definitions import build_definitions
 from semplan_dag.deploy import write_instance_config
 from semplan_dag.planner import observe_site
 from semplan_dag.sites import discover_sites
-from tests.conftest import make_site
 
 pytestmark = pytest.mark.slow
 
@@ -84,15 +83,20 @@ DEVIATION_EDGES: dict[str, set[str]] = {"flight_mission": {"plan_report"},
                                         # terrain sweeps fly terrain-following on the DSM (issue 16)
                                         **{f"viewpoints_{c}": {"dsm_shell"} for c in ("ground", "vegetation", "water")}}
 #: Assets beyond DESIGN.md's table, with their inputs: the comparison baselines of the plan report (§4 of the
-#: paper), flown with the same energy model over the same shell.
+#: paper) flown over the same shell from the same home, and the cached evaluations of each plan's views
+#: (coverage depends on the poses, not on the flight order).
 EXTRA_EDGES: dict[str, set[str]] = {
-    "baseline_geometric": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
-    "baseline_oblique": {"energy_graph", "segmented_mesh", "dsm_shell", "proxy_mesh"},
+    **{f"baseline_{k}": {"segmented_mesh", "dsm_shell", "proxy_mesh"} for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_coverage": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    **{f"baseline_{k}_route": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
+       for k in ("geometric", "oblique")},
+    "plan_coverage": {"coverage_closure", "segmented_mesh", "dsm_shell", "proxy_mesh"},
 }
 SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
-#: (plus the baselines, whose routes use the same energy model).
-ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report", "baseline_geometric", "baseline_oblique"}
+#: (the baselines are flown with the paper's route settings and are not re-flown).
+ROUTE_SCOPE = {"energy_graph", "aco_route", "flight_mission", "plan_report"}
 #: Default parameters (a coverage shortfall is a warning, the mission is written).
 SITE_TOML = ""
 
@@ -189,7 +193,7 @@ def snapshot_code(dest: Path) -> Path:
 
 
 @pytest.fixture()
-def env(tmp_path, monkeypatch):
+def env(tmp_path, monkeypatch, make_site):
     """Two small sites, a DAGSTER_HOME with the deployment's dagster.yaml, a code snapshot, and the
     environment the planner, the webserver and the daemon load the code location with."""
     code = snapshot_code(tmp_path / "code")

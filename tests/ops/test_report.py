@@ -16,7 +16,7 @@ from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import SiteParams
-from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, class_map, decimate_by_class, report_figures_png, report_html,
+from semplan_ops.evaluation.report import (REPORT_KEYS, _finer, sortie_rows, class_map, decimate_by_class, report_figures_png, report_html,
                                 report_json, report_markdown)
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,9 +93,15 @@ def test_report_html_is_self_contained_with_map_and_table(reports):
 def test_report_html_plans_a_field_day(reports):
     v, f, labels, ev, views, route, cmp = reports
     georef = LocalGeoref.from_site(SiteParams(origin_lat=60.17, origin_lon=24.94, origin_alt=12.0), np.zeros(3))
-    ev = dict(ev, buildings=[{"building_id": 0, "model": "polyfit", "uncovered_patches": 2}])
+    completeness = {"buildings": [{"building_id": 0, "model": "prism", "model_reason": "polyfit failed",
+                                   "coverage": 0.91}],
+                    "closure": {"coverage_before": {"building": 0.8}, "coverage_after": {"building": 0.91},
+                                "views_added": {"building": 3},
+                                "open_patches": [{"patch_id": 4, "class": "building", "x": 1002.0, "y": 5.0,
+                                                  "z": 3.0, "open_area_m2": 12.0, "reason": "no safe pose"}]},
+                    "under_target": ["building 0 (prism, coverage 0.910)"]}
     page = report_html(ev, cmp, v, f, labels, views, route, site_name="unit", home=np.zeros(3), georef=georef,
-                       speed_m_s=5.0, photo_stop_s=2.0)
+                       speed_m_s=5.0, photo_stop_s=2.0, completeness=completeness, origin=np.array([1000.0, 0, 0]))
     start = page.index('id="sortie-table"')
     sorties = page[start:page.index("</table>", start)]
     rows = re.findall(r"<tr><td>(\d+)</td><td>(\d+)</td>", sorties)
@@ -105,7 +111,11 @@ def test_report_html_plans_a_field_day(reports):
     start = page.index('id="file-table"')
     files = page[start:page.index("</table>", start)]
     assert "mission*.kmz" in files and "DJI Pilot 2" in files and "buildings.ply" in files
-    assert "Building models" in page and "polyfit" in page
+    for text in ("Building models", "polyfit failed", "Coverage closure", "Open patches", "no safe pose",
+                 "Under target", "open patches (1)", "Energy against the baselines"):
+        assert text in page, text
+    # odd-shaped or missing fields are skipped, not fatal
+    report_html(ev, cmp, v, f, labels, views, route, completeness={"buildings": "n/a", "closure": [1]})
     # GSD wording follows the ratio's direction (baseline median / plan median)
     assert _finer(2.0) == "2.00x finer" and _finer(0.5) == "2.00x coarser" and _finer(None) == "n/a"
     assert "<script>alert" not in report_html(ev, cmp, v, f, labels, views, route, site_name="<script>alert(1)")
@@ -141,3 +151,14 @@ def test_report_renders_in_headless_chromium(reports, tmp_path):
                           str(png)], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "ready: True" in res.stdout and png.stat().st_size > 10_000
+
+
+def test_sortie_rows_time_each_leg_at_its_speed():
+    route = pd.DataFrame({"order": range(4), "view_id": [-1, 1, 2, -1], "x": [0.0, 0, 30, 0], "y": [0.0] * 4,
+                          "z": [40.0, 40, 40, 0], "sortie": [1] * 4, "capture": ["stop", "stop", "distance", "stop"],
+                          "speed_m_s": [5.0, 5.0, 3.0, 5.0]})
+    ev = {"sortie_energy_wh": [10.0], "energy_wh": 10.0, "battery_pct": 20.0}
+    header, rows = sortie_rows(ev, route, 5.0, 2.0, home=np.zeros(3), home_wgs=(60.0, 24.0, 10.0))
+    # legs: 40 m climb at 5, 0, 30 m at 3 (strip), 50 m at 5; one stop photo of 2 s
+    assert rows == [["1", "2", "10.0", "20", f"{(8 + 10 + 10 + 2) / 60:.1f}", "120", "60.0000000, 24.0000000"]]
+    assert sortie_rows(ev, route.drop(columns=["speed_m_s"]))[1][0][4] == "n/a"
