@@ -191,10 +191,10 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     # a model face may lie a little inside the proxy (a pitched roof modelled flat, a wall set back):
     # its samples move onto the proxy surface in front of them, which is what the views see
     if len(s["points"]):
-        reach = _SNAP_CELLS * collider.shell.cell_size
-        hit = raycaster.first_hit_distance(s["points"] + reach * s["normals"], -s["normals"])
-        snap = hit <= 2.0 * reach
-        s["points"][snap] += ((reach - hit[snap]) * 1.0)[:, None] * s["normals"][snap]
+        snap_m = _SNAP_CELLS * collider.shell.cell_size
+        hit = raycaster.first_hit_distance(s["points"] + snap_m * s["normals"], -s["normals"])
+        snap = hit <= 2.0 * snap_m
+        s["points"][snap] += (snap_m - hit[snap])[:, None] * s["normals"][snap]
     pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
     h_t = viewpoints.h_threshold
     dist_of = {c: viewpoints.class_distance(c) for c in PHOTO_CLASSES}
@@ -354,7 +354,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
 @numba.njit(cache=True)
 def _candidate_gains(cands, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
                      positions, dmax, h_t):
-    """Deficit decrease sum_s A_s ((exp(H_T - H) - 1)+ - (exp(H_T - H - dH) - 1)+) of each candidate view in
+    """Deficit decrease sum_s A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`, of each candidate view in
     `cands` over the open hole samples it sees (CSC column), dH = its pair contributions with the selected
     views that see the sample (CSR row)."""
     out = np.zeros(len(cands))

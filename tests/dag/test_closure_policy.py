@@ -43,7 +43,8 @@ def test_shortfall_writes_the_mission_and_names_it_unless_required(tmp_path, iso
     lines = summary_lines(str(artifacts), site, written, out)
     assert any("open patch" in line and " at " in line for line in lines)
     assert any(line.strip().startswith("WARNING under target") for line in lines)
-    assert "Buildings and coverage closure" in (out / "report.html").read_text()
+    html = (out / "report.html").read_text()
+    assert "Building models" in html and "Open patches" in html
 
     # a changed [closure] section re-runs the closure and what follows, nothing before it
     set_key(toml, "closure", "building_target", "0.99")
