@@ -7,11 +7,13 @@ as the segmentation (the closure's input does not depend on the classifier): pla
 polygons, Polyfit (or fallback) building models -> photo targets -> strips (building strips with the
 safety shell's floor) -> merged views -> safety shell -> sky view -> `close_coverage`.
 
-Sites: the bundled demo, generated sites (`semplan_ops.synthetic.generator.generate_site`, and the
-styles of `semplan_ops.synthetic` when present), and the hard 2.5D scenes of tests/ops/hard_scenes.py
+Sites: the bundled demo, generated sites (`generate_site`; `gen1e0.8` = seed 1 with 0.8 m edges, ~150k
+faces), site folders (e.g. from `semplan synth --style courtyard|street|campus|riverside`), and the hard 2.5D scenes of tests/ops/hard_scenes.py
 (courtyard block + small gable house, a street canyon, a hillside).
 
-    .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...]
+    .venv/bin/python bench/bench_closure.py [--runs 3] [--sites demo,gen1,courtyard,...,SITE_DIR]
+
+(a SITE_DIR is a folder with mesh.ply carrying ground-truth labels, e.g. from `semplan synth --style`).
 """
 
 from __future__ import annotations
@@ -44,15 +46,18 @@ from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints  # 
 
 def load(name: str):
     """(vertices, faces, face_colors, planner labels) of a named site."""
-    if name == "demo":
+    if name == "demo" or Path(name).is_dir():
         from semplan_ops.core.mesh_io import load_mesh
 
-        m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply")
+        m = load_mesh(ROOT / "data" / "sites" / "demo" / "mesh.ply" if name == "demo" else Path(name) / "mesh.ply")
         return m.vertices, m.faces, m.face_colors, fold_sum_labels(m.gt_labels)
     if name.startswith("gen"):
+        # gen<seed> or gen<seed>e<edge_m> (a finer mesh: edge 0.8 m gives ~150k faces)
+        from semplan_ops.core.params import SynthParams
         from semplan_ops.synthetic.generator import generate_site
 
-        s = generate_site(int(name[3:]))
+        seed, _, edge = name[3:].partition("e")
+        s = generate_site(int(seed), SynthParams(edge_m=float(edge)) if edge else SynthParams())
         return s.vertices, s.faces, s.face_colors, fold_sum_labels(s.labels)
     v, f, lab = {"courtyard": courtyard_scene, "street": street_scene, "hillside": hillside_scene}[name]()
     colors = np.where((lab == 3)[:, None], [0.6, 0.5, 0.45], [0.35, 0.4, 0.3])
@@ -107,7 +112,7 @@ def main():
         dropped = int((safe["safety_status"] == "dropped").sum())
         open_ = patches[(patches["status"] == "open") & (patches["reason"] != "target met")] if len(patches) else patches
         reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
-        print(f"{name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
+        print(f"{Path(name).name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
               f"{sum(s['views_added'].values()):>6} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
               f"terrain {terrain} (plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
 
