@@ -47,23 +47,50 @@ def sorties_within_battery(context: dg.AssetCheckExecutionContext, sites: SiteSt
                   "over_budget_sorties": [int(k) for k in over.index]})
 
 
-@dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
+def _coverage_shortfall(params, plan_report: FileBundle) -> dict | None:
+    """Building coverage against [report] building_coverage_min and the buildings / patches under target;
+    None when the site has no building surface."""
+    coverage = plan_report.attrs["coverage_by_class"].get("building")
+    if coverage is None:
+        return None
+    under = plan_report.attrs.get("under_target", [])
+    threshold = params.report.building_coverage_min
+    return {"building_coverage": float(coverage), "threshold": threshold, "under_target": under,
+            "short": bool(coverage < threshold or under)}
+
+
+def _coverage_result(shortfall: dict | None, passed: bool, severity, require: bool) -> dg.AssetCheckResult:
+    if shortfall is None:
+        return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})
+    return dg.AssetCheckResult(passed=passed, severity=severity,
+                               metadata={"building_coverage": shortfall["building_coverage"],
+                                         "threshold": shortfall["threshold"], "require_coverage": require,
+                                         "under_target": dg.MetadataValue.json(shortfall["under_target"][:20])})
+
+
+# Two checks, because blocking is a property of the check's definition: the warning is never blocking
+# (so the UI's automation writes the mission after it), the requirement blocks only when asked for.
+@dg.asset_check(asset="plan_report", blocking=False, partitions_def=site_partitions,
                 description="Building coverage (area share with reconstructability H >= 1.3, measured by "
                             "the evaluator from the final poses, after coverage closure) reaches [report] "
-                            "building_coverage_min. A shortfall is a warning (the mission is written and the "
-                            "report names the buildings and patches under target) unless [checks] "
-                            "require_coverage = true makes it block the mission.")
+                            "building_coverage_min and no building or patch is under target. A shortfall is "
+                            "a warning: the mission is written and the report names what is under target.")
 def building_coverage(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                       plan_report: FileBundle) -> dg.AssetCheckResult:
     params = sites.params(context)
-    threshold = params.report.building_coverage_min
-    coverage = plan_report.attrs["coverage_by_class"].get("building")
-    if coverage is None:
-        return dg.AssetCheckResult(passed=True, metadata={"building_coverage": "no building surface"})
-    under = plan_report.attrs.get("under_target", [])
-    passed = bool(coverage >= threshold and not (params.checks.require_coverage and under))
-    severity = dg.AssetCheckSeverity.ERROR if params.checks.require_coverage else dg.AssetCheckSeverity.WARN
-    return dg.AssetCheckResult(passed=passed, severity=severity,
-                               metadata={"building_coverage": float(coverage), "threshold": threshold,
-                                         "require_coverage": params.checks.require_coverage,
-                                         "under_target": dg.MetadataValue.json(under[:20])})
+    shortfall = _coverage_shortfall(params, plan_report)
+    passed = shortfall is None or shortfall["building_coverage"] >= shortfall["threshold"]
+    return _coverage_result(shortfall, passed, dg.AssetCheckSeverity.WARN, params.checks.require_coverage)
+
+
+@dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
+                description="With [checks] require_coverage = true, a building coverage under [report] "
+                            "building_coverage_min or a building / patch under target blocks the mission; "
+                            "passes otherwise.")
+def building_coverage_required(context: dg.AssetCheckExecutionContext, sites: SiteStore,
+                               plan_report: FileBundle) -> dg.AssetCheckResult:
+    params = sites.params(context)
+    require = params.checks.require_coverage
+    shortfall = _coverage_shortfall(params, plan_report)
+    passed = shortfall is None or not (require and shortfall["short"])
+    return _coverage_result(shortfall, passed, dg.AssetCheckSeverity.ERROR, require)

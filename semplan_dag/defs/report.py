@@ -137,7 +137,7 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     return seconds
 
 
-@site_asset(group="report", params=("report", "route", "site", "viewpoints"),
+@site_asset(group="report", params=("report", "route", "site", "viewpoints", "checks"),
             ops=("evaluation.evaluate", "evaluation.report", "evaluation.report_html", "evaluation.report_template",
                  "evaluation.completeness"),
             ins={**{f"baseline_{k}_coverage": dg.AssetIn() for k in BASELINE_KINDS},

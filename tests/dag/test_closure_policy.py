@@ -56,4 +56,5 @@ def test_shortfall_writes_the_mission_and_names_it_unless_required(tmp_path, iso
     set_key(toml, "checks", "require_coverage", "true")
     blocked = plan_site(defs, instance, site)
     assert not blocked.success and "building_coverage" in blocked.error
-    assert blocked.planned == ["flight_mission"]
+    # [checks] is read by the report's checks: the report is re-checked, nothing before it re-runs
+    assert set(blocked.planned) == {"plan_report", "flight_mission"}
