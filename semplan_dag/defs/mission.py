@@ -48,15 +48,15 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
                             "file within the item budget, every photo taken after its gimbal command and the "
                             "settle hold and at rest, distance triggers opened and closed, a land at home; every "
                             ".plan waypoint inside its fence by the margin; DJI placemarks >= 0.5 m apart with "
-                            "their gimbal pitch set; images = photo views in every format.")
+                            "their gimbal pitch set; every distance strip's photos (from the written path and spacing) "
+                            "= its views; images = photo views in every format.")
 def mission_files_fly_as_written(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                                  flight_mission: FileBundle) -> dg.AssetCheckResult:
     params = sites.params(context).mission
     report = flight_mission.attrs
     problems, figures = check_mission_files(flight_mission.files, report["item_budget"], params.settle_s,
-                                            params.fence_margin_m if params.geofence else None)
-    wrong_count = {k: n for k, n in figures["n_images"].items() if n != report["n_views"]}
-    problems += [f"{k} files take {n} images for {report['n_views']} photo views" for k, n in wrong_count.items()]
+                                            params.fence_margin_m if params.geofence else None,
+                                            n_views=report["n_views"])
     return dg.AssetCheckResult(passed=not problems, metadata={
         "problems": dg.MetadataValue.md("\n".join(f"- {p}" for p in problems[:30]) or "none"),
         "images": dg.MetadataValue.json(figures["n_images"]), "photo_views": int(report["n_views"]),

@@ -158,16 +158,28 @@ def run_end(run: np.ndarray, i: int) -> int:
     return j
 
 
-def trigger_spacing(strip: pd.DataFrame) -> tuple[float, float]:
-    """(spacing, length) in m of a distance-triggered strip through its n >= 2 georeferenced rows (lat, lon,
-    alt_amsl): length = the flown path through them on the WGS84 ellipsoid (what the vehicle measures; a
-    map grid's scale differs by up to ~1e-3); spacing = the mean distance between consecutive views
-    (PLAN.md), shortened by `TRIGGER_SPACING_SLACK` so that the camera's count 1 + floor(length / spacing)
-    (one photo at the start, one per spacing flown) is the strip's n views despite rounding."""
-    lat, lon = strip["lat"].to_numpy(np.float64), strip["lon"].to_numpy(np.float64)
+def trigger_spacing(lat, lon, alt, n_views: int) -> tuple[float, float]:
+    """(spacing, length) in m of a distance-triggered strip of n_views >= 2 views flown through the (P,)
+    points lat, lon (degrees) and alt (m, any common datum), P >= 2: exactly the positions the written file
+    sends the vehicle through from the strip's first trigger to its end (the strip's rows for MAVLink, its
+    placemarks for DJI WPML, where rows < 0.5 m apart share one placemark). length = that path on the
+    WGS84 ellipsoid (what the vehicle measures; a map grid's scale differs by up to ~1e-3); spacing =
+    length / (n_views - 1), the mean distance between the views along the flown path (PLAN.md), shortened
+    by `TRIGGER_SPACING_SLACK` so that the camera's count 1 + floor(length / spacing) (one photo at the
+    start, one per spacing flown) is exactly n_views despite the rounding of written coordinates."""
+    lat, lon, alt = (np.asarray(v, dtype=np.float64) for v in (lat, lon, alt))
     _, _, horizontal = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
-    length = float(np.hypot(horizontal, np.diff(strip["alt_amsl"].to_numpy(np.float64))).sum())
-    return length / (len(strip) - 1) * (1.0 - TRIGGER_SPACING_SLACK), length
+    length = float(np.hypot(horizontal, np.diff(alt)).sum())
+    if not (n_views >= 2 and length > 0):
+        raise InfeasiblePlanError(f"a distance-triggered strip of {n_views} views over {length:.3f} m has no "
+                                  "trigger spacing: it needs >= 2 views on a path of positive length")
+    return length / (n_views - 1) * (1.0 - TRIGGER_SPACING_SLACK), length
+
+
+def strip_photos(length_m: float, spacing_m: float, at_start: bool = True) -> int:
+    """Photos a distance trigger takes over a flown path of length_m at spacing_m (> 0): one at the start
+    (when at_start) and one per full spacing flown; 1e-9 m absorbs float noise of an exact multiple."""
+    return int(at_start) + int(math.floor(length_m / spacing_m + 1e-9))
 
 
 def transfer_row(row: pd.DataFrame, z: float) -> pd.DataFrame:

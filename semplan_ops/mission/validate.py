@@ -22,6 +22,9 @@ import shapely
 import trimesh
 from pymavlink import mavutil, mavwp
 
+from semplan_ops.mission.common import GEOD, strip_photos
+from semplan_ops.mission.wpml import DJI_MIN_SPACING_M
+
 ML = mavutil.mavlink
 _NAV_COMMANDS = {ML.MAV_CMD_NAV_WAYPOINT, ML.MAV_CMD_NAV_TAKEOFF, ML.MAV_CMD_NAV_LAND, ML.MAV_CMD_NAV_DELAY,
                  ML.MAV_CMD_NAV_LOITER_TIME, ML.MAV_CMD_NAV_RETURN_TO_LAUNCH}
@@ -43,17 +46,26 @@ def _aeqd(lat0: float, lon0: float) -> pyproj.Transformer:
         f"+proj=aeqd +lat_0={lat0!r} +lon_0={lon0!r} +ellps=WGS84 +units=m"), always_xy=True)
 
 
-def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, fence_margin_m: float | None
-                        ) -> tuple[list[str], dict]:
+def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, fence_margin_m: float | None,
+                        n_views: int | None = None) -> tuple[list[str], dict]:
     """Every mission file of a `build.build_missions` result read by its consumer's parser (pymavlink
     MAVWPLoader from a file, json, zipfile + ElementTree) and checked (`check_waypoint_items`,
     `check_plan_fence` when fence_margin_m is given, `check_wpml`). Problems are prefixed with the file
-    name. figures: n_images per format (waypoints, kmz), max_items, min_inside_fence_m, min_dji_spacing_m."""
+    name. The photos of every distance strip are counted from the written geometry (1 + floor(flown
+    length / spacing)) and compared with the strip's views: a `.waypoints` strip has one waypoint per view;
+    a `.kmz` strip is matched, in order, to the `.waypoints` strip of the same file stem that starts within
+    `DJI_MIN_SPACING_M` of it (rows that close share a placemark). With n_views given, every format's total
+    images must equal it. figures: n_images per format (waypoints, kmz), max_items, min_inside_fence_m,
+    min_dji_spacing_m, n_strips_checked per format."""
     problems: list[str] = []
     images = {"waypoints": 0, "kmz": 0}
+    checked = {"waypoints": 0, "kmz": 0}
     max_items, inside, spacing = 0, [], []
+    wp_strips: dict[str, list[dict]] = {}
+    kmz_strips: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="semplan-check-") as tmp:
         for name, data in sorted(files.items()):
+            stem = name.rsplit(".", 1)[0]
             if name.endswith(".waypoints"):
                 path = Path(tmp) / name
                 path.write_bytes(data)
@@ -61,6 +73,8 @@ def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, f
                 loader.load(str(path))
                 found, fig = check_waypoint_items(loader.wpoints, budget, settle_s)
                 images["waypoints"] += fig["n_images"]
+                checked["waypoints"] += len(fig["strips"])
+                wp_strips[stem] = fig["strips"]
                 max_items = max(max_items, fig["n_items"])
             elif name.endswith(".plan") and fence_margin_m is not None:
                 found, fig = check_plan_fence(json.loads(data), fence_margin_m)
@@ -70,14 +84,54 @@ def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, f
                     found, fig = check_wpml(ET.fromstring(zf.read("wpmz/template.kml")),
                                             ET.fromstring(zf.read("wpmz/waylines.wpml")))
                 images["kmz"] += fig["n_images"]
+                kmz_strips[stem] = fig["strips"]
                 if fig["min_spacing_m"] is not None:
                     spacing.append(fig["min_spacing_m"])
             else:
                 continue
             problems += [f"{name}: {p}" for p in found]
+    for stem, strips in sorted(kmz_strips.items()):
+        if stem not in wp_strips:
+            continue
+        found, n = _match_dji_strips(strips, wp_strips[stem])
+        checked["kmz"] += n
+        problems += [f"{stem}.kmz: {p}" for p in found]
+    if n_views is not None:
+        problems += [f"{fmt} files take {n} images for {n_views} photo views"
+                     for fmt, n in images.items() if n != n_views]
     return problems, {"n_images": images, "max_items": max_items,
                       "min_inside_fence_m": min((v for v in inside if v is not None), default=None),
-                      "min_dji_spacing_m": min(spacing, default=None)}
+                      "min_dji_spacing_m": min(spacing, default=None), "n_strips_checked": checked}
+
+
+def _match_dji_strips(kmz: list[dict], waypoints: list[dict]) -> tuple[list[str], int]:
+    """Problems of the DJI strips kmz (check_wpml "strips") against the MAVLink strips of the same part
+    (check_waypoint_items "strips", in flight order): each DJI strip must start within DJI_MIN_SPACING_M
+    (+ 1 cm rounding) of a later MAVLink strip's first waypoint and take as many photos as it has views.
+    A MAVLink strip with no DJI strip was collapsed onto one placemark (its views are DJI stops, counted
+    in the file's total). Returns (problems, number of DJI strips matched)."""
+    problems, j, n = [], 0, 0
+    for k, s in enumerate(kmz):
+        while j < len(waypoints) and _gap_m(s["start"], waypoints[j]["start"]) > DJI_MIN_SPACING_M + 0.01:
+            j += 1
+        if j == len(waypoints):
+            problems.append(f"distance strip {k} (placemark {s['placemarks'][0]}) matches no distance strip of the "
+                            ".waypoints file")
+            break
+        views = waypoints[j]["views"]
+        n += 1
+        if s["photos"] != views:
+            problems.append(f"distance strip on placemarks {s['placemarks'][0]}-{s['placemarks'][1]} takes "
+                            f"{s['photos']} photos (flown {s['length_m']:.3f} m / spacing {s['spacing_m']:.6f} m) "
+                            f"for {views} views")
+        j += 1
+    return problems, n
+
+
+def _gap_m(a, b) -> float:
+    """3D distance (m) between two (lat, lon, height above home) points."""
+    _, _, h = GEOD.inv(a[1], a[0], b[1], b[0])
+    return float(math.hypot(h, a[2] - b[2]))
 
 
 def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str], dict]:
@@ -86,7 +140,9 @@ def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str]
     and a navigation item that holds >= settle_s (waypoint hold or NAV_DELAY) with no movement in between,
     and the next navigation item after it is a NAV_DELAY (the vehicle is still at rest when the shutter
     fires); DO_SET_CAM_TRIGG_DIST strips are opened and closed; the mission ends with NAV_LAND at home.
-    figures: n_items, n_images (captures + 1 + floor(strip length / spacing) per strip)."""
+    Every strip takes 1 + floor(flown length / spacing) photos (`common.strip_photos`), one per waypoint
+    (view) from its first to its last. figures: n_items, n_images (captures + strip photos), strips: per
+    strip {start: (lat, lon, height), views, photos, length_m, spacing_m}."""
     problems = []
     if len(items) > budget:
         problems.append(f"{len(items)} mission items exceed the vehicle's budget of {budget}")
@@ -113,6 +169,7 @@ def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str]
     # distance-triggered strips: length flown between trigger on and off
     lat0, lon0 = items[0].x, items[0].y
     on = None
+    strips = []
     for i, w in enumerate(items):
         if w.command != ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST:
             continue
@@ -131,7 +188,13 @@ def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str]
         xy = _local_xy([p.x for p in pts], [p.y for p in pts], lat0, lon0)
         xyz = np.column_stack([xy, [p.z for p in pts]])
         length = float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
-        n_images += int(at_once >= 1) + int(math.floor(length / spacing + 1e-9))
+        photos = strip_photos(length, spacing, at_once >= 1)
+        n_images += photos
+        strips.append({"start": (pts[0].x, pts[0].y, pts[0].z), "views": len(pts), "photos": photos,
+                       "length_m": length, "spacing_m": float(spacing)})
+        if photos != len(pts):
+            problems.append(f"item {start}: the distance strip takes {photos} photos (flown {length:.3f} m / "
+                            f"spacing {spacing:.6f} m) for its {len(pts)} waypoints")
         on = None
     if on is not None:
         problems.append(f"item {on[0]}: distance trigger never closed")
@@ -142,7 +205,7 @@ def check_waypoint_items(items, budget: int, settle_s: float) -> tuple[list[str]
         problems.append("the final NAV_LAND is not at home")
     if ML.MAV_CMD_NAV_RETURN_TO_LAUNCH in cmds:
         problems.append("the mission uses RTL (climbs to RTL_ALT) instead of landing at home")
-    return problems, {"n_items": len(items), "n_images": n_images}
+    return problems, {"n_items": len(items), "n_images": n_images, "strips": strips}
 
 
 def check_plan_fence(plan: dict, margin_m: float) -> tuple[list[str], dict]:
@@ -173,7 +236,9 @@ def check_wpml(template, waylines) -> tuple[list[str], dict]:
     """DJI WPML documents (ElementTree roots of template.kml and waylines.wpml): adjacent placemarks >=
     0.5 m apart (3D), every template placemark sets gimbalPitchAngle when gimbalPitchMode is
     usePointSetting, the mission lands (finishAction autoLand) above home. figures: n_placemarks,
-    min_spacing_m, n_images (takePhoto on reachPoint + 1 + floor(length / spacing) per multipleDistance)."""
+    min_spacing_m, n_images (takePhoto on reachPoint + 1 + floor(length / spacing) per multipleDistance,
+    length along the group's placemarks), strips: per multipleDistance group {start: (lat, lon, height),
+    placemarks: (first, last), photos, length_m, spacing_m}."""
     problems = []
     folder = template.find(f"{_KML}Document/{_KML}Folder")
     mode = folder.find(f"{_WPML}gimbalPitchMode").text
@@ -198,6 +263,7 @@ def check_wpml(template, waylines) -> tuple[list[str], dict]:
     if len(w_pms) != len(pms):
         problems.append(f"waylines.wpml has {len(w_pms)} placemarks, template.kml {len(pms)}")
     cum = np.r_[0.0, np.cumsum(gaps)]
+    strips = []
     for pm in w_pms:
         for group in pm.findall(f"{_WPML}actionGroup"):
             kind = group.find(f"{_WPML}actionTrigger/{_WPML}actionTriggerType").text
@@ -209,9 +275,13 @@ def check_wpml(template, waylines) -> tuple[list[str], dict]:
                 spacing = float(group.find(f"{_WPML}actionTrigger/{_WPML}actionTriggerParam").text)
                 a = int(group.find(f"{_WPML}actionGroupStartIndex").text)
                 b = int(group.find(f"{_WPML}actionGroupEndIndex").text)
-                n_images += 1 + int(math.floor((cum[b] - cum[a]) / spacing + 1e-9))
+                length = float(cum[b] - cum[a])
+                photos = strip_photos(length, spacing)
+                n_images += photos
+                strips.append({"start": (coords[a, 1], coords[a, 0], height[a]), "placemarks": (a, b),
+                               "photos": photos, "length_m": length, "spacing_m": spacing})
     return problems, {"n_placemarks": len(pms), "min_spacing_m": float(gaps.min()) if len(gaps) else None,
-                      "n_images": n_images}
+                      "n_images": n_images, "strips": strips}
 
 
 def check_buildings_mesh(mesh: trimesh.Trimesh, building_id: np.ndarray) -> tuple[list[str], dict]:

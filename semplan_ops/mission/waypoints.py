@@ -109,7 +109,8 @@ def mission_items(rows: pd.DataFrame, home_wgs, speed_m_s: float, photo_stop_s: 
             i += 1
             continue
         j = run_end(run, i)
-        spacing, _ = trigger_spacing(rows.iloc[i:j + 1])
+        strip = rows.iloc[i:j + 1]  # one NAV_WAYPOINT per strip row: the path flown while the trigger is on
+        spacing, _ = trigger_spacing(strip["lat"], strip["lon"], strip["alt_amsl"], j - i + 1)
         n_images += j - i + 1
         items += [_roi(r), _gimbal(r), _nav(r, settle_s), (CMD, TRIGGER_COMMAND, spacing, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0)]
         pitch = r.gimbal_pitch_deg

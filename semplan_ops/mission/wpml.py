@@ -46,6 +46,17 @@ def placemark_groups(xyz: np.ndarray) -> list[list[int]]:
     return groups
 
 
+def _placemark_runs(run: np.ndarray, group_of_row: np.ndarray) -> np.ndarray:
+    """(N,) `common.distance_runs` numbering with the strips whose rows all fall on one placemark (a strip
+    shorter than `DJI_MIN_SPACING_M`: no distance to trigger over) set to -1: their views are stops."""
+    out = run.copy()
+    for r in np.unique(run[run >= 0]):
+        members = run == r
+        if group_of_row[members].min() == group_of_row[members].max():
+            out[members] = -1
+    return out
+
+
 def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_s: float,
              photo_stop_s: float, created_ms: int = 0) -> tuple[bytes, int]:
     """DJI WPML `.kmz` (zip with wpmz/template.kml and wpmz/waylines.wpml) of one file's route rows.
@@ -59,8 +70,10 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     not the placemark's first view], gimbalRotate (absolute pitch), hover settle_s, takePhoto (file suffix
     `view<view_id>`); the aircraft stops at these points (toPointAndStopWithDiscontinuityCurvature).
     A distance-triggered strip: gimbalRotate on reaching its first placemark, then one actionGroup over
-    the strip's placemarks with actionTrigger multipleDistance (the trigger spacing) and takePhoto; the
-    aircraft passes through the strip's inner placemarks (toPointAndPassWithContinuityCurvature).
+    the strip's placemarks with actionTrigger multipleDistance and takePhoto; the aircraft passes through
+    the strip's inner placemarks (toPointAndPassWithContinuityCurvature). The spacing is
+    `common.trigger_spacing` of the placemark path (not the rows': merged rows shorten it), so the
+    camera takes exactly the strip's views; a strip on one placemark (`_placemark_runs`) is shot as stops.
     Returns (kmz bytes, number of images: takePhoto actions of stops + views of the strips).
     """
     speed = min(float(speed_m_s), _DJI_MAX_SPEED)
@@ -71,7 +84,8 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     leaving = [float(arriving[groups[n + 1][0]]) if n + 1 < len(groups) else speed for n in range(len(groups))]
     end_xyz = np.array([home[0], home[1], xyz[-1, 2]])
     above_home = np.linalg.norm(end_xyz - xyz[groups[-1][0]]) >= DJI_MIN_SPACING_M
-    run = rows["run"].to_numpy()
+    group_of_row = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    run = _placemark_runs(rows["run"].to_numpy(), group_of_row)
     pitch = pd.Series(rows["gimbal_pitch_deg"].to_numpy(np.float64)).ffill().bfill().fillna(0.0).to_numpy()
     path = np.vstack([home[None], xyz[[g[0] for g in groups]], end_xyz[None], home[None]])
     legs = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -108,7 +122,7 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     _w(w_folder, "duration", _num(duration))
     _w(w_folder, "autoFlightSpeed", _num(speed))
     recs = list(rows.itertuples(index=False))
-    group_of_row = np.repeat(np.arange(len(groups)), [len(g) for g in groups])
+    anchor = rows.iloc[[g[0] for g in groups]]  # the placemarks' positions: what the aircraft flies through
     last = recs[-1]
     for index, g in enumerate(groups):
         r = recs[g[0]]
@@ -127,8 +141,10 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
             if strip_start:
                 k0 = strip_start[0]
                 k1 = run_end(run, k0)
-                spacing, _ = trigger_spacing(rows.iloc[k0:k1 + 1])
-                _strip_actions(pm, 3 * index + 1, index, int(group_of_row[k1]), float(recs[k0].gimbal_pitch_deg),
+                end = int(group_of_row[k1])
+                flown = anchor.iloc[index:end + 1]
+                spacing, _ = trigger_spacing(flown["lat"], flown["lon"], flown["alt_amsl"], k1 - k0 + 1)
+                _strip_actions(pm, 3 * index + 1, index, end, float(recs[k0].gimbal_pitch_deg),
                                spacing, int(recs[k0].strip_id), params.settle_s)
     n_images = int((rows["view_id"].to_numpy() >= 0).sum())
     if above_home:

@@ -17,7 +17,7 @@ from pymavlink import mavutil, mavwp
 
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.mission.build import build_missions
-from semplan_ops.mission.validate import check_plan_fence, check_waypoint_items, check_wpml
+from semplan_ops.mission.validate import check_mission_files, check_plan_fence, check_waypoint_items, check_wpml
 from semplan_ops.mission.wpml import KML_NS, WPML_NS
 from semplan_ops.core.params import CameraParams, MissionParams, SiteParams
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
@@ -399,6 +399,54 @@ def test_distance_strips_take_one_trigger_each(tmp_path):
     assert rep["n_distance_strips"] == 0
     assert sum(w.command == ML.MAV_CMD_IMAGE_START_CAPTURE
                for w in _load_wpl(plain["mission.waypoints"], tmp_path, "p.waypoints").wpoints) == 11
+
+
+def _uneven_strip_route() -> pd.DataFrame:
+    """Strips whose rows differ from the DJI placemarks: strip 7 (5 views) ends 0.4 m after its 4th view
+    (rows < 0.5 m apart share a placemark, so the placemark path is 0.4 m shorter than the row path);
+    strip 8 (4 views, unequal gaps) starts 0.3 m from the stop view before it (its first placemark)."""
+    rows = [(-1, 0, 0, 31.5, -90, 0, "stop", -1)]
+    rows += [(10 + k, 10 + x, 10, 31.5, -80, 90, "distance", 7) for k, x in enumerate((0, 3, 6, 9, 9.4))]
+    rows += [(1, 30, 10, 31.5, -90, 0, "stop", -1)]
+    rows += [(20 + k, 30 + x, 10.3, 31.5, -90, 0, "distance", 8) for k, x in enumerate((0, 2, 7, 8))]
+    rows += [(-1, HOME[0], HOME[1], HOME[2], -45, 270, "stop", -1)]
+    df = pd.DataFrame(rows, columns=["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "capture", "strip_id"])
+    df = df.astype({c: float for c in ("x", "y", "z", "pitch_deg", "yaw_deg")})
+    df.insert(0, "order", np.arange(len(df), dtype=np.int64))
+    df["sortie"] = 1
+    return df
+
+
+def test_dji_strip_spacing_follows_the_placemarks_flown():
+    params = MissionParams()
+    files, report = _build(_uneven_strip_route())
+    assert report["n_views"] == 10 and report["n_distance_strips"] == 2 and report["n_dji_merged_rows"] == 2
+    problems, fig = check_mission_files(files, report["item_budget"], params.settle_s, params.fence_margin_m,
+                                        n_views=report["n_views"])
+    assert problems == [] and fig["n_images"] == {"waypoints": 10, "kmz": 10}
+    assert fig["n_strips_checked"] == {"waypoints": 2, "kmz": 2}
+    docs = _kmz_docs(files["mission.kmz"])
+    strips = check_wpml(docs["wpmz/template.kml"], docs["wpmz/waylines.wpml"])[1]["strips"]
+    # strip 7: 4 placemarks over 9 m (the 5th view shares the 4th placemark) -> spacing 9 / 4, shortened
+    assert [s["photos"] for s in strips] == [5, 4]
+    assert strips[0]["spacing_m"] == pytest.approx(9.0 / 4 * (1 - 1e-3), rel=1e-3)  # grid scale 0.9996
+    # a spacing measured along the rows (9.4 m / 4) would take one photo fewer: the check must say so
+    data = files["mission.kmz"]
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        entries = {n: zf.read(n).decode() for n in zf.namelist()}
+    written = strips[0]["spacing_m"]
+    text = f"<wpml:actionTriggerParam>{written:.6f}".rstrip("0").rstrip(".")
+    assert all(text in t for t in entries.values())
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for n, t in entries.items():
+            zf.writestr(n, t.replace(text, f"<wpml:actionTriggerParam>{9.4 / 4 * (1 - 1e-3):.6f}"))
+    bad, fig = check_mission_files({**files, "mission.kmz": buf.getvalue()}, report["item_budget"],
+                                   params.settle_s, params.fence_margin_m, n_views=report["n_views"])
+    assert fig["n_images"]["kmz"] == 9
+    assert any("mission.kmz: distance strip on placemarks" in p and "takes 4 photos" in p and "for 5 views" in p
+               for p in bad)
+    assert "kmz files take 9 images for 10 photo views" in bad
 
 
 def test_a_strip_is_not_cut_between_parts_when_it_fits(tmp_path):
