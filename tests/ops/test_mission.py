@@ -404,11 +404,12 @@ def test_distance_strips_take_one_trigger_each(tmp_path):
 def _uneven_strip_route() -> pd.DataFrame:
     """Strips whose rows differ from the DJI placemarks: strip 7 (5 views) ends 0.4 m after its 4th view
     (rows < 0.5 m apart share a placemark, so the placemark path is 0.4 m shorter than the row path);
-    strip 8 (4 views, unequal gaps) starts 0.3 m from the stop view before it (its first placemark)."""
+    strip 8 (4 views, unequal gaps) starts 0.3 m behind the stop view before it, whose placemark it shares:
+    the aircraft flies 7.7 m from there, not the rows' 8 m. Spacings along the rows take 4 and 3 photos."""
     rows = [(-1, 0, 0, 31.5, -90, 0, "stop", -1)]
     rows += [(10 + k, 10 + x, 10, 31.5, -80, 90, "distance", 7) for k, x in enumerate((0, 3, 6, 9, 9.4))]
-    rows += [(1, 30, 10, 31.5, -90, 0, "stop", -1)]
-    rows += [(20 + k, 30 + x, 10.3, 31.5, -90, 0, "distance", 8) for k, x in enumerate((0, 2, 7, 8))]
+    rows += [(1, 30.3, 10, 31.5, -90, 0, "stop", -1)]
+    rows += [(20 + k, 30 + x, 10, 31.5, -90, 0, "distance", 8) for k, x in enumerate((0, 2, 7, 8))]
     rows += [(-1, HOME[0], HOME[1], HOME[2], -45, 270, "stop", -1)]
     df = pd.DataFrame(rows, columns=["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "capture", "strip_id"])
     df = df.astype({c: float for c in ("x", "y", "z", "pitch_deg", "yaw_deg")})
@@ -429,6 +430,7 @@ def test_dji_strip_spacing_follows_the_placemarks_flown():
     strips = check_wpml(docs["wpmz/template.kml"], docs["wpmz/waylines.wpml"])[1]["strips"]
     # strip 7: 4 placemarks over 9 m (the 5th view shares the 4th placemark) -> spacing 9 / 4, shortened
     assert [s["photos"] for s in strips] == [5, 4]
+    assert [s["length_m"] for s in strips] == pytest.approx([9.0, 7.7], rel=1e-3)
     assert strips[0]["spacing_m"] == pytest.approx(9.0 / 4 * (1 - 1e-3), rel=1e-3)  # grid scale 0.9996
     # a spacing measured along the rows (9.4 m / 4) would take one photo fewer: the check must say so
     data = files["mission.kmz"]
