@@ -110,17 +110,18 @@ def main():
     print(f"held-out pooled: {_fmt(held['pooled'])}")
     unseen = [synthetic_tile(9500 + 10 * i + j, style, True) for i, style in enumerate(SYNTH_STYLES)
               for j in range(args.unseen)]
-    ev = evaluate_tiles(model, unseen)
-    for name, m in ev["tiles"].items():
-        print(f"  unseen {name}: {_fmt(m)}")
-    print(f"unseen pooled: {_fmt(ev['pooled'])}")
-    with_water = [m["per_class"]["water"]["iou"] for m in ev["tiles"].values()
-                  if m["per_class"].get("water", {}).get("gt_area_m2", 0) > 0]
-    accs = [m["accuracy"] for m in ev["tiles"].values()]
-    builds = [m["per_class"]["building"]["iou"] for m in ev["tiles"].values() if "building" in m["per_class"]]
-    print(f"unseen per tile: accuracy min {min(accs):.4f}, building IoU min {min(builds):.4f}, "
-          f"water IoU min {min(with_water or [0]):.4f} / median {np.median(with_water or [0]):.4f} "
-          f"over {len(with_water)} tiles with water")
+    if unseen:
+        ev = evaluate_tiles(model, unseen)
+        for name, m in ev["tiles"].items():
+            print(f"  unseen {name}: {_fmt(m)}")
+        print(f"unseen pooled: {_fmt(ev['pooled'])}")
+        with_water = [m["per_class"]["water"]["iou"] for m in ev["tiles"].values()
+                      if m["per_class"].get("water", {}).get("gt_area_m2", 0) > 0]
+        accs = [m["accuracy"] for m in ev["tiles"].values()]
+        builds = [m["per_class"]["building"]["iou"] for m in ev["tiles"].values() if "building" in m["per_class"]]
+        print(f"unseen per tile: accuracy min {min(accs):.4f}, building IoU min {min(builds):.4f}, "
+              f"water IoU min {min(with_water or [0]):.4f} / median {np.median(with_water or [0]):.4f} "
+              f"over {len(with_water)} tiles with water")
 
     if SUM_TILE is not None:
         mesh = load_mesh(SUM_TILE)
