@@ -4,7 +4,12 @@ by `semplan plan` in a fresh process, with the semantic model already trained fo
 warm-up site trains it first). Prints faces, wall time, CPU time and the peak resident memory of the
 plan process (getrusage of the child), so the growth with face count is visible.
 
-    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR]
+With --profile, each plan process also samples its resident memory (psutil, every 20 ms) and prints,
+per Dagster step (from the run's step events), the RSS when the step started, its peak during the step
+and the growth over the step; the stages that set the peak come first. The time outside steps (imports,
+input checks, export) is the row "(outside steps)".
+
+    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR] [--profile]
 
 Size 650 m gives ~1M faces (about 2.4 faces per m^2 at 1 m edges).
 """
@@ -12,12 +17,14 @@ Size 650 m gives ~1M faces (about 2.4 faces per m^2 at 1 m edges).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -43,6 +50,67 @@ def run(cmd: list[str], cwd: Path, env: dict) -> tuple[int, float, float, float,
     return proc.returncode, wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, text
 
 
+def profiled_plan(profile: Path, argv: list[str]) -> int:
+    """Run `semplan <argv>` in this process while sampling its RSS; write the per-step profile (JSON list
+    of {step, seconds, start_mb, peak_mb, end_mb}) to `profile`. Returns the CLI's exit code."""
+    import psutil
+
+    samples: list[tuple[float, float]] = []
+    done = threading.Event()
+    me = psutil.Process()
+
+    def sample() -> None:
+        while not done.is_set():
+            samples.append((time.time(), me.memory_info().rss / 2 ** 20))
+            done.wait(0.02)
+
+    t0 = time.time()
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    from semplan_dag.cli import main as cli_main
+
+    code = cli_main(argv)
+    done.set()
+    sampler.join()
+    import dagster as dg
+    from dagster._core.events import DagsterEventType
+
+    instance = dg.DagsterInstance.get()
+    steps, inside = [], []
+    for record in instance.get_run_records(dg.RunsFilter(created_after=None)):
+        if record.create_timestamp.timestamp() < t0:
+            continue
+        started = {}
+        for entry in instance.all_logs(record.dagster_run.run_id):
+            ev = entry.dagster_event
+            if ev is None:
+                continue
+            if ev.event_type == DagsterEventType.STEP_START:
+                started[ev.step_key] = entry.timestamp
+            elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
+                a, b = started.get(ev.step_key, entry.timestamp), entry.timestamp
+                window = [m for t, m in samples if a <= t <= b] or [0.0]
+                before = [m for t, m in samples if t <= a] or [0.0]
+                after = [m for t, m in samples if t >= b] or [0.0]
+                steps.append({"step": ev.step_key, "seconds": b - a, "start_mb": before[-1],
+                              "peak_mb": max(window), "end_mb": after[0]})
+                inside.append((a, b))
+    outside = [m for t, m in samples if not any(a <= t <= b for a, b in inside)] or [0.0]
+    steps.append({"step": "(outside steps)", "seconds": float("nan"), "start_mb": outside[0],
+                  "peak_mb": max(outside), "end_mb": outside[-1]})
+    profile.write_text(json.dumps(steps))
+    return code
+
+
+def print_profile(profile: Path, top: int = 12) -> None:
+    """The steps of a profile by peak RSS, highest first."""
+    steps = sorted(json.loads(profile.read_text()), key=lambda s: -s["peak_mb"])
+    print(f"    {'step':<34}{'s':>7}{'start MB':>10}{'peak MB':>9}{'growth':>8}{'end MB':>8}")
+    for s in steps[:top]:
+        print(f"    {s['step']:<34}{s['seconds']:7.1f}{s['start_mb']:10.0f}{s['peak_mb']:9.0f}"
+              f"{s['peak_mb'] - s['start_mb']:8.0f}{s['end_mb']:8.0f}")
+
+
 def faces_of(mesh: Path) -> int:
     with open(mesh, "rb") as fh:
         header = fh.read(4096).split(b"end_header")[0].decode(errors="replace")
@@ -54,7 +122,12 @@ def main() -> int:
     parser.add_argument("--sizes", type=float, nargs="+", default=[120.0, 200.0, 350.0, 650.0],
                         help="site edge lengths, m (650 m ~ 1M faces)")
     parser.add_argument("--keep", help="keep the work folder here (default: a temporary folder, removed)")
-    args = parser.parse_args()
+    parser.add_argument("--profile", action="store_true",
+                        help="sample each plan's RSS and print the per-step memory profile")
+    parser.add_argument("--profile-child", help=argparse.SUPPRESS)
+    args, rest = parser.parse_known_args()
+    if args.profile_child:
+        return profiled_plan(Path(args.profile_child), rest)
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_scale_"))
     work.mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"),
@@ -69,13 +142,18 @@ def main() -> int:
             synth_site_dir(100 + i, site, SynthParams(size_m=size, n_buildings=max(2, min(200, round(6 * scale))),
                                                      n_trees=max(5, min(5000, round(40 * scale))),
                                                      include_tower=size >= 200.0), name=site.name)
-            code, wall, cpu, peak, text = run([*semplan, "plan", str(site), "--artifacts", str(work / "artifacts"),
+            profile = work / f"profile_{site.name}.json"
+            cli = [sys.executable, str(Path(__file__).resolve()), "--profile-child", str(profile)] \
+                if args.profile else semplan
+            code, wall, cpu, peak, text = run([*cli, "plan", str(site), "--artifacts", str(work / "artifacts"),
                                                "--out", str(work / "out" / site.name)], work, env)
             last = [line for line in text.splitlines() if line.startswith("  images") or "error" in line]
             label = "model training + plan" if i == 0 else (last[0].strip() if last else f"exit {code}")
             print(f"{size:7.0f}{faces_of(site / 'mesh.ply'):10d}{wall:9.1f}{cpu:8.1f}{peak:9.0f}  {label}", flush=True)
             if code:
                 print(text[-3000:])
+            elif args.profile and i > 0:
+                print_profile(profile)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

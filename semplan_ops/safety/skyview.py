@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import open3d as o3d
 import pandas as pd
@@ -19,12 +20,17 @@ from semplan_ops.core.params import SafetyParams, SkyViewParams
 from semplan_ops.safety.shell import SAFETY_STATUSES, ShellCollider, sight_lines_blocked
 from semplan_ops.core.errors import InputError
 
-#: Rays per open3d call (views x pixels are flattened and cast in chunks of this size).
-_RAY_CHUNK = 1 << 21
+#: Rays per open3d call (views x pixels are flattened and cast in chunks of this size, ~50 bytes a ray).
+_RAY_CHUNK = 1 << 19
+#: Azimuth sectors of the `HeightBound` elevation bound.
+_SECTORS = 32
 #: Cells per side of the `HeightBound` grid (the cell size is at least 1 m).
 _BOUND_CELLS = 64
 #: Angular margin (rad) added to the obstruction bound, far above float32 ray round-off.
 _BOUND_MARGIN_RAD = 1e-3
+#: The bound's cells are grown by this (m) on every side and in height, far above the float32
+#: rounding of ray origins in the LOCAL frame.
+_BOUND_SLACK_M = 1e-3
 
 SKY_STATUSES = ("not checked", "ok", "raised", "low")
 
@@ -84,27 +90,58 @@ class HeightBound:
         np.maximum.at(top, (ii, jj), hi[face, 2])
         return cls(top=top, cell_size=float(cell_size), origin_xy=origin)
 
-    def max_elevation(self, positions) -> np.ndarray:
-        """(N,) rad: no mesh point is seen from positions (N, 3) above this elevation angle.
+    def sector_elevation(self, positions, n_sectors: int = _SECTORS) -> np.ndarray:
+        """(N, n_sectors) rad: from positions (N, 3), no mesh point whose azimuth lies in sector s
+        ([s, s + 1) x 2 pi / n_sectors from +x, counter-clockwise) is seen above elevation [:, s].
 
-        A cell whose top is U at horizontal gap g from the position bounds the elevation of its points
-        by atan2(max(U - z, 0), g); the bound is the max over cells (pi/2 inside a cell above z).
+        A cell whose top is U, at horizontal gap g from the position, bounds the elevation of its points
+        by atan2(U - z, g) over the azimuths its rectangle subtends; a sector's bound is the max over
+        the cells that reach into it (pi/2 in every sector from a cell the position is inside, 0 where
+        no cell rises above z). Cells are grown by `_BOUND_SLACK_M` and the angles by
+        `_BOUND_MARGIN_RAD`, which covers float32 ray origins and directions.
         """
-        m, n = self.top.shape
-        x0 = self.origin_xy[0] + np.arange(m) * self.cell_size
-        y0 = self.origin_xy[1] + np.arange(n) * self.cell_size
+        positions = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 3)
         occ = np.isfinite(self.top)
         ci, cj = np.nonzero(occ)
-        top = self.top[occ]
-        out = np.empty(len(positions))
-        step = max(1, (1 << 22) // max(len(top), 1))
-        for s in range(0, len(positions), step):
-            p = positions[s:s + step]
-            gx = np.maximum(np.maximum(x0[ci] - p[:, :1], p[:, :1] - (x0[ci] + self.cell_size)), 0.0)
-            gy = np.maximum(np.maximum(y0[cj] - p[:, 1:2], p[:, 1:2] - (y0[cj] + self.cell_size)), 0.0)
-            rise = np.maximum(top - p[:, 2:3], 0.0)
-            out[s:s + step] = np.arctan2(rise, np.hypot(gx, gy)).max(axis=1, initial=0.0)
-        return out
+        return _sector_bounds(positions, self.origin_xy[0] + ci * self.cell_size,
+                              self.origin_xy[1] + cj * self.cell_size, self.top[occ], self.cell_size,
+                              int(n_sectors), _BOUND_SLACK_M, _BOUND_MARGIN_RAD)
+
+
+@numba.njit(cache=True)
+def _sector_bounds(pos, x0, y0, top, cell, n_sectors, slack, margin):
+    """Kernel of `HeightBound.sector_elevation`: pos (N, 3); cells with lower corners (x0, y0) (C,),
+    side `cell` and tops (C,)."""
+    out = np.zeros((len(pos), n_sectors))
+    width = 2.0 * np.pi / n_sectors
+    for i in range(len(pos)):
+        px, py, pz = pos[i, 0], pos[i, 1], pos[i, 2]
+        for c in range(len(top)):
+            rise = top[c] - pz + slack
+            if rise <= 0.0:
+                continue
+            ax, bx = x0[c] - slack, x0[c] + cell + slack
+            ay, by = y0[c] - slack, y0[c] + cell + slack
+            gx = max(ax - px, px - bx, 0.0)
+            gy = max(ay - py, py - by, 0.0)
+            elevation = np.arctan2(rise, np.hypot(gx, gy)) + margin
+            if gx == 0.0 and gy == 0.0:
+                for s in range(n_sectors):
+                    out[i, s] = max(out[i, s], elevation)
+                continue
+            # The rectangle does not hold the position: its corners span < pi around their centre's azimuth.
+            mid = np.arctan2(0.5 * (ay + by) - py, 0.5 * (ax + bx) - px)
+            lo, hi = 0.0, 0.0
+            for cx, cy in ((ax, ay), (ax, by), (bx, ay), (bx, by)):
+                d = np.arctan2(cy - py, cx - px) - mid
+                d = (d + np.pi) % (2.0 * np.pi) - np.pi
+                lo, hi = min(lo, d), max(hi, d)
+            s0 = int(np.floor((mid + lo - margin) / width))
+            s1 = int(np.floor((mid + hi + margin) / width))
+            for s in range(s0, min(s1, s0 + n_sectors - 1) + 1):
+                k = s % n_sectors
+                out[i, k] = max(out[i, k], elevation)
+    return out
 
 
 def sky_view_ratio(raycaster, positions, resolution: int = 256, height_bound: HeightBound | None = None
@@ -114,44 +151,53 @@ def sky_view_ratio(raycaster, positions, resolution: int = 256, height_bound: He
     raycaster: `MeshRaycaster` of the proxy mesh (its open3d scene answers any-hit queries, cheaper
     than first hits; an object with only `first_hit_distance` works too). Each pixel inside the image
     circle (see `fisheye_directions`) casts a ray from the position; the ratio is the fraction of those
-    rays that hit nothing. All views x pixels are cast in chunks of ~2 M rays.
+    rays that hit nothing. All views x pixels are cast in chunks of ~0.5 M rays.
     height_bound: optional `HeightBound.from_mesh` of the same mesh; pixels above a view's bound on the
-    obstruction elevation cannot hit anything and are counted as sky without casting (same result,
-    far fewer rays for views in the open).
+    obstruction elevation in their azimuth sector (`HeightBound.sector_elevation`) cannot hit anything
+    and are counted as sky without casting (same result, far fewer rays for views in the open or
+    beside one facade).
     """
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 2 or positions.shape[1] != 3 or not np.all(np.isfinite(positions)):
         raise InputError(f"positions: expected a finite (N, 3) array in metres, got shape {positions.shape}")
     dirs = fisheye_directions(resolution)
-    # Lowest pixels first: each view casts a prefix of this order.
-    dirs = dirs[np.argsort(dirs[:, 2], kind="stable")]
     n_pix = len(dirs)
+    n_sectors = _SECTORS if height_bound is not None else 1
+    sector = np.floor(np.arctan2(dirs[:, 1], dirs[:, 0]) / (2.0 * np.pi / n_sectors)).astype(np.int64) % n_sectors
+    # Pixels by sector, lowest first within each: a view casts a prefix of every sector's block.
+    order = np.lexsort((dirs[:, 2], sector))
+    dirs32 = dirs[order].astype(np.float32)
+    block = np.searchsorted(sector[order], np.arange(n_sectors + 1))
     if height_bound is None:
-        n_cast = np.full(len(positions), n_pix)
+        n_cast = np.full((len(positions), 1), n_pix)
     else:
-        limit = np.sin(np.minimum(height_bound.max_elevation(positions) + _BOUND_MARGIN_RAD, np.pi / 2))
-        n_cast = np.searchsorted(dirs[:, 2], limit, side="right")
-        n_cast[limit >= 1.0] = n_pix
-    dirs32 = dirs.astype(np.float32)
+        limit = np.sin(np.minimum(height_bound.sector_elevation(positions, n_sectors), np.pi / 2))
+        z = dirs32[:, 2].astype(np.float64)
+        n_cast = np.stack([np.searchsorted(z[block[s]:block[s + 1]], limit[:, s], side="right")
+                           for s in range(n_sectors)], axis=1)
+        n_cast[limit >= 1.0] = np.diff(block)[np.nonzero(limit >= 1.0)[1]]
     scene = getattr(raycaster, "scene", None)
+    pos32 = positions.astype(np.float32)
     hits = np.zeros(len(positions), dtype=np.int64)
-    ends = np.cumsum(n_cast)
+    per_view = n_cast.sum(axis=1)
+    ends = np.cumsum(per_view)
     start = 0
     while start < len(positions):
         # Views [start, stop) with together about _RAY_CHUNK rays (at least one view).
-        stop = max(int(np.searchsorted(ends, ends[start] - n_cast[start] + _RAY_CHUNK, side="right")), start + 1)
-        count = n_cast[start:stop]
-        view = np.repeat(np.arange(start, stop), count)
-        pixel = np.arange(view.size) - np.repeat(np.cumsum(count) - count, count)
-        rays = np.empty((view.size, 6), dtype=np.float32)
-        rays[:, :3] = positions[view]
-        rays[:, 3:] = dirs32[pixel]
+        stop = max(int(np.searchsorted(ends, ends[start] - per_view[start] + _RAY_CHUNK, side="right")), start + 1)
+        count = n_cast[start:stop].ravel()
+        first = np.tile(block[:-1], stop - start)
+        rays = np.empty((int(count.sum()), 6), dtype=np.float32)
+        rays[:, :3] = np.repeat(pos32[start:stop], per_view[start:stop], axis=0)
+        rays[:, 3:] = dirs32[np.arange(len(rays)) - np.repeat(np.cumsum(count) - count - first, count)]
         if isinstance(scene, o3d.t.geometry.RaycastingScene):
             hit = scene.test_occlusions(o3d.core.Tensor.from_numpy(rays)).numpy()
         else:
             hit = np.isfinite(raycaster.first_hit_distance(rays[:, :3].astype(np.float64),
                                                            rays[:, 3:].astype(np.float64)))
-        hits[start:stop] = np.bincount(view[hit] - start, minlength=stop - start)
+        # Hits per view: differences of the running hit count at the views' last rays.
+        total = np.r_[0, np.cumsum(hit, dtype=np.int64)]
+        hits[start:stop] = np.diff(total[np.r_[0, np.cumsum(per_view[start:stop])]])
         start = stop
     return 1.0 - hits / n_pix
 

@@ -134,18 +134,43 @@ def test_height_bound_skips_rays_without_changing_ratios(canyon):
     rng = np.random.default_rng(7)
     pos = np.vstack([rng.uniform([-55, -55, 1], [55, 55, 45], (40, 3)), [[-6.67, 0.0, 10.0], [0.0, 0.0, 31.0]]])
     np.testing.assert_array_equal(sky_view_ratio(rc, pos, 96, bound), sky_view_ratio(rc, pos, 96))
-    # The bound is a true upper bound of what the mesh subtends, and 0 above the mesh top.
-    elev = bound.max_elevation(pos)
-    assert elev[-1] == 0.0
-    assert elev[-2] >= np.arctan2(20.0, 6.67)
-    verts = mesh.vertices
-    rel = verts[None, :, :] - pos[:, None, :]
-    seen = np.arctan2(rel[..., 2], np.hypot(rel[..., 0], rel[..., 1])).max(axis=1)
-    assert np.all(elev >= seen - 1e-12)
+    # The bound is a true upper bound of what the mesh subtends in each azimuth sector, 0 above the
+    # mesh top, and lower than the facade's elevation on the side away from it.
+    n_sectors = 32
+    elev = bound.sector_elevation(pos, n_sectors)
+    assert elev.shape == (len(pos), n_sectors)
+    assert np.all(elev[-1] == 0.0)
+    facade = np.arctan2(20.0, 6.67)
+    assert elev[-2, 0] >= facade and elev[-2, n_sectors - 1] >= facade
+    assert elev[-2, n_sectors // 2] < facade - 0.3
+    pts = np.vstack([mesh.vertices, trimesh.sample.sample_surface(mesh, 20000, seed=3)[0]])
+    rel = pts[None, :, :] - pos[:, None, :]
+    sector = np.floor(np.arctan2(rel[..., 1], rel[..., 0]) / (2 * np.pi / n_sectors)).astype(int) % n_sectors
+    seen = np.arctan2(rel[..., 2], np.hypot(rel[..., 0], rel[..., 1]))
+    assert np.all(np.take_along_axis(elev, sector, axis=1) >= seen - 1e-12)
     views = _facade_views([10.0])
     collider = canyon[2]
     with_bound = raise_low_views(views, {0: (0.0, 30.0)}, rc, collider, height_bound=bound)
     pd.testing.assert_frame_equal(with_bound, raise_low_views(views, {0: (0.0, 30.0)}, rc, collider))
+
+
+def test_sector_bound_keeps_ratios_beside_thin_poles_and_on_cell_borders():
+    # 0.2 m poles on the corners and edges of 4 m bound cells and at random; views on cell borders,
+    # close beside the poles, at a pole's foot and just below a pole's top.
+    rng = np.random.default_rng(11)
+    spots = np.vstack([[(-8.0, -8.0), (0.0, 0.0), (4.0, 0.0), (0.0, 6.0), (8.1, -3.9), (-12.0, 12.0)],
+                       rng.uniform(-20, 20, (24, 2))])
+    heights = rng.uniform(4, 30, len(spots))
+    mesh = trimesh.util.concatenate([_box([60, 60, 1], [0, 0, -0.5])] + [
+        _box([0.2, 0.2, h], [x, y, h / 2]) for (x, y), h in zip(spots, heights)])
+    rc = MeshRaycaster(mesh.vertices, mesh.faces)
+    bound = HeightBound.from_mesh(mesh.vertices, mesh.faces, 4.0)
+    border = bound.origin_xy + 4.0 * np.array([[7, 7], [8, 8], [7, 9], [9, 7]])
+    near = np.repeat(spots, 3, axis=0) + rng.uniform(-3, 3, (3 * len(spots), 2))
+    pos = np.vstack([np.column_stack([border, np.full(len(border), 3.0)]),
+                     np.column_stack([near, rng.uniform(0.2, 12, len(near))]),
+                     [[-8.0, -8.0, 12.0 - 1e-4], [0.0, 0.2, 29.0], [8.1, -3.9, 0.5]]])
+    np.testing.assert_array_equal(sky_view_ratio(rc, pos, 128, bound), sky_view_ratio(rc, pos, 128))
 
 
 def test_views_that_are_not_checked(canyon):
