@@ -5,11 +5,11 @@ warm-up site trains it first). Prints faces, wall time, CPU time and the peak re
 plan process (getrusage of the child), so the growth with face count is visible.
 
 With --profile, each plan process also samples its resident memory (psutil, every 20 ms) and prints,
-per Dagster step (from the run's step events), the RSS when the step started, its peak during the step
-and the growth over the step; the stages that set the peak come first. The time outside steps (imports,
-input checks, export) is the row "(outside steps)".
+per Dagster step (from the run's step events), its wall and CPU time, the RSS when the step started, its
+peak during the step and the growth over the step; the stages that set the peak come first. The time
+outside steps (imports, input checks, Dagster's own work, export) is the row "(outside steps)".
 
-    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR] [--profile]
+    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR [--tag T]] [--profile]
 
 Size 650 m gives ~1M faces (about 2.4 faces per m^2 at 1 m edges).
 """
@@ -52,16 +52,17 @@ def run(cmd: list[str], cwd: Path, env: dict) -> tuple[int, float, float, float,
 
 def profiled_plan(profile: Path, argv: list[str]) -> int:
     """Run `semplan <argv>` in this process while sampling its RSS; write the per-step profile (JSON list
-    of {step, seconds, start_mb, peak_mb, end_mb}) to `profile`. Returns the CLI's exit code."""
+    of {step, seconds, cpu_s, start_mb, peak_mb, end_mb}) to `profile`. Returns the CLI's exit code."""
     import psutil
 
-    samples: list[tuple[float, float]] = []
+    samples: list[tuple[float, float, float]] = []
     done = threading.Event()
     me = psutil.Process()
 
     def sample() -> None:
         while not done.is_set():
-            samples.append((time.time(), me.memory_info().rss / 2 ** 20))
+            cpu = me.cpu_times()
+            samples.append((time.time(), me.memory_info().rss / 2 ** 20, cpu.user + cpu.system))
             done.wait(0.02)
 
     t0 = time.time()
@@ -89,15 +90,16 @@ def profiled_plan(profile: Path, argv: list[str]) -> int:
                 started[ev.step_key] = entry.timestamp
             elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
                 a, b = started.get(ev.step_key, entry.timestamp), entry.timestamp
-                window = [m for t, m in samples if a <= t <= b] or [0.0]
-                before = [m for t, m in samples if t <= a] or [0.0]
-                after = [m for t, m in samples if t >= b] or [0.0]
-                steps.append({"step": ev.step_key, "seconds": b - a, "start_mb": before[-1],
-                              "peak_mb": max(window), "end_mb": after[0]})
+                window = [m for t, m, _ in samples if a <= t <= b] or [0.0]
+                before = [(m, c) for t, m, c in samples if t <= a] or [(0.0, 0.0)]
+                after = [(m, c) for t, m, c in samples if t >= b] or [(0.0, 0.0)]
+                steps.append({"step": ev.step_key, "seconds": b - a, "cpu_s": after[0][1] - before[-1][1],
+                              "start_mb": before[-1][0], "peak_mb": max(window), "end_mb": after[0][0]})
                 inside.append((a, b))
-    outside = [m for t, m in samples if not any(a <= t <= b for a, b in inside)] or [0.0]
-    steps.append({"step": "(outside steps)", "seconds": float("nan"), "start_mb": outside[0],
-                  "peak_mb": max(outside), "end_mb": outside[-1]})
+    outside = [m for t, m, _ in samples if not any(a <= t <= b for a, b in inside)] or [0.0]
+    steps.append({"step": "(outside steps)", "seconds": samples[-1][0] - samples[0][0] - sum(s["seconds"] for s in steps),
+                  "cpu_s": samples[-1][2] - samples[0][2] - sum(s["cpu_s"] for s in steps),
+                  "start_mb": outside[0], "peak_mb": max(outside), "end_mb": outside[-1]})
     profile.write_text(json.dumps(steps))
     return code
 
@@ -105,9 +107,9 @@ def profiled_plan(profile: Path, argv: list[str]) -> int:
 def print_profile(profile: Path, top: int = 12) -> None:
     """The steps of a profile by peak RSS, highest first."""
     steps = sorted(json.loads(profile.read_text()), key=lambda s: -s["peak_mb"])
-    print(f"    {'step':<34}{'s':>7}{'start MB':>10}{'peak MB':>9}{'growth':>8}{'end MB':>8}")
+    print(f"    {'step':<34}{'wall s':>7}{'cpu s':>7}{'start MB':>10}{'peak MB':>9}{'growth':>8}{'end MB':>8}")
     for s in steps[:top]:
-        print(f"    {s['step']:<34}{s['seconds']:7.1f}{s['start_mb']:10.0f}{s['peak_mb']:9.0f}"
+        print(f"    {s['step']:<34}{s['seconds']:7.1f}{s['cpu_s']:7.1f}{s['start_mb']:10.0f}{s['peak_mb']:9.0f}"
               f"{s['peak_mb'] - s['start_mb']:8.0f}{s['end_mb']:8.0f}")
 
 
@@ -121,7 +123,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=float, nargs="+", default=[120.0, 200.0, 350.0, 650.0],
                         help="site edge lengths, m (650 m ~ 1M faces)")
-    parser.add_argument("--keep", help="keep the work folder here (default: a temporary folder, removed)")
+    parser.add_argument("--keep", help="keep the work folder here (default: a temporary folder, removed); an "
+                                       "existing one keeps its trained model")
+    parser.add_argument("--tag", default="", help="suffix of the site names, so a kept work folder plans them anew")
     parser.add_argument("--profile", action="store_true",
                         help="sample each plan's RSS and print the per-step memory profile")
     parser.add_argument("--profile-child", help=argparse.SUPPRESS)
@@ -137,7 +141,7 @@ def main() -> int:
         sizes = [80.0, *args.sizes]  # the first, small site trains the semantic model
         print(f"{'size m':>7}{'faces':>10}{'wall s':>9}{'cpu s':>8}{'peak MB':>9}  result")
         for i, size in enumerate(sizes):
-            site = work / "sites" / f"scale{int(size)}"
+            site = work / "sites" / (f"scale{int(size)}" + (args.tag if i else ""))
             scale = (size / 200.0) ** 2  # the demo's density: 6 buildings and 40 trees on 200 m x 200 m
             synth_site_dir(100 + i, site, SynthParams(size_m=size, n_buildings=max(2, min(200, round(6 * scale))),
                                                      n_trees=max(5, min(5000, round(40 * scale))),

@@ -47,6 +47,9 @@ _HULL_MAX_FACES = 2
 #: Triangles with less area than this (m^2) are numerically flat and ignored.
 _FLAT_TRIANGLE_M2 = 1e-12
 
+#: Triangles per batch of `_union_parts`.
+_UNION_BATCH = 100_000
+
 _SEGMENT_COLUMNS = ("segment_id", "nx", "ny", "nz", "d", "area", "cx", "cy", "cz")
 
 
@@ -102,6 +105,19 @@ def _union(tris: np.ndarray):
     if not region.is_valid:
         region = shapely.make_valid(region, method="structure", keep_collapsed=False)
     return region
+
+
+def _union_parts(tris: np.ndarray, owner: np.ndarray) -> np.ndarray:
+    """Polygon parts (Q,) of the union of Delaunay triangles (T, 3, 2) whose owners (T,) never share an
+    edge (each owner's triangles lie in a tile of their own). The union is taken over batches of whole
+    owners of about `_UNION_BATCH` triangles, so only one batch of shapely triangles (~600 bytes each)
+    is alive at a time."""
+    order = np.argsort(owner, kind="stable")
+    tris, owner = tris[order], owner[order]
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    batch = starts // _UNION_BATCH
+    cuts = np.r_[starts[np.r_[True, batch[1:] != batch[:-1]]], len(tris)]
+    return np.concatenate([shapely.get_parts(_union(tris[a:b])) for a, b in zip(cuts[:-1], cuts[1:])])
 
 
 def alpha_triangles(points: np.ndarray, alpha_m: float, cover: np.ndarray | None = None) -> np.ndarray:
@@ -203,11 +219,11 @@ def face_outlines(points2d: np.ndarray, faces: np.ndarray, face_owner: np.ndarra
     group_of_face = np.searchsorted(groups, face_owner)
     # Only faces coarser than the alpha scale can hold Delaunay triangles with circumradius > alpha.
     coarse = (a_face > _FLAT_TRIANGLE_M2) & (r_face > 0.5 * alpha_m)
-    tris, _ = _kept_triangles(pts + shift[owner], owner, alpha_m,
-                              (tri + shift[group_of_face][:, None, :])[coarse], group_of_face[coarse])
+    tris, tri_group = _kept_triangles(pts + shift[owner], owner, alpha_m,
+                                      (tri + shift[group_of_face][:, None, :])[coarse], group_of_face[coarse])
     if not len(tris):
         return np.empty(0, dtype=object), np.empty(0, np.int64)
-    parts = shapely.get_parts(_union(tris))
+    parts = _union_parts(tris, tri_group)
     # Each part lies in one tile: find its group from any of its vertices' tile, then shift it back.
     tiles = shapely.STRtree(shapely.box(lo[:, 0] + shift[:, 0] - 1e-6, lo[:, 1] + shift[:, 1] - 1e-6,
                                         hi[:, 0] + shift[:, 0] + 1e-6, hi[:, 1] + shift[:, 1] + 1e-6))

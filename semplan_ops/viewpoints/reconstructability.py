@@ -35,10 +35,10 @@ ALPHA1 = math.pi / 16
 K3 = 8.0
 ALPHA3 = math.pi / 4
 
-#: Rays per open3d call; bounds the float32 ray buffer (~24 bytes/ray) to ~100 MB.
-_RAY_CHUNK = 4_000_000
+#: Rays per open3d call; bounds the ray buffers (~24 bytes/ray in, up to ~40 out) to ~60 MB.
+_RAY_CHUNK = 1_000_000
 #: Views per KD-tree query block in `visibility`, bounds the candidate-pair buffers.
-_VIEW_BLOCK = 512
+_VIEW_BLOCK = 128
 #: Above this many distinct d_max values `visibility` uses one tree with the largest range.
 _MAX_RANGE_GROUPS = 8
 
@@ -97,8 +97,9 @@ class MeshRaycaster:
         for lo in range(0, len(idx), _RAY_CHUNK):
             sel = idx[lo:lo + _RAY_CHUNK]
             # Direction scaled so that t = 1 is the point eps before b: one scalar tfar serves all rays.
-            direction = seg[sel] * (reach[sel] / length[sel])[:, None]
-            rays = np.hstack([a[sel], direction]).astype(np.float32)
+            rays = np.empty((len(sel), 6), dtype=np.float32)
+            rays[:, :3] = a[sel]
+            rays[:, 3:] = seg[sel] * (reach[sel] / length[sel])[:, None]
             out[sel] = self.scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
         return out
 
@@ -158,14 +159,15 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
             keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
             s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
             keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
-            rows.append(s_idx[keep])
-            cols.append(v_idx[keep])
+            s_idx, v_idx = s_idx[keep], v_idx[keep]
+            # Occlusion per block, so only one block's candidate rays are held at a time.
+            if raycaster is not None and len(s_idx):
+                clear = ~raycaster.occluded(samples[s_idx] + offset_m * normals[s_idx], positions[v_idx])
+                s_idx, v_idx = s_idx[clear], v_idx[clear]
+            rows.append(s_idx)
+            cols.append(v_idx)
     rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
     cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-    if raycaster is not None and len(rows):
-        start = samples[rows] + offset_m * normals[rows]
-        clear = ~raycaster.occluded(start, positions[cols])
-        rows, cols = rows[clear], cols[clear]
     vis = sp.csr_matrix((np.ones(len(rows), dtype=bool), (rows, cols)), shape=(n_s, n_v))
     vis.sum_duplicates()
     vis.sort_indices()
