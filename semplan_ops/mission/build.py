@@ -29,12 +29,13 @@ import pandas as pd
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
-from semplan_ops.mission.common import (FIRMWARE_TYPE, GIMBAL_COMMAND, HOME_TOLERANCE_M, MissionPart,
+from semplan_ops.mission.common import (FIRMWARE_TYPE, GIMBAL_COMMAND, MissionPart,
                                         distance_runs, georeferenced, item_budget, route_rows, transfer_row)
 from semplan_ops.mission.qgc_plan import route_fence, user_fence
 from semplan_ops.mission.registry import PART_FORMATS, PLAN_FORMATS
 from semplan_ops.mission.waypoints import PART_OVERHEAD_ITEMS, mission_items, row_item_counts
 from semplan_ops.mission.wpml import placemark_groups
+from semplan_ops.route.sorties import landing_rows
 
 
 def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: MissionParams = MissionParams(),
@@ -62,7 +63,7 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
     if not speed_m_s > 0:
         raise InfeasiblePlanError(f"speed_m_s = {speed_m_s}: the cruise speed must be > 0 m/s")
 
-    at_home = np.linalg.norm(rows[["x", "y", "z"]].to_numpy() - home, axis=1) < HOME_TOLERANCE_M
+    at_home = landing_rows(rows[["x", "y", "z"]].to_numpy(np.float64), rows["sortie"].to_numpy(), home)
     n_dropped = int(at_home.sum())
     rows = rows[~at_home].reset_index(drop=True)
     if rows.empty:

@@ -47,10 +47,6 @@ CAPTURE_COMMAND = ML.MAV_CMD_IMAGE_START_CAPTURE
 TRIGGER_COMMAND = ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST
 ROI_COMMAND = ML.MAV_CMD_DO_SET_ROI_LOCATION
 
-#: Route rows closer than this (m, 3D) to home are not flown to: the mission lands at home instead. For a
-#: `route.sorties.route_table` these are the sorties' last rows (`route.sorties.sortie_ends`); the distance
-#: test also holds for hand-made tables and never sends the vehicle to home's ground point mid-sortie.
-HOME_TOLERANCE_M = 0.5
 #: A target closer than this (m, horizontally) to its view is (nearly) below it: the ROI goes ahead instead.
 ROI_MIN_OFFSET_M = 1.0
 #: Horizontal distance (m) of the ROI ahead of a view along its heading when the target is not usable.

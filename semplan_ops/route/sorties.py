@@ -146,13 +146,27 @@ def sortie_ends(sortie: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.r_[True, change], np.r_[change, True]
 
 
+#: A sortie's last row closer than this (m, 3D) to home is its landing at home (`landing_rows`).
+HOME_TOLERANCE_M = 0.5
+
+
+def landing_rows(xyz: np.ndarray, sortie: np.ndarray, home) -> np.ndarray:
+    """The one "row at home" test: (N,) bool, True for a sortie's last row (`sortie_ends`) lying within
+    HOME_TOLERANCE_M of home. A `route_table` closes every sortie there; mission export replaces these
+    rows by a land at home, and a hand-made table whose sorties end elsewhere keeps all its rows.
+    xyz (N, 3) row positions in flight order, sortie (N,) per row, home (3,)."""
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    near = np.linalg.norm(xyz - np.asarray(home, dtype=np.float64), axis=1) < HOME_TOLERANCE_M
+    return near & sortie_ends(sortie)[1]
+
+
 def home_legs(sortie: np.ndarray) -> np.ndarray:
     """The one definition of home legs: (N,) bool, True where the leg arriving at a route row is a vertical
     take-off or landing at home, i.e. the row is its sortie's first (the leg climbs from home to the
     take-off point above it) or last (the leg lands on home). A route table (`route_table`) opens every
     sortie at the take-off point and closes it at home, so these are exactly the legs in home's column;
     everything else is en route. sortie (N,) per row, in flight order. The rows where the drone is at home
-    (mission export replaces them by a land at home) are the `last` rows of `sortie_ends`."""
+    (mission export replaces them by a land at home) are the `landing_rows`."""
     first, last = sortie_ends(sortie)
     return first | last
 

@@ -51,3 +51,14 @@ def test_takeoff_on_a_roof_is_rejected(scene):
     centre = site.buildings[0].footprint.centroid
     with pytest.raises(InfeasiblePlanError, match=r"\[site\] takeoff .* building"):
         home_point(site.vertices, site.faces, site.labels, shell, takeoff=(centre.x, centre.y))
+
+
+def test_landing_rows_are_the_sortie_ends_at_home():
+    from semplan_ops.route.sorties import HOME_TOLERANCE_M, landing_rows
+
+    home = np.array([1.0, 2.0, 0.0])
+    xyz = np.array([[1.0, 2.0, 20.0], [5.0, 5.0, 30.0], home + [0.0, 0.0, 0.4 * HOME_TOLERANCE_M],
+                    [1.0, 2.0, 20.0], home, [9.0, 9.0, 30.0]])
+    sortie = np.array([1, 1, 1, 2, 2, 2])
+    # sortie 1 lands at home; in sortie 2 home is passed mid-sortie and the last row is elsewhere
+    assert landing_rows(xyz, sortie, home).tolist() == [False, False, True, False, False, False]
