@@ -15,7 +15,7 @@ from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, r
 from semplan_ops.safety.shell import ShellCollider
 
 
-@site_asset(group="route", params=("route", "safety", "site", "camera"), ops=("route.energy",),
+@site_asset(group="route", params=("route", "safety", "site", "camera", "mission"), ops=("route.energy",),
             description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_closure: ArrayBundle,
@@ -25,7 +25,7 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_c
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
                                  params.site.takeoff, mesh.origin), collider)
-    model = EnergyModel.from_params(params.route)
+    model = EnergyModel.from_params(params.route, params.mission)
     graph = build_energy_graph(coverage_closure.tables["views"], collider, params.safety.d_safe, model, home, params.camera)
     finite = np.isfinite(graph.cost)
     return versioned(ArrayBundle(arrays=graph.to_arrays()), nodes=int(graph.n_nodes), photos=int(graph.n_photos),

@@ -15,10 +15,12 @@ real flight:
   regenerate).
 - `photo_stop_s`: the vehicle stops for each `stop` capture (a single pose: point targets, facade
   points); each such photo adds P_hover x photo_stop_s. Photos of a strip flown on the move (capture
-  `distance`, fixed gimbal, distance trigger) add nothing: the strip is flown at its strip speed
+  `distance`, fixed gimbal, distance trigger) add no stop: the strip is flown at its strip speed
   (`strip_speed`: the survey speed, bounded by motion blur, v x exposure <= GSD / 2, and by the camera's
   shortest interval between shots, v <= photo spacing / interval), and its legs cost the energy per
-  metre at that speed.
+  metre at that speed. Such a strip is held still for `[mission] settle_s` at each of its two ends (the
+  mission's hold before the distance trigger starts and after its last photo, `mission.waypoints`):
+  P_hover x 2 settle_s per strip flown on the move (`strip_settle_s`).
 
 Default vehicle (DJI Mavic 3E, DESIGN.md): take-off mass 0.915 kg and 77 Wh battery (DJI spec sheet);
 45 min rated flight time (DJI spec, used as the hover endurance); 9453F propellers, 9.4 in = 0.2388 m
@@ -47,7 +49,7 @@ import pandas as pd
 
 from scipy.spatial import cKDTree
 
-from semplan_ops.core.params import CameraParams, RouteParams
+from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
 from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.viewpoints.camera import gsd_from_distance
@@ -87,6 +89,7 @@ class EnergyModel:
     calibrate_hover: bool = True
     climb_work: bool = True
     photo_stop_s: float = 2.0
+    strip_settle_s: float = 0.0
 
     def __post_init__(self):
         checks = {"speed_m_s": self.speed_m_s, "mass_kg": self.mass_kg, "air_density": self.air_density,
@@ -95,19 +98,20 @@ class EnergyModel:
         for key, value in checks.items():
             if not (math.isfinite(value) and value > 0):
                 raise InfeasiblePlanError(f"[route] {key} = {value!r}: must be a finite number > 0")
-        for key in ("drag_coefficient", "frontal_area_m2", "photo_stop_s"):
+        for key in ("drag_coefficient", "frontal_area_m2", "photo_stop_s", "strip_settle_s"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
                 raise InfeasiblePlanError(f"[route] {key} = {value!r}: must be a finite number >= 0")
 
     @classmethod
-    def from_params(cls, route: RouteParams) -> "EnergyModel":
-        """The energy model of the `[route]` section."""
+    def from_params(cls, route: RouteParams, mission: MissionParams = MissionParams()) -> "EnergyModel":
+        """The energy model of the `[route]` section; the hold at the ends of a strip flown on the move is
+        `[mission] settle_s` (what the mission files hold there)."""
         return cls(mass_kg=route.mass_kg, speed_m_s=route.speed_m_s, air_density=route.air_density,
                    rotor_area_m2=route.rotor_area_m2, drag_coefficient=route.drag_coefficient,
                    frontal_area_m2=route.frontal_area_m2, battery_wh=route.battery_wh,
                    hover_endurance_min=route.hover_endurance_min, calibrate_hover=route.calibrate_hover,
-                   climb_work=route.climb_work, photo_stop_s=route.photo_stop_s)
+                   climb_work=route.climb_work, photo_stop_s=route.photo_stop_s, strip_settle_s=mission.settle_s)
 
     @property
     def weight_n(self) -> float:
@@ -166,6 +170,11 @@ class EnergyModel:
         """Energy of one photo stop, J: P_hover x photo_stop_s."""
         return self.hover_power_w * self.photo_stop_s
 
+    @property
+    def settle_energy(self) -> float:
+        """Energy of the hold at one end of a strip flown on the move, J: P_hover x strip_settle_s."""
+        return self.hover_power_w * self.strip_settle_s
+
     def leg_energy(self, a, b, speed_m_s=None) -> np.ndarray:
         """Energy (J) of the straight legs a -> b; a, b (N, 3) LOCAL metres -> (N,) float64, flown at
         speed_m_s (scalar or (N,), m/s; None = the survey speed).
@@ -207,8 +216,9 @@ class EnergyGraph:
     - strips: strip_ids (S,), strip_nodes (S, 2) node indices (first, last end), strip_view_ids
       concatenated views of each strip in strip_order, strip_offsets (S + 1,), strip_cost (S, 2) J:
       internal legs flown first -> last [:, 0] and last -> first [:, 1] (photo stops excluded), flown at
-      strip_speed (S,) m/s; strip_stops (S,) int64: photos of the strip taken at a stop (0 for a strip
-      flown on the move, all its views otherwise).
+      strip_speed (S,) m/s, plus the settle holds at both ends of a strip flown on the move
+      (2 x `EnergyModel.settle_energy`); strip_stops (S,) int64: photos of the strip taken at a stop (0
+      for a strip flown on the move, all its views otherwise).
     - over-the-shell detours of the blocked legs (graph legs and strip-internal legs), compact because
       a site can have ~10^5-10^6 of them: detour_keys (b, 2) int64 view-id pairs (a < b, home = -1),
       sorted; detour_corners (b, 2, 3) LOCAL: the corner above a and the corner above b of the leg
@@ -219,7 +229,8 @@ class EnergyGraph:
       view_on_move (N,) bool: the photo is taken on the move (capture "distance"), else at a stop.
     - node_cluster (n,) int64: the group a node's view belongs to for the flight order (a building's
       views share its building_id >= 0; terrain and unassigned views -2 - class code; home -1).
-    - photo_energy_j: energy of one photo stop.
+    - photo_energy_j: energy of one photo stop; settle_energy_j: energy of the hold at one end of a strip
+      flown on the move (included in strip_cost).
     """
 
     cost: np.ndarray
@@ -246,6 +257,7 @@ class EnergyGraph:
     strip_stops: np.ndarray
     view_on_move: np.ndarray
     node_cluster: np.ndarray
+    settle_energy_j: float = 0.0
 
     @property
     def n_nodes(self) -> int:
@@ -299,6 +311,7 @@ class EnergyGraph:
             "detour_keys": self.detour_keys, "detour_corners": self.detour_corners,
             "detour_around": self.detour_around, "strip_speed": self.strip_speed, "strip_stops": self.strip_stops,
             "view_on_move": self.view_on_move, "node_cluster": self.node_cluster,
+            "settle_energy_j": np.array([self.settle_energy_j]),
         }
 
     @classmethod
@@ -307,6 +320,7 @@ class EnergyGraph:
         names = [f.name for f in dataclasses.fields(cls)]
         a = {k: np.asarray(arrays[k]) for k in names}
         a["photo_energy_j"] = float(a["photo_energy_j"][0])
+        a["settle_energy_j"] = float(a["settle_energy_j"][0])
         return cls(**a)
 
 
@@ -694,8 +708,9 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         f_pq, f_qp, sblk, s_corners, s_around = _legs_with_detours(model, collider, dil, sp, sq, d_safe,
                                                             speed=np.asarray(speeds)[ist],
                                                             around=np.ones(len(ip), dtype=bool))
-        strip_cost[:, 0] = np.bincount(ist, weights=f_pq, minlength=n_strips)
-        strip_cost[:, 1] = np.bincount(ist, weights=f_qp, minlength=n_strips)
+        hold = np.where(np.asarray(stops) == 0, 2.0 * model.settle_energy, 0.0)
+        strip_cost[:, 0] = np.bincount(ist, weights=f_pq, minlength=n_strips) + hold
+        strip_cost[:, 1] = np.bincount(ist, weights=f_qp, minlength=n_strips) + hold
         keys.append(np.c_[vid[ip[sblk]], vid[ip[sblk] + 1]])
         corners.append(s_corners)
         arounds.append(s_around)
@@ -718,4 +733,5 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         view_ids=vid, view_xyz=xyz, view_pitch_deg=pitch, view_yaw_deg=yaw, photo_energy_j=float(model.photo_energy),
         home=home, takeoff=lift, detour_keys=keys[order], detour_corners=corners, detour_around=around,
         strip_speed=np.asarray(speeds, dtype=np.float64), strip_stops=np.asarray(stops, dtype=np.int64),
-        view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64))
+        view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64),
+        settle_energy_j=float(model.settle_energy))

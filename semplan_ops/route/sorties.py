@@ -187,7 +187,7 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
     home, detour corners, and home itself at the end of each sortie, so a sortie's leg_energy_j sums
     to its energy). leg_energy_j (J) is the energy of the leg arriving at the row from the previous row
     (from home for a sortie's first row), legs inside a strip at its strip speed, plus the photo stop on
-    photo rows taken at a stop. Transit rows carry the camera angles of the next photo (of the last photo
+    photo rows taken at a stop and the settle hold on the first and last photo of a strip flown on the move. Transit rows carry the camera angles of the next photo (of the last photo
     on the way home), capture "stop" and strip_id -1. speed_m_s: speed of the leg arriving at the row
     (the strip speed between two views of one strip, the survey speed otherwise). sortie is 1-based.
     """
@@ -233,7 +233,16 @@ def route_table(graph: EnergyGraph, sorties: Sorties, model: EnergyModel) -> pd.
     on_move = photo & graph.view_on_move[np.maximum(rows_all, 0)]
     prev = leg_starts(xyz, sortie, graph.home)
     speed = np.concatenate(speed_parts)
-    leg = model.leg_energy(prev, xyz, speed) + np.where(photo & ~on_move, graph.photo_energy_j, 0.0)
+    # Settle holds at both ends of a strip flown on the move (in the graph's strip cost): charged on the
+    # rows of its first and last photo.
+    # (transit rows of a detour inside a strip do not split it).
+    at = np.flatnonzero(photo)
+    sid_photo = np.where(on_move[at], strip_of_view[rows_all[at]], -1)
+    ends = np.zeros(len(vid))
+    ends[at] = ((sid_photo >= 0) & (np.r_[-2, sid_photo[:-1]] != sid_photo)).astype(np.float64) \
+        + ((sid_photo >= 0) & (np.r_[sid_photo[1:], -2] != sid_photo))
+    leg = (model.leg_energy(prev, xyz, speed) + np.where(photo & ~on_move, graph.photo_energy_j, 0.0)
+           + graph.settle_energy_j * ends)
     pitch = np.full(len(vid), np.nan)
     yaw = np.full(len(vid), np.nan)
     rows = row_of.get_indexer(vid[photo])

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from semplan_ops.route.energy import G_ACC, EnergyGraph, EnergyModel, _blocked, _dilated_shell, build_energy_graph
-from semplan_ops.core.params import RouteParams
+from semplan_ops.core.params import MissionParams, RouteParams
 from semplan_ops.safety.shell import DSMShell, ShellCollider
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
@@ -203,15 +203,27 @@ def test_strip_on_the_move_costs_no_stops_and_flies_at_strip_speed():
     assert not stopping.view_on_move.any() and stopping.n_stops == 5
     v = float(strip_speed(gsd_from_distance(30.0, cam), 8.0, cam, 5.0))
     assert moving.strip_speed[0] == pytest.approx(v) and v < 5.0
-    assert moving.strip_cost[0, 0] == pytest.approx(32.0 * model.energy_per_metre_at(v))
+    # the strip's legs at strip speed plus the mission's settle hold at both of its ends
+    assert model.strip_settle_s == MissionParams().settle_s > 0
+    hold = model.hover_power_w * model.strip_settle_s
+    assert moving.settle_energy_j == pytest.approx(hold) and stopping.settle_energy_j == pytest.approx(hold)
+    assert moving.strip_cost[0, 0] == pytest.approx(32.0 * model.energy_per_metre_at(v) + 2 * hold)
+    assert stopping.strip_cost[0, 0] == pytest.approx(32.0 * model.energy_per_metre_j)
     table = route_table(moving, plan_sorties(moving, solve_route(moving)), model)
     photos = table[table["view_id"] >= 0]
     assert (photos["capture"] == "distance").all() and (photos["strip_id"] == 3).all()
     assert (table.loc[table["view_id"] < 0, "capture"] == "stop").all()
     assert photos["speed_m_s"].iloc[1:].to_numpy() == pytest.approx(v)
-    # no hover on the strip's photos: the strip's legs are the only energy of its rows after the first
+    # no hover on the strip's photos: the strip's legs are the only energy of its rows after the first,
+    # the last adding the settle hold at the strip's end
     inner = photos.iloc[1:]
-    assert inner["leg_energy_j"].to_numpy() == pytest.approx(8.0 * model.energy_per_metre_at(v))
+    legs = 8.0 * model.energy_per_metre_at(v)
+    assert inner["leg_energy_j"].to_numpy() == pytest.approx([legs, legs, legs, legs + hold])
+    assert table["leg_energy_j"].sum() == pytest.approx(solve_route(moving).energy_j)
+    # without a settle time nothing is held
+    bare = build_energy_graph(_strip_views("distance"), collider, D_SAFE,
+                              EnergyModel.from_params(RouteParams(), MissionParams(settle_s=0.0)), [5, 5, 0], cam)
+    assert bare.strip_cost[0, 0] == pytest.approx(32.0 * model.energy_per_metre_at(v))
     # a gimbal that changes along the strip cannot be distance-triggered
     turning = _strip_views("distance", pitch=np.array([-90.0, -90, -80, -90, -90]))
     g = build_energy_graph(turning, collider, D_SAFE, model, [5, 5, 0], cam)
