@@ -12,6 +12,7 @@ the semantic model is trained once) and measured from its output folder:
 - ACO vs LKH on the plan's energy graph (the same solver objective, the tour energy compared).
 
     PYTHONPATH=$PWD .venv/bin/python bench/bench_energy.py [--sites 6] [--work /tmp/bench_energy]
+        [--seed-offset K] [--styles campus,street]
 """
 
 from __future__ import annotations
@@ -85,6 +86,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sites", type=int, default=6)
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench_energy"))
+    ap.add_argument("--seed-offset", type=int, default=0,
+                    help="added to every site's seed (other unseen sites of the same styles)")
+    ap.add_argument("--styles", default="", help="comma-separated subset of the styles (default all)")
     args = ap.parse_args()
     work = args.work.resolve()
     (work / "sites").mkdir(parents=True, exist_ok=True)
@@ -92,7 +96,10 @@ def main() -> None:
                                                         os.environ.get("PYTHONPATH", "")])}
     semplan = [sys.executable, "-m", "semplan_dag.cli"]
     rows = []
-    for name, seed, over in SITES[:args.sites]:
+    chosen = [s for s in SITES if not args.styles or s[0] in args.styles.split(",")][:args.sites]
+    for style, seed, over in chosen:
+        seed += args.seed_offset
+        name = style if args.seed_offset == 0 else f"{style}{seed}"
         site_dir = work / "sites" / name
         if not (site_dir / "mesh.ply").exists():
             synth_site_dir(seed, site_dir, SynthParams(**over))

@@ -5,11 +5,16 @@ The paper gives every surface target its own flight strips (§3.4.2). On terrain
 polygons that is many short strips and many turns; a photogrammetrist flies one lawnmower over the
 whole area instead. Here:
 
-1. Regions: the class's surface targets within `sweep_max_slope_deg` of horizontal, projected on the
-   XY plane, are grouped into coverage regions: two polygons join when they lie within half a strip
-   spacing of each other and their mean heights differ by at most `sweep_band_m` (an altitude band;
-   a terrace or a rooftop garden is its own region). A region is the union of its polygons closed by
-   half a strip spacing (the narrow gaps between them, e.g. a path of another class, are flown over).
+1. Regions: the near-horizontal surface targets (within `sweep_max_slope_deg`) and the point targets
+   (discs of their area) of *every* swept class, projected on the XY plane, are grouped into coverage
+   regions: two polygons join when they lie within half a strip spacing of each other and their mean
+   heights differ by at most `sweep_band_m` (an altitude band; a terrace or a rooftop garden is its own
+   region). A region is the union of its polygons closed by half a strip spacing (the narrow gaps
+   between them are flown over). A region is flown once, by the class of the shortest distance among
+   its members (its GSD is the finest asked for), at the largest forward overlap among them: trees
+   scattered over a lawn are part of the lawn's lawnmower instead of a pattern of their own per clump
+   (measured on the campus site: the terrain path 4.5 -> 2.9 km). A class's sweep asset flies the
+   regions it leads; the others' targets inside them are photographed by it.
 2. Direction: each region is one boustrophedon pattern. Among the axes of its minimum rotated
    rectangle and the edges of its convex hull, the strip direction minimises the flown length (strips
    plus the turns between them, one strip spacing each), i.e. few, long strips.
@@ -18,10 +23,11 @@ whole area instead. Here:
    line closer than one sample spacing are one strip (no sample would fall into the gap); samples
    centred on each strip at the sample spacing.
 4. Altitude: the camera flies the class distance d above the terrain under each sample, so the GSD
-   holds on slopes. The terrain is the DSM (`safety.shell.DSMShell`) on the cells of the class's own
-   polygons, filled from the nearest such cell elsewhere (over a gap or a small building the strip keeps
-   the surrounding terrain's height) and median-filtered over half a sample spacing (cars, single
-   bushes do not make the strip jump).
+   holds on slopes. The terrain is the DSM (`safety.shell.DSMShell`) on the cells of the flying class's
+   own polygons, filled from the nearest such cell elsewhere (over a gap, a small building or the trees
+   of a lawn the strip keeps the surrounding terrain's height, so crowns are seen from the side as well
+   as from above) and median-filtered over half a sample spacing (cars, single bushes do not make the
+   strip jump).
 
 Views are nadir (pitch -90) with the yaw of the strip heading; every strip of two or more views is
 flown on the move (capture "distance"), a single view is a stop.
@@ -39,6 +45,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from semplan_ops.core.errors import InputError
+from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.camera import gsd_from_distance
 from semplan_ops.viewpoints.strips import (_CEIL_EPS, _centred, _check_targets, _empty_views, line_pieces,
@@ -60,12 +67,14 @@ def _xy_polygon(geom) -> shapely.Geometry:
     return shapely.make_valid(shapely.force_2d(geom))
 
 
-def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list, np.ndarray]:
+def sweep_regions(polygons, heights, gap_m, band_m: float, rank=None) -> tuple[list, np.ndarray]:
     """Coverage regions of XY polygons (shapely, N) with mean heights (N,) m.
 
-    Polygons within gap_m of each other whose heights differ by at most band_m are connected; each
-    connected group is one region = union of its polygons closed by gap_m / 2 (buffer out, then in),
-    simplified by a tenth of that.
+    gap_m: scalar or (N,) m per polygon. Two polygons whose heights differ by at most band_m are
+    connected when they lie within the smaller of their gaps; each connected group is one region =
+    union of its polygons closed by g / 2 (buffer out, then in), simplified by a tenth of that. g is
+    the gap of the region's leading polygons: those of the lowest `rank` (N,) int (e.g. the flying class
+    of `sweep_viewpoints`; default all equal), the smallest gap among them.
     Returns (regions: list of shapely (Multi)Polygon, member (N,) int64 region index of each polygon).
     """
     polys = np.asarray(polygons, dtype=object)
@@ -73,15 +82,21 @@ def sweep_regions(polygons, heights, gap_m: float, band_m: float) -> tuple[list,
     n = len(polys)
     if n == 0:
         return [], np.zeros(0, dtype=np.int64)
+    gap = np.broadcast_to(np.asarray(gap_m, dtype=np.float64), (n,))
+    rank = np.zeros(n, dtype=np.int64) if rank is None else np.asarray(rank, dtype=np.int64)
     tree = shapely.STRtree(polys)
-    i, j = tree.query(polys, predicate="dwithin", distance=gap_m)
+    i, j = tree.query(polys, predicate="dwithin", distance=float(gap.max()))
     keep = (i < j) & (np.abs(z[i] - z[j]) <= band_m)
+    i, j = i[keep], j[keep]
+    keep = shapely.distance(polys[i], polys[j]) <= np.minimum(gap[i], gap[j])
     graph = coo_matrix((np.ones(int(keep.sum())), (i[keep], j[keep])), shape=(n, n))
     _, member = connected_components(graph, directed=False)
     regions = []
-    half = gap_m / 2
     for r in range(int(member.max()) + 1):
-        union = shapely.union_all(polys[member == r])
+        m = member == r
+        lead = m & (rank == rank[m].min())
+        half = float(gap[lead].min()) / 2
+        union = shapely.union_all(polys[m])
         closed = shapely.buffer(shapely.buffer(union, half, join_style="mitre"), -half, join_style="mitre")
         region = closed if not closed.is_empty else union
         # a tenth of the closing radius (~0.5-0.8 m) keeps the outline and drops the vertices of the
@@ -196,23 +211,37 @@ def region_sweeps(region, distance_m: float, height, camera: CameraParams = Came
             "strip_spacing_m": strip_sp, "sample_spacing_m": sample_sp}
 
 
+def _flying_rank(params: ViewpointParams) -> dict[str, int]:
+    """Rank of each swept class as the leader of a shared region: shortest class distance first (its GSD
+    is the finest), ties in PHOTO_CLASSES order."""
+    swept = [c for c in PHOTO_CLASSES if c in params.sweep_classes and c in params.classes]
+    return {c: k for k, c in enumerate(sorted(swept, key=lambda c: (params.class_distance(c), PHOTO_CLASSES.index(c))))}
+
+
 def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointParams = ViewpointParams(),
                      camera: CameraParams = CameraParams()) -> pd.DataFrame:
-    """Viewpoint table (VIEW_COLUMNS) of one class: its near-horizontal surface targets as sweeps (when
-    cls is in params.sweep_classes) at the class's sweep forward overlap
-    (`ViewpointParams.sweep_forward_overlap`), everything else of the class by `strips.class_viewpoints`.
+    """Viewpoint table (VIEW_COLUMNS) of one class: the sweeps of the regions it leads (when cls is in
+    params.sweep_classes), everything else of the class by `strips.class_viewpoints`.
 
-    targets: the photo_targets table (LOCAL m); shell: the `DSMShell` (terrain heights). Sweep views
-    carry target_id of the polygon nearest their sample, building_id -1, kind "surface". view_id and
-    strip_id are local (0-based). The class's point targets are swept as discs of their area; steep
-    surface targets smaller than one photo cell (strip x sample spacing) lie inside the sweep's
-    footprints and get no strip of their own. attrs: skipped_out_of_gimbal (from class_viewpoints),
-    sweep_regions, sweep_strips, sweep_targets (targets flown as sweeps), absorbed_steep_targets.
+    Regions (`sweep_regions`) are built over the near-horizontal surface targets and the point targets
+    (discs of their area) of all swept classes, each polygon with half its class's strip spacing as gap;
+    a region is led by its member class of the shortest distance (`_flying_rank`) and flown at that
+    class's distance with the largest sweep forward overlap (`ViewpointParams.sweep_forward_overlap`)
+    among its member classes. The views of a class's sweeps carry that class (the flying one), target_id
+    of the polygon nearest their sample (of any member class), building_id -1, kind "surface".
+
+    targets: the photo_targets table (LOCAL m); shell: the `DSMShell` (terrain heights). view_id and
+    strip_id are local (0-based). Steep surface targets of the class smaller than one photo cell (strip x
+    sample spacing) lie inside the sweep's footprints and get no strip of their own. attrs:
+    skipped_out_of_gimbal (from class_viewpoints), sweep_regions (regions the class leads), sweep_strips,
+    sweep_targets (targets in those regions, any class), joined_targets (of them, other classes'),
+    absorbed_steep_targets.
     """
     _check_targets(targets)
-    if cls not in params.classes or cls not in params.sweep_classes:
+    rank_of = _flying_rank(params)
+    if cls not in params.classes or cls not in rank_of:
         out = class_viewpoints(targets, cls, params, camera)
-        out.attrs.update(sweep_regions=0, sweep_strips=0, sweep_targets=0, absorbed_steep_targets=0)
+        out.attrs.update(sweep_regions=0, sweep_strips=0, sweep_targets=0, joined_targets=0, absorbed_steep_targets=0)
         return out
     d = params.class_distance(cls)
     n = targets[["nx", "ny", "nz"]].to_numpy(dtype=np.float64)
@@ -220,17 +249,18 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     if np.any(~np.isfinite(norm) | (norm < 1e-9)):
         raise InputError("photo targets: a normal is zero or not finite; targets need a unit normal")
     slope = np.degrees(np.arccos(np.clip(n[:, 2] / norm, -1.0, 1.0)))
-    forward = params.sweep_forward_overlap(cls)
-    strip_sp, sample_sp = strip_spacings(d, camera, forward, params.side_overlap)
-    of_class = (targets["class"] == cls).to_numpy()
-    surface = of_class & (targets["kind"] == "surface").to_numpy()
-    flat = surface & (slope <= params.sweep_max_slope_deg)
+    strip_sp, sample_sp = strip_spacings(d, camera, params.sweep_forward_overlap(cls), params.side_overlap)
+    target_cls = targets["class"].to_numpy()
+    swept = np.isin(target_cls, list(rank_of))
+    of_class = target_cls == cls
+    surface = (targets["kind"] == "surface").to_numpy()
+    flat = swept & surface & (slope <= params.sweep_max_slope_deg)
     # Steep bits smaller than one photo cell (curbs, car sides, bank slivers) lie inside the sweep's
-    # footprints: counted, not given a strip each. Point targets of the class are swept as discs of their
-    # area (the point-target selection of merge_viewpoints still adds views where H stays short).
-    absorbed = surface & ~flat & (targets["area_m2"].to_numpy(dtype=np.float64) < strip_sp * sample_sp)
-    points = of_class & (targets["kind"] == "point").to_numpy()
-    rest = class_viewpoints(targets[~(flat | absorbed)], cls, params, camera)
+    # footprints: counted, not given a strip each. Point targets are swept as discs of their area (the
+    # point-target selection of merge_viewpoints still adds views where H stays short).
+    absorbed = of_class & surface & ~flat & (targets["area_m2"].to_numpy(dtype=np.float64) < strip_sp * sample_sp)
+    points = swept & (targets["kind"] == "point").to_numpy()
+    rest = class_viewpoints(targets[~((flat | absorbed) & of_class)], cls, params, camera)
     sel = targets[flat | points]
     geoms = shapely.from_wkb(sel["geometry"].to_numpy())
     is_point = (sel["kind"] == "point").to_numpy()
@@ -241,14 +271,24 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     polys, geoms, sel = polys[ok], geoms[ok], sel[ok]
     heights = (np.array([shapely.get_coordinates(g, include_z=True)[:, 2].mean() for g in geoms])
                if len(geoms) else np.zeros(0))
-    regions, _ = sweep_regions(polys, heights, strip_sp / 2, params.sweep_band_m)
+    sel_cls = sel["class"].to_numpy()
+    gap = np.array([strip_spacings(params.class_distance(c), camera, params.sweep_forward_overlap(c),
+                                   params.side_overlap)[0] / 2 for c in sel_cls])
+    rank = np.array([rank_of[c] for c in sel_cls], dtype=np.int64)
+    all_regions, member = sweep_regions(polys, heights, gap, params.sweep_band_m, rank)
+    lead = np.array([rank[member == r].min() for r in range(len(all_regions))], dtype=np.int64)
+    mine = np.flatnonzero(lead == rank_of[cls])
+    regions = [all_regions[r] for r in mine]
+    forward = [max(params.sweep_forward_overlap(c) for c in set(sel_cls[member == r])) for r in mine]
+    in_mine = np.isin(member, mine)
+    own = sel_cls == cls
     parts, offset = [], 0
     gsd = float(gsd_from_distance(d, camera))
     tids = sel["target_id"].to_numpy(dtype=np.int64)
     tree = shapely.STRtree(polys) if len(polys) else None
-    height = terrain_height(shell, polys, sample_sp / 2) if len(polys) else None
-    for region in regions:
-        res = region_sweeps(region, d, height, camera, forward, params.side_overlap)
+    height = terrain_height(shell, polys[own], sample_sp / 2) if len(regions) else None
+    for region, fwd in zip(regions, forward):
+        res = region_sweeps(region, d, height, camera, fwd, params.side_overlap)
         m = len(res["samples"])
         if m == 0:
             continue
@@ -275,6 +315,6 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     out = out[list(VIEW_COLUMNS)].astype({c: "int64" for c in ("view_id", "strip_id", "strip_order", "target_id",
                                                                "building_id")})
     out.attrs.update(skipped_out_of_gimbal=int(rest.attrs.get("skipped_out_of_gimbal", 0)),
-                     sweep_regions=len(regions), sweep_strips=int(offset), sweep_targets=int(len(sel)),
-                     absorbed_steep_targets=int(absorbed.sum()))
+                     sweep_regions=len(regions), sweep_strips=int(offset), sweep_targets=int(in_mine.sum()),
+                     joined_targets=int((in_mine & ~own).sum()), absorbed_steep_targets=int(absorbed.sum()))
     return out

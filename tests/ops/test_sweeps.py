@@ -95,3 +95,27 @@ def test_vegetation_sweeps_fly_their_own_forward_overlap():
     strip = veg[veg["strip_id"] == veg["strip_id"].iloc[0]].sort_values("strip_order")
     assert np.allclose(np.abs(np.diff(strip[["x", "y"]].to_numpy(), axis=0)).sum(axis=1), along)
     assert params.vegetation_sweep_forward_overlap > params.forward_overlap
+
+
+def test_trees_on_a_lawn_join_the_lawns_sweep_and_a_far_grove_keeps_its_own():
+    params = ViewpointParams()
+    lawn = shapely.box(0, 0, 200, 100)
+    trees = [shapely.Point(x, 50).buffer(4.0) for x in (40.0, 100.0, 160.0)]
+    grove = shapely.box(400, 0, 460, 60)
+    ground = _targets([lawn])
+    veg = _targets(trees + [grove], z=2.0, cls="vegetation")
+    veg["target_id"] += len(ground)
+    targets = pd.concat([ground, veg], ignore_index=True)
+    shell = _shell(lambda x, y: np.zeros_like(x), size=(500, 160))
+    g = sweep_viewpoints(targets, "ground", shell, params)
+    v = sweep_viewpoints(targets, "vegetation", shell, params)
+    # one lawnmower over the lawn and its trees, at the ground's distance and the trees' forward overlap
+    assert g.attrs["sweep_regions"] == 1 and g.attrs["joined_targets"] == 3
+    assert np.allclose(g["z"], params.class_distance("ground")) and (g["class"] == "ground").all()
+    _, along = strip_spacings(params.class_distance("ground"), CameraParams(), params.vegetation_sweep_forward_overlap,
+                              params.side_overlap)
+    strip = g[g["strip_id"] == g["strip_id"].iloc[0]].sort_values("strip_order")
+    assert np.allclose(np.linalg.norm(np.diff(strip[["x", "y"]].to_numpy(), axis=0), axis=1), along)
+    # the grove 200 m away is the vegetation's own sweep, at its own distance
+    assert v.attrs["sweep_regions"] == 1 and v.attrs["joined_targets"] == 0
+    assert (v["x"] > 300).all() and np.allclose(v["z"], params.class_distance("vegetation"))
