@@ -22,12 +22,13 @@ whole area instead. Here:
    lines centred on the across extent W, each clipped to the region swept by +-s/2 across; pieces of a
    line closer than one sample spacing are one strip (no sample would fall into the gap); samples
    centred on each strip at the sample spacing.
-4. Altitude: the camera flies the class distance d above the terrain under each sample, so the GSD
-   holds on slopes. The terrain is the DSM (`safety.shell.DSMShell`) on the cells of the flying class's
-   own polygons, filled from the nearest such cell elsewhere (over a gap, a small building or the trees
-   of a lawn the strip keeps the surrounding terrain's height, so crowns are seen from the side as well
-   as from above) and median-filtered over half a sample spacing (cars, single bushes do not make the
-   strip jump).
+4. Altitude: the camera flies the class distance d above the surface under each sample, so the GSD and
+   the overlaps hold on slopes and over canopies. The surface is the DSM (`safety.shell.DSMShell`) on the
+   cells of the polygons of the regions the class flies (the crowns of a lawn's trees included: flying
+   the lawn's height over them halves their footprints and loses more canopy coverage, measured on the
+   campus site), filled from the nearest such cell elsewhere (over a gap or a small building the strip
+   keeps the surrounding height) and median-filtered over half a sample spacing (cars, single bushes do
+   not make the strip jump).
 
 Views are nadir (pitch -90) with the yaw of the strip heading; every strip of two or more views is
 flown on the move (capture "distance"), a single view is a stop.
@@ -286,7 +287,7 @@ def sweep_viewpoints(targets: pd.DataFrame, cls: str, shell, params: ViewpointPa
     gsd = float(gsd_from_distance(d, camera))
     tids = sel["target_id"].to_numpy(dtype=np.int64)
     tree = shapely.STRtree(polys) if len(polys) else None
-    height = terrain_height(shell, polys[own], sample_sp / 2) if len(regions) else None
+    height = terrain_height(shell, polys[in_mine], sample_sp / 2) if len(regions) else None
     for region, fwd in zip(regions, forward):
         res = region_sweeps(region, d, height, camera, fwd, params.side_overlap)
         m = len(res["samples"])
