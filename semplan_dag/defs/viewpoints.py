@@ -24,7 +24,9 @@ def _class_asset(cls: str):
         # following the DSM (viewpoints.sweeps); the rest of the class as flight strips.
         @site_asset(name=f"viewpoints_{cls}", group="viewpoints",
                     ops=("viewpoints.sweeps", "viewpoints.strips", "viewpoints.camera"),
-                    params=("viewpoints", f"viewpoints_{cls}", "camera"),
+                    # a region shared by several swept classes is flown by one of them (viewpoints.sweeps):
+                    # every terrain class's own keys decide which, and at what overlap
+                    params=("viewpoints", *(f"viewpoints_{c}" for c in TERRAIN_CLASSES), "camera"),
                     description=f"Viewpoints of the {cls} targets: terrain sweeps (one boustrophedon pattern per "
                                 "region and altitude band, terrain-following) plus strips on the rest.")
         def _sweep_asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
