@@ -5,11 +5,13 @@ sky-view raise (§3.5.2) are never replaced. This stage scores the FINAL, safe v
 every class's surface targets (reconstructability H of Smith et al., `reconstructability`), finds the
 holes (H < H_T), clusters them into patches, and adds views:
 
-- candidates around each patch's mean normal n, aimed at the patch centre c: at f x d (f in
-  `distance_factors`, d the class distance) along n turned by `turn_steps_deg` in azimuth and tilted by
-  `tilt_steps_deg` in elevation;
+- candidates around each patch's mean normal n, aimed at the patch centre c, along n turned by
+  `turn_steps_deg` in azimuth and tilted by `tilt_steps_deg` in elevation (up to 75 deg: from above,
+  looking down into a canyon or a narrow yard): at f x d (f in `distance_factors`, d the class distance)
+  and at the nearest safe distance up to `reach_factor` x d (`candidate_views`);
 - each candidate passes the same tests as the planned views: gimbal pitch range, the safety shell
-  (view box of side 2 d_safe, `ShellCollider.boxes_collide`), the sight line to c
+  (view box of side 2 d_safe, `ShellCollider.boxes_collide`, and clear of the d_safe-grown shell the
+  route's legs are tested against, so a leg can reach it: `safe_poses`), the sight line to c
   (`shell.sight_lines_blocked`) and, for low building views, the sky-view ratio (`skyview.sky_view_ratio`);
 - the survivors are chosen greedily by the decrease of the paper's deficit sum A_s (exp(H_T - H) - 1)+
   over the hole samples per added cost (one image = `image_cost_m` of flight, plus the distance to the
@@ -49,7 +51,7 @@ from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
 from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, _pair_c,
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, pair_sum,
                                                        reconstructability, visibility)
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
@@ -141,6 +143,70 @@ def _candidate_directions(normal: np.ndarray, params: ClosureParams) -> np.ndarr
     return np.unique(np.round(d, 6), axis=0)
 
 
+def safe_poses(collider: ShellCollider, positions: np.ndarray, d_safe: float) -> np.ndarray:
+    """(N,) bool: may a view stand at positions (N, 3) m? Its view box (side 2 d_safe) is clear of the
+    shell (`ShellCollider.boxes_collide`, the safety step's test) and a route can reach it: the point is
+    clear of the shell grown by d_safe that the route's legs are tested against (`segments_blocked`)."""
+    ok = ~collider.boxes_collide(positions, d_safe)
+    ok[ok] = ~collider.segments_blocked(positions[ok], positions[ok], d_safe)
+    return ok
+
+
+def candidate_views(centre: np.ndarray, normal: np.ndarray, distance: np.ndarray, collider: ShellCollider,
+                    params: ClosureParams = ClosureParams(), camera: CameraParams = CameraParams(),
+                    safety: SafetyParams = SafetyParams()) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Safe candidate view positions around hole patches.
+
+    centre (P, 3) m, unit normal (P, 3) and class distance d (P,) m per patch. Along each direction of
+    `_candidate_directions` (in the gimbal range when aimed at the centre) two kinds of pose: at f x d
+    for f in params.distance_factors, and the nearest safe one (`safe_poses`) between d_safe and
+    params.reach_factor x d (steps of one DSM cell) -- in a canyon or a narrow yard that is the first
+    pose over the eaves, looking down into it. Only safe poses are returned.
+
+    Returns positions (C, 3), patch index (C,), distance / d (C,), and per patch the furthest test any of
+    its candidates passed (P,): 0 none in the gimbal range, 1 in range but none safe, 2 safe.
+    """
+    n_patch = len(centre)
+    reach = np.zeros(n_patch, dtype=np.int64)
+    dirs, owner = [], []
+    for p in range(n_patch):
+        d = _candidate_directions(normal[p], params)
+        dirs.append(d)
+        owner.append(np.full(len(d), p, dtype=np.int64))
+    if not n_patch:
+        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0), reach
+    dirs, owner = np.vstack(dirs), np.concatenate(owner)
+    # aimed at the centre the camera looks along -dir: its pitch is minus the direction's elevation
+    pitch = -np.degrees(np.arcsin(np.clip(dirs[:, 2], -1.0, 1.0)))
+    in_range = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
+    dirs, owner = dirs[in_range], owner[in_range]
+    reach[np.unique(owner)] = 1
+    d = distance[owner]
+    # one row per (direction, distance): the fixed factors, then the search steps
+    step = collider.shell.cell_size
+    n_search = int(np.ceil(max(params.reach_factor * distance.max() - safety.d_safe, 0.0) / step)) + 1
+    t_search = safety.d_safe + step * (0.5 + np.arange(n_search))
+    fixed = np.asarray(params.distance_factors, dtype=np.float64)
+    t = np.hstack([fixed[None, :] * d[:, None], np.broadcast_to(t_search, (len(d), n_search))])
+    valid = (t > safety.d_safe) & (t <= np.maximum(params.reach_factor, fixed.max()) * d[:, None])
+    ray, col = np.nonzero(valid)
+    ok = np.zeros(t.shape, dtype=bool)
+    ok[ray, col] = safe_poses(collider, centre[owner[ray]] + t[ray, col, None] * dirs[ray], safety.d_safe)
+    keep = ok.copy()
+    search = keep[:, len(fixed):]
+    first = np.argmax(search, axis=1)
+    search[:] = False
+    has = ok[:, len(fixed):].any(axis=1)
+    search[np.flatnonzero(has), first[has]] = True
+    # the nearest safe pose is kept unless a fixed factor already stands within one step of it
+    near_fixed = np.abs(t[:, :len(fixed)] - t[:, len(fixed):][np.arange(len(t)), first][:, None]) <= step
+    search[(keep[:, :len(fixed)] & near_fixed).any(axis=1)] = False
+    ray, col = np.nonzero(keep)
+    reach[np.unique(owner[ray])] = 2
+    pos = centre[owner[ray]] + t[ray, col, None] * dirs[ray]
+    return pos, owner[ray], t[ray, col] / d[ray], reach
+
+
 def _empty_patches() -> pd.DataFrame:
     return pd.DataFrame({c: pd.Series(dtype="object" if c in ("class", "status", "reason") else
                                       ("int64" if c in ("patch_id", "building_id", "views_added") else "float64"))
@@ -218,39 +284,20 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     n_patch = int(patch.max()) + 1 if len(patch) else 0
 
     # candidates per patch, through the gimbal, shell, sight-line and sky-view tests
-    reach = np.zeros(n_patch, dtype=np.int64)      # furthest test passed by any candidate (0..4)
-    cand_pos, cand_aim, cand_patch, cand_f = [], [], [], []
     centre = np.zeros((n_patch, 3))
     pnorm = np.zeros((n_patch, 3))
     for p in range(n_patch):
         rows = hole[patch == p]
         c = pts[rows].mean(axis=0)
         # the hole sample nearest the mean: the aim stays on the surface of a curved / split patch
-        c = pts[rows[np.argmin(np.linalg.norm(pts[rows] - c, axis=1))]]
+        centre[p] = pts[rows[np.argmin(np.linalg.norm(pts[rows] - c, axis=1))]]
         n = nrm[rows].mean(axis=0)
-        n /= np.linalg.norm(n)
-        centre[p], pnorm[p] = c, n
-        d = dist_of[cls[rows[0]]]
-        dirs = _candidate_directions(n, params)
-        for f in params.distance_factors:
-            if f * d <= safety.d_safe:
-                continue
-            cand_pos.append(c + f * d * dirs)
-            cand_aim.append(np.broadcast_to(c, dirs.shape))
-            cand_patch.append(np.full(len(dirs), p))
-            cand_f.append(np.full(len(dirs), f))
-    if cand_pos:
-        cpos, caim = np.vstack(cand_pos), np.vstack(cand_aim)
-        cpatch, cfac = np.concatenate(cand_patch), np.concatenate(cand_f)
-    else:
-        cpos = caim = np.zeros((0, 3))
-        cpatch, cfac = np.zeros(0, np.int64), np.zeros(0)
+        pnorm[p] = n / np.linalg.norm(n)
+    pdist = np.array([dist_of[cls[hole[patch == p][0]]] for p in range(n_patch)], dtype=np.float64)
+    cpos, cpatch, cfac, reach = candidate_views(centre, pnorm, pdist, collider, params, camera, safety)
+    caim = centre[cpatch]
     pitch, yaw = pitch_yaw_from_direction(caim - cpos) if len(cpos) else (np.zeros(0), np.zeros(0))
-    alive = (pitch >= camera.gimbal_pitch_min_deg) & (pitch <= camera.gimbal_pitch_max_deg)
-    np.maximum.at(reach, cpatch[alive], 1)
-    alive[alive] = ~collider.boxes_collide(cpos[alive], safety.d_safe)
-    np.maximum.at(reach, cpatch[alive], 2)
-    alive[alive] = ~sight_lines_blocked(collider, cpos[alive], caim[alive])
+    alive = ~sight_lines_blocked(collider, cpos, caim) if len(cpos) else np.zeros(0, bool)
     np.maximum.at(reach, cpatch[alive], 3)
     pcls = np.array([cls[hole[patch == p][0]] for p in range(n_patch)], dtype=object)
     pbid = np.array([bid[hole[patch == p][0]] for p in range(n_patch)], dtype=np.int64)
@@ -355,25 +402,19 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
 def _candidate_gains(cands, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
                      positions, dmax, h_t):
     """Deficit decrease sum_s A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`, of each candidate view in
-    `cands` over the open hole samples it sees (CSC column), dH = its pair contributions with the selected
-    views that see the sample (CSR row)."""
+    `cands` over the open hole samples it sees (CSC column), dH = `reconstructability.pair_sum` (its pair
+    contributions with the selected views that see the sample, CSR row)."""
     out = np.zeros(len(cands))
     for k in range(len(cands)):
         u = cands[k]
-        p = positions[u]
         g = 0.0
         for e in range(col_ptr[u], col_ptr[u + 1]):
             r = col_idx[e]
             if hh[r] >= h_t or not open_row[r]:
                 continue
-            acc = 0.0
-            for i in range(row_ptr[r], row_ptr[r + 1]):
-                w = row_idx[i]
-                if w != u and selected[w]:
-                    acc += _pair_c(samples[r, 0], samples[r, 1], samples[r, 2], normals[r, 0], normals[r, 1],
-                                   normals[r, 2], p, positions[w], dmax[r], K1, ALPHA1, K3, ALPHA3)
+            acc = pair_sum(r, u, row_ptr, row_idx, selected, samples, normals, positions, dmax, K1, ALPHA1, K3, ALPHA3)
             if acc > 0.0:
-                g += area[r] * (max(0.0, math.expm1(h_t - hh[r])) - max(0.0, math.expm1(h_t - hh[r] - acc)))
+                g += area[r] * (h_deficit(hh[r], h_t) - h_deficit(hh[r] + acc, h_t))
         out[k] = g
     return out
 

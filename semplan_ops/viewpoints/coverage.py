@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pandas as pd
 import shapely
@@ -23,10 +24,11 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstruct
 H_REPORT_CAP = 5.0
 
 
-def h_deficit(h: np.ndarray, h_t: float) -> np.ndarray:
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def h_deficit(h, h_t):
     """The paper's per-sample deficit (Eq. 7) exp(H_T - H) - 1 clipped at 0: what a sample still lacks (0
-    once H >= H_T). h (S,), h_t scalar -> (S,)."""
-    return np.maximum(0.0, np.expm1(h_t - h))
+    once H >= H_T). A numpy ufunc (h (S,), h_t scalar -> (S,)), also callable on scalars from numba code."""
+    return max(0.0, math.expm1(h_t - h))
 
 
 def class_d_max(classes, params: ViewpointParams) -> np.ndarray:

@@ -217,19 +217,27 @@ def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, 
 
 
 @numba.njit(cache=True)
-def _gain_rows(rows, view, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
-    """For each sample in `rows`: sum of c(s, view, w) over its visible views w with selected[w]."""
-    out = np.zeros(len(rows))
+def pair_sum(s, view, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
+    """Increase of H of sample s (a CSR row of the visibility) when view `view` joins the views with
+    selected[w]: the sum of c(s, view, w) over the row's views w != view with selected[w]. The one
+    gain formula of every greedy view choice (`_gain_rows`, closure's candidate gains)."""
     p = positions[view]
+    acc = 0.0
+    for i in range(indptr[s], indptr[s + 1]):
+        w = indices[i]
+        if w != view and selected[w]:
+            acc += _pair_c(samples[s, 0], samples[s, 1], samples[s, 2], normals[s, 0], normals[s, 1],
+                           normals[s, 2], p, positions[w], dmax[s], k1, a1, k3, a3)
+    return acc
+
+
+@numba.njit(cache=True)
+def _gain_rows(rows, view, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
+    """For each sample in `rows`: `pair_sum` (sum of c(s, view, w) over its visible views w with selected[w])."""
+    out = np.zeros(len(rows))
     for k in range(len(rows)):
-        s = rows[k]
-        acc = 0.0
-        for i in range(indptr[s], indptr[s + 1]):
-            w = indices[i]
-            if w != view and selected[w]:
-                acc += _pair_c(samples[s, 0], samples[s, 1], samples[s, 2], normals[s, 0], normals[s, 1],
-                               normals[s, 2], p, positions[w], dmax[s], k1, a1, k3, a3)
-        out[k] = acc
+        out[k] = pair_sum(rows[k], view, indptr, indices, selected, samples, normals, positions, dmax,
+                          k1, a1, k3, a3)
     return out
 
 
