@@ -485,7 +485,7 @@ class ClosureParams(ParamGroup):
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
     tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0, 60.0, 75.0), -90.0, 90.0, doc="elevation offsets from the patch normal")
-    turn_steps_deg: tuple = _p((-60.0, -30.0, -15.0, 0.0, 15.0, 30.0, 60.0), -90.0, 90.0, doc="azimuth offsets from the patch normal")
+    turn_steps_deg: tuple = _p((-60.0, -30.0, 0.0, 30.0, 60.0), -90.0, 90.0, doc="azimuth offsets from the patch normal")
     reach_factor: float = _p(1.6, 0.0, 2.0, lo_open=True, doc="along each candidate direction the nearest safe pose up to this x class distance is a candidate too (over the eaves of a canyon)")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")

@@ -5,11 +5,13 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import open3d as o3d
 import pandas as pd
 import pytest
+import shapely
 
 import semplan_ops.targets.polyfit.model as polyfit_model
-from hard_scenes import courtyard_scene
+from hard_scenes import courtyard_scene, draped_scene, flat
 from semplan_ops.core.errors import InputError
 from semplan_ops.core.params import PlanParams
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
@@ -17,7 +19,8 @@ from semplan_ops.safety.skyview import raise_low_views
 from semplan_ops.targets.decomposition import photo_targets
 from semplan_ops.targets.outlines import _empty_table
 from semplan_ops.targets.polyfit import building_summary, buildings_line, model_edges_closed, reconstruct_buildings
-from semplan_ops.viewpoints.closure import OPEN_REASONS, close_coverage, closure_lines
+from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
+from semplan_ops.viewpoints.closure import OPEN_REASONS, candidate_views, close_coverage, closure_lines
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
@@ -148,3 +151,78 @@ def test_low_facade_views_are_made_where_the_shell_holds_them(courtyard):
     moved = {name: (adjust_viewpoints(t, col, P.safety)["safety_status"] != "unchanged").sum()
              for name, t in (("plain", plain), ("held", held))}
     assert moved["held"] < 0.75 * moved["plain"]
+
+
+def _canyon(gap_m: float):
+    """Two 15 m blocks (50 x 14 m) either side of a street gap_m wide along x; (vertices, faces, collider)."""
+    north = (lambda x, y: (np.abs(x) <= 25) & (y >= gap_m / 2) & (y <= gap_m / 2 + 14), flat(15.0))
+    south = (lambda x, y: (np.abs(x) <= 25) & (y <= -gap_m / 2) & (y >= -gap_m / 2 - 14), flat(15.0))
+    v, f, _ = draped_scene(80.0, [north, south])
+    return v, f, ShellCollider(build_dsm_shell(v, f, P.safety.cell_size_m))
+
+
+def test_canyon_foot_is_seen_from_over_the_eaves_clear_of_the_mesh():
+    # an 8 m street between 15 m facades: no pose in the street is d_safe from both walls
+    v, f, col = _canyon(8.0)
+    centre, normal = np.array([[0.0, -4.0, 2.0]]), np.array([[0.0, 1.0, 0.0]])
+    d = np.array([P.viewpoints.class_distance("building")])
+    paper_like = replace(P.closure, tilt_steps_deg=(-15.0, 0.0, 15.0, 30.0, 45.0), reach_factor=1.0)
+    pos, _, _, reach = candidate_views(centre, normal, d, col, paper_like, P.camera, P.safety)
+    assert len(pos) == 0 and OPEN_REASONS[reach[0]] == "no safe pose"
+    pos, owner, factor, reach = candidate_views(centre, normal, d, col, P.closure, P.camera, P.safety)
+    assert len(pos) >= 5 and (owner == 0).all() and reach[0] == 2
+    # every candidate stands over the eaves, d_safe clear of the mesh itself, and a route leg reaches it
+    assert (pos[:, 2] >= 15.0 + P.safety.d_safe - 1e-6).all()
+    clear = MeshRaycaster(v, f).scene.compute_distance(o3d.core.Tensor(pos.astype(np.float32))).numpy()
+    assert clear.min() >= P.safety.d_safe
+    assert not col.segments_blocked(pos, pos, P.safety.d_safe).any()
+    assert (factor <= P.closure.reach_factor + 1e-9).all()
+    # ... and looks down into the street at the facade foot (in the gimbal range, over the 8 m street)
+    pitch, _ = pitch_yaw_from_direction(centre - pos)
+    assert (pitch >= P.camera.gimbal_pitch_min_deg).all() and (pitch < -30.0).all()
+    assert (np.abs(pos[:, 1]) <= 4.0 + 1e-6).sum() >= 1
+
+
+def _wall_target(y: float, x0: float = -10.0, x1: float = 10.0, top: float = 15.0) -> pd.DataFrame:
+    """photo_targets table of one building facade: x0..x1 at y, ground to `top`, facing +y."""
+    g = shapely.Polygon([(x0, y, 0.0), (x1, y, 0.0), (x1, y, top), (x0, y, top)])
+    return pd.DataFrame({"target_id": [0], "kind": ["surface"], "class": ["building"], "geometry": [shapely.to_wkb(g)],
+                         "nx": [0.0], "ny": [1.0], "nz": [0.0], "area_m2": [(x1 - x0) * top], "length_m": [np.nan],
+                         "building_id": [0], "source_id": [0]})
+
+
+def _no_views() -> pd.DataFrame:
+    ints = ("view_id", "building_id", "strip_id")
+    return pd.DataFrame({c: pd.Series(dtype=object if c == "class" else ("int64" if c in ints else "float64"))
+                         for c in ("view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "class", "building_id",
+                                   "target_x", "target_y", "target_z", "strip_id")})
+
+
+def test_an_unseen_canyon_facade_is_closed_from_over_the_eaves():
+    v, f, col = _canyon(8.0)
+    rc = MeshRaycaster(v, f)
+    final, patches, s = close_coverage(_no_views(), _wall_target(-4.0), rc, col, {0: (0.0, 15.0)}, P.closure,
+                                       P.viewpoints, P.camera, P.safety, P.skyview)
+    assert s["building_coverage_before"][0] == 0.0
+    assert s["building_coverage_after"][0] >= P.closure.building_target
+    added = final[final["closure_patch"] >= 0]
+    assert len(added) == s["views_added"]["building"] > 0
+    pos = added[["x", "y", "z"]].to_numpy(np.float64)
+    clear = rc.scene.compute_distance(o3d.core.Tensor(pos.astype(np.float32))).numpy()
+    assert clear.min() >= P.safety.d_safe and (pos[:, 2] >= 15.0 + P.safety.d_safe - 1e-6).all()
+    assert (adjust_viewpoints(added, col, P.safety)["safety_status"] == "unchanged").all()
+    assert not col.segments_blocked(pos, pos, P.safety.d_safe).any()
+
+
+def test_a_canyon_foot_the_gimbal_cannot_reach_stays_open_and_is_named():
+    # a gimbal that looks at most 30 deg down cannot see the street's facade foot from over the eaves
+    v, f, col = _canyon(8.0)
+    camera = replace(P.camera, gimbal_pitch_min_deg=-30.0)
+    final, patches, s = close_coverage(_no_views(), _wall_target(-4.0), MeshRaycaster(v, f), col, {0: (0.0, 15.0)},
+                                       P.closure, P.viewpoints, camera, P.safety, P.skyview)
+    foot = patches[patches["z"] < 5.0]
+    assert len(foot) and (foot["status"] == "open").all()
+    assert set(foot["reason"]) <= {"no safe pose", "no sight line"}
+    assert s["building_coverage_after"][0] < P.closure.building_target and s["groups_under_target"] == ["building 0"]
+    lines = closure_lines(s, patches, (500.0, 0.0, 0.0))
+    assert any(line.startswith("open patch") and "(building 0" in line and " at 49" in line for line in lines)
