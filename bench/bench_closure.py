@@ -1,6 +1,7 @@
 """Benchmark of the coverage closure (issue 14) on varied sites: per site the buildings (model kind,
-closure coverage per building), the building coverage before -> after, views added and the closure
-stage time (median of --runs).
+closure coverage per building before -> after), the building coverage before -> after, views added, the
+smallest distance of an added view to the mesh itself (open3d, not the shell; >= d_safe expected) and the
+closure stage time (median of --runs).
 
 The plan up to the sky-view step is made with semplan_ops directly, with the mesh's ground-truth labels
 as the segmentation (the closure's input does not depend on the classifier): plane segments -> terrain
@@ -25,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import open3d as o3d
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +95,7 @@ def main():
     args = ap.parse_args()
     p = PlanParams()
     print(f"{'site':<10} {'faces':>7} {'views':>6} {'dropped':>7} {'bld cov before->after':>22} {'added':>6} "
-          f"{'closure s':>9}  buildings (model: coverage after)")
+          f"{'clr m':>5} {'closure s':>9}  buildings (model: coverage before->after)")
     for name in args.sites.split(","):
         v, f, colors, lab = load(name)
         t0 = time.perf_counter()
@@ -108,12 +110,15 @@ def main():
         cb, ca = s["coverage_before"].get("building", float("nan")), s["coverage_after"].get("building", float("nan"))
         terrain = {c: f"{s['coverage_before'][c]:.2f}->{s['coverage_after'][c]:.2f}" for c in s["coverage_after"] if c != "building"}
         models = {b["building_id"]: b["model"] for b in building_summary(bp)}
-        per = ", ".join(f"{b}:{models.get(b, '?')}:{c:.2f}" for b, c in s["building_coverage_after"].items())
+        per = ", ".join(f"{b}:{models.get(b, '?')}:{s['building_coverage_before'][b]:.2f}->{c:.2f}"
+                        for b, c in s["building_coverage_after"].items())
+        added = final.loc[final["closure_patch"] >= 0, ["x", "y", "z"]].to_numpy(np.float32)
+        clr = rc.scene.compute_distance(o3d.core.Tensor(added)).numpy().min() if len(added) else float("nan")
         dropped = int((safe["safety_status"] == "dropped").sum())
         open_ = patches[(patches["status"] == "open") & (patches["reason"] != "target met")] if len(patches) else patches
         reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
         print(f"{Path(name).name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
-              f"{sum(s['views_added'].values()):>6} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
+              f"{sum(s['views_added'].values()):>6} {clr:>5.2f} {statistics.median(times):>9.2f}  {per}  open {reasons}  "
               f"terrain {terrain} (plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
 
 
