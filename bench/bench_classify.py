@@ -10,7 +10,8 @@ tile per training seed, styles cycled; `--trees` / `--seeds` make it smaller), t
   - reports face-area-weighted accuracy / per-class IoU on the held-out synthetic tiles (one per style,
     as in the semantic_model metadata), on further unseen tiles of every style (other seeds), and on the
     real SUM tile ../shared/data/external/sum_tiny_test_c.ply read with its texture atlas (never a
-    training tile).
+    training tile); the unseen and SUM tiles once more lifted by `--lift` m (another vertical datum, as a
+    UTM site's altitude: the labels should not change).
 Peak memory is the process's maximum resident set size (resource.getrusage).
 
 Run: .venv/bin/python bench/bench_classify.py [--runs 3] [--big-size 470] [--trees 200] [--unseen 2]
@@ -89,6 +90,8 @@ def main():
     ap.add_argument("--trees", type=int, default=ModelParams().n_estimators)
     ap.add_argument("--seeds", type=int, default=len(ModelParams().training_seeds), help="training tiles")
     ap.add_argument("--unseen", type=int, default=2, help="further unseen tiles per style")
+    ap.add_argument("--lift", type=float, default=10.0,
+                    help="also evaluate the unseen and SUM tiles shifted up by this, m (0 = skip)")
     args = ap.parse_args()
 
     base = ModelParams()
@@ -123,11 +126,22 @@ def main():
               f"water IoU min {min(with_water or [0]):.4f} / median {np.median(with_water or [0]):.4f} "
               f"over {len(with_water)} tiles with water")
 
+    if unseen and args.lift:
+        # the same tiles at another altitude (a UTM site carries its height above the datum): labels must not move
+        ev = evaluate_tiles(model, [dataclasses.replace(t, vertices=t.vertices + [0.0, 0.0, args.lift]) for t in unseen])
+        accs = [m["accuracy"] for m in ev["tiles"].values()]
+        builds = [m["per_class"]["building"]["iou"] for m in ev["tiles"].values() if "building" in m["per_class"]]
+        print(f"unseen lifted by {args.lift:g} m: pooled {_fmt(ev['pooled'])}; per tile accuracy min {min(accs):.4f}, "
+              f"building IoU min {min(builds):.4f}")
+
     if SUM_TILE is not None:
         mesh = load_mesh(SUM_TILE)
         tile = LabelledTile("sum", mesh.vertices, mesh.faces, np.asarray(mesh.face_colors, np.float64), mesh.gt_labels)
         m = evaluate_tiles(model, [tile])["pooled"]
         print(f"SUM tiny_test_c (real, Helsinki; colours: {mesh.colour_source}): {_fmt(m)}")
+        if args.lift:
+            m = evaluate_tiles(model, [dataclasses.replace(tile, vertices=tile.vertices + [0.0, 0.0, args.lift])])["pooled"]
+            print(f"SUM tiny_test_c lifted by {args.lift:g} m: {_fmt(m)}")
     else:
         print("SUM tile not found, skipped")
 

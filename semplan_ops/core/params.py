@@ -241,7 +241,11 @@ class TargetParams(ParamGroup):
     lambda_coverage: float = _p(0.27, 0.0)
     max_candidate_faces: int = _p(3000, 10, doc="larger arrangements drop their smallest planes")
     ransac_normal_deg: float = _p(30.0, 0.0, 90.0, lo_open=True, doc="RANSAC inliers' normals within this of the plane")
-    milp_time_limit_s: float = _p(60.0, 0.0, lo_open=True, doc="HiGHS time limit per building, s")
+    # Beyond the paper (reproducible models): the branch and bound stops after a node count, which gives
+    # the same model on every machine and load; the time limit is only a safety net (its machine-dependent
+    # incumbent is discarded and the building falls back to its 2.5D model).
+    milp_node_limit: int = _p(5000, 1, doc="HiGHS branch-and-bound nodes per building (deterministic stop)")
+    milp_time_limit_s: float = _p(600.0, 0.0, lo_open=True, doc="HiGHS safety time limit per building, s")
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")

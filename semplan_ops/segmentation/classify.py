@@ -1,9 +1,9 @@
 """Semantic classification of plane segments with a random forest, and its post-processing (§3.3.2).
 
 The paper follows Gao et al.'s SUM RF: one sample per plane segment, the features of
-`semplan_ops.segmentation.features` (SUM's 44 plus water and tile-normalised colour features), a 200-tree
-forest of depth <= 50 with class balancing, labels folded to the planner's five classes
-(`semplan_ops.core.labels`). It is trained on domain-randomised synthetic tiles of every site style
+`semplan_ops.segmentation.features` (SUM's 44 plus water and tile-normalised colour features, less the
+absolute height, which depends on the vertical datum), a 200-tree forest of depth <= 50 with class
+balancing, labels folded to the planner's five classes (`semplan_ops.core.labels`). It is trained on domain-randomised synthetic tiles of every site style
 (`semplan_ops.synthetic`: palettes, shading, texture noise, mesh resolution, slope, tree shapes,
 building types and water bodies vary from tile to tile) and optionally on real SUM-format tiles. A segment's training label is the area-majority label of
 its faces; samples are weighted by segment area, so the forest optimises the area-weighted accuracy
@@ -45,6 +45,13 @@ _TRAINING_PONDS = 3
 _TRAINING_TILE_MESH = MeshParams(min_faces=1)
 #: Module prefixes of the types a model file may contain.
 _TRUSTED_PREFIXES = ("sklearn.", "numpy.")
+#: Feature columns the forest never sees: they depend on the mesh's vertical datum, not on the surface. A
+#: segment's absolute mean height moves with the site's altitude (a UTM site carries its altitude, real
+#: data sit at any height above the datum), while every training tile lies near z = 0: with it, a harbour
+#: site lifted by 10 m had its quays labelled building and its three buildings merged into one region
+#: (building IoU 1.00 -> 0.57). Heights reach the forest relative to the ground (relative_elevation,
+#: elevation_rel_*), which a datum shift does not change.
+DATUM_DEPENDENT_FEATURES = ("mean_height",)
 
 
 @dataclass(frozen=True)
@@ -186,8 +193,11 @@ def build_training_set(tiles: Sequence[LabelledTile], seg_params: SegmentationPa
 def train_semantic_model(X: pd.DataFrame, y: np.ndarray, sample_weight: np.ndarray | None = None,
                          params: ModelParams = ModelParams()) -> RandomForestClassifier:
     """Fit the SUM-RF random forest on X (N, n_features) DataFrame, y (N,) planner codes and optional
-    sample_weight (N,) (segment areas, m^2). Feature names are kept in the model (`feature_names_in_`)."""
+    sample_weight (N,) (segment areas, m^2). The `DATUM_DEPENDENT_FEATURES` columns are left out, so the
+    labels do not change when the mesh is shifted in z. Feature names are kept in the model
+    (`feature_names_in_`); `predict_face_labels` reads those columns only."""
     y = np.asarray(y)
+    X = X.drop(columns=[c for c in DATUM_DEPENDENT_FEATURES if c in X.columns])
     if len(X) != len(y) or len(y) == 0:
         raise InputError(f"train_semantic_model: need as many labels as samples (> 0), got X {len(X)} and y {len(y)}")
     if len(np.unique(y)) < 2:

@@ -102,7 +102,7 @@ def test_postprocess_isolated_building_falls_back_to_ground():
 def _tiny_model(n_features=len(FEATURE_COLUMNS)):
     rng = np.random.default_rng(0)
     X = pd.DataFrame(rng.normal(size=(60, n_features)), columns=FEATURE_COLUMNS[:n_features])
-    y = np.where(X["mean_height"] > 0, BUILDING, GROUND)
+    y = np.where(X["relative_elevation"] > 0, BUILDING, GROUND)
     return X, y, train_semantic_model(X, y, None, ModelParams(n_estimators=5))
 
 
@@ -205,6 +205,19 @@ def test_heldout_synthetic_accuracy(heldout_run):
     assert m["accuracy"] >= 0.95
     assert m["per_class"]["building"]["iou"] >= 0.92
     assert m["raw_accuracy"] >= 0.9
+
+
+def test_labels_do_not_depend_on_the_vertical_datum(heldout_run):
+    """The harbour site in UTM (z + its 10 m altitude) had quays labelled building and three buildings
+    merged into one region: the forest never sees the absolute height, so lifting a tile by 10 m or
+    250 m leaves its labels as they are."""
+    _, model, tile = heldout_run
+    assert "mean_height" not in model.feature_names_in_ and "relative_elevation" in model.feature_names_in_
+    base = evaluate_tile(model, tile)
+    for dz in (10.0, 250.0):
+        lifted = evaluate_tile(model, dataclasses.replace(tile, vertices=tile.vertices + [0.0, 0.0, dz]))
+        assert lifted["accuracy"] == pytest.approx(base["accuracy"], abs=1e-3)
+        assert lifted["per_class"]["building"]["iou"] == pytest.approx(base["per_class"]["building"]["iou"], abs=2e-3)
 
 
 @pytest.fixture(scope="module")

@@ -3,15 +3,21 @@
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import trimesh
+
+import semplan_ops.targets.polyfit.fallback as fallback
+import semplan_ops.targets.polyfit.model as polyfit_model
+import semplan_ops.targets.polyfit.selection as selection
 
 from semplan_ops.core.labels import BUILDING, GROUND, fold_sum_labels
 from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import TargetParams
-from semplan_ops.targets.polyfit import (COLUMNS, Planes, building_regions, candidate_faces, detect_planes,
-    footprint_walls, merge_planes, model_edges_closed, model_mesh, reconstruct_buildings,
-    region_base_heights, sample_region)
+from semplan_ops.targets.polyfit import (COLUMNS, Planes, building_regions, building_summary, buildings_line,
+    candidate_faces, choose_model, detect_planes, footprint_walls, merge_planes, model_edges_closed, model_mesh,
+    reconstruct_building, reconstruct_buildings, region_base_heights, sample_region)
+from semplan_ops.targets.polyfit.selection import milp_outcome
 from semplan_ops.synthetic.generator import building_scene
 from semplan_ops.core.errors import BuildingWarning, InputError
 
@@ -264,3 +270,89 @@ def test_unwelded_mesh_gives_the_same_regions():
     assert len(welded) == len(soup) == 1 and np.array_equal(np.sort(welded[0]), np.sort(soup[0]))
     table, reports = reconstruct_buildings(soup_v, soup_f, labels, PARAMS)
     assert reports[0]["status"] == "ok" and len(table) == 6
+
+
+def _region_samples(site, params=PARAMS):
+    labels = fold_sum_labels(site.labels)
+    regions, _ = building_regions(site.vertices, site.faces, labels, params)
+    base = region_base_heights(site.vertices, site.faces, labels, regions)
+    pts, nrm = sample_region(site.vertices, site.faces, regions[0], params.sample_spacing_m, seed=0)
+    return pts, nrm, float(base[0])
+
+
+def test_poor_polyfit_model_is_never_kept_when_a_fallback_is_closer():
+    """A closed Polyfit model 8 m above the region is poor. The gable hall's flat-roofed 2.5D prism lies
+    1.1 m (p90) from the samples, beyond fallback_max_distance_m too, so the region's plane segments
+    (closest) replace the poor model, and the reason gives both distances."""
+    site = building_scene("hall", seed=1, roof="gable")
+    pts, nrm, base = _region_samples(site, TargetParams())
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    cube = [p * (hi - lo) + lo + [0.0, 0.0, 8.0] for p in _cube_polygons()]
+    report = {"status": "ok", "reason": ""}
+    polys, norms, fit = choose_model(pts, nrm, base, cube, [np.zeros(3)] * 6, report, TargetParams())
+    assert fit["model"] == "segments" and polys is not cube
+    assert fit["model_reason"].startswith("poor Polyfit model: p90 distance")
+    assert "2.5D: p90 distance 1.1" in fit["model_reason"]
+    assert fit["model_distance_m"] <= TargetParams().fallback_max_distance_m
+    # with a looser limit the prism is good enough: the closed 2.5D model replaces the poor Polyfit one
+    loose = TargetParams(fallback_max_distance_m=1.5)
+    _, _, fit = choose_model(pts, nrm, base, cube, [np.zeros(3)] * 6, report, loose)
+    assert fit["model"] == "2.5d" and fit["model_reason"].startswith("poor Polyfit model")
+
+
+def test_poor_polyfit_model_kept_only_when_closest_and_the_reason_says_so(monkeypatch):
+    """When every fallback is farther than the poor Polyfit model, the model stays and its reason says it
+    was kept and why; the building table carries that reason, never a bare "poor" on a Polyfit row."""
+    site = building_scene("hall", seed=1, roof="gable")
+    pts, nrm, base = _region_samples(site, TargetParams())
+    good, _, rep = reconstruct_building(pts, nrm, base, TargetParams())
+    assert rep["status"] == "ok"
+    strict = TargetParams(fallback_max_distance_m=1e-3)
+    monkeypatch.setattr(fallback, "segment_model", lambda *a, **k: ([], []))
+    monkeypatch.setattr(polyfit_model, "segment_model", lambda *a, **k: ([], []))
+    polys, _, fit = choose_model(pts, nrm, base, good, [np.zeros(3)] * len(good), rep, strict)
+    assert fit["model"] == "polyfit" and polys is good
+    assert "kept: no fallback is closer" in fit["model_reason"] and "no plane segments" in fit["model_reason"]
+
+
+def test_milp_time_limit_falls_back_to_the_2d5_model_the_same_way_every_run(monkeypatch):
+    """A solve stopped by the safety time limit has a machine-dependent incumbent (here: HiGHS's optimum
+    reported as stopped by time): it is discarded, and the building gets its 2.5D model with the reason,
+    identically on every run."""
+    real = selection.milp
+
+    def timed_out(*args, **kwargs):
+        res = real(*args, **kwargs)
+        res.status, res.message = 1, "Time limit reached. (HiGHS Status 13: model_status is Time limit reached)"
+        return res
+
+    monkeypatch.setattr(selection, "milp", timed_out)
+    site = building_scene("box", seed=2)
+    params = TargetParams(sample_spacing_m=0.7)
+    runs = [reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), params) for _ in range(2)]
+    for table, reports in runs:
+        rep = reports[0]
+        assert rep["milp_status"] == "time limit" and rep["status"] == "failed"
+        assert rep["model"] == "2.5d" and "time limit" in rep["model_reason"]
+        assert buildings_line(building_summary(table)).startswith("1 building: 1 fallback 2.5D (MILP time limit)")
+    pd.testing.assert_frame_equal(runs[0][0], runs[1][0])
+
+
+def test_repeated_runs_give_the_same_models():
+    """Seeded samples and RANSAC, and a node-limited branch and bound: the same site gives the same
+    building table twice, also when the node limit stops the search."""
+    site = building_scene("L", seed=0)
+    labels = fold_sum_labels(site.labels)
+    for params in (PARAMS, TargetParams(sample_spacing_m=0.7, milp_node_limit=1)):
+        (t1, r1), (t2, r2) = (reconstruct_buildings(site.vertices, site.faces, labels, params) for _ in range(2))
+        pd.testing.assert_frame_equal(t1, t2)
+        assert [r["milp_status"] for r in r1] == [r["milp_status"] for r in r2]
+        assert r1[0]["milp_status"] in ("optimal", "node limit") and r1[0]["milp_nodes"] <= max(params.milp_node_limit, 1)
+
+
+def test_milp_outcome_names():
+    assert milp_outcome(0, "Optimization terminated successfully.") == "optimal"
+    assert milp_outcome(1, "Time limit reached. (HiGHS Status 13: ...)") == "time limit"
+    assert milp_outcome(4, "The HiGHS status code was not recognized. (HiGHS Status 16: Solution limit reached)") \
+        == "node limit"
+    assert milp_outcome(2, "The problem is infeasible.") == "status 2: The problem is infeasible."

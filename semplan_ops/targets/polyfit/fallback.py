@@ -186,8 +186,8 @@ def building_summary(building_polygons: pd.DataFrame) -> list[dict]:
 
 
 def _short_reason(reason: str) -> str:
-    if "selected no faces" in reason:
-        return "MILP " + reason.split("HiGHS: ")[-1].rstrip(")")
+    if "(HiGHS: " in reason:
+        return "MILP " + reason.split("(HiGHS: ")[-1].split(")")[0]
     if reason.startswith("poor Polyfit model"):
         return "poor fit"
     if "not form a closed surface" in reason:

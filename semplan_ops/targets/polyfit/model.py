@@ -57,7 +57,7 @@ def _select_model(all_pts, normal, offset, support, base_support, base_z, lo, hi
     count, area, covered = face_terms(cand, all_pts, allp, alpha_radius)
     selected, info = select_faces(cand, count, area, covered, len(all_pts), box_area, params)
     report.update(milp_vars=info["milp_vars"], milp_constraints=info["milp_constraints"],
-                  milp_status=info["milp_status"])
+                  milp_status=info["milp_status"], milp_nodes=info.get("milp_nodes", 0))
     return cand, allp, selected, info
 
 
@@ -65,7 +65,7 @@ def _empty_report() -> dict:
     """Report of one building region before reconstruction (every key always present)."""
     return {"n_points": 0, "n_planes": 0, "n_footprint_walls": 0, "n_candidates": 0, "milp_vars": 0,
             "milp_constraints": 0, "seconds": 0.0, "simplified": False, "status": "ok", "reason": "",
-            "base_z": float("nan"), "milp_status": "", "closed": False}
+            "base_z": float("nan"), "milp_status": "", "milp_nodes": 0, "closed": False}
 
 
 def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
@@ -134,6 +134,9 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
     if isinstance(result, str):
         return done("failed", result)
     cand, allp, selected, info = result
+    if info["milp_status"] == "time limit":
+        return done("failed", f"optimisation stopped at milp_time_limit_s = {params.milp_time_limit_s:g} s (HiGHS: "
+                              "time limit); its solution depends on the machine's speed and is not used")
     if not selected.any():
         return done("failed", f"optimisation selected no faces (HiGHS: {info['milp_status']})")
     sel = np.flatnonzero(selected)
@@ -162,7 +165,8 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
     connected building region: building_id, n_region_faces, n_points (samples), n_planes (incl. the
     ground plane and footprint walls), n_footprint_walls, n_candidates, milp_vars, milp_constraints,
     seconds, simplified (planes dropped to meet max_candidate_faces), status "ok" | "skipped" | "failed",
-    reason, base_z (m), milp_status ("optimal" | "limit" = time limit, best solution used), closed (the
+    reason, base_z (m), milp_status (`selection.milp_outcome`: "optimal" | "node limit" = best solution after
+    milp_node_limit nodes | "time limit" = solution discarded), milp_nodes, closed (the
     Polyfit run's), model, model_reason, model_distance_m, footprint_m2 (horizontal area of the model's
     upward faces), height_m (region top above base), x, y (mean of the samples, LOCAL m). Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
     without building faces gives an empty table and a BuildingWarning.
@@ -196,31 +200,38 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
 def choose_model(points: np.ndarray, normals: np.ndarray, base_z: float, polys: list, norms: list, report: dict,
                  params: TargetParams = TargetParams(), seed: int = 0) -> tuple[list, list, dict]:
     """The building model of one region: Polyfit's (polys, norms with its `report`) when it succeeded and
-    lies within `fallback_max_distance_m` (p90) of the region's samples points (N, 3); else the 2.5D
-    prism (`fallback.prism_model`) if Polyfit failed or the prism fits better; else the region's plane
-    segments (`fallback.segment_model`). Returns (polygons, normals, fit) with fit = {model: "polyfit" |
-    "2.5d" | "segments" | "none", model_reason: "" or why Polyfit's model was not used, model_distance_m:
+    lies within `fallback_max_distance_m` (p90) of the region's samples points (N, 3). Otherwise the 2.5D
+    prism (`fallback.prism_model`) when it lies within that distance; otherwise the closest (p90) of the
+    models there are: the prism, the region's plane segments (`fallback.segment_model`) and, last, the poor
+    Polyfit model itself. A poor Polyfit model is thus kept only when no fallback is closer, and its
+    reason says so. Returns (polygons, normals, fit) with fit = {model: "polyfit" | "2.5d" | "segments" |
+    "none", model_reason: "" or why Polyfit's model was not used (or kept although poor), model_distance_m:
     p90 distance of the samples to the chosen model (inf without one)}."""
-    poor = ""
+    limit = params.fallback_max_distance_m
     dist = float("inf")
     if report["status"] == "ok":
         dist = model_distance(points, polys)
-        if dist <= params.fallback_max_distance_m:
+        if dist <= limit:
             return polys, norms, {"model": "polyfit", "model_reason": "", "model_distance_m": dist}
-        poor = (f"poor Polyfit model: p90 distance {dist:.2f} m > fallback_max_distance_m = "
-                f"{params.fallback_max_distance_m:g} m")
+        poor = f"poor Polyfit model: p90 distance {dist:.2f} m > fallback_max_distance_m = {limit:g} m"
     else:
         poor = f"Polyfit {report['status']}: {report['reason']}"
     pp, pn, why = prism_model(points, normals, base_z, params)
     prism_dist = model_distance(points, pp) if pp else float("inf")
-    if pp and prism_dist < dist:
+    if pp and prism_dist <= limit:
         return pp, pn, {"model": "2.5d", "model_reason": poor, "model_distance_m": prism_dist}
-    if report["status"] == "ok":
-        return polys, norms, {"model": "polyfit", "model_distance_m": dist,
-                              "model_reason": f"{poor}; kept (2.5D p90 distance {prism_dist:.2f} m is not better)"}
+    prism_note = f"2.5D: p90 distance {prism_dist:.2f} m > {limit:g} m" if pp else f"2.5D: {why}"
     sp, sn = segment_model(points, normals, params, seed)
-    if sp:
-        return sp, sn, {"model": "segments", "model_reason": f"{poor}; 2.5D: {why}",
-                        "model_distance_m": model_distance(points, sp)}
-    return [], [], {"model": "none", "model_reason": f"{poor}; 2.5D: {why}; no plane segments",
-                    "model_distance_m": float("inf")}
+    seg_dist = model_distance(points, sp) if sp else float("inf")
+    seg_note = f"plane segments: p90 distance {seg_dist:.2f} m" if sp else "no plane segments"
+    options = [(kind, p, n, d) for kind, p, n, d in (("2.5d", pp, pn, prism_dist), ("segments", sp, sn, seg_dist),
+                                                      ("polyfit", polys, norms, dist)) if p]
+    if not options:
+        return [], [], {"model": "none", "model_reason": f"{poor}; {prism_note}; {seg_note}",
+                        "model_distance_m": float("inf")}
+    # stable min: on a tie the earlier kind (a closed model) wins
+    kind, p, n, d = min(options, key=lambda o: o[3])
+    reason = {"2.5d": f"{poor}; 2.5D closest at p90 distance {prism_dist:.2f} m ({seg_note})",
+              "segments": f"{poor}; {prism_note}",
+              "polyfit": f"{poor}; kept: no fallback is closer ({prism_note}; {seg_note})"}[kind]
+    return p, n, {"model": kind, "model_reason": reason, "model_distance_m": d}

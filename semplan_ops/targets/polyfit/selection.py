@@ -62,8 +62,10 @@ def select_faces(cand: Candidates, count: np.ndarray, area: np.ndarray, covered:
                  n_points: int, box_area: float, params: TargetParams):
     """Binary program of Nan & Wonka: minimise lambda_f E_f + lambda_m E_m + lambda_c E_c subject to
     sum of selected faces at each edge in {0, 2}; sharp-edge indicators s_e >= x_f + x_g - 1 for faces of
-    different planes at an edge. Returns (selected (N,) bool, info dict with milp_vars, milp_constraints,
-    milp_status, objective)."""
+    different planes at an edge. HiGHS stops at `milp_node_limit` nodes (its best solution is used:
+    deterministic) or at `milp_time_limit_s` (a safety net; its solution is discarded). Returns (selected
+    (N,) bool, info dict with milp_vars, milp_constraints, milp_status (`milp_outcome`), milp_nodes,
+    objective)."""
     n_faces = len(cand.face_plane)
     alive = _drop_dangling(cand)
     fmap = np.full(n_faces, -1, dtype=np.int64)
@@ -74,7 +76,7 @@ def select_faces(cand: Candidates, count: np.ndarray, area: np.ndarray, covered:
         lf = [int(fmap[f]) for f in fl if alive[f]]
         if len(lf) >= 2:
             edges.append(lf)
-    info = {"milp_vars": 0, "milp_constraints": 0, "milp_status": "empty", "objective": 0.0}
+    info = {"milp_vars": 0, "milp_constraints": 0, "milp_status": "empty", "milp_nodes": 0, "objective": 0.0}
     if not len(live) or not edges:
         return np.zeros(n_faces, dtype=bool), info
     nx = len(live)
@@ -108,11 +110,28 @@ def select_faces(cand: Candidates, count: np.ndarray, area: np.ndarray, covered:
     if r:
         constraints.append(LinearConstraint(sparse.csr_matrix((vals, (rows, cols)), shape=(r, n_var)), -np.inf, 1))
     res = milp(c, integrality=np.ones(n_var), bounds=Bounds(0, 1), constraints=constraints,
-               options={"time_limit": params.milp_time_limit_s})
-    info.update(milp_vars=int(n_var), milp_constraints=int(ny + r),
-                milp_status={0: "optimal", 1: "limit"}.get(res.status, f"status {res.status}: {res.message}"))
+               options={"time_limit": params.milp_time_limit_s, "node_limit": params.milp_node_limit})
+    status = milp_outcome(res.status, res.message)
+    info.update(milp_vars=int(n_var), milp_constraints=int(ny + r), milp_status=status,
+                milp_nodes=int(getattr(res, "mip_node_count", 0) or 0))
     selected = np.zeros(n_faces, dtype=bool)
-    if res.x is not None:
+    # At the time limit the incumbent depends on the machine's speed and load: it is not used, so the
+    # outcome is the same on every run (the building falls back to its 2.5D model, see model.choose_model).
+    if res.x is not None and status != "time limit":
         info["objective"] = float(res.fun)
         selected[live] = res.x[:nx] > 0.5
     return selected, info
+
+
+def milp_outcome(status: int, message: str) -> str:
+    """Name of a `scipy.optimize.milp` outcome: "optimal"; "node limit" (HiGHS stopped after
+    `milp_node_limit` branch-and-bound nodes with its best solution: the same on every run); "time limit"
+    (stopped by `milp_time_limit_s`: machine-dependent); else "status <n>: <message>"."""
+    if status == 0:
+        return "optimal"
+    if status == 1 and "time limit" in message.lower():
+        return "time limit"
+    # HiGHS's node limit is reported as its solution-limit status (16), which scipy does not name
+    if "solution limit" in message.lower() or "node limit" in message.lower():
+        return "node limit"
+    return f"status {status}: {message}"
