@@ -112,7 +112,8 @@ def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_me
                    plane_segments: ArrayBundle, segment_features: pd.DataFrame, semantic_model) -> dg.Output[ArrayBundle]:
     mesh = bundle_to_mesh(proxy_mesh)
     raw, segment_labels, proba = predict_face_labels(semantic_model, segment_features, plane_segments["face_segment"])
-    labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context).classification)
+    relabelled = []
+    labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context).classification, relabelled)
     areas = mesh.face_areas()
     table = pd.DataFrame({"segment_id": segment_features["segment_id"].to_numpy(np.int64),
                           "label": segment_labels.astype(np.int8),
@@ -120,6 +121,12 @@ def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_me
                           "confidence": proba.max(axis=1)})
     metadata = {f"area_{CLASS_NAMES[c]}_m2": float(areas[labels == c].sum()) for c in np.unique(labels)}
     metadata["relabelled_faces"] = int((labels != raw).sum())
+    # building regions below the [classification] area / height thresholds, relabelled (none silently)
+    metadata["building_regions_relabelled"] = len(relabelled)
+    metadata["building_regions_relabelled_m2"] = float(sum(r["area_m2"] for r in relabelled))
+    if relabelled:
+        metadata["building_regions_relabelled_list"] = dg.MetadataValue.json(
+            [{**r, "x": r["x"] + float(mesh.origin[0]), "y": r["y"] + float(mesh.origin[1])} for r in relabelled[:50]])
     if mesh.gt_labels is not None:
         metrics = label_metrics(labels, mesh.gt_labels, areas)
         metadata["accuracy"] = metrics["accuracy"]

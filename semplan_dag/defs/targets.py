@@ -28,6 +28,9 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
         table, buildings=int(table["building_id"].nunique()) if len(table) else 0, faces=len(table),
         regions=len(status),
         skipped=int((status["status"] != "ok").sum()) if len(status) else 0,
+        # connected building faces below the [targets] area / height thresholds: not modelled, listed in per_building
+        regions_rejected=int((status["building_id"] < 0).sum()) if len(status) else 0,
+        regions_rejected_m2=float(status.loc[status["building_id"] < 0, "footprint_m2"].sum()) if len(status) else 0.0,
         models=dg.MetadataValue.json(table.groupby("building_id")["model"].first().value_counts().to_dict()
                                      if len(table) else {}),
         summary=buildings_line(building_summary(table), mesh.origin),

@@ -328,7 +328,8 @@ def _neighbour_majority(region: np.ndarray, labels: np.ndarray, areas: np.ndarra
 
 
 def postprocess_labels(vertices: np.ndarray, faces: np.ndarray, face_labels: np.ndarray,
-                       params: ClassificationParams = ClassificationParams()) -> np.ndarray:
+                       params: ClassificationParams = ClassificationParams(),
+                       relabelled: list | None = None) -> np.ndarray:
     """The §3.3.2 threshold post-processing of per-face labels (F,) planner codes -> (F,) int8.
 
     1. Connected building regions (faces sharing edges) with area < min_building_area_m2 or height
@@ -336,7 +337,9 @@ def postprocess_labels(vertices: np.ndarray, faces: np.ndarray, face_labels: np.
        bordering them (ground when nothing borders them).
     2. Then every connected same-label region with area < min_region_area_m2 takes its neighbours'
        area-majority label (kept when it has no neighbours).
-    vertices (V, 3) LOCAL m, faces (F, 3) int64.
+    vertices (V, 3) LOCAL m, faces (F, 3) int64. When `relabelled` is a list, one dict per building region
+    of step 1 is appended (nothing is dropped silently): faces, area_m2, height_m, x, y (area centroid,
+    LOCAL m), label (the planner code it took), reason.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -363,6 +366,19 @@ def postprocess_labels(vertices: np.ndarray, faces: np.ndarray, face_labels: np.
     target = np.where(has, majority, GROUND)
     drop = building & small[region]
     labels[drop] = target[region[drop]]
+    if relabelled is not None:
+        centroid = vertices[faces].mean(axis=1)
+        r_xy = np.stack([np.bincount(region, weights=areas * centroid[:, i], minlength=k) for i in range(2)], 1)
+        r_faces = np.bincount(region, minlength=k)
+        for r in np.unique(region[drop]):
+            reason = (f"area {r_area[r]:.1f} m^2 < min_building_area_m2 = {params.min_building_area_m2:g}"
+                      if r_area[r] < params.min_building_area_m2 else
+                      f"height difference {zmax[r] - zmin[r]:.2f} m < min_building_height_m = "
+                      f"{params.min_building_height_m:g}")
+            xy = r_xy[r] / max(r_area[r], 1e-12)
+            relabelled.append({"faces": int(r_faces[r]), "area_m2": float(r_area[r]),
+                               "height_m": float(zmax[r] - zmin[r]), "x": float(xy[0]), "y": float(xy[1]),
+                               "label": int(target[r]), "reason": reason})
 
     region = _regions(n, pairs, labels[pairs[:, 0]] == labels[pairs[:, 1]])
     k = int(region.max()) + 1

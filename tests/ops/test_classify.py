@@ -82,8 +82,14 @@ def test_postprocess_small_and_flat_buildings_and_tiny_regions():
     tall_vertices = np.unique(f[tall])
     v[tall_vertices[: len(tall_vertices) // 2], 2] = 5.0
     v[np.unique(f[blob]), 2] = 5.0
-    out = postprocess_labels(v, f, labels, ClassificationParams())
+    relabelled = []
+    out = postprocess_labels(v, f, labels, ClassificationParams(), relabelled)
     assert out.dtype == np.int8
+    # nothing dropped silently: both relabelled building regions are listed with area, place and reason
+    by_area = sorted(relabelled, key=lambda r: r["area_m2"])
+    assert [(round(r["area_m2"]), r["faces"], r["label"]) for r in by_area] == [(9, 18, GROUND), (36, 72, GROUND)]
+    assert by_area[0]["reason"].startswith("area 9.0 m^2") and by_area[1]["reason"].startswith("height difference 0.00 m")
+    assert (by_area[0]["x"], by_area[0]["y"]) == pytest.approx((3.5, 3.5)) and by_area[1]["height_m"] == 0.0
     assert (out[blob] == GROUND).all() and (out[flat] == GROUND).all()
     assert (out[tall] == BUILDING).all()
     assert (out[speck] == GROUND).all()
@@ -111,13 +117,15 @@ def test_skops_round_trip(tmp_path):
     path = tmp_path / "model.skops"
     save_model(model, path)
     loaded = load_model(path)
-    np.testing.assert_array_equal(loaded.predict_proba(X), model.predict_proba(X))
+    assert "mean_height" in X.columns and list(loaded.feature_names_in_) == [c for c in X.columns if c != "mean_height"]
+    np.testing.assert_array_equal(loaded.predict_proba(X[loaded.feature_names_in_]),
+                                  model.predict_proba(X[model.feature_names_in_]))
     table = X.assign(segment_id=np.arange(len(X)))
     face_segment = np.array([0, 0, 1, 59])
     face_labels, seg_labels, proba = predict_face_labels(loaded, table, face_segment)
     assert proba.shape == (60, 5) and np.allclose(proba.sum(axis=1), 1.0)
     assert (proba[:, [0, 2, 4]] == 0).all()
-    np.testing.assert_array_equal(seg_labels, model.predict(X))
+    np.testing.assert_array_equal(seg_labels, model.predict(X[model.feature_names_in_]))
     np.testing.assert_array_equal(face_labels, seg_labels[face_segment])
     assert face_labels.dtype == np.int8
 

@@ -13,12 +13,12 @@ import semplan_ops.targets.polyfit.selection as selection
 
 from semplan_ops.core.labels import BUILDING, GROUND, fold_sum_labels
 from semplan_ops.core.mesh_io import load_mesh
-from semplan_ops.core.params import TargetParams
+from semplan_ops.core.params import SynthParams, TargetParams
 from semplan_ops.targets.polyfit import (COLUMNS, Planes, building_regions, building_summary, buildings_line,
     candidate_faces, choose_model, detect_planes, footprint_walls, merge_planes, model_edges_closed, model_mesh,
     reconstruct_building, reconstruct_buildings, region_base_heights, sample_region)
 from semplan_ops.targets.polyfit.selection import milp_outcome
-from semplan_ops.synthetic.generator import building_scene
+from semplan_ops.synthetic.generator import building_scene, generate_site
 from semplan_ops.core.errors import BuildingWarning, InputError
 
 PARAMS = TargetParams(sample_spacing_m=0.7)
@@ -356,3 +356,14 @@ def test_milp_outcome_names():
     assert milp_outcome(4, "The HiGHS status code was not recognized. (HiGHS Status 16: Solution limit reached)") \
         == "node limit"
     assert milp_outcome(2, "The problem is infeasible.") == "status 2: The problem is infeasible."
+
+
+def test_mono_pitch_roof_far_from_the_origin_is_not_taken_for_the_ground():
+    """Harbour site (seed 7): a mono-pitch shed 40 m from the frame origin, its 10 deg roof plane passing
+    z = base there. The ground-duplicate test reads a plane's height at its support, so the roof stays,
+    and every building of the site gets a close Polyfit model (the shed's MILP had no closed surface)."""
+    site = generate_site(7, SynthParams(style="harbour", size_m=120.0))
+    table, reports = reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), TargetParams())
+    assert len(reports) == len(site.buildings) == 3
+    assert [r["model"] for r in reports] == ["polyfit"] * 3, [r["model_reason"] for r in reports]
+    assert max(r["model_distance_m"] for r in reports) <= 0.1

@@ -91,11 +91,13 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
         return done("skipped", f"degenerate region: {len(points)} samples < ransac_min_points = "
                                f"{params.ransac_min_points}")
     planes = merge_planes(points, detect_planes(points, normals, params, seed), params)
-    # the ground plane replaces any detected plane that duplicates it (a strip of wall feet or ground)
+    # the ground plane replaces any detected plane that duplicates it (a strip of wall feet or ground):
+    # near-horizontal, with its support at the base height (the plane's height is read at its support,
+    # not at the frame origin: a mono-pitch roof tilted 10 deg passes z = base_z far from the building)
     up = np.array([0.0, 0.0, 1.0])
+    support_z = np.array([np.median(points[sp, 2]) for sp in planes.support]) if len(planes) else np.zeros(0)
     dup = (np.abs(planes.normal @ up) > np.cos(np.radians(params.merge_angle_deg))) & \
-          (np.abs(-planes.offset / np.where(np.abs(planes.normal[:, 2]) > 0, planes.normal[:, 2], 1.0) - base_z)
-           <= params.ransac_distance_m)
+          (np.abs(support_z - base_z) <= params.ransac_distance_m)
     keep = np.flatnonzero(~dup)
     if len(keep) < 2:
         return done("skipped", f"degenerate region: all points on one plane ({len(keep)} plane(s) found "
