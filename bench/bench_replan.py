@@ -5,9 +5,15 @@ Kinds of change: [route] speed_m_s, [mission] fence_margin_m, [viewpoints] veget
 (a class multiplier), [segmentation] tau_d, and the mesh itself (one vertex moved 5 cm up). Each run
 of a kind sets a new value (so every run re-plans); the no-change plan follows each changed plan.
 The site (default: the bundled demo) is copied to a temporary folder with its own Dagster instance
-and artifact store; the first, cold plan trains the semantic model and is reported on its own.
+and artifact store; the first, cold plan trains the semantic model and is reported on its own. Then
+--cold-runs plans of a copy of the site under a new name (a fresh partition of the same store: a cold
+plan with the semantic model already trained).
+
+--code runs another checkout's code (e.g. main, to compare in the same session); --store starts from a
+copy of a work folder kept by --keep (its instance, artifacts and site: no training plan).
 
     python bench/bench_replan.py [--site data/sites/demo] [--runs 3] [--kinds route mission ...]
+                                 [--cold-runs 1] [--code /work/main] [--store DIR] [--keep DIR]
 """
 
 from __future__ import annotations
@@ -67,8 +73,8 @@ def plan(work: Path, site: Path, env: dict) -> tuple[float, float, list[str], in
     t = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen([sys.executable, "-m", "semplan_dag.cli", "plan", str(site), "--artifacts",
-                                 str(work / "artifacts"), "--out", str(work / "out")], cwd=work, env=env,
-                                stdout=out, stderr=err, text=True)
+                                 str(work / "artifacts"), "--out", str(work / "out" / site.name)], cwd=work,
+                                env=env, stdout=out, stderr=err, text=True)
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - t
         code = os.waitstatus_to_exitcode(status)
@@ -84,20 +90,47 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--site", default=str(REPO / "data" / "sites" / "demo"))
     parser.add_argument("--runs", type=int, default=3)
-    parser.add_argument("--kinds", nargs="+", default=[*PARAM_CHANGES, "mesh"],
+    parser.add_argument("--kinds", nargs="*", default=[*PARAM_CHANGES, "mesh"],
                         choices=[*PARAM_CHANGES, "mesh"])
+    parser.add_argument("--cold-runs", type=int, default=1,
+                        help="cold plans of a fresh partition with the model already trained")
+    parser.add_argument("--code", default=str(REPO), help="checkout whose code runs (default: this one)")
+    parser.add_argument("--store", help="start from a copy of this work folder (made with --keep)")
+    parser.add_argument("--keep", help="copy the work folder here after the first plan")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_replan_") as tmp:
-        work = Path(tmp)
-        site = work / "sites" / Path(args.site).name
-        shutil.copytree(args.site, site)
+        work = Path(tmp) / "work"
         env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"),
-               "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+               "PYTHONPATH": os.pathsep.join([str(Path(args.code).resolve()),
+                                              os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+        print(f"code: {Path(args.code).resolve()}", flush=True)
+        if args.store:
+            shutil.copytree(args.store, work)
+            site = next(p for p in (work / "sites").iterdir() if p.is_dir())
+            first = "first plan from the store"
+        else:
+            site = work / "sites" / Path(args.site).name
+            shutil.copytree(args.site, site)
+            first = "cold plan (semantic model trained in it)"
         wall, cpu, ran, code = plan(work, site, env)
-        print(f"cold plan (semantic model trained in it): {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, "
-              f"exit {code}", flush=True)
+        print(f"{first}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, exit {code}", flush=True)
         if code:
             return 1
+        if args.keep:
+            shutil.rmtree(args.keep, ignore_errors=True)
+            shutil.copytree(work, args.keep)
+        colds = []
+        for run in range(args.cold_runs):
+            fresh = site.parent / f"{site.name}_cold{run + 1}"
+            shutil.copytree(site, fresh)
+            wall, cpu, ran, code = plan(work, fresh, env)
+            if code:
+                print(f"cold plan {run + 1}: failed (exit {code})", file=sys.stderr)
+                return 1
+            colds.append((wall, cpu))
+            print(f"  cold plan, model trained, run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, "
+                  f"{len(ran)} steps, load {os.getloadavg()[0]:.1f}", flush=True)
+            shutil.rmtree(fresh)
         rows = []
         nochange: list[tuple[float, float]] = []
         for kind in args.kinds:
@@ -114,14 +147,18 @@ def main() -> int:
                     return 1
                 times.append((wall, cpu))
                 assets |= set(ran)
-                print(f"  {kind} run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps", flush=True)
+                print(f"  {kind} run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, "
+                      f"load {os.getloadavg()[0]:.1f}", flush=True)
                 wall0, cpu0, ran0, code0 = plan(work, site, env)
                 nochange.append((wall0, cpu0))
                 if ran0:
                     print(f"  note: the no-change plan after {kind} ran {ran0}")
             rows.append((kind, times, sorted(assets)))
         print(f"\n{'change':<14}{'wall median s':>14}{'min':>7}{'max':>7}{'CPU median s':>14}  assets run")
-        for kind, times, assets in rows + [("no change", nochange, ["(after each changed plan)"])]:
+        table = rows + [("no change", nochange, ["(after each changed plan)"])] if nochange else rows
+        if colds:
+            table.append(("cold, trained", colds, ["(a fresh partition of the same store)"]))
+        for kind, times, assets in table:
             walls, cpus = [t[0] for t in times], [t[1] for t in times]
             print(f"{kind:<14}{statistics.median(walls):14.1f}{min(walls):7.1f}{max(walls):7.1f}"
                   f"{statistics.median(cpus):14.1f}  {', '.join(assets)}")

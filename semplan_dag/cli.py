@@ -87,13 +87,15 @@ def check_inputs(site, out: Path, instance):
 
     from semplan_dag.sites import SITE_MESH, file_version
     from semplan_ops.core.geodesy import LocalGeoref
-    from semplan_ops.core.mesh_io import load_mesh
     from semplan_ops.core.params import PlanParams
 
     params = PlanParams.from_toml(site.params_file)
     record = instance.get_latest_data_version_record(dg.AssetKey(SITE_MESH), is_source=True, partition_key=site.name)
     seen = record.asset_observation.tags.get(DATA_VERSION_TAG) if record and record.asset_observation else None
     if seen is None or seen != file_version(site.mesh):
+        # the mesh reader (and trimesh) is imported only when the mesh is to be read
+        from semplan_ops.core.mesh_io import load_mesh
+
         load_mesh(site.mesh, params.mesh)
     # the CRS / origin are read as the mission step reads them (the mesh origin only shifts coordinates)
     LocalGeoref.from_site(params.site, np.zeros(3))
@@ -104,6 +106,10 @@ def check_inputs(site, out: Path, instance):
 def cmd_plan(args) -> int:
     _setup_home()
     import dagster as dg
+
+    from semplan_dag.deploy import commit_sqlite_without_fsync
+
+    commit_sqlite_without_fsync()
 
     from semplan_dag.sites import discover_sites
 
@@ -125,14 +131,14 @@ def cmd_plan(args) -> int:
         return _fail(str(exc))
 
     from semplan_dag.export import export_site, summary_lines
-    from semplan_dag.uptodate import is_up_to_date, plan_stamp, record_plan
+    from semplan_dag.uptodate import changed_sources, is_up_to_date, plan_state, record_plan
 
     status, defs = 0, None
     for site in targets:
         print(f"planning site {site.name} ({site.mesh})")
         t0 = time.perf_counter()
-        stamp = plan_stamp(site, args.artifacts, str(sites_dir)) if not args.until else None
-        if stamp is not None and is_up_to_date(instance, site, stamp):
+        state = plan_state(site, args.artifacts, str(sites_dir)) if not args.until else None
+        if state is not None and is_up_to_date(instance, site, state):
             print("  everything up to date; nothing re-materialised")
         else:
             if defs is None:
@@ -144,15 +150,16 @@ def cmd_plan(args) -> int:
             def progress(step: str, seconds: float, state: str) -> None:
                 print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
 
-            run = plan_site(defs, instance, site, progress, until=args.until)
+            changed = changed_sources(instance, site, state) if state is not None else None
+            run = plan_site(defs, instance, site, progress, until=args.until, changed=changed)
             if not run.success:
                 # what did materialise (e.g. the plan and report when only the mission files were refused)
                 # is still exported below; the exit status says the plan is incomplete
                 status = _fail(f"site {site.name}: {run.error}")
             elif not run.planned:
                 print("  everything up to date; nothing re-materialised")
-            if stamp is not None:
-                record_plan(instance, site, stamp if run.success else None)
+            if state is not None:
+                record_plan(instance, site, state if run.success else None)
         out = out_of(site)
         try:
             written = export_site(args.artifacts, site, out, params[site.name].camera)

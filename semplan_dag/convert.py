@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from semplan_dag.artifacts import ArrayBundle
-from semplan_ops.core.mesh_io import ProxyMesh
+
+if TYPE_CHECKING:
+    from semplan_ops.core.mesh_io import ProxyMesh
 
 
 def mesh_to_bundle(mesh: ProxyMesh) -> ArrayBundle:
@@ -21,6 +25,9 @@ def mesh_to_bundle(mesh: ProxyMesh) -> ArrayBundle:
 
 
 def bundle_to_mesh(bundle: ArrayBundle) -> ProxyMesh:
+    # the mesh reader (and trimesh) is imported only where a mesh is used
+    from semplan_ops.core.mesh_io import ProxyMesh
+
     return ProxyMesh(
         vertices=bundle["vertices"], faces=bundle["faces"], face_colors=bundle["face_colors"],
         origin=bundle["origin"], gt_labels=bundle.get("gt_labels"),

@@ -11,6 +11,7 @@ import os
 import socket
 import uuid
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import dagster as dg
@@ -179,15 +180,18 @@ def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
 
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
-              until: Sequence[str] | None = None) -> PlanRun:
+              until: Sequence[str] | None = None, changed: set[str] | None = None) -> PlanRun:
     """Register, observe, and materialize what is stale or missing for one site (up to `until`),
-    in waves so that an asset re-run with identical output leaves its children fresh."""
+    in waves so that an asset re-run with identical output leaves its children fresh. `changed`: the
+    source assets changed since the site was last fully planned, when known (`uptodate.changed_sources`):
+    only their descendants can be stale or missing, so only those are resolved."""
     run = PlanRun(site=site.name)
     fail_orphaned_runs(instance)
     register_site(instance, site.name)
     run.observed = observe_site(instance, site)
     graph = defs.resolve_asset_graph()
-    pending = stale_or_missing(graph, instance, site.name, until)
+    candidates = None if changed is None else descendants(graph, {dg.AssetKey(k) for k in changed})
+    pending = stale_or_missing(graph, instance, site.name, until, keys=candidates)
     while run.success:
         wave = next_wave(graph, pending)
         if not wave:
@@ -259,13 +263,37 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
                 progress(ev.step_key, seconds, "ok" if ev.event_type == DagsterEventType.STEP_SUCCESS else "FAILED")
 
     instance.add_event_listener(run_id, on_event)
-    result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET, run_id=run_id,
-                                    tags={"semplan/pid": str(os.getpid()), "semplan/host": socket.gethostname()},
-                                    raise_on_error=False)
+    with _partitions_read_once(instance):
+        result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET, run_id=run_id,
+                                        tags={"semplan/pid": str(os.getpid()), "semplan/host": socket.gethostname()},
+                                        raise_on_error=False)
     run.checked |= checks
     if not result.success:
         run.success = False
         run.error = _failure_message(result)
+
+
+@contextmanager
+def _partitions_read_once(instance: dg.DagsterInstance):
+    """Within the block, `instance.has_dynamic_partition` asks the storage once per partition found: Dagster
+    asks it again for every input of every step (a query each), and a registered site partition stays
+    registered while the run lasts (an absent one is asked again)."""
+    ask = instance.has_dynamic_partition
+    found: set[tuple[str, str]] = set()
+
+    def has_dynamic_partition(partitions_def_name: str, partition_key: str) -> bool:
+        if (partitions_def_name, partition_key) in found:
+            return True
+        present = ask(partitions_def_name=partitions_def_name, partition_key=partition_key)
+        if present:
+            found.add((partitions_def_name, partition_key))
+        return present
+
+    instance.has_dynamic_partition = has_dynamic_partition
+    try:
+        yield
+    finally:
+        del instance.has_dynamic_partition
 
 
 def _failed_checks(result) -> list[str]:

@@ -7,14 +7,14 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh, mesh_to_bundle, segments_to_artifacts
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.core.mesh_io import load_mesh
-from semplan_ops.segmentation.planes import segment_planes
 
 
 @site_asset(group="mesh", params=("mesh",), ops=("core.mesh_io",), deps=["site_mesh"],
             description="The validated proxy mesh: vertices relative to a float64 origin, faces, colours (texture "
                         "mean per triangle where textured; colour_source says which), labels.")
 def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output[ArrayBundle]:
+    from semplan_ops.core.mesh_io import load_mesh
+
     site = sites.site(context)
     mesh = load_mesh(site.mesh, sites.params(context).mesh)
     metadata = {k: v for k, v in mesh.report.items() if isinstance(v, (int, float, str))}
@@ -29,6 +29,8 @@ def proxy_mesh(context: dg.AssetExecutionContext, sites: SiteStore) -> dg.Output
             description="Plane segments (§3.3.1): per-face segment id and one row per segment.")
 def plane_segments(context: dg.AssetExecutionContext, sites: SiteStore,
                    proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    from semplan_ops.segmentation.planes import segment_planes
+
     mesh = bundle_to_mesh(proxy_mesh)
     segments = segment_planes(mesh.vertices, mesh.faces, mesh.face_colors,
                               sites.params(context).segmentation)

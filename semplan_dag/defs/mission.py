@@ -4,7 +4,6 @@ import dagster as dg
 import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle, FileBundle
-from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, site_partitions, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.geodesy import LocalGeoref
@@ -24,14 +23,13 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
                    energy_graph: ArrayBundle, proxy_mesh: ArrayBundle,
                    coverage_closure: ArrayBundle) -> dg.Output[FileBundle]:
     params = sites.params(context)
-    mesh = bundle_to_mesh(proxy_mesh)
     # the views' targets, for the heading (region of interest) of each photo
     final_views = coverage_closure.tables["views"]
     targets = final_views[["view_id", "target_x", "target_y", "target_z"]].drop_duplicates("view_id")
     route = aco_route.drop(columns=[c for c in ("target_x", "target_y", "target_z") if c in aco_route])
     route = route.merge(targets, on="view_id", how="left", validate="many_to_one")
     try:
-        georef = LocalGeoref.from_site(params.site, mesh.origin)
+        georef = LocalGeoref.from_site(params.site, proxy_mesh["origin"])
         files, report = build_missions(route, energy_graph["home"], georef, params.mission, params.camera,
                                        speed_m_s=params.route.speed_m_s, photo_stop_s=params.route.photo_stop_s)
     except (ParameterError, InfeasiblePlanError) as exc:

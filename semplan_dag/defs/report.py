@@ -12,14 +12,17 @@ import pandas as pd
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
-from semplan_dag.sites import SiteStore
+from semplan_dag.defs.semantics import training_data
+from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
 from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
-from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
+from semplan_ops.evaluation.report import (
+    SCENE_MAX_FACES, ReportScene, report_figures_png, report_json, report_markdown,
+)
 from semplan_ops.evaluation.report_html import report_html
 from semplan_ops.core.params import RouteParams
 from semplan_ops.route.energy import EnergyModel, check_home
@@ -88,7 +91,8 @@ def _baseline_assets(kind: str, description: str):
         return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline, kind)
 
     @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
-                ops=("route.sorties", "route.energy", "route.aco"), ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
+                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate"),
+                ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
                             "vehicle and route settings (RouteParams defaults): a fixed reference that a [route] "
                             "change does not re-fly.")
@@ -100,7 +104,10 @@ def _baseline_assets(kind: str, description: str):
         home = _site_home(params, mesh, segmented_mesh["face_labels"], collider)
         planned = route_views(baseline, collider, home, params.safety.d_safe, BASELINE_ROUTE, params.camera)
         summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
-        return versioned(ArrayBundle(arrays={}, attrs={"summary": summary}, tables={"route": planned.table}),
+        # the flight's figures (energy, path, leg clearances) are measured here, once: the report reads them
+        figures = evaluate_route(planned.table, summary, MeshRaycaster(mesh.vertices, mesh.faces), collider)
+        return versioned(ArrayBundle(arrays={}, attrs={"summary": summary, "figures": figures},
+                                     tables={"route": planned.table}),
                          **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
 
     return [views, coverage, route]
@@ -114,13 +121,38 @@ baseline_assets = [
 ]
 
 
+@site_asset(group="report", ops=("evaluation.report",),
+            description="The mesh as the report draws it: a copy decimated by class (about "
+                        f"{SCENE_MAX_FACES:,} faces) for the 3D view and the top-view class map, by the "
+                        "evaluation labels. Made once per mesh and labels: a route or mission change "
+                        "re-draws the report without decimating the mesh again.")
+def report_scene(context: dg.AssetExecutionContext, proxy_mesh: ArrayBundle,
+                 segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    mesh = bundle_to_mesh(proxy_mesh)
+    scene = ReportScene.of_mesh(mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh))
+    arrays = {"vertices": scene.vertices, "faces": scene.faces, "labels": scene.labels,
+              "class_grid": scene.class_grid}
+    return versioned(ArrayBundle(arrays=arrays, attrs={"x0": scene.x0, "y0": scene.y0, "cell_m": scene.cell_m}),
+                     faces=len(scene.faces))
+
+
+def bundle_to_scene(bundle: ArrayBundle) -> ReportScene:
+    return ReportScene(vertices=bundle["vertices"], faces=bundle["faces"], labels=bundle["labels"],
+                       class_grid=bundle["class_grid"], x0=float(bundle.attrs["x0"]), y0=float(bundle.attrs["y0"]),
+                       cell_m=float(bundle.attrs["cell_m"]))
+
+
 def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     """Duration of each asset's latest materialization for this site, from the event log."""
     from dagster._core.events import DagsterEventType
 
     seconds: dict[str, float] = {}
     durations: dict[str, dict[str, float]] = {}
+    # source assets are observed, never materialized: no step to time
+    sources = {SITE_MESH, training_data.key.to_user_string(), *param_source_names()}
     for key in instance.get_asset_keys():
+        if key.to_user_string() in sources:
+            continue
         partitions = None if key.path[0] == "semantic_model" else [site]
         result = instance.fetch_materializations(dg.AssetRecordsFilter(asset_key=key, asset_partitions=partitions),
                                                  limit=1)
@@ -148,10 +180,11 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
 def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
                 building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
-                plan_coverage: dict, **baselines) -> dg.Output[FileBundle]:
+                plan_coverage: dict, report_scene: ArrayBundle, **baselines) -> dg.Output[FileBundle]:
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     labels = evaluation_labels(mesh, segmented_mesh)
+    scene = bundle_to_scene(report_scene)
     raycaster = MeshRaycaster(mesh.vertices, mesh.faces)
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     final_views = coverage_closure.tables["views"]
@@ -164,11 +197,9 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                                   final_views[final_views["view_id"].isin(flown)]).value
     summary = route_summary(aco_route, energy_graph["home"], EnergyModel.from_params(params.route))
     plan = combine_figures(plan_coverage, evaluate_route(aco_route, summary, raycaster, collider))
-    compared = {}
-    for kind in BASELINE_KINDS:
-        flight = baselines[f"baseline_{kind}_route"]
-        compared[kind] = combine_figures(baselines[f"baseline_{kind}_coverage"],
-                                         evaluate_route(flight.tables["route"], flight.attrs["summary"], raycaster, collider))
+    compared = {kind: combine_figures(baselines[f"baseline_{kind}_coverage"],
+                                      baselines[f"baseline_{kind}_route"].attrs["figures"])
+                for kind in BASELINE_KINDS}
     comparison = compare(plan, compared)
     # the paper's distance-proportional energy (§3.6), the same model for every plan
     paper = EnergyModel.from_params(params.route)
@@ -190,8 +221,10 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
     html = report_html(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route,
                        site_name=context.partition_key, home=energy_graph["home"],
                        georef=LocalGeoref.from_site(params.site, mesh.origin), speed_m_s=params.route.speed_m_s,
-                       photo_stop_s=params.route.photo_stop_s, completeness=report, origin=mesh.origin)
-    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route)
+                       photo_stop_s=params.route.photo_stop_s, completeness=report, origin=mesh.origin, scene=scene)
+    # a preview for the Dagster UI (840 x 660 px): the report itself is report.html
+    png = report_figures_png(plan, comparison, mesh.vertices, mesh.faces, labels, final_views, aco_route, dpi=60,
+                             scene=scene)
     files = {"report.json": json.dumps(report, indent=1, default=_plain).encode(), "report.html": html.encode()}
     image = f"![plan](data:image/png;base64,{base64.b64encode(png).decode()})"
     return versioned(FileBundle(files=files, attrs={"coverage_by_class": plan["coverage_by_class"],

@@ -13,11 +13,6 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import IO_MANAGER_KEY, kind_tags, ops_code_version, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore, file_version
-from semplan_ops.segmentation.classify import (
-    build_training_set, evaluate_tiles, heldout_tiles, label_metrics, postprocess_labels, predict_face_labels,
-    train_semantic_model, training_meshes, training_tile_params,
-)
-from semplan_ops.segmentation.features import segment_features as compute_segment_features
 from semplan_ops.core.labels import CLASS_NAMES
 from semplan_ops.core.params import ModelParams
 
@@ -54,6 +49,9 @@ def training_data(model_config: ModelConfig) -> dg.DataVersion:
                         "and tile-normalised colour features; segmentation.features.FEATURE_COLUMNS).")
 def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    # segmentation modules (scipy, sklearn) are imported by the steps that run them, not by every plan
+    from semplan_ops.segmentation.features import segment_features as compute_segment_features
+
     mesh = bundle_to_mesh(proxy_mesh)
     table = compute_segment_features(mesh.vertices, mesh.faces, mesh.face_colors, plane_segments["face_segment"],
                                      plane_segments.tables["segments"], sites.params(context).features)
@@ -68,6 +66,10 @@ def segment_features(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
                       "synthetic tiles of every site style (+ SUM-format tiles of SEMPLAN_TRAINING_DIR); saved "
                       "with skops. Metadata: per-class precision/recall/IoU on held-out synthetic tiles.")
 def semantic_model(context: dg.AssetExecutionContext, model_config: ModelConfig):
+    from semplan_ops.segmentation.classify import (
+        build_training_set, evaluate_tiles, heldout_tiles, train_semantic_model, training_meshes, training_tile_params,
+    )
+
     params = model_config.params()
     synth = training_tile_params(model_config.tile_size_m)
     tiles = training_meshes(params, synth)
@@ -110,6 +112,8 @@ def _metrics_md(metrics: dict) -> str:
             description="Per-face semantic labels (SUM codes) after the paper's post-processing.")
 def segmented_mesh(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                    plane_segments: ArrayBundle, segment_features: pd.DataFrame, semantic_model) -> dg.Output[ArrayBundle]:
+    from semplan_ops.segmentation.classify import label_metrics, postprocess_labels, predict_face_labels
+
     mesh = bundle_to_mesh(proxy_mesh)
     raw, segment_labels, proba = predict_face_labels(semantic_model, segment_features, plane_segments["face_segment"])
     labels = postprocess_labels(mesh.vertices, mesh.faces, raw, sites.params(context).classification)

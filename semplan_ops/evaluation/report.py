@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+from dataclasses import dataclass
 
 import numpy as np
 import open3d as o3d
@@ -25,6 +26,8 @@ REPORT_KEYS = ("n_images", "energy_wh", "battery_pct", "n_sorties", "path_length
                "coverage_by_class", "min_clearance_m", "stage_seconds")
 #: Cell size (m) of the top-view class map.
 MAP_CELL_M = 1.0
+#: Faces (about) of the decimated mesh in the report's 3D view.
+SCENE_MAX_FACES = 20000
 #: Colours of successive sorties on the maps.
 _SORTIE_COLORS = ("#d62728", "#1f77b4", "#9467bd", "#ff7f0e", "#17becf", "#e377c2", "#7f7f7f", "#bcbd22")
 _CLASS_ORDER = (*PHOTO_CLASSES, "unclassified")
@@ -149,7 +152,7 @@ def class_map(vertices, faces, face_labels, cell_m: float = MAP_CELL_M):
     return grid, lo[0] + cell_m / 2, lo[1] + cell_m / 2, cell_m
 
 
-def decimate_by_class(vertices, faces, face_labels, max_faces: int = 20000):
+def decimate_by_class(vertices, faces, face_labels, max_faces: int = SCENE_MAX_FACES):
     """Quadric-decimated copy of the mesh for display, each class decimated separately so the face
     classes survive -> (vertices (V', 3), faces (F', 3), labels (F',)), about max_faces faces."""
     vertices = np.asarray(vertices, dtype=np.float64)
@@ -173,6 +176,29 @@ def decimate_by_class(vertices, faces, face_labels, max_faces: int = 20000):
     return np.vstack(vs), np.vstack(fs), np.concatenate(ls)
 
 
+@dataclass(frozen=True)
+class ReportScene:
+    """The mesh as the report draws it: a display copy decimated by class (`decimate_by_class`;
+    vertices (V', 3), faces (F', 3), labels (F',), LOCAL m) and the top-view class raster (`class_map`:
+    class_grid (ny, nx) codes, -1 = empty, cell centres from x0, y0, cell_m in m). It depends only on
+    the mesh and its labels, so it can be made once and reused by every report of the same mesh."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    labels: np.ndarray
+    class_grid: np.ndarray
+    x0: float
+    y0: float
+    cell_m: float
+
+    @classmethod
+    def of_mesh(cls, vertices, faces, face_labels, max_faces: int = SCENE_MAX_FACES) -> "ReportScene":
+        """The scene of a mesh (vertices (V, 3), faces (F, 3), face_labels (F,)), about max_faces faces."""
+        grid, x0, y0, cell = class_map(vertices, faces, face_labels)
+        v, f, lab = decimate_by_class(vertices, faces, face_labels, max_faces)
+        return cls(v, f, lab, grid, float(x0), float(y0), float(cell))
+
+
 def _route_xyz(route: pd.DataFrame):
     """Per sortie: (sortie, xyz (k, 3)) of the flown polyline."""
     return [(int(s), g[["x", "y", "z"]].to_numpy(np.float64)) for s, g in route.groupby("sortie", sort=True)]
@@ -183,8 +209,8 @@ def _photo_views(views: pd.DataFrame, route: pd.DataFrame) -> pd.DataFrame:
     return views[views["view_id"].isin(ids)]
 
 
-def map_figure(vertices, faces, face_labels, views, route, home=None, patches=None) -> go.Figure:
-    grid, x0, y0, cell = class_map(vertices, faces, face_labels)
+def map_figure(scene: ReportScene, views, route, home=None, patches=None) -> go.Figure:
+    grid, x0, y0, cell = scene.class_grid, scene.x0, scene.y0, scene.cell_m
     codes = sorted(CLASS_COLORS)
     # Discrete colour scale: code k maps to the band [k, k+1) / n; empty cells white.
     scale = []
@@ -221,8 +247,8 @@ def map_figure(vertices, faces, face_labels, views, route, home=None, patches=No
     return fig
 
 
-def scene_figure(vertices, faces, face_labels, views, route, max_faces: int) -> go.Figure:
-    v, f, lab = decimate_by_class(vertices, faces, face_labels, max_faces)
+def scene_figure(scene: ReportScene, views, route) -> go.Figure:
+    v, f, lab = scene.vertices, scene.faces, scene.labels
     colors = [_CLASS_HEX[CLASS_NAMES.get(int(c), "unclassified")] for c in lab]
     fig = go.Figure()
     fig.add_trace(go.Mesh3d(x=v[:, 0], y=v[:, 1], z=v[:, 2], i=f[:, 0], j=f[:, 1], k=f[:, 2],
@@ -263,14 +289,18 @@ def num(v, f) -> str:
 
 
 def report_figures_png(evaluation: dict, comparison: dict, vertices, faces, face_labels, views: pd.DataFrame,
-                       route: pd.DataFrame, dpi: int = 90) -> bytes:
+                       route: pd.DataFrame, dpi: int = 90, scene: ReportScene | None = None) -> bytes:
     """PNG (bytes) with the top-view route map, coverage bars, GSD bars and images/energy bars
-    (matplotlib, Agg), for Dagster metadata."""
+    (matplotlib, Agg), for Dagster metadata. scene: the mesh's `ReportScene` when already made (its
+    class map is used; else the class map is made from vertices, faces, face_labels)."""
     plans = _plans(evaluation, comparison)
     classes = _classes(evaluation)
     fig = Figure(figsize=(14, 11), dpi=dpi)
     ax = fig.subplots(2, 2)
-    grid, x0, y0, cell = class_map(vertices, faces, face_labels)
+    if scene is None:
+        grid, x0, y0, cell = class_map(vertices, faces, face_labels)
+    else:
+        grid, x0, y0, cell = scene.class_grid, scene.x0, scene.y0, scene.cell_m
     rgb = np.ones(grid.shape + (3,))
     for code, col in CLASS_COLORS.items():
         rgb[grid == code] = np.asarray(col) / 255.0

@@ -16,7 +16,9 @@ import numpy as np
 import pandas as pd
 import plotly.offline
 
-from semplan_ops.evaluation.report import (bar_figures, comparison_rows, map_figure, num, scene_figure)
+from semplan_ops.evaluation.report import (
+    SCENE_MAX_FACES, ReportScene, bar_figures, comparison_rows, map_figure, num, scene_figure,
+)
 from semplan_ops.evaluation.report_template import TEMPLATE
 from semplan_ops.mission.registry import CONTRACT_FILES
 
@@ -152,9 +154,9 @@ def _open_patches_local(completeness: dict | None, origin) -> pd.DataFrame | Non
 
 
 def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels, views: pd.DataFrame,
-                route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = 20000, *, home=None,
+                route: pd.DataFrame, site_name: str = "", max_mesh_faces: int = SCENE_MAX_FACES, *, home=None,
                 georef=None, speed_m_s: float | None = None, photo_stop_s: float = 0.0,
-                completeness: dict | None = None, origin=None) -> str:
+                completeness: dict | None = None, origin=None, scene: ReportScene | None = None) -> str:
     """Self-contained report.html (str, rendered with jinja2): summary, take-off point in WGS84, per-sortie
     table (id "sortie-table", `sortie_rows`), comparison table (id "comparison-table"), what other stages
     added (`_extra_sections`), top-view route map by class and sortie with home (id "route-map"), 3D scene
@@ -164,12 +166,15 @@ def report_html(evaluation: dict, comparison: dict, vertices, faces, face_labels
     table; route: route table; home: (3,) LOCAL take-off point; georef: `LocalGeoref` for lat/lon;
     speed_m_s, photo_stop_s: [route] figures for the flight times; completeness: closure's report fields
     (buildings, closure, under_target; input frame), their patches drawn on the map when origin (3,) is
-    given."""
+    given; scene: the mesh's `ReportScene` when already made (else made here from vertices, faces,
+    face_labels and max_mesh_faces)."""
     home = None if home is None else np.asarray(home, dtype=np.float64).reshape(3)
     home_wgs = None if home is None or georef is None else tuple(float(v[0]) for v in georef.to_wgs84(home[None]))
     patches = _open_patches_local(completeness, origin)
-    figs = [("route-map", map_figure(vertices, faces, face_labels, views, route, home, patches)),
-            ("scene-3d", scene_figure(vertices, faces, face_labels, views, route, max_mesh_faces))]
+    if scene is None:
+        scene = ReportScene.of_mesh(vertices, faces, face_labels, max_mesh_faces)
+    figs = [("route-map", map_figure(scene, views, route, home, patches)),
+            ("scene-3d", scene_figure(scene, views, route))]
     cov, gsd = bar_figures(evaluation, comparison)
     figs += [("coverage-bars", cov), ("gsd-bars", gsd)]
     divs = {k: f.to_html(full_html=False, include_plotlyjs=False, div_id=k, config={"responsive": True})

@@ -92,6 +92,8 @@ EXTRA_EDGES: dict[str, set[str]] = {
     **{f"baseline_{k}_route": {f"baseline_{k}", "segmented_mesh", "dsm_shell", "proxy_mesh"}
        for k in ("geometric", "oblique")},
     "plan_coverage": {"coverage_closure", "segmented_mesh", "dsm_shell", "proxy_mesh"},
+    # the report's drawing of the mesh (decimated, class map), made once per mesh and labels
+    "report_scene": {"segmented_mesh", "proxy_mesh"},
 }
 SOURCES = {"site_mesh", "training_data"}
 #: DESIGN.md: "a changed `route` section re-materializes only energy_graph/aco_route/flight_mission/plan_report"
