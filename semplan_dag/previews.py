@@ -13,7 +13,6 @@ import io
 import dagster as dg
 import numpy as np
 import pandas as pd
-from matplotlib.figure import Figure
 
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_ops.core.labels import CLASS_COLORS, CLASS_NAMES
@@ -67,6 +66,9 @@ def _counts_md(names: pd.Series, what: str = "rows") -> str:
 def _top_view_md(df: pd.DataFrame) -> str:
     """A 3 x 3 inch PNG top view (x east, y north, LOCAL m) as a Markdown image: points coloured by class
     when there is a `class` column, a line per sortie when there is a `sortie` column."""
+    # matplotlib is imported by the first plot, not by every plan that imports the asset definitions
+    from matplotlib.figure import Figure
+
     step = max(1, len(df) // PLOT_POINTS)
     sub = df.iloc[::step]
     fig = Figure(figsize=(3, 3), dpi=80)

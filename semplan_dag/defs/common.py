@@ -6,6 +6,7 @@ import ast
 import functools
 import hashlib
 import importlib.util
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -38,6 +39,25 @@ def _module_file(module: str) -> Path | None:
     return None
 
 
+#: An import statement at the start of a line, at any indentation (function-level imports included):
+#: `import a.b`, `from .a import b, c`, `from a import (b,\n c)`.
+_IMPORT_LINE = re.compile(r"^[ \t]*(?:from[ \t]+[.\w]+[ \t]+import[ \t]+(?:\([^)]*\)|[^\n]*)|import[ \t]+[^\n]*)",
+                          re.MULTILINE)
+
+
+def _import_statements(source: str) -> list[ast.stmt]:
+    """The import statements of a module's source, each parsed on its own (about ten times faster than
+    parsing the whole module, which every plan does for every asset's code version). A line in a
+    docstring that reads as an import counts too: at worst an extra module in a code version."""
+    statements = []
+    for match in _IMPORT_LINE.finditer(source.replace("\\\n", " ")):
+        try:
+            statements += ast.parse(match.group(0).strip()).body
+        except SyntaxError:
+            continue
+    return [s for s in statements if isinstance(s, (ast.Import, ast.ImportFrom))]
+
+
 @functools.cache
 def ops_imports(module: str) -> frozenset[str]:
     """The semplan_ops modules `module` imports directly, function-level imports included (from its source)."""
@@ -46,7 +66,7 @@ def ops_imports(module: str) -> frozenset[str]:
         return frozenset()
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+    for node in _import_statements(path.read_text()):
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom):

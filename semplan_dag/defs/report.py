@@ -20,10 +20,7 @@ from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
-from semplan_ops.evaluation.report import (
-    SCENE_MAX_FACES, ReportScene, report_figures_png, report_json, report_markdown,
-)
-from semplan_ops.evaluation.report_html import report_html
+from semplan_ops.evaluation.report import SCENE_MAX_FACES, ReportScene
 from semplan_ops.core.params import RouteParams
 from semplan_ops.route.energy import EnergyModel, check_home
 from semplan_ops.route.sorties import home_point, route_summary, route_views
@@ -181,6 +178,10 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
                 building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
                 plan_coverage: dict, report_scene: ArrayBundle, **baselines) -> dg.Output[FileBundle]:
+    # the page and figure writers (jinja2, plotly, matplotlib) are imported when a report is drawn
+    from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
+    from semplan_ops.evaluation.report_html import report_html
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     labels = evaluation_labels(mesh, segmented_mesh)

@@ -16,8 +16,6 @@ import numpy as np
 import open3d as o3d
 import pandas as pd
 import plotly.graph_objects as go
-# A bare Figure renders with Agg and leaves pyplot's global backend alone.
-from matplotlib.figure import Figure
 
 from semplan_ops.core.labels import CLASS_COLORS, CLASS_NAMES, PHOTO_CLASSES
 
@@ -293,6 +291,10 @@ def report_figures_png(evaluation: dict, comparison: dict, vertices, faces, face
     """PNG (bytes) with the top-view route map, coverage bars, GSD bars and images/energy bars
     (matplotlib, Agg), for Dagster metadata. scene: the mesh's `ReportScene` when already made (its
     class map is used; else the class map is made from vertices, faces, face_labels)."""
+    # A bare Figure renders with Agg and leaves pyplot's global backend alone; matplotlib is imported
+    # only when a figure is drawn.
+    from matplotlib.figure import Figure
+
     plans = _plans(evaluation, comparison)
     classes = _classes(evaluation)
     fig = Figure(figsize=(14, 11), dpi=dpi)

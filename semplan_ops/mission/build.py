@@ -94,12 +94,20 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
         sortie = rows[rows["sortie"].to_numpy() == s].reset_index(drop=True)
         sortie["run"] = distance_runs(sortie)
         n_strips += len(np.unique(sortie["run"][sortie["run"] >= 0]))
-        parts = split_by_items(sortie, budget, lambda part: len(_part_items(part, georef, camera, home_wgs,
-                                                                            speed_m_s, photo_stop_s, params)[1]))
+        made: dict[int, tuple] = {}
+
+        def n_items(part: pd.DataFrame) -> int:
+            # the items of each candidate part are made once and kept for the part that is written
+            if id(part) not in made or made[id(part)][0] is not part:
+                made[id(part)] = (part, *_part_items(part, georef, camera, home_wgs, speed_m_s, photo_stop_s, params))
+            return len(made[id(part)][2])
+
+        parts = split_by_items(sortie, budget, n_items)
         parts_per_sortie[k] = len(parts)
         stems_per_sortie[k] = []
         for p, part in enumerate(parts, start=1):
-            chunk, items = _part_items(part, georef, camera, home_wgs, speed_m_s, photo_stop_s, params)
+            n_items(part)
+            _, chunk, items = made[id(part)]
             stem = "mission" + (f"_s{k}" if len(sorties) > 1 else "") + (f"_part{p}" if len(parts) > 1 else "")
             stems_per_sortie[k].append(stem)
             items_per_file[stem] = len(items)
@@ -158,7 +166,7 @@ def split_by_items(rows: pd.DataFrame, budget: int, n_items) -> list[pd.DataFram
     cannot hold one photo per file.
     """
     if n_items(rows) <= budget:
-        return [rows.reset_index(drop=True)]
+        return [rows if rows.index.equals(pd.RangeIndex(len(rows))) else rows.reset_index(drop=True)]
     z_transit = float(rows["z"].max())
     counts = row_item_counts(rows)
     run = rows["run"].to_numpy()
