@@ -85,14 +85,14 @@ def check_inputs(site, out: Path, instance):
     import numpy as np
     from dagster._core.definitions.data_version import DATA_VERSION_TAG
 
-    from semplan_dag.sites import SITE_MESH, file_version
+    from semplan_dag.sites import SITE_MESH, mesh_version
     from semplan_ops.core.geodesy import LocalGeoref
     from semplan_ops.core.params import PlanParams
 
     params = PlanParams.from_toml(site.params_file)
     record = instance.get_latest_data_version_record(dg.AssetKey(SITE_MESH), is_source=True, partition_key=site.name)
     seen = record.asset_observation.tags.get(DATA_VERSION_TAG) if record and record.asset_observation else None
-    if seen is None or seen != file_version(site.mesh):
+    if seen is None or seen != mesh_version(site.mesh):
         # the mesh reader (and trimesh) is imported only when the mesh is to be read
         from semplan_ops.core.mesh_io import load_mesh
 

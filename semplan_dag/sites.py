@@ -9,6 +9,7 @@ of the `site_mesh` observation of that partition (the one registry; no file of o
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -109,6 +110,49 @@ def file_version(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
+#: How much of a PLY header is read for its `comment TextureFile` lines (the header ends well before).
+_PLY_HEADER_BYTES = 1 << 16
+
+
+def texture_files(mesh: Path) -> list[Path]:
+    """The image files a mesh refers to, found without reading the mesh: PLY `comment TextureFile` lines
+    of the header, OBJ `mtllib` files and their `map_*` images, glTF buffer and image `uri`s (GLB embeds
+    its images); relative to the mesh's folder, sorted, missing files included (they hash as missing)."""
+    folder, suffix = mesh.parent, mesh.suffix.lower()
+    names: list[str] = []
+    try:
+        if suffix == ".ply":
+            with open(mesh, "rb") as fh:
+                header = fh.read(_PLY_HEADER_BYTES).split(b"end_header", 1)[0].decode("latin-1")
+            names = re.findall(r"^comment\s+TextureFile\s+(.+?)\s*$", header, re.MULTILINE)
+        elif suffix == ".obj":
+            libs = re.findall(r"^mtllib\s+(.+?)\s*$", mesh.read_text(errors="replace"), re.MULTILINE)
+            names = list(libs)
+            for lib in libs:
+                if (folder / lib).is_file():
+                    names += [m.split()[-1] for m in re.findall(r"^\s*map_\w+\s+(.+?)\s*$",
+                                                                (folder / lib).read_text(errors="replace"),
+                                                                re.MULTILINE)]
+        elif suffix == ".gltf":
+            doc = json.loads(mesh.read_text(errors="replace"))
+            names = [e["uri"] for key in ("buffers", "images") for e in doc.get(key, [])
+                     if isinstance(e, dict) and isinstance(e.get("uri"), str) and not e["uri"].startswith("data:")]
+    except (OSError, ValueError):
+        return []
+    return sorted({folder / n for n in names})
+
+
+def mesh_version(mesh: Path) -> str:
+    """Data version of a site's mesh: `file_version` of its bytes, combined with the versions of the
+    texture files it refers to (`texture_files`) when there are any, so a changed texture atlas re-runs
+    what reads the mesh's colours."""
+    textures = texture_files(mesh)
+    if not textures:
+        return file_version(mesh)
+    blob = [file_version(mesh)] + [f"{t.name}:{file_version(t)}" for t in textures]
+    return hashlib.sha256(json.dumps(blob).encode()).hexdigest()[:16]
+
+
 def param_source_names() -> list[str]:
     """Names of the parameter source assets: one per section, plus one per class for [viewpoints]."""
     names = [f"{section}_params" for section in SECTIONS]
@@ -142,7 +186,7 @@ def param_versions(params_file: Path) -> dict[str, str]:
 
 def site_versions(site: SiteInputs) -> dict[str, str]:
     """Data versions of all source assets of one site (mesh + parameter sources)."""
-    return {SITE_MESH: file_version(site.mesh), **param_versions(site.params_file)}
+    return {SITE_MESH: mesh_version(site.mesh), **param_versions(site.params_file)}
 
 
 class SiteStore(dg.ConfigurableResource):

@@ -2,7 +2,7 @@
 what it tells a re-plan.
 
 After a full plan of a site succeeds, the CLI records the plan's state in the Dagster instance's
-key-value store: the site's source versions (mesh bytes, every parameter section) and a hash of the rest
+key-value store: the site's source versions (mesh and texture bytes, every parameter section) and a hash of the rest
 of what the plan was resolved from -- the site's file paths, the source code of semplan_ops and
 semplan_dag, the artifact store, the SEMPLAN_* settings (model training) and the training files. When the
 next plan finds the same state, Dagster's own staleness resolution would find nothing stale or missing

@@ -8,13 +8,14 @@ parameters the hash of the section's effective values (see `semplan_dag.sites.pa
 import dagster as dg
 
 from semplan_dag.defs.common import kind_tags, site_partitions
-from semplan_dag.sites import SiteStore, file_version, param_source_names, param_versions
+from semplan_dag.sites import SiteStore, mesh_version, param_source_names, param_versions
 
 
 @dg.observable_source_asset(partitions_def=site_partitions, group_name="inputs", tags=kind_tags("inputs", "mesh"),
-                            description="The site's proxy mesh file (data version = hash of its bytes).")
+                            description="The site's proxy mesh file (data version = hash of its bytes and of the texture "
+                                        "files it refers to).")
 def site_mesh(context, sites: SiteStore) -> dg.DataVersionsByPartition:
-    return dg.DataVersionsByPartition({name: file_version(s.mesh) for name, s in sites.sites(context.instance).items()})
+    return dg.DataVersionsByPartition({name: mesh_version(s.mesh) for name, s in sites.sites(context.instance).items()})
 
 
 def _param_source(name: str) -> dg.SourceAsset:

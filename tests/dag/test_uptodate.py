@@ -40,3 +40,36 @@ def test_changed_sources_since_the_last_full_plan(tmp_path, isolated_state, set_
     # a failed plan forgets the state
     record_plan(instance, site, None)
     assert changed_sources(instance, site, rerouted) is None
+
+
+def test_a_changed_texture_atlas_changes_the_mesh_version(tmp_path):
+    from semplan_dag.sites import file_version, mesh_version, texture_files
+
+    folder = tmp_path / "site"
+    folder.mkdir()
+    ply = folder / "mesh.ply"
+    ply.write_bytes(b"ply\nformat binary_little_endian 1.0\ncomment TextureFile atlas_0.jpg\n"
+                    b"element vertex 0\nend_header\n\x00\x01")
+    (folder / "atlas_0.jpg").write_bytes(b"first")
+    (folder / "unrelated.jpg").write_bytes(b"x")
+    assert texture_files(ply) == [folder / "atlas_0.jpg"]
+    before = mesh_version(ply)
+    (folder / "unrelated.jpg").write_bytes(b"y")
+    assert mesh_version(ply) == before
+    (folder / "atlas_0.jpg").write_bytes(b"second")
+    assert mesh_version(ply) != before
+
+    # OBJ: the material library and the images it names
+    obj = folder / "mesh.obj"
+    obj.write_text("mtllib mesh.mtl\nv 0 0 0\n")
+    (folder / "mesh.mtl").write_text("newmtl roof\nKd 1 1 1\nmap_Kd -s 1 1 1 roof.png\n")
+    (folder / "roof.png").write_bytes(b"a")
+    assert texture_files(obj) == [folder / "mesh.mtl", folder / "roof.png"]
+    before = mesh_version(obj)
+    (folder / "roof.png").write_bytes(b"b")
+    assert mesh_version(obj) != before
+
+    # an untextured mesh keeps the plain file hash (existing stores stay fresh)
+    plain = folder / "plain.ply"
+    plain.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    assert texture_files(plain) == [] and mesh_version(plain) == file_version(plain)
