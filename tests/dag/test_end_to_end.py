@@ -88,3 +88,13 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     rerouted = plan_site(defs, instance, site)
     assert rerouted.success, rerouted.error
     assert "energy_graph" in rerouted.planned and set(rerouted.planned) <= route_and_after
+
+    # the CLI's narrowed re-plan (only the descendants of the changed sources are resolved) runs the same
+    # scope, and each step and check is run (and printed) once
+    set_key(toml, "route", "speed_m_s", "6.5")
+    steps = []
+    narrowed = plan_site(defs, instance, site, lambda step, seconds, state: steps.append(step),
+                         changed={"route_params"})
+    assert narrowed.success, narrowed.error
+    assert "energy_graph" in narrowed.planned and set(narrowed.planned) <= route_and_after
+    assert len(steps) == len(set(steps)) and any(s.startswith("plan_report_") for s in steps)
