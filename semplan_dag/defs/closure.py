@@ -9,11 +9,13 @@ from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.safety.shell import ShellCollider
 from semplan_ops.viewpoints.closure import close_coverage, closure_lines
+from semplan_ops.viewpoints.strips import prune_redundant_strips
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
 
 @site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview"),
-            ops=("viewpoints.closure", "viewpoints.reconstructability", "safety.shell", "safety.skyview"),
+            ops=("viewpoints.closure", "viewpoints.reconstructability", "viewpoints.strips", "safety.shell",
+                 "safety.skyview"),
             description="The final views: the safe, sky-checked views plus views added around the patches "
                         "they leave below the H threshold (each through the shell, sight-line, gimbal and "
                         "sky-view tests); tables `views` and `patches` (what stayed open and why).")
@@ -24,8 +26,15 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     mesh = bundle_to_mesh(proxy_mesh)
     heights = {int(b): (float(lo), float(hi)) for b, lo, hi in
                building_heights(building_polygons)[["building_id", "base_z", "top_z"]].itertuples(index=False)}
+    raycaster = MeshRaycaster(mesh.vertices, mesh.faces)
+    views = sky_view_ratios
+    if params.viewpoints.prune_redundant_strips:
+        # building strips the other final views make redundant go before the holes are closed (issue 16)
+        views = prune_redundant_strips(views, photo_targets, raycaster, params.viewpoints, params.camera,
+                                       params.closure.samples_per_m2)
+    pruned = {k: int(views.attrs.get(k, 0)) for k in ("pruned_strips", "pruned_views")}
     views, patches, summary = close_coverage(
-        sky_view_ratios, photo_targets, MeshRaycaster(mesh.vertices, mesh.faces),
+        views, photo_targets, raycaster,
         ShellCollider(bundle_to_shell(dsm_shell)), heights, params.closure, params.viewpoints, params.camera,
         params.safety, params.skyview)
     lines = closure_lines(summary, patches, mesh.origin)
@@ -33,7 +42,7 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
         context.log.info(line)
     bundle = ArrayBundle(arrays={}, attrs={"summary": summary, "lines": lines},
                          tables={"views": views, "patches": patches})
-    return versioned(bundle, views=len(views), views_added=dg.MetadataValue.json(summary["views_added"]),
+    return versioned(bundle, views=len(views), **pruned, views_added=dg.MetadataValue.json(summary["views_added"]),
                      coverage_before=dg.MetadataValue.json(summary["coverage_before"]),
                      coverage_after=dg.MetadataValue.json(summary["coverage_after"]),
                      under_target=dg.MetadataValue.json(summary["groups_under_target"]),

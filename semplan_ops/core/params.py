@@ -317,6 +317,11 @@ class ViewpointParams(ParamGroup):
     # fewer scattered point-target stops, +11 images.
     vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
                                                  doc="forward overlap of the vegetation sweeps")
+    # Beyond the paper (issue 16): after the safety and sky-view steps, building strips (then strip end
+    # views) whose removal keeps every building sample at H >= H_T are dropped before the coverage
+    # closure (strips.prune_redundant_strips). Measured on the street site (seed 34): building views
+    # 2,160 -> 1,520 at the same closure coverage (0.929, per-building min 0.883).
+    prune_redundant_strips: bool = True
 
     def check(self):
         for key in ("classes", "sweep_classes"):

@@ -43,7 +43,7 @@ from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
-from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reconstructability
+from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, polygon_samples, surface_reconstructability
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
@@ -67,7 +67,7 @@ _CEIL_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
-           "point_candidates", "select_point_views", "class_viewpoints", "merge_viewpoints"]
+           "point_candidates", "select_point_views", "class_viewpoints", "prune_redundant_strips", "merge_viewpoints"]
 
 
 def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: float,
@@ -489,6 +489,85 @@ def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyPar
     out.loc[out.index[idx], "yaw_deg"] = yaw[ok]
     out.attrs["raised_low_views"] = int(len(idx))
     return out
+
+
+def prune_redundant_strips(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster,
+                           params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                           samples_per_m2: float = 0.5) -> pd.DataFrame:
+    """Drop redundant building strips from the final safe views (beyond the paper; issue 16).
+
+    The strips of adjacent facets, their crease lines and the views the safety steps moved overlap: many
+    building samples are seen well above H_T. Samples are a grid of samples_per_m2 on the building surface
+    targets in the gimbal range (`coverage.polygon_samples`); H uses every view of the table but the
+    dropped ones (safety_status "dropped", if the column exists). In order of size (fewest views first,
+    then strip_id), a whole building strip (class "building", strip_id >= 0) is removed when every sample
+    it sees that had H >= H_T keeps H >= H_T without it; then, strip by strip, views are taken off its
+    ends (lowest, then highest strip_order) under the same test, so a strip stays one contiguous run and
+    the distance trigger of a strip flown on the move still fits it. Samples below H_T are not protected:
+    the coverage closure that follows works on them. So the fraction of samples with H >= H_T is unchanged.
+    views: internal viewpoint table (LOCAL m) with strip_order. Returns the kept rows (index reset);
+    attrs pruned_strips, pruned_views."""
+    out = views.reset_index(drop=True)
+    active = np.ones(len(out), dtype=bool) if "safety_status" not in out.columns else \
+        (out["safety_status"] != "dropped").to_numpy()
+    cand = active & (out["class"] == "building").to_numpy() & (out["strip_id"].to_numpy() >= 0)
+    surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building")]
+    pts, nrm = [], []
+    for geom, n in zip(shapely.from_wkb(surf["geometry"].to_numpy()), surf[["nx", "ny", "nz"]].to_numpy(np.float64)):
+        n = unit_normals(n, "surface target")
+        if plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
+            p = polygon_samples(geom, n, 1.0 / math.sqrt(samples_per_m2))
+            pts.append(p)
+            nrm.append(np.broadcast_to(n, p.shape))
+    keep = active.copy()
+    out.attrs.update(pruned_strips=0, pruned_views=0)
+    if not pts or not cand.any():
+        return out
+    pts, nrm = np.vstack(pts), np.vstack(nrm)
+    dmax = params.d_max_factor * params.class_distance("building")
+    h_t = params.h_threshold
+    pos = out[["x", "y", "z"]].to_numpy(np.float64)
+    vis = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
+                     dmax, params.ray_offset_m)
+    cols_of = np.flatnonzero(active)  # H counts the active views only; column k of vis is row cols_of[k]
+    vis = vis[:, cols_of].tocsr()
+    by_col = vis.tocsc()
+    col_index = np.full(len(out), -1, dtype=np.int64)
+    col_index[cols_of] = np.arange(len(cols_of))
+    protect = reconstructability(pts, nrm, pos[cols_of], vis, dmax, h_cap=h_t) >= h_t
+
+    def removable(idx: np.ndarray) -> bool:
+        c = col_index[idx]
+        rows = np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
+        rows = rows[protect[rows]]
+        keep[idx] = False
+        if len(rows):
+            live = np.flatnonzero(keep[cols_of])
+            h = reconstructability(pts[rows], nrm[rows], pos[cols_of[live]], vis[rows][:, live], dmax, h_cap=h_t)
+            if (h < h_t).any():
+                keep[idx] = True
+                return False
+        return True
+
+    sid = out["strip_id"].to_numpy()
+    order = out["strip_order"].to_numpy()
+    idx = np.flatnonzero(cand)
+    idx = idx[np.argsort(sid[idx], kind="stable")]
+    keys, first = np.unique(sid[idx], return_index=True)
+    members = dict(zip(keys.tolist(), np.split(idx, first[1:])))
+    by_size = sorted(members, key=lambda k: (len(members[k]), k))
+    pruned_strips = sum(removable(members[k]) for k in by_size)
+    for k in by_size:
+        run = members[k][keep[members[k]]]
+        run = run[np.argsort(order[run], kind="stable")]
+        lo, hi = 0, len(run) - 1
+        while lo < hi and removable(run[lo:lo + 1]):
+            lo += 1
+        while hi > lo and removable(run[hi:hi + 1]):
+            hi -= 1
+    result = out[keep | ~active].reset_index(drop=True)
+    result.attrs.update(pruned_strips=int(pruned_strips), pruned_views=int((cand & ~keep).sum()))
+    return result
 
 
 def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFrame, raycaster: MeshRaycaster,
