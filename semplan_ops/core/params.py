@@ -427,6 +427,9 @@ class MissionParams(ParamGroup):
     """`[mission]`: exported flight files (`semplan_ops.mission`)."""
 
     section: ClassVar[str] = "mission"
+    #: The keys the route's energy model reads (the hold at strip ends): their own parameter source, so
+    #: a change of the rest of [mission] re-writes the files without re-routing.
+    energy_keys: ClassVar[tuple[str, ...]] = ("settle_s",)
     autopilot: str = _p("ardupilot", choices=("ardupilot", "px4"),
                         doc="MAVLink files' firmware; sets the default item budget and the .plan firmwareType")
     max_mission_items: int = _p(0, 0, doc="mission items per MAVLink file (home item included); 0 = the "

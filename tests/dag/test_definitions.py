@@ -95,3 +95,21 @@ def test_no_import_cycle_function_level_imports_included():
                     graph.add_edge(name, target)
     cycles = list(nx.simple_cycles(graph))
     assert not cycles, cycles[:5]
+
+
+def test_energy_graph_reads_only_the_settle_time_of_the_mission_section(tmp_path):
+    from semplan_dag.sites import param_versions
+
+    graph = build_definitions().resolve_asset_graph()
+    parents = {k: {p.to_user_string() for p in graph.get(dg.AssetKey(k)).parent_keys}
+               for k in ("energy_graph", "flight_mission")}
+    assert "mission_settle_params" in parents["energy_graph"] and "mission_params" not in parents["energy_graph"]
+    assert {"mission_params", "mission_settle_params"} <= parents["flight_mission"]
+    versions = {}
+    for name, text in (("default", ""), ("px4", '[mission]\nautopilot = "px4"\n'), ("settle", "[mission]\nsettle_s = 0.5\n")):
+        (tmp_path / f"{name}.toml").write_text(text)
+        versions[name] = param_versions(tmp_path / f"{name}.toml")
+    changed = {name: {k for k in versions["default"] if versions[name][k] != versions["default"][k]}
+               for name in ("px4", "settle")}
+    # another autopilot re-writes the files only; another settle time also re-routes
+    assert changed == {"px4": {"mission_params"}, "settle": {"mission_settle_params"}}
