@@ -9,6 +9,7 @@ of the `site_mesh` observation of that partition (the one registry; no file of o
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,7 +18,7 @@ import dagster as dg
 
 from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.core.params import SECTIONS, PlanParams, ViewpointParams, values_fingerprint
+from semplan_ops.core.params import SECTIONS, MissionParams, PlanParams, ViewpointParams, values_fingerprint
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
 SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -109,17 +110,63 @@ def file_version(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
+#: How much of a PLY header is read for its `comment TextureFile` lines (the header ends well before).
+_PLY_HEADER_BYTES = 1 << 16
+
+
+def texture_files(mesh: Path) -> list[Path]:
+    """The image files a mesh refers to, found without reading the mesh: PLY `comment TextureFile` lines
+    of the header, OBJ `mtllib` files and their `map_*` images, glTF buffer and image `uri`s (GLB embeds
+    its images); relative to the mesh's folder, sorted, missing files included (they hash as missing)."""
+    folder, suffix = mesh.parent, mesh.suffix.lower()
+    names: list[str] = []
+    try:
+        if suffix == ".ply":
+            with open(mesh, "rb") as fh:
+                header = fh.read(_PLY_HEADER_BYTES).split(b"end_header", 1)[0].decode("latin-1")
+            names = re.findall(r"^comment\s+TextureFile\s+(.+?)\s*$", header, re.MULTILINE)
+        elif suffix == ".obj":
+            libs = re.findall(r"^mtllib\s+(.+?)\s*$", mesh.read_text(errors="replace"), re.MULTILINE)
+            names = list(libs)
+            for lib in libs:
+                if (folder / lib).is_file():
+                    names += [m.split()[-1] for m in re.findall(r"^\s*map_\w+\s+(.+?)\s*$",
+                                                                (folder / lib).read_text(errors="replace"),
+                                                                re.MULTILINE)]
+        elif suffix == ".gltf":
+            doc = json.loads(mesh.read_text(errors="replace"))
+            names = [e["uri"] for key in ("buffers", "images") for e in doc.get(key, [])
+                     if isinstance(e, dict) and isinstance(e.get("uri"), str) and not e["uri"].startswith("data:")]
+    except (OSError, ValueError):
+        return []
+    return sorted({folder / n for n in names})
+
+
+def mesh_version(mesh: Path) -> str:
+    """Data version of a site's mesh: `file_version` of its bytes, combined with the versions of the
+    texture files it refers to (`texture_files`) when there are any, so a changed texture atlas re-runs
+    what reads the mesh's colours."""
+    textures = texture_files(mesh)
+    if not textures:
+        return file_version(mesh)
+    blob = [file_version(mesh)] + [f"{t.name}:{file_version(t)}" for t in textures]
+    return hashlib.sha256(json.dumps(blob).encode()).hexdigest()[:16]
+
+
 def param_source_names() -> list[str]:
-    """Names of the parameter source assets: one per section, plus one per class for [viewpoints]."""
+    """Names of the parameter source assets: one per section, plus one per class for [viewpoints] and
+    one for the [mission] keys the energy model reads (`MissionParams.energy_keys`)."""
     names = [f"{section}_params" for section in SECTIONS]
     names += [f"viewpoints_{cls}_params" for cls in PHOTO_CLASSES]
+    names.append("mission_settle_params")
     return names
 
 
 def param_versions(params_file: Path) -> dict[str, str]:
     """Data version of each parameter source for one site.toml: `values_fingerprint` of the section's
     effective values (defaults filled in); [viewpoints] is split into each class's own keys
-    (`ViewpointParams.class_keys`, one source per class) and the rest.
+    (`ViewpointParams.class_keys`, one source per class) and the rest, [mission] into
+    `MissionParams.energy_keys` (mission_settle_params) and the rest.
 
     An invalid file versions every source by its raw bytes, so the next run re-executes and reports
     the error instead of silently using defaults.
@@ -136,13 +183,16 @@ def param_versions(params_file: Path) -> dict[str, str]:
             for cls in PHOTO_CLASSES:
                 versions[f"viewpoints_{cls}_params"] = values_fingerprint(
                     {k: values.pop(k) for k in ViewpointParams.class_keys(cls)})
+        if section == "mission":
+            versions["mission_settle_params"] = values_fingerprint(
+                {k: values.pop(k) for k in MissionParams.energy_keys})
         versions[f"{section}_params"] = values_fingerprint(values)
     return versions
 
 
 def site_versions(site: SiteInputs) -> dict[str, str]:
     """Data versions of all source assets of one site (mesh + parameter sources)."""
-    return {SITE_MESH: file_version(site.mesh), **param_versions(site.params_file)}
+    return {SITE_MESH: mesh_version(site.mesh), **param_versions(site.params_file)}
 
 
 class SiteStore(dg.ConfigurableResource):
