@@ -11,7 +11,7 @@ from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-from semplan_ops.safety.skyview import raise_low_views
+from semplan_ops.safety.skyview import HeightBound, raise_low_views
 
 
 @site_asset(group="safety", params=("safety",), ops=("safety.shell",),
@@ -53,7 +53,8 @@ def sky_view_ratios(context: dg.AssetExecutionContext, sites: SiteStore, safe_vi
     mesh = bundle_to_mesh(proxy_mesh)
     views = safe_viewpoints[safe_viewpoints["safety_status"] != "dropped"].reset_index(drop=True)
     table = raise_low_views(views, building_heights(building_polygons), MeshRaycaster(mesh.vertices, mesh.faces),
-                            ShellCollider(bundle_to_shell(dsm_shell)), params.skyview, params.safety)
+                            ShellCollider(bundle_to_shell(dsm_shell)), params.skyview, params.safety,
+                            HeightBound.from_mesh(mesh.vertices, mesh.faces))
     checked = table[np.isfinite(table["sky_ratio_before"])]
     hist, edges = np.histogram(checked["sky_ratio_after"], bins=10, range=(0, 1))
     return versioned(table, views=len(table), checked=len(checked),
