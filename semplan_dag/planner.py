@@ -7,6 +7,8 @@ or missing from Dagster's own data-version provenance, and materialize only thos
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 import socket
 import uuid
@@ -243,6 +245,18 @@ def _passed_on_latest(instance: dg.DagsterInstance, check, partition: str | None
     return target is not None and bool(done.records) and done.records[0].storage_id == target.storage_id
 
 
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c")) if os.name == "posix" else None
+
+
+def release_free_heap() -> None:
+    """Give the C heap's free pages back to the system (glibc `malloc_trim`; nothing elsewhere). Run after
+    each step: a step's freed numpy / GEOS / open3d temporaries otherwise stay resident, and every later
+    step's peak stacks on them (issue 18: ~150 MB kept after terrain_polygons on a 147k-face site)."""
+    trim = getattr(_LIBC, "malloc_trim", None)
+    if trim is not None:
+        trim(0)
+
+
 def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks) -> None:
     job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys),
                                                                   asset_check_selection=checks)
@@ -259,6 +273,7 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
         elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
             seconds = record.timestamp - started.get(ev.step_key, record.timestamp)
             run.stage_seconds[ev.step_key] = seconds
+            release_free_heap()
             if progress:
                 progress(ev.step_key, seconds, "ok" if ev.event_type == DagsterEventType.STEP_SUCCESS else "FAILED")
 
