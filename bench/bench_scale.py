@@ -78,7 +78,7 @@ def profiled_plan(profile: Path, argv: list[str]) -> int:
 
     instance = dg.DagsterInstance.get()
     steps, inside = [], []
-    for record in instance.get_run_records(dg.RunsFilter(created_after=None)):
+    for record in instance.get_run_records(dg.RunsFilter(tags={"semplan/pid": str(os.getpid())})):
         if record.create_timestamp.timestamp() < t0:
             continue
         started = {}
