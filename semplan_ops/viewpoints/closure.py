@@ -188,19 +188,19 @@ def candidate_views(centre: np.ndarray, normal: np.ndarray, distance: np.ndarray
     t_search = safety.d_safe + step * (0.5 + np.arange(n_search))
     fixed = np.asarray(params.distance_factors, dtype=np.float64)
     t = np.hstack([fixed[None, :] * d[:, None], np.broadcast_to(t_search, (len(d), n_search))])
-    valid = (t > safety.d_safe) & (t <= np.maximum(params.reach_factor, fixed.max()) * d[:, None])
+    valid = (t > safety.d_safe) & (t <= max(params.reach_factor, fixed.max(initial=0.0)) * d[:, None])
     ray, col = np.nonzero(valid)
     ok = np.zeros(t.shape, dtype=bool)
     ok[ray, col] = safe_poses(collider, centre[owner[ray]] + t[ray, col, None] * dirs[ray], safety.d_safe)
-    keep = ok.copy()
-    search = keep[:, len(fixed):]
-    first = np.argmax(search, axis=1)
-    search[:] = False
-    has = ok[:, len(fixed):].any(axis=1)
-    search[np.flatnonzero(has), first[has]] = True
-    # the nearest safe pose is kept unless a fixed factor already stands within one step of it
-    near_fixed = np.abs(t[:, :len(fixed)] - t[:, len(fixed):][np.arange(len(t)), first][:, None]) <= step
-    search[(keep[:, :len(fixed)] & near_fixed).any(axis=1)] = False
+    # of the search steps only the nearest safe one is kept, unless a safe fixed factor stands within a step of it
+    k = len(fixed)
+    first = np.argmax(ok[:, k:], axis=1)
+    nearest = np.flatnonzero(ok[:, k:].any(axis=1))
+    near_fixed = (ok[nearest, :k] & (np.abs(t[nearest, :k] - t[nearest, k + first[nearest], None]) <= step)).any(axis=1)
+    nearest = nearest[~near_fixed]
+    keep = np.zeros_like(ok)
+    keep[:, :k] = ok[:, :k]
+    keep[nearest, k + first[nearest]] = True
     ray, col = np.nonzero(keep)
     reach[np.unique(owner[ray])] = 2
     pos = centre[owner[ray]] + t[ray, col, None] * dirs[ray]
