@@ -444,24 +444,35 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         return _candidate_gains(np.asarray(cands, dtype=np.int64), col_ptr, col_idx, row_ptr, row_idx, selected, hh,
                                 need[grp], area, samples, normals, positions, d_max, h_t)
 
+    # heap entries (-gain / cost, candidate, epoch of its gain); a candidate's gain is exact while no view was
+    # chosen since it was computed (`touched` candidates are recomputed at once), and a stale entry is skipped
+    epoch = 0                                        # views chosen so far
+    fresh_at = np.full(n_all, -1, dtype=np.int64)    # epoch of each candidate's newest entry
     first = np.arange(n0, n_all)
-    heap = [(-g / cost[u - n0], int(u)) for u, g in zip(first, gains(first))]
+    fresh_at[first] = 0
+    heap = [(-g / cost[u - n0], int(u), 0) for u, g in zip(first, gains(first))]
     heapq.heapify(heap)
     chosen = []
     while need.any():
         v = -1
         while heap:
-            _, u = heapq.heappop(heap)
-            if selected[u] or refused[u]:
+            neg, u, at = heapq.heappop(heap)
+            if selected[u] or refused[u] or at != fresh_at[u]:
+                continue
+            if at == epoch:
+                if -neg * cost[u - n0] >= min_gain:
+                    v = u
+                    break
                 continue
             g = gains([u])[0]
             if g < min_gain:
                 continue
             score = g / cost[u - n0]
+            fresh_at[u] = epoch
             if not heap or score >= -heap[0][0] - 1e-12:
                 v = u
                 break
-            heapq.heappush(heap, (-score, u))
+            heapq.heappush(heap, (-score, u, epoch))
         if v < 0:
             # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
             weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * h_deficit(hh, h_t), 0.0)
@@ -486,8 +497,10 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         need = n_ok < need_ok - 1e-9
         touched = np.unique(vis[rows].indices).astype(np.int64)
         touched = touched[(touched >= n0) & ~selected[touched] & ~refused[touched]]
+        epoch += 1
+        fresh_at[touched] = epoch
         for u, g in zip(touched, gains(touched)):
-            heapq.heappush(heap, (-g / cost[u - n0], int(u)))
+            heapq.heappush(heap, (-g / cost[u - n0], int(u), epoch))
     return np.asarray(chosen, dtype=np.int64), hh
 
 
