@@ -241,7 +241,11 @@ class TargetParams(ParamGroup):
     lambda_coverage: float = _p(0.27, 0.0)
     max_candidate_faces: int = _p(3000, 10, doc="larger arrangements drop their smallest planes")
     ransac_normal_deg: float = _p(30.0, 0.0, 90.0, lo_open=True, doc="RANSAC inliers' normals within this of the plane")
-    milp_time_limit_s: float = _p(60.0, 0.0, lo_open=True, doc="HiGHS time limit per building, s")
+    # Beyond the paper (reproducible models): the branch and bound stops after a node count, which gives
+    # the same model on every machine and load; the time limit is only a safety net (its machine-dependent
+    # incumbent is discarded and the building falls back to its 2.5D model).
+    milp_node_limit: int = _p(5000, 1, doc="HiGHS branch-and-bound nodes per building (deterministic stop)")
+    milp_time_limit_s: float = _p(600.0, 0.0, lo_open=True, doc="HiGHS safety time limit per building, s")
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")
@@ -317,6 +321,11 @@ class ViewpointParams(ParamGroup):
     # fewer scattered point-target stops, +11 images.
     vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
                                                  doc="forward overlap of the vegetation sweeps")
+    # Beyond the paper (issue 16): after the safety and sky-view steps, building strips (then strip end
+    # views) whose removal keeps every building sample at H >= H_T are dropped before the coverage
+    # closure (strips.prune_redundant_strips). Measured on the street site (seed 34): building views
+    # 2,160 -> 1,520 at the same closure coverage (0.929, per-building min 0.883).
+    prune_redundant_strips: bool = True
 
     def check(self):
         for key in ("classes", "sweep_classes"):
@@ -418,6 +427,9 @@ class MissionParams(ParamGroup):
     """`[mission]`: exported flight files (`semplan_ops.mission`)."""
 
     section: ClassVar[str] = "mission"
+    #: The keys the route's energy model reads (the hold at strip ends): their own parameter source, so
+    #: a change of the rest of [mission] re-writes the files without re-routing.
+    energy_keys: ClassVar[tuple[str, ...]] = ("settle_s",)
     autopilot: str = _p("ardupilot", choices=("ardupilot", "px4"),
                         doc="MAVLink files' firmware; sets the default item budget and the .plan firmwareType")
     max_mission_items: int = _p(0, 0, doc="mission items per MAVLink file (home item included); 0 = the "

@@ -29,12 +29,13 @@ import pandas as pd
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
-from semplan_ops.mission.common import (FIRMWARE_TYPE, GIMBAL_COMMAND, HOME_TOLERANCE_M, MissionPart,
+from semplan_ops.mission.common import (FIRMWARE_TYPE, GIMBAL_COMMAND, MissionPart,
                                         distance_runs, georeferenced, item_budget, route_rows, transfer_row)
 from semplan_ops.mission.qgc_plan import route_fence, user_fence
 from semplan_ops.mission.registry import PART_FORMATS, PLAN_FORMATS
 from semplan_ops.mission.waypoints import PART_OVERHEAD_ITEMS, mission_items, row_item_counts
 from semplan_ops.mission.wpml import placemark_groups
+from semplan_ops.route.sorties import landing_rows
 
 
 def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: MissionParams = MissionParams(),
@@ -62,7 +63,7 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
     if not speed_m_s > 0:
         raise InfeasiblePlanError(f"speed_m_s = {speed_m_s}: the cruise speed must be > 0 m/s")
 
-    at_home = np.linalg.norm(rows[["x", "y", "z"]].to_numpy() - home, axis=1) < HOME_TOLERANCE_M
+    at_home = landing_rows(rows[["x", "y", "z"]].to_numpy(np.float64), rows["sortie"].to_numpy(), home)
     n_dropped = int(at_home.sum())
     rows = rows[~at_home].reset_index(drop=True)
     if rows.empty:
@@ -94,12 +95,20 @@ def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: Missi
         sortie = rows[rows["sortie"].to_numpy() == s].reset_index(drop=True)
         sortie["run"] = distance_runs(sortie)
         n_strips += len(np.unique(sortie["run"][sortie["run"] >= 0]))
-        parts = split_by_items(sortie, budget, lambda part: len(_part_items(part, georef, camera, home_wgs,
-                                                                            speed_m_s, photo_stop_s, params)[1]))
+        made: dict[int, tuple] = {}
+
+        def n_items(part: pd.DataFrame) -> int:
+            # the items of each candidate part are made once and kept for the part that is written
+            if id(part) not in made or made[id(part)][0] is not part:
+                made[id(part)] = (part, *_part_items(part, georef, camera, home_wgs, speed_m_s, photo_stop_s, params))
+            return len(made[id(part)][2])
+
+        parts = split_by_items(sortie, budget, n_items)
         parts_per_sortie[k] = len(parts)
         stems_per_sortie[k] = []
         for p, part in enumerate(parts, start=1):
-            chunk, items = _part_items(part, georef, camera, home_wgs, speed_m_s, photo_stop_s, params)
+            n_items(part)
+            _, chunk, items = made[id(part)]
             stem = "mission" + (f"_s{k}" if len(sorties) > 1 else "") + (f"_part{p}" if len(parts) > 1 else "")
             stems_per_sortie[k].append(stem)
             items_per_file[stem] = len(items)
@@ -158,7 +167,7 @@ def split_by_items(rows: pd.DataFrame, budget: int, n_items) -> list[pd.DataFram
     cannot hold one photo per file.
     """
     if n_items(rows) <= budget:
-        return [rows.reset_index(drop=True)]
+        return [rows if rows.index.equals(pd.RangeIndex(len(rows))) else rows.reset_index(drop=True)]
     z_transit = float(rows["z"].max())
     counts = row_item_counts(rows)
     run = rows["run"].to_numpy()
