@@ -34,7 +34,7 @@ from semplan_ops.core.mesh_io import load_mesh
 from semplan_ops.core.params import SYNTH_STYLES, ModelParams, SynthParams
 from semplan_ops.core.texture import mip_pyramid, texture_face_colors
 from semplan_ops.segmentation.classify import (LabelledTile, build_training_set, evaluate_tiles, heldout_tiles,
-                                               postprocess_labels, predict_face_labels, synthetic_tile,
+                                               postprocess_labels, predict_face_labels, save_model, synthetic_tile,
                                                train_semantic_model, training_meshes)
 from semplan_ops.segmentation.features import segment_features
 from semplan_ops.segmentation.planes import segment_planes
@@ -90,6 +90,7 @@ def main():
     ap.add_argument("--trees", type=int, default=ModelParams().n_estimators)
     ap.add_argument("--seeds", type=int, default=len(ModelParams().training_seeds), help="training tiles")
     ap.add_argument("--unseen", type=int, default=2, help="further unseen tiles per style")
+    ap.add_argument("--save-model", help="also write the trained model here (skops)")
     ap.add_argument("--lift", type=float, default=10.0,
                     help="also evaluate the unseen and SUM tiles shifted up by this, m (0 = skip)")
     args = ap.parse_args()
@@ -104,6 +105,8 @@ def main():
     t = time.perf_counter()
     model = train_semantic_model(ts.X, ts.y, ts.sample_weight, params)
     t_fit = time.perf_counter() - t
+    if args.save_model:
+        save_model(model, args.save_model)
     print(f"model: {len(tiles)} randomised tiles ({', '.join(x.name for x in tiles)}), {len(ts.y):,} segments; "
           f"tiles + training set {t_set:.1f} s, fit {params.n_estimators} trees {t_fit:.1f} s")
 

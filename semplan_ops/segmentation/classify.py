@@ -27,7 +27,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from sklearn.ensemble import RandomForestClassifier
 
-from semplan_ops.segmentation.features import segment_features
+from semplan_ops.segmentation.features import _tile_weighted_median, segment_features
 from semplan_ops.core.geometry import face_adjacency_pairs, face_areas
 from semplan_ops.core.labels import BUILDING, CLASS_CODES, CLASS_NAMES, GROUND, UNCLASSIFIED, fold_sum_labels
 from semplan_ops.core.mesh_io import load_mesh
@@ -50,8 +50,12 @@ _TRUSTED_PREFIXES = ("sklearn.", "numpy.")
 #: data sit at any height above the datum), while every training tile lies near z = 0: with it, a harbour
 #: site lifted by 10 m had its quays labelled building and its three buildings merged into one region
 #: (building IoU 1.00 -> 0.57). Heights reach the forest relative to the ground (relative_elevation,
-#: elevation_rel_*), which a datum shift does not change.
+#: elevation_rel_*, and TILE_HEIGHT_FEATURE), which a datum shift does not change.
 DATUM_DEPENDENT_FEATURES = ("mean_height",)
+#: The forest's datum-free stand-in for mean_height (`model_features`): the segment's mean height above the
+#: tile's area-weighted median segment height, m. Without any absolute height the unseen synthetic
+#: street tile 9520 fell from accuracy 0.97 to 0.90 (bench/bench_classify.py).
+TILE_HEIGHT_FEATURE = "height_above_tile_median"
 
 
 @dataclass(frozen=True)
@@ -168,10 +172,21 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
     return tiles
 
 
+def model_features(features: pd.DataFrame) -> pd.DataFrame:
+    """The forest's inputs of one tile from its `segment_features` table (K rows): the table without the
+    `DATUM_DEPENDENT_FEATURES`, plus `TILE_HEIGHT_FEATURE` = mean_height minus the area-weighted median
+    of the tile's mean_height (m), which a shift of the whole tile in z leaves unchanged."""
+    out = features.drop(columns=[c for c in DATUM_DEPENDENT_FEATURES if c in features.columns])
+    if "mean_height" in features.columns and "area" in features.columns:
+        height = features["mean_height"].to_numpy(np.float64)
+        out[TILE_HEIGHT_FEATURE] = height - _tile_weighted_median(height, features["area"].to_numpy(np.float64))
+    return out
+
+
 def build_training_set(tiles: Sequence[LabelledTile], seg_params: SegmentationParams = SegmentationParams(),
                        feat_params: FeatureParams = FeatureParams()) -> TrainingSet:
-    """Plane segmentation (§3.3.1) + features of every tile, one sample per segment labelled with its
-    faces' area-majority label, weighted by segment area (m^2)."""
+    """Plane segmentation (§3.3.1) + features of every tile (`model_features`), one sample per segment
+    labelled with its faces' area-majority label, weighted by segment area (m^2)."""
     xs, ys, ws, names = [], [], [], []
     for tile in tiles:
         segs = segment_planes(tile.vertices, tile.faces, tile.face_colors, seg_params)
@@ -180,7 +195,7 @@ def build_training_set(tiles: Sequence[LabelledTile], seg_params: SegmentationPa
         labels = segment_labels_from_faces(segs.face_segment, tile.face_labels,
                                            face_areas(tile.vertices, tile.faces), n_segments=len(table))
         ids = feats["segment_id"].to_numpy()
-        xs.append(feats.drop(columns="segment_id"))
+        xs.append(model_features(feats).drop(columns="segment_id"))
         ys.append(labels[ids])
         ws.append(feats["area"].to_numpy())
         names.append(np.full(len(ids), tile.name, dtype=object))
@@ -248,12 +263,14 @@ def predict_face_labels(model: RandomForestClassifier, features: pd.DataFrame,
                         face_segment: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Predict each segment's class and map it to faces.
 
-    features: `segment_features` table (K rows, segment_id + the model's feature columns);
+    features: `segment_features` table (K rows, segment_id + the feature columns; `model_features` makes
+    the model's inputs of it);
     face_segment (F,) int64 segment id of each face. Returns face_labels (F,) int8 planner codes,
     segment_labels (K,) int8 in the table's row order and proba (K, 5) float64 class probabilities
     with one column per planner code 0..4 (classes the model never saw get 0).
     """
     names = list(getattr(model, "feature_names_in_", []))
+    features = model_features(features)
     missing = [c for c in names if c not in features.columns]
     if not names or missing:
         raise InputError(f"predict_face_labels: the features lack the model's columns {missing[:5]}; the model "

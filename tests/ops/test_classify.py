@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from semplan_ops.segmentation.classify import (build_training_set, evaluate_tile, label_metrics, load_model,
+from semplan_ops.segmentation.classify import (TILE_HEIGHT_FEATURE, build_training_set, evaluate_tile, label_metrics, load_model,
     postprocess_labels, predict_face_labels, save_model, segment_labels_from_faces, synthetic_tile,
     train_semantic_model, training_meshes, training_tile_params)
 from semplan_ops.segmentation.features import FEATURE_COLUMNS
@@ -199,7 +199,7 @@ def heldout_run():
 
 def test_training_set_one_sample_per_segment(heldout_run):
     ts, *_ = heldout_run
-    assert list(ts.X.columns) == FEATURE_COLUMNS
+    assert list(ts.X.columns) == [c for c in FEATURE_COLUMNS if c != "mean_height"] + [TILE_HEIGHT_FEATURE]
     assert len(ts.X) == len(ts.y) == len(ts.sample_weight) == len(ts.tile)
     assert set(ts.tile) == {"synthetic-suburb-4201", "synthetic-courtyard-4202"}
     assert {GROUND, VEGETATION, BUILDING} <= set(np.unique(ts.y))
@@ -220,7 +220,7 @@ def test_labels_do_not_depend_on_the_vertical_datum(heldout_run):
     merged into one region: the forest never sees the absolute height, so lifting a tile by 10 m or
     250 m leaves its labels as they are."""
     _, model, tile = heldout_run
-    assert "mean_height" not in model.feature_names_in_ and "relative_elevation" in model.feature_names_in_
+    assert "mean_height" not in model.feature_names_in_ and TILE_HEIGHT_FEATURE in model.feature_names_in_
     base = evaluate_tile(model, tile)
     for dz in (10.0, 250.0):
         lifted = evaluate_tile(model, dataclasses.replace(tile, vertices=tile.vertices + [0.0, 0.0, dz]))

@@ -358,12 +358,19 @@ def test_milp_outcome_names():
     assert milp_outcome(2, "The problem is infeasible.") == "status 2: The problem is infeasible."
 
 
-def test_mono_pitch_roof_far_from_the_origin_is_not_taken_for_the_ground():
-    """Harbour site (seed 7): a mono-pitch shed 40 m from the frame origin, its 10 deg roof plane passing
-    z = base there. The ground-duplicate test reads a plane's height at its support, so the roof stays,
-    and every building of the site gets a close Polyfit model (the shed's MILP had no closed surface)."""
-    site = generate_site(7, SynthParams(style="harbour", size_m=120.0))
+@pytest.mark.parametrize("style, n_buildings", [("harbour", 3), ("courtyard", 8)])
+def test_every_building_of_the_site_gets_a_close_polyfit_model(style, n_buildings):
+    """Seed-7 120 m sites whose MILP had no closed surface for one building ("HiGHS: empty", 2.5D fallback):
+    - harbour: a mono-pitch shed 40 m from the frame origin, its 10 deg roof plane passing z = base
+      there; the ground-duplicate test now reads a plane's height at its support, so the roof stays;
+    - courtyard: a 56 m^2 gable house turned 37 deg with a crown over one corner; its walls meet 1 m
+      beyond the samples' box, so the closing cell is tried again in a wider box."""
+    site = generate_site(7, SynthParams(style=style, size_m=120.0))
     table, reports = reconstruct_buildings(site.vertices, site.faces, fold_sum_labels(site.labels), TargetParams())
-    assert len(reports) == len(site.buildings) == 3
-    assert [r["model"] for r in reports] == ["polyfit"] * 3, [r["model_reason"] for r in reports]
+    assert len(reports) == len(site.buildings) == n_buildings
+    assert [r["model"] for r in reports] == ["polyfit"] * n_buildings, [r["model_reason"] for r in reports]
     assert max(r["model_distance_m"] for r in reports) <= 0.1
+    if style == "courtyard":
+        # the houses' box margin is 1 m; the one under the crown needed the wide box (4 x)
+        houses = [r["box_margin_m"] for r in reports if r["footprint_m2"] < 100.0]
+        assert len(houses) == 7 and sorted(houses) == [1.0] * 6 + [4.0]

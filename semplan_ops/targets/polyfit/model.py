@@ -24,6 +24,8 @@ from semplan_ops.targets.polyfit.planes import Planes, detect_planes, footprint_
 from semplan_ops.targets.polyfit.regions import _check_mesh, building_regions, region_base_heights, sample_region
 from semplan_ops.targets.polyfit.selection import face_terms, select_faces
 
+#: Box margin factor of the last try when nothing closes in the samples' box (see `reconstruct_building`).
+_WIDE_BOX_FACTOR = 4.0
 #: Columns of the building polygon table (model = fallback.MODEL_KINDS, model_reason = why not Polyfit).
 COLUMNS = ["building_id", "face_id", "vertices", "nx", "ny", "nz", "area", "model", "model_reason"]
 
@@ -65,7 +67,7 @@ def _empty_report() -> dict:
     """Report of one building region before reconstruction (every key always present)."""
     return {"n_points": 0, "n_planes": 0, "n_footprint_walls": 0, "n_candidates": 0, "milp_vars": 0,
             "milp_constraints": 0, "seconds": 0.0, "simplified": False, "status": "ok", "reason": "",
-            "base_z": float("nan"), "milp_status": "", "milp_nodes": 0, "closed": False}
+            "base_z": float("nan"), "milp_status": "", "milp_nodes": 0, "closed": False, "box_margin_m": 0.0}
 
 
 def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
@@ -110,24 +112,26 @@ def reconstruct_building(points: np.ndarray, normals: np.ndarray, base_z: float,
     lo = np.minimum(points.min(axis=0), [np.inf, np.inf, base_z])
     hi = points.max(axis=0)
     margin = max(1.0, 0.05 * float(np.linalg.norm(hi - lo)))
-    lo, hi = lo - margin, hi + margin
-    box_area = 2.0 * float(np.prod(hi - lo) * np.sum(1.0 / (hi - lo)))
+    box_area = 2.0 * float(np.prod(hi - lo + 2 * margin) * np.sum(1.0 / (hi - lo + 2 * margin)))
     # first with footprint walls only where the region is cut off high; when nothing closes that way
-    # (e.g. a dome reaching the ground), once more with a wall on every long footprint edge
+    # (e.g. a dome reaching the ground), once more with a wall on every long footprint edge; then in a wider
+    # box (the objective keeps the first box's area): where a crown hides a corner of the building, its walls
+    # meet beyond the samples' box, and the cell they enclose has no candidate faces there
     result, tried = None, set()
-    for every_edge in (False, True):
+    for every_edge, scale in ((False, 1.0), (True, 1.0), (False, _WIDE_BOX_FACTOR)):
         walls_n, walls_d = footprint_walls(points, detected[0], detected[1], base_z, alpha_radius, params,
                                            every_edge)
-        if len(walls_d) in tried:
-            break
-        tried.add(len(walls_d))
+        if (len(walls_d), scale) in tried:
+            continue
+        tried.add((len(walls_d), scale))
         if len(detected[1]) + len(walls_d) < 3:
             continue
         report["n_footprint_walls"] = int(len(walls_d))
+        report["box_margin_m"] = float(scale * margin)
         result = _select_model(all_pts, np.vstack([detected[0], walls_n]), np.concatenate([detected[1], walls_d]),
                                detected[2] + [np.zeros(0, dtype=np.int64)] * len(walls_d),
-                               np.arange(len(points), len(all_pts)), base_z, lo, hi, box_area, alpha_radius,
-                               params, report)
+                               np.arange(len(points), len(all_pts)), base_z, lo - scale * margin,
+                               hi + scale * margin, box_area, alpha_radius, params, report)
         if isinstance(result, str) or result[2].any():
             break
     if result is None:
@@ -168,7 +172,7 @@ def reconstruct_buildings(vertices: np.ndarray, faces: np.ndarray, face_labels: 
     ground plane and footprint walls), n_footprint_walls, n_candidates, milp_vars, milp_constraints,
     seconds, simplified (planes dropped to meet max_candidate_faces), status "ok" | "skipped" | "failed",
     reason, base_z (m), milp_status (`selection.milp_outcome`: "optimal" | "node limit" = best solution after
-    milp_node_limit nodes | "time limit" = solution discarded), milp_nodes, closed (the
+    milp_node_limit nodes | "time limit" = solution discarded), milp_nodes, box_margin_m (margin of the candidates' box around the samples, m), closed (the
     Polyfit run's), model, model_reason, model_distance_m, footprint_m2 (horizontal area of the model's
     upward faces), height_m (region top above base), x, y (mean of the samples, LOCAL m). Regions rejected by the area/height thresholds are reported as skipped with building_id -1. A mesh
     without building faces gives an empty table and a BuildingWarning.
