@@ -321,6 +321,11 @@ class ViewpointParams(ParamGroup):
     # fewer scattered point-target stops, +11 images.
     vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
                                                  doc="forward overlap of the vegetation sweeps")
+    # Beyond the paper (issue 16): after the safety and sky-view steps, building strips (then strip end
+    # views) whose removal keeps every building sample at H >= H_T are dropped before the coverage
+    # closure (strips.prune_redundant_strips). Measured on the street site (seed 34): building views
+    # 2,160 -> 1,520 at the same closure coverage (0.929, per-building min 0.883).
+    prune_redundant_strips: bool = True
 
     def check(self):
         for key in ("classes", "sweep_classes"):
@@ -488,8 +493,9 @@ class ClosureParams(ParamGroup):
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
-    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
-    turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0, 60.0, 75.0), -90.0, 90.0, doc="elevation offsets from the patch normal")
+    turn_steps_deg: tuple = _p((-60.0, -30.0, 0.0, 30.0, 60.0), -90.0, 90.0, doc="azimuth offsets from the patch normal")
+    reach_factor: float = _p(1.6, 0.0, 2.0, lo_open=True, doc="along each candidate direction the nearest safe pose up to this x class distance is a candidate too (over the eaves of a canyon)")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
     min_gain_m2: float = _p(1.0, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
