@@ -53,9 +53,10 @@ _TRUSTED_PREFIXES = ("sklearn.", "numpy.")
 #: elevation_rel_*, and TILE_HEIGHT_FEATURE), which a datum shift does not change.
 DATUM_DEPENDENT_FEATURES = ("mean_height",)
 #: The forest's datum-free stand-in for mean_height (`model_features`): the segment's mean height above the
-#: tile's area-weighted median segment height, m. Without any absolute height the unseen synthetic
-#: street tile 9520 fell from accuracy 0.97 to 0.90 (bench/bench_classify.py).
-TILE_HEIGHT_FEATURE = "height_above_tile_median"
+#: tile's ground level, the area-weighted median over its segments of the local ground level under them
+#: (mean_height - relative_elevation), m. Without any absolute height the unseen synthetic street tile 9520
+#: fell from accuracy 0.97 to 0.90 (bench/bench_classify.py).
+TILE_HEIGHT_FEATURE = "height_above_tile_ground"
 
 
 @dataclass(frozen=True)
@@ -174,12 +175,14 @@ def training_meshes(params: ModelParams = ModelParams(), synth_params: SynthPara
 
 def model_features(features: pd.DataFrame) -> pd.DataFrame:
     """The forest's inputs of one tile from its `segment_features` table (K rows): the table without the
-    `DATUM_DEPENDENT_FEATURES`, plus `TILE_HEIGHT_FEATURE` = mean_height minus the area-weighted median
-    of the tile's mean_height (m), which a shift of the whole tile in z leaves unchanged."""
+    `DATUM_DEPENDENT_FEATURES`, plus `TILE_HEIGHT_FEATURE` = mean_height minus the tile's ground level
+    (area-weighted median of mean_height - relative_elevation, m), which a shift of the whole tile in z
+    leaves unchanged."""
     out = features.drop(columns=[c for c in DATUM_DEPENDENT_FEATURES if c in features.columns])
-    if "mean_height" in features.columns and "area" in features.columns:
+    if {"mean_height", "relative_elevation", "area"} <= set(features.columns):
         height = features["mean_height"].to_numpy(np.float64)
-        out[TILE_HEIGHT_FEATURE] = height - _tile_weighted_median(height, features["area"].to_numpy(np.float64))
+        ground = height - features["relative_elevation"].to_numpy(np.float64)
+        out[TILE_HEIGHT_FEATURE] = height - _tile_weighted_median(ground, features["area"].to_numpy(np.float64))
     return out
 
 
