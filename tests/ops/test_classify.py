@@ -16,7 +16,9 @@ from semplan_ops.core.params import ClassificationParams, ModelParams
 from semplan_ops.core.errors import InputError
 
 # Tiles for the held-out test: seeds used by neither the demo (1) nor the model defaults (9101..9112, 9199..).
-TRAIN_SEEDS = (4201, 4202)
+# One small tile per style: a forest of two tiles (suburb, courtyard) ranged from accuracy 0.83 to 0.98 on the
+# held-out tile with the forest's random_state alone; one per style gives >= 0.999 for every random_state tried.
+TRAIN_SEEDS = (4201, 4202, 4203, 4204, 4205, 4206)
 HELDOUT_SEED = 4299
 SMALL_SITE = training_tile_params(120.0)
 
@@ -189,7 +191,7 @@ def test_sum_folder_tile_is_read_with_folded_labels(tmp_path):
 
 @pytest.fixture(scope="module")
 def heldout_run():
-    """A 40-tree forest trained on two small synthetic tiles, evaluated on a third."""
+    """A 40-tree forest trained on six small synthetic tiles (one per style), evaluated on another."""
     train = training_meshes(ModelParams(training_seeds=TRAIN_SEEDS), SMALL_SITE)
     ts = build_training_set(train)
     model = train_semantic_model(ts.X, ts.y, ts.sample_weight, ModelParams(n_estimators=40))
@@ -201,7 +203,8 @@ def test_training_set_one_sample_per_segment(heldout_run):
     ts, *_ = heldout_run
     assert list(ts.X.columns) == [c for c in FEATURE_COLUMNS if c != "mean_height"] + [TILE_HEIGHT_FEATURE]
     assert len(ts.X) == len(ts.y) == len(ts.sample_weight) == len(ts.tile)
-    assert set(ts.tile) == {"synthetic-suburb-4201", "synthetic-courtyard-4202"}
+    assert set(ts.tile) == {f"synthetic-{style}-{seed}" for style, seed in
+                            zip(("suburb", "courtyard", "street", "campus", "riverside", "harbour"), TRAIN_SEEDS)}
     assert {GROUND, VEGETATION, BUILDING} <= set(np.unique(ts.y))
     np.testing.assert_allclose(ts.sample_weight, ts.X["area"])
 
