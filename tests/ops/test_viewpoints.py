@@ -12,8 +12,10 @@ import trimesh
 from semplan_ops.viewpoints.camera import footprint_m
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, visibility
+from semplan_ops.viewpoints.coverage import surface_reconstructability
 from semplan_ops.viewpoints.strips import (VIEW_COLUMNS, class_viewpoints, line_strip, merge_viewpoints,
-                                    point_candidates, select_point_views, strip_spacings, surface_strips)
+                                    point_candidates, prune_redundant_strips, select_point_views, strip_spacings,
+                                    surface_strips)
 from semplan_ops.core.errors import ParameterError
 
 CAM = CameraParams()
@@ -265,3 +267,46 @@ def test_small_patch_gets_one_centred_view():
     wall = shapely.Polygon([(0, 0, 0), (5, 0, 0), (5, 0, 30), (0, 0, 30)])
     res = surface_strips(wall, [0, -1, 0], 15.0, CAM, 0.65, 0.5)
     assert res["n_strips"] == 2 and len(res["samples"]) == 2 * math.ceil(30 / (0.35 * GSD15 * 3956))
+
+
+def test_prune_removes_redundant_strips_and_keeps_coverage():
+    targets, rc = box_site()
+    params = ViewpointParams()
+    single = class_viewpoints(targets, "building", params, CAM)
+    # the same strips flown twice (0.2 m apart): every sample is seen far above H_T
+    twin = single.copy()
+    twin["x"] += 0.2
+    twin["strip_id"] += single["strip_id"].max() + 1
+    ground = class_viewpoints(targets, "ground", params, CAM)
+    ground["strip_id"] += twin["strip_id"].max() + 1
+    views = pd.concat([single, twin, ground], ignore_index=True)
+    views["safety_status"] = "unchanged"
+    views.loc[views.index[:3], "safety_status"] = "dropped"
+    out = prune_redundant_strips(views, targets, rc, params, CAM, samples_per_m2=0.5)
+    bld = targets[targets["class"] == "building"]
+    before = surface_reconstructability(views[views["safety_status"] != "dropped"], bld, rc, params, CAM, 0.5)
+    after = surface_reconstructability(out[out["safety_status"] != "dropped"], bld, rc, params, CAM, 0.5)
+    assert after["building"]["fraction_h_ok"] == before["building"]["fraction_h_ok"] >= 0.95
+    kept = out[(out["class"] == "building") & (out["safety_status"] != "dropped")]
+    assert len(kept) < len(single) - 3  # more than the duplicates go
+    assert out.attrs["pruned_views"] == len(views) - len(out)
+    # dropped rows are passed through untouched, other classes are never pruned
+    assert (out["safety_status"] == "dropped").sum() == 3
+    assert (out["class"] == "ground").sum() == len(ground)
+    # a pruned strip is still one contiguous run of its strip order (one distance trigger fits it)
+    for _, g in kept.groupby("strip_id"):
+        o = np.sort(g["strip_order"].to_numpy())
+        assert (np.diff(o) == 1).all()
+
+
+def test_prune_keeps_every_view_a_sample_needs():
+    # one wall, its strips only: every view is one some sample needs for H >= H_T, so all stay
+    wall = shapely.Polygon([(0, 0, 0), (30, 0, 0), (30, 0, 10), (0, 0, 10)])
+    targets = pd.DataFrame([dict(target_id=0, kind="surface", geometry=shapely.to_wkb(wall), nx=0.0, ny=-1.0, nz=0.0,
+                                 area_m2=300.0, length_m=0.0, building_id=0, **{"class": "building"})])
+    views = class_viewpoints(targets, "building", ViewpointParams(), CAM)
+    out = prune_redundant_strips(views, targets, None, ViewpointParams(), CAM, samples_per_m2=0.5)
+    before = surface_reconstructability(views, targets, None, ViewpointParams(), CAM, 0.5)["building"]
+    after = surface_reconstructability(out, targets, None, ViewpointParams(), CAM, 0.5)["building"]
+    assert after["fraction_h_ok"] == before["fraction_h_ok"] == 1.0
+    assert len(out) == len(views) and out.attrs["pruned_views"] == 0
