@@ -241,7 +241,11 @@ class TargetParams(ParamGroup):
     lambda_coverage: float = _p(0.27, 0.0)
     max_candidate_faces: int = _p(3000, 10, doc="larger arrangements drop their smallest planes")
     ransac_normal_deg: float = _p(30.0, 0.0, 90.0, lo_open=True, doc="RANSAC inliers' normals within this of the plane")
-    milp_time_limit_s: float = _p(60.0, 0.0, lo_open=True, doc="HiGHS time limit per building, s")
+    # Beyond the paper (reproducible models): the branch and bound stops after a node count, which gives
+    # the same model on every machine and load; the time limit is only a safety net (its machine-dependent
+    # incumbent is discarded and the building falls back to its 2.5D model).
+    milp_node_limit: int = _p(5000, 1, doc="HiGHS branch-and-bound nodes per building (deterministic stop)")
+    milp_time_limit_s: float = _p(600.0, 0.0, lo_open=True, doc="HiGHS safety time limit per building, s")
     alpha_m: float = _p(1.5, 0.0, lo_open=True, doc="alpha-shape circumradius limit, m")
     simplify_tolerance_m: float = _p(0.5, 0.0, doc="Douglas-Peucker tolerance, m")
     point_target_max_area_m2: float = _p(1.0, 0.0, doc="smaller non-building polygons become point targets")
@@ -489,8 +493,9 @@ class ClosureParams(ParamGroup):
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
     distance_factors: tuple = _p((1.0, 0.75, 0.5), 0.0, 1.0, lo_open=True, doc="candidate distances / class distance")
-    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0), -60.0, 60.0, doc="elevation offsets from the patch normal")
-    turn_steps_deg: tuple = _p((-30.0, -15.0, 0.0, 15.0, 30.0), -60.0, 60.0, doc="azimuth offsets from the patch normal")
+    tilt_steps_deg: tuple = _p((-15.0, 0.0, 15.0, 30.0, 45.0, 60.0, 75.0), -90.0, 90.0, doc="elevation offsets from the patch normal")
+    turn_steps_deg: tuple = _p((-60.0, -30.0, 0.0, 30.0, 60.0), -90.0, 90.0, doc="azimuth offsets from the patch normal")
+    reach_factor: float = _p(1.6, 0.0, 2.0, lo_open=True, doc="along each candidate direction the nearest safe pose up to this x class distance is a candidate too (over the eaves of a canyon)")
     image_cost_m: float = _p(10.0, 0.0, doc="one added image costs as much as flying this far, m (2 s stop at 5 m/s)")
     min_patch_area_m2: float = _p(1.0, 0.0, doc="smaller hole patches are not reported as open")
     min_gain_m2: float = _p(1.0, 0.0, doc="an added view must cut the deficit sum A_s (exp(H_T - H) - 1)+ by this, m^2")
