@@ -241,9 +241,14 @@ def _action_group(pm: ET.Element, group_id: int, start: int, end: int, trigger_t
     return group
 
 
+_ACTION_TAG = f"{{{WPML_NS}}}action"
+
+
 def _action(group: ET.Element, func: str, params: tuple) -> None:
+    # actionId = the action's index among the group's actions (a scan of the children: no path query)
+    n_actions = sum(1 for child in group if child.tag == _ACTION_TAG)
     action = _w(group, "action")
-    _w(action, "actionId", sum(1 for _ in group.iterfind(f"{{{WPML_NS}}}action")) - 1)
+    _w(action, "actionId", n_actions)
     _w(action, "actionActuatorFunc", func)
     fp = _w(action, "actionActuatorFuncParam")
     for tag, value in params:
