@@ -118,7 +118,7 @@ baseline_assets = [
 ]
 
 
-@site_asset(group="report", ops=("evaluation.report",),
+@site_asset(group="report", params=("report",), ops=("evaluation.report",),
             description="The mesh as the report draws it: a copy decimated by class (about "
                         f"{SCENE_MAX_FACES:,} faces) for the 3D view and the top-view class map, by the "
                         "evaluation labels. Made once per mesh and labels: a route or mission change "
