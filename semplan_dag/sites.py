@@ -153,27 +153,17 @@ def mesh_version(mesh: Path) -> str:
     return hashlib.sha256(json.dumps(blob).encode()).hexdigest()[:16]
 
 
-#: The [mission] keys the energy model reads (`route.energy.EnergyModel.from_params`: the settle hold at
-#: the ends of a strip flown on the move). They are a parameter source of their own, `mission_energy`, so
-#: another [mission] change (fence, autopilot, ...) re-writes the mission files without re-running the
-#: energy graph. A key the energy model starts to read must be added here.
-MISSION_ENERGY_KEYS = ("settle_s",)
-
-
 def param_source_names() -> list[str]:
-    """Names of the parameter source assets: one per section, plus one per class for [viewpoints] and
-    `mission_energy_params` (`MISSION_ENERGY_KEYS`)."""
+    """Names of the parameter source assets: one per section, plus one per class for [viewpoints]."""
     names = [f"{section}_params" for section in SECTIONS]
     names += [f"viewpoints_{cls}_params" for cls in PHOTO_CLASSES]
-    names.append("mission_energy_params")
     return names
 
 
 def param_versions(params_file: Path) -> dict[str, str]:
     """Data version of each parameter source for one site.toml: `values_fingerprint` of the section's
     effective values (defaults filled in); [viewpoints] is split into each class's own keys
-    (`ViewpointParams.class_keys`, one source per class) and the rest, [mission] into the keys the energy
-    model reads (`MISSION_ENERGY_KEYS`) and the rest.
+    (`ViewpointParams.class_keys`, one source per class) and the rest.
 
     An invalid file versions every source by its raw bytes, so the next run re-executes and reports
     the error instead of silently using defaults.
@@ -190,8 +180,6 @@ def param_versions(params_file: Path) -> dict[str, str]:
             for cls in PHOTO_CLASSES:
                 versions[f"viewpoints_{cls}_params"] = values_fingerprint(
                     {k: values.pop(k) for k in ViewpointParams.class_keys(cls)})
-        elif section == "mission":
-            versions["mission_energy_params"] = values_fingerprint({k: values.pop(k) for k in MISSION_ENERGY_KEYS})
         versions[f"{section}_params"] = values_fingerprint(values)
     return versions
 

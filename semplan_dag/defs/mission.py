@@ -12,7 +12,7 @@ from semplan_ops.mission.validate import check_mission_files
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
-@site_asset(group="mission", params=("mission", "mission_energy", "site", "camera", "route", "checks"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
+@site_asset(group="mission", params=("mission", "site", "camera", "route", "checks"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
                  "mission.wpml", "mission.geojson", "core.geodesy", "route.sorties"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks

@@ -15,7 +15,7 @@ from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, r
 from semplan_ops.safety.shell import ShellCollider
 
 
-@site_asset(group="route", params=("route", "safety", "site", "camera", "mission_energy"), ops=("route.energy",),
+@site_asset(group="route", params=("route", "safety", "site", "camera", "mission"), ops=("route.energy",),
             description="Complete energy graph over the final viewpoints: strips collapsed to forced edges, "
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_closure: ArrayBundle,
