@@ -73,3 +73,17 @@ def test_a_changed_texture_atlas_changes_the_mesh_version(tmp_path):
     plain = folder / "plain.ply"
     plain.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
     assert texture_files(plain) == [] and mesh_version(plain) == file_version(plain)
+
+
+def test_a_fence_change_leaves_the_energy_models_mission_keys(tmp_path):
+    from semplan_dag.sites import param_versions
+
+    toml = tmp_path / "site.toml"
+    toml.write_text("[mission]\nfence_margin_m = 10.0\n")
+    before = param_versions(toml)
+    toml.write_text("[mission]\nfence_margin_m = 30.0\n")
+    fenced = param_versions(toml)
+    assert {k for k in before if before[k] != fenced[k]} == {"mission_params"}
+    toml.write_text("[mission]\nfence_margin_m = 30.0\nsettle_s = 0.3\n")
+    settled = param_versions(toml)
+    assert {k for k in fenced if fenced[k] != settled[k]} == {"mission_settle_params"}
