@@ -188,19 +188,19 @@ def candidate_views(centre: np.ndarray, normal: np.ndarray, distance: np.ndarray
     t_search = safety.d_safe + step * (0.5 + np.arange(n_search))
     fixed = np.asarray(params.distance_factors, dtype=np.float64)
     t = np.hstack([fixed[None, :] * d[:, None], np.broadcast_to(t_search, (len(d), n_search))])
-    valid = (t > safety.d_safe) & (t <= np.maximum(params.reach_factor, fixed.max()) * d[:, None])
+    valid = (t > safety.d_safe) & (t <= max(params.reach_factor, fixed.max(initial=0.0)) * d[:, None])
     ray, col = np.nonzero(valid)
     ok = np.zeros(t.shape, dtype=bool)
     ok[ray, col] = safe_poses(collider, centre[owner[ray]] + t[ray, col, None] * dirs[ray], safety.d_safe)
-    keep = ok.copy()
-    search = keep[:, len(fixed):]
-    first = np.argmax(search, axis=1)
-    search[:] = False
-    has = ok[:, len(fixed):].any(axis=1)
-    search[np.flatnonzero(has), first[has]] = True
-    # the nearest safe pose is kept unless a fixed factor already stands within one step of it
-    near_fixed = np.abs(t[:, :len(fixed)] - t[:, len(fixed):][np.arange(len(t)), first][:, None]) <= step
-    search[(keep[:, :len(fixed)] & near_fixed).any(axis=1)] = False
+    # of the search steps only the nearest safe one is kept, unless a safe fixed factor stands within a step of it
+    k = len(fixed)
+    first = np.argmax(ok[:, k:], axis=1)
+    nearest = np.flatnonzero(ok[:, k:].any(axis=1))
+    near_fixed = (ok[nearest, :k] & (np.abs(t[nearest, :k] - t[nearest, k + first[nearest], None]) <= step)).any(axis=1)
+    nearest = nearest[~near_fixed]
+    keep = np.zeros_like(ok)
+    keep[:, :k] = ok[:, :k]
+    keep[nearest, k + first[nearest]] = True
     ray, col = np.nonzero(keep)
     reach[np.unique(owner[ray])] = 2
     pos = centre[owner[ray]] + t[ray, col, None] * dirs[ray]
@@ -444,24 +444,35 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         return _candidate_gains(np.asarray(cands, dtype=np.int64), col_ptr, col_idx, row_ptr, row_idx, selected, hh,
                                 need[grp], area, samples, normals, positions, d_max, h_t)
 
+    # heap entries (-gain / cost, candidate, epoch of its gain); a candidate's gain is exact while no view was
+    # chosen since it was computed (`touched` candidates are recomputed at once), and a stale entry is skipped
+    epoch = 0                                        # views chosen so far
+    fresh_at = np.full(n_all, -1, dtype=np.int64)    # epoch of each candidate's newest entry
     first = np.arange(n0, n_all)
-    heap = [(-g / cost[u - n0], int(u)) for u, g in zip(first, gains(first))]
+    fresh_at[first] = 0
+    heap = [(-g / cost[u - n0], int(u), 0) for u, g in zip(first, gains(first))]
     heapq.heapify(heap)
     chosen = []
     while need.any():
         v = -1
         while heap:
-            _, u = heapq.heappop(heap)
-            if selected[u] or refused[u]:
+            neg, u, at = heapq.heappop(heap)
+            if selected[u] or refused[u] or at != fresh_at[u]:
+                continue
+            if at == epoch:
+                if -neg * cost[u - n0] >= min_gain:
+                    v = u
+                    break
                 continue
             g = gains([u])[0]
             if g < min_gain:
                 continue
             score = g / cost[u - n0]
+            fresh_at[u] = epoch
             if not heap or score >= -heap[0][0] - 1e-12:
                 v = u
                 break
-            heapq.heappush(heap, (-score, u))
+            heapq.heappush(heap, (-score, u, epoch))
         if v < 0:
             # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
             weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * h_deficit(hh, h_t), 0.0)
@@ -486,8 +497,10 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         need = n_ok < need_ok - 1e-9
         touched = np.unique(vis[rows].indices).astype(np.int64)
         touched = touched[(touched >= n0) & ~selected[touched] & ~refused[touched]]
+        epoch += 1
+        fresh_at[touched] = epoch
         for u, g in zip(touched, gains(touched)):
-            heapq.heappush(heap, (-g / cost[u - n0], int(u)))
+            heapq.heappush(heap, (-g / cost[u - n0], int(u), epoch))
     return np.asarray(chosen, dtype=np.int64), hh
 
 
