@@ -68,6 +68,8 @@ _HOME_UNDER_ROOF_M = 2.0
 #: Around-the-obstacle detours are tried for the blocked legs among each node's this many nearest nodes
 #: (the legs a good tour can use; the solvers' candidate lists are shorter).
 _AROUND_NEIGHBOURS = 24
+#: Legs per chunk of `build_energy_graph` (~0.3 KB of temporaries a leg).
+_LEG_CHUNK = 200_000
 #: Photos of a strip closer than this (m) cannot be distance-triggered; the strip stops per photo.
 _MIN_TRIGGER_SPACING_M = 0.5
 #: Lateral offsets tried for an around detour, in multiples of (clearance + one cell).
@@ -675,10 +677,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
 
     # Graph legs: all node pairs i < j. Home legs start at the take-off point above home.
     ii, jj = np.triu_indices(n, k=1)
-    p = pts[rows[ii]].copy()
-    q = pts[rows[jj]]
     home_leg = ii == 0
-    p[home_leg] = lift
     # Around-detours only for the legs a good tour can use: among each node's nearest nodes.
     near = np.zeros((n, n), dtype=bool)
     k = min(_AROUND_NEIGHBOURS, n - 1)
@@ -686,8 +685,19 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         _, nn = cKDTree(pts[rows]).query(pts[rows], k=k + 1)
         near[np.repeat(np.arange(n), k + 1), nn.ravel()] = True
         near |= near.T
-    e_pq, e_qp, blk, corners_g, around_g = _legs_with_detours(model, collider, dil, p, q, d_safe,
-                                                       around=near[ii, jj] & ~home_leg)
+    # The legs in chunks, so only one chunk's leg temporaries are held at a time (same values).
+    parts = []
+    for lo in range(0, len(ii), _LEG_CHUNK):
+        c_ii, c_jj = ii[lo:lo + _LEG_CHUNK], jj[lo:lo + _LEG_CHUNK]
+        p = pts[rows[c_ii]]
+        p[c_ii == 0] = lift
+        e1, e2, b, c, a = _legs_with_detours(model, collider, dil, p, pts[rows[c_jj]], d_safe,
+                                             around=near[c_ii, c_jj] & (c_ii != 0))
+        parts.append((e1, e2, b + lo, c, a))
+    e_pq, e_qp, blk = (np.concatenate([x[i] for x in parts]) for i in range(3))
+    corners_g = np.concatenate([x[3] for x in parts]).reshape(-1, 2, 3)
+    around_g = np.concatenate([x[4] for x in parts])
+    del parts
     climb = model.leg_energy(home[None], lift[None])[0]
     descend = model.leg_energy(lift[None], home[None])[0]
     e_pq[home_leg] += climb

@@ -73,3 +73,27 @@ def test_sky_view_ray_chunks_give_the_same_ratios(site, monkeypatch):
     assert whole[0].min() < 0.9
     np.testing.assert_array_equal(chunked[0], whole[0])
     np.testing.assert_array_equal(chunked[1], whole[0])
+
+
+def test_energy_graph_leg_chunks_give_the_same_graph(site, monkeypatch):
+    from semplan_ops.core.params import RouteParams
+    from semplan_ops.route import energy
+    from semplan_ops.safety.shell import ShellCollider, build_dsm_shell
+
+    s, _, _ = site
+    collider = ShellCollider(build_dsm_shell(s.vertices, s.faces, 1.0))
+    pos, pitch, yaw = _views(s, 60, distance=12.0)
+    pos[:30, 2] = np.maximum(pos[:30, 2], collider.shell.elevation.max() + 6.0)
+    views = pd.DataFrame({"view_id": np.arange(60), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
+                          "pitch_deg": pitch, "yaw_deg": yaw, "strip_id": np.repeat(np.arange(20), 3) - 5,
+                          "strip_order": np.tile(np.arange(3), 20)})
+    views.loc[views["strip_id"] < 0, "strip_id"] = -1
+    home = energy.check_home(np.r_[s.bounds[:2] + 2.0, collider.shell.elevation.max() + 6.0], collider)
+    model = energy.EnergyModel.from_params(RouteParams())
+    whole = energy.build_energy_graph(views, collider, 5.0, model, home).to_arrays()
+    monkeypatch.setattr(energy, "_LEG_CHUNK", 37)
+    chunked = energy.build_energy_graph(views, collider, 5.0, model, home).to_arrays()
+    assert len(whole["cost"]) > 40 and len(whole["detour_keys"]) > 0
+    assert whole.keys() == chunked.keys()
+    for key in whole:
+        np.testing.assert_array_equal(chunked[key], whole[key])
