@@ -7,6 +7,7 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
+from semplan_ops.evaluation.evaluate import surface_samples
 from semplan_ops.safety.shell import ShellCollider
 from semplan_ops.viewpoints.closure import close_coverage, closure_lines
 from semplan_ops.viewpoints.strips import prune_redundant_strips
@@ -14,8 +15,8 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
 
 @site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview"),
-            ops=("viewpoints.closure", "viewpoints.reconstructability", "viewpoints.strips", "safety.shell",
-                 "safety.skyview"),
+            ops=("viewpoints.closure", "viewpoints.reconstructability", "viewpoints.strips", "evaluation.evaluate",
+                 "safety.shell", "safety.skyview"),
             description="The final views: the safe, sky-checked views plus views added around the patches "
                         "they leave below the H threshold (each through the shell, sight-line, gimbal and "
                         "sky-view tests); tables `views` and `patches` (what stayed open and why).")
@@ -30,8 +31,8 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     views = sky_view_ratios
     if params.viewpoints.prune_redundant_strips:
         # building strips the other final views make redundant go before the holes are closed (issue 16)
-        views = prune_redundant_strips(views, photo_targets, raycaster, params.viewpoints, params.camera,
-                                       params.closure.samples_per_m2)
+        points, normals, _ = surface_samples(mesh.vertices, mesh.faces, params.closure.samples_per_m2)
+        views = prune_redundant_strips(views, points, normals, raycaster, params.viewpoints, params.camera)
     pruned = {k: int(views.attrs.get(k, 0)) for k in ("pruned_strips", "pruned_views")}
     views, patches, summary = close_coverage(
         views, photo_targets, raycaster,

@@ -322,10 +322,12 @@ class ViewpointParams(ParamGroup):
     vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
                                                  doc="forward overlap of the vegetation sweeps")
     # Beyond the paper (issue 16): after the safety and sky-view steps, building strips (then strip end
-    # views) whose removal keeps every building sample at H >= H_T are dropped before the coverage
-    # closure (strips.prune_redundant_strips). Measured on the street site (seed 34): building views
-    # 2,160 -> 1,520 at the same closure coverage (0.929, per-building min 0.883).
+    # views) whose removal costs no site-surface sample with H >= H_T any H (up to prune_h_factor x H_T,
+    # at every class's range) are dropped before the coverage closure (strips.prune_redundant_strips).
+    # Measured on the campus site (seed 31): 915 -> 849 images, evaluator coverage building 0.985 -> 0.984,
+    # vegetation 0.911 -> 0.910.
     prune_redundant_strips: bool = True
+    prune_h_factor: float = _p(1.0, 1.0, doc="pruning keeps each sample's H (when >= H_T) up to this x H_T")
 
     def check(self):
         for key in ("classes", "sweep_classes"):

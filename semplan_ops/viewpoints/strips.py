@@ -43,7 +43,7 @@ from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
-from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, polygon_samples, surface_reconstructability
+from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reconstructability
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
@@ -64,6 +64,8 @@ CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
 _GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
+#: H values closer than this are equal (the pruning test compares H before and after a removal).
+_H_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
@@ -491,41 +493,41 @@ def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyPar
     return out
 
 
-def prune_redundant_strips(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster,
-                           params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
-                           samples_per_m2: float = 0.5) -> pd.DataFrame:
+def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: MeshRaycaster | None,
+                           params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams()
+                           ) -> pd.DataFrame:
     """Drop redundant building strips from the final safe views (beyond the paper; issue 16).
 
-    The strips of adjacent facets, their crease lines and the views the safety steps moved overlap: many
-    building samples are seen well above H_T. Samples are a grid of samples_per_m2 on the building surface
-    targets in the gimbal range (`coverage.polygon_samples`); H uses every view of the table but the
-    dropped ones (safety_status "dropped", if the column exists). In order of size (fewest views first,
-    then strip_id), a whole building strip (class "building", strip_id >= 0) is removed when every sample
-    it sees that had H >= H_T keeps H >= H_T without it; then, strip by strip, views are taken off its
-    ends (lowest, then highest strip_order) under the same test, so a strip stays one contiguous run and
-    the distance trigger of a strip flown on the move still fits it. Samples below H_T are not protected:
-    the coverage closure that follows works on them. So the fraction of samples with H >= H_T is unchanged.
+    The strips of adjacent facets, their crease lines and the views the safety steps moved overlap: much
+    of a building is seen far above H_T. samples (S, 3) / unit normals (S, 3): points of the site surface
+    to protect, LOCAL m (e.g. `evaluation.evaluate.surface_samples` of the proxy mesh, so what the
+    evaluator scores and the building model leaves out is protected too). H uses every view of the table
+    but the dropped ones (safety_status "dropped", if the column exists), d_max = the building class's
+    (only building views are removed), accumulated up to cap = params.prune_h_factor x H_T.
+    In order of size (fewest views first, then strip_id), a whole building strip (class "building",
+    strip_id >= 0) is removed when no sample it sees with H >= H_T loses any of its capped H; then, strip
+    by strip, views are taken off its ends (lowest, then highest strip_order) under the same test, so a
+    strip stays one contiguous run and the distance trigger of a strip flown on the move still fits it.
+    Samples below H_T are not protected (the coverage closure that follows works on them); those at or
+    above keep min(H, cap): the samples with H >= H_T stay the same and keep their margin up to the cap.
     views: internal viewpoint table (LOCAL m) with strip_order. Returns the kept rows (index reset);
     attrs pruned_strips, pruned_views."""
     out = views.reset_index(drop=True)
     active = np.ones(len(out), dtype=bool) if "safety_status" not in out.columns else \
         (out["safety_status"] != "dropped").to_numpy()
     cand = active & (out["class"] == "building").to_numpy() & (out["strip_id"].to_numpy() >= 0)
-    surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building")]
-    pts, nrm = [], []
-    for geom, n in zip(shapely.from_wkb(surf["geometry"].to_numpy()), surf[["nx", "ny", "nz"]].to_numpy(np.float64)):
-        n = unit_normals(n, "surface target")
-        if plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
-            p = polygon_samples(geom, n, 1.0 / math.sqrt(samples_per_m2))
-            pts.append(p)
-            nrm.append(np.broadcast_to(n, p.shape))
+    pts = np.asarray(samples, dtype=np.float64).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     keep = active.copy()
     out.attrs.update(pruned_strips=0, pruned_views=0)
-    if not pts or not cand.any():
+    if not len(pts) or not cand.any():
         return out
-    pts, nrm = np.vstack(pts), np.vstack(nrm)
-    dmax = params.d_max_factor * params.class_distance("building")
+    # each sample is protected at every class's range: the evaluator scores it at its own class's
+    ranges = np.unique([params.d_max_factor * params.class_distance(c) for c in params.classes])
+    dmax = np.repeat(ranges, len(pts))
+    pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
     h_t = params.h_threshold
+    cap = params.prune_h_factor * h_t
     pos = out[["x", "y", "z"]].to_numpy(np.float64)
     vis = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
                      dmax, params.ray_offset_m)
@@ -534,7 +536,9 @@ def prune_redundant_strips(views: pd.DataFrame, targets: pd.DataFrame, raycaster
     by_col = vis.tocsc()
     col_index = np.full(len(out), -1, dtype=np.int64)
     col_index[cols_of] = np.arange(len(cols_of))
-    protect = reconstructability(pts, nrm, pos[cols_of], vis, dmax, h_cap=h_t) >= h_t
+    h0 = reconstructability(pts, nrm, pos[cols_of], vis, dmax, h_cap=cap)
+    h0 = np.minimum(h0, cap)
+    protect = h0 >= h_t
 
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
@@ -543,8 +547,9 @@ def prune_redundant_strips(views: pd.DataFrame, targets: pd.DataFrame, raycaster
         keep[idx] = False
         if len(rows):
             live = np.flatnonzero(keep[cols_of])
-            h = reconstructability(pts[rows], nrm[rows], pos[cols_of[live]], vis[rows][:, live], dmax, h_cap=h_t)
-            if (h < h_t).any():
+            h = reconstructability(pts[rows], nrm[rows], pos[cols_of[live]], vis[rows][:, live], dmax[rows],
+                                   h_cap=cap)
+            if (np.minimum(h, cap) < h0[rows] - _H_EPS).any():
                 keep[idx] = True
                 return False
         return True

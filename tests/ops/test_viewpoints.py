@@ -12,7 +12,7 @@ import trimesh
 from semplan_ops.viewpoints.camera import footprint_m
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, visibility
-from semplan_ops.viewpoints.coverage import surface_reconstructability
+from semplan_ops.viewpoints.coverage import polygon_samples, surface_reconstructability
 from semplan_ops.viewpoints.strips import (VIEW_COLUMNS, class_viewpoints, line_strip, merge_viewpoints,
                                     point_candidates, prune_redundant_strips, select_point_views, strip_spacings,
                                     surface_strips)
@@ -269,6 +269,15 @@ def test_small_patch_gets_one_centred_view():
     assert res["n_strips"] == 2 and len(res["samples"]) == 2 * math.ceil(30 / (0.35 * GSD15 * 3956))
 
 
+def building_samples(targets, spacing=math.sqrt(2.0)):
+    """Grid samples (S, 3) and normals (S, 3) of the building surface targets a view can face (not the underside)."""
+    surf = targets[(targets["kind"] == "surface") & (targets["class"] == "building") & (targets["nz"] > -0.5)]
+    pts = [polygon_samples(shapely.from_wkb(g), (x, y, z), spacing) for g, x, y, z in
+           surf[["geometry", "nx", "ny", "nz"]].itertuples(index=False)]
+    nrm = [np.tile([x, y, z], (len(p), 1)) for p, (x, y, z) in zip(pts, surf[["nx", "ny", "nz"]].to_numpy())]
+    return np.vstack(pts), np.vstack(nrm)
+
+
 def test_prune_removes_redundant_strips_and_keeps_coverage():
     targets, rc = box_site()
     params = ViewpointParams()
@@ -282,7 +291,7 @@ def test_prune_removes_redundant_strips_and_keeps_coverage():
     views = pd.concat([single, twin, ground], ignore_index=True)
     views["safety_status"] = "unchanged"
     views.loc[views.index[:3], "safety_status"] = "dropped"
-    out = prune_redundant_strips(views, targets, rc, params, CAM, samples_per_m2=0.5)
+    out = prune_redundant_strips(views, *building_samples(targets), rc, params, CAM)
     bld = targets[targets["class"] == "building"]
     before = surface_reconstructability(views[views["safety_status"] != "dropped"], bld, rc, params, CAM, 0.5)
     after = surface_reconstructability(out[out["safety_status"] != "dropped"], bld, rc, params, CAM, 0.5)
@@ -305,7 +314,7 @@ def test_prune_keeps_every_view_a_sample_needs():
     targets = pd.DataFrame([dict(target_id=0, kind="surface", geometry=shapely.to_wkb(wall), nx=0.0, ny=-1.0, nz=0.0,
                                  area_m2=300.0, length_m=0.0, building_id=0, **{"class": "building"})])
     views = class_viewpoints(targets, "building", ViewpointParams(), CAM)
-    out = prune_redundant_strips(views, targets, None, ViewpointParams(), CAM, samples_per_m2=0.5)
+    out = prune_redundant_strips(views, *building_samples(targets), None, ViewpointParams(), CAM)
     before = surface_reconstructability(views, targets, None, ViewpointParams(), CAM, 0.5)["building"]
     after = surface_reconstructability(out, targets, None, ViewpointParams(), CAM, 0.5)["building"]
     assert after["fraction_h_ok"] == before["fraction_h_ok"] == 1.0
