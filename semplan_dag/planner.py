@@ -133,11 +133,20 @@ def next_wave(graph, pending: dict[dg.AssetKey, Pending]) -> list[dg.AssetKey]:
     A stale asset that is stale only because pending parents will change waits: once they have run,
     their new data versions decide whether it is still stale (identical output leaves it fresh). One
     stale for a reason of its own (its parameters, code, a parent already re-run) runs now, together
-    with its pending ancestors; so does a missing one. Whatever depends on a waiting asset waits too.
+    with its pending ancestors; so does a missing one. Whatever depends on a waiting asset waits too, and
+    so does an asset reached from a running ancestor through one that is not running.
     """
     waiting = {k for k, p in pending.items()
                if p.status == StaleStatus.STALE and not p.own and p.parents & pending.keys()}
-    return [k for k in pending if k not in waiting and not graph.get_ancestor_asset_keys(k) & waiting]
+    ready = [k for k in pending if k not in waiting and not graph.get_ancestor_asset_keys(k) & waiting]
+    # an asset runs with an ancestor only when every asset between them runs too: a fresh asset between
+    # them (safe_viewpoints between viewpoints and sky_view_ratios) turns stale once the ancestor re-runs
+    wave: list[dg.AssetKey] = []
+    for key in ready:
+        ancestors = graph.get_ancestor_asset_keys(key)
+        if descendants(graph, ancestors & set(wave)) & ancestors <= set(wave):
+            wave.append(key)
+    return wave
 
 
 def descendants(graph, keys) -> set[dg.AssetKey]:
