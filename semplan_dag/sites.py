@@ -18,7 +18,7 @@ import dagster as dg
 
 from semplan_ops.core.errors import ParameterError
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.core.params import SECTIONS, MissionParams, PlanParams, ViewpointParams, values_fingerprint
+from semplan_ops.core.params import SECTIONS, MissionParams, PlanParams, ReportParams, ViewpointParams, values_fingerprint
 
 MESH_SUFFIXES = (".ply", ".obj", ".off", ".glb", ".gltf")
 SITE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -155,10 +155,12 @@ def mesh_version(mesh: Path) -> str:
 
 def param_source_names() -> list[str]:
     """Names of the parameter source assets: one per section, plus one per class for [viewpoints] and
-    one for the [mission] keys the energy model reads (`MissionParams.energy_keys`)."""
+    one for the [mission] keys the energy model reads (`MissionParams.energy_keys`) and one for the [report]
+    keys the evaluation samples read (`ReportParams.sample_keys`, read by the coverage closure too)."""
     names = [f"{section}_params" for section in SECTIONS]
     names += [f"viewpoints_{cls}_params" for cls in PHOTO_CLASSES]
     names.append("mission_settle_params")
+    names.append("report_samples_params")
     return names
 
 
@@ -166,7 +168,8 @@ def param_versions(params_file: Path) -> dict[str, str]:
     """Data version of each parameter source for one site.toml: `values_fingerprint` of the section's
     effective values (defaults filled in); [viewpoints] is split into each class's own keys
     (`ViewpointParams.class_keys`, one source per class) and the rest, [mission] into
-    `MissionParams.energy_keys` (mission_settle_params) and the rest.
+    `MissionParams.energy_keys` (mission_settle_params) and the rest, [report] into `ReportParams.sample_keys`
+    (report_samples_params) and the rest.
 
     An invalid file versions every source by its raw bytes, so the next run re-executes and reports
     the error instead of silently using defaults.
@@ -186,6 +189,9 @@ def param_versions(params_file: Path) -> dict[str, str]:
         if section == "mission":
             versions["mission_settle_params"] = values_fingerprint(
                 {k: values.pop(k) for k in MissionParams.energy_keys})
+        if section == "report":
+            versions["report_samples_params"] = values_fingerprint(
+                {k: values.pop(k) for k in ReportParams.sample_keys})
         versions[f"{section}_params"] = values_fingerprint(values)
     return versions
 

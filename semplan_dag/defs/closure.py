@@ -8,20 +8,22 @@ from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shel
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.safety.shell import ShellCollider
-from semplan_ops.viewpoints.closure import close_coverage, closure_lines
+from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_building_samples
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
 
-@site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview"),
+@site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview", "report_samples"),
             ops=("viewpoints.closure", "viewpoints.reconstructability", "viewpoints.strips", "safety.shell",
-                 "safety.skyview"),
+                 "safety.skyview", "evaluation.samples"),
             description="The final views: the safe, sky-checked views plus views added around the patches "
                         "they leave below the H threshold (each through the shell, sight-line, gimbal and "
-                        "sky-view tests); tables `views` and `patches` (what stayed open and why).")
+                        "sky-view tests); tables `views` and `patches` (what stayed open and why). Holes "
+                        "are sought on the targets and on the evaluator's samples of the building faces (by "
+                        "the planner's own segmentation).")
 def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
                      photo_targets: pd.DataFrame, proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
-                     building_polygons: pd.DataFrame) -> dg.Output[ArrayBundle]:
+                     building_polygons: pd.DataFrame, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     heights = {int(b): (float(lo), float(hi)) for b, lo, hi in
@@ -36,7 +38,8 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     views, patches, summary = close_coverage(
         views, photo_targets, raycaster,
         ShellCollider(bundle_to_shell(dsm_shell)), heights, params.closure, params.viewpoints, params.camera,
-        params.safety, params.skyview)
+        params.safety, params.skyview,
+        mesh_building_samples(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], params.report.samples_per_m2))
     lines = closure_lines(summary, patches, mesh.origin)
     for line in lines:
         context.log.info(line)
@@ -45,6 +48,8 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     return versioned(bundle, views=len(views), **pruned, views_added=dg.MetadataValue.json(summary["views_added"]),
                      coverage_before=dg.MetadataValue.json(summary["coverage_before"]),
                      coverage_after=dg.MetadataValue.json(summary["coverage_after"]),
+                     mesh_coverage_before=dg.MetadataValue.json(summary["mesh_coverage_before"]),
+                     mesh_coverage_after=dg.MetadataValue.json(summary["mesh_coverage_after"]),
                      under_target=dg.MetadataValue.json(summary["groups_under_target"]),
                      open_patches=summary["open_patches"], seconds=float(summary["seconds"]),
                      patches=table_preview(patches[patches["status"] == "open"], 10))

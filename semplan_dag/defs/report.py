@@ -28,9 +28,9 @@ from semplan_ops.safety.shell import ShellCollider
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
 #: Parameter groups the evaluation of a set of views reads.
-EVALUATION_PARAMS = ("report", "viewpoints", "camera")
+EVALUATION_PARAMS = ("report", "report_samples", "viewpoints", "camera")
 #: Parameter groups a baseline's views read: never [route], so a route change keeps them.
-BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report")
+BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report", "report_samples")
 #: The baselines are flown with the paper's vehicle and route settings, whatever the site's [route] says.
 BASELINE_ROUTE = RouteParams()
 
@@ -118,7 +118,7 @@ baseline_assets = [
 ]
 
 
-@site_asset(group="report", params=("report",), ops=("evaluation.report",),
+@site_asset(group="report", params=("report", "report_samples"), ops=("evaluation.report",),
             description="The mesh as the report draws it: a copy decimated by class (about "
                         f"{SCENE_MAX_FACES:,} faces) for the 3D view and the top-view class map, by the "
                         "evaluation labels. Made once per mesh and labels: a route or mission change "
@@ -166,7 +166,7 @@ def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     return seconds
 
 
-@site_asset(group="report", params=("report", "route", "site", "viewpoints", "checks"),
+@site_asset(group="report", params=("report", "report_samples", "route", "site", "viewpoints", "checks"),
             ops=("evaluation.evaluate", "evaluation.report", "evaluation.report_html", "evaluation.report_template",
                  "evaluation.completeness"),
             ins={**{f"baseline_{k}_coverage": dg.AssetIn() for k in BASELINE_KINDS},

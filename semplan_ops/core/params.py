@@ -466,6 +466,9 @@ class ReportParams(ParamGroup):
     """`[report]`: evaluation, baselines and asset-check thresholds."""
 
     section: ClassVar[str] = "report"
+    #: keys of the evaluation samples: a source of their own, so the coverage closure that closes holes on
+    #: the same samples does not re-run on the other [report] keys
+    sample_keys: ClassVar[tuple[str, ...]] = ("samples_per_m2",)
     building_coverage_min: float = _p(0.95, 0.0, 1.0)
     samples_per_m2: float = _p(1.0, 0.0, lo_open=True)
     oblique_altitude_m: float = _p(50.0, 0.0, lo_open=True)
@@ -492,6 +495,10 @@ class ClosureParams(ParamGroup):
     ground_target: float = _p(0.85, 0.0, 1.0)
     vegetation_target: float = _p(0.0, 0.0, 1.0, doc="canopies are rough; off by default")
     water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
+    # the report scores building coverage on the mesh's building faces, not on the targets (a model face
+    # inside the proxy, a wall foot the model cuts off): closure closes those samples too (issue 16: the
+    # plan's building coverage at or above the geometry-only baseline's, ~0.99 on the demo)
+    mesh_building_target: float = _p(0.99, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the building-labelled mesh faces")
     samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the building target samples; other classes / multiplier^2")
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")

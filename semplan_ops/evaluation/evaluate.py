@@ -17,46 +17,18 @@ import open3d as o3d
 import pandas as pd
 
 from semplan_ops.viewpoints.camera import gsd_from_distance
-from semplan_ops.core.geometry import face_areas, face_cross
+from semplan_ops.core.geometry import face_areas
 from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
+from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.route.sorties import home_legs, leg_starts
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 
 #: Spacing (m) of the clearance samples along route legs.
 LEG_SAMPLE_STEP_M = 0.5
-#: Fixed seed of the evaluation samples (same samples for every plan on one mesh).
-SAMPLE_SEED = 0
 #: open3d distance queries per call.
 _DIST_CHUNK = 1_000_000
-
-
-def surface_samples(vertices, faces, samples_per_m2: float = 1.0, seed: int = SAMPLE_SEED):
-    """Stratified area-proportional samples of a triangle mesh.
-
-    vertices (V, 3) m, faces (F, 3) int. Returns (points (S, 3), normals (S, 3) unit face normals,
-    face (S,) int64 index of the sampled face); face f gets floor(A_f samples_per_m2 + u_f) samples.
-    """
-    if not samples_per_m2 > 0:
-        raise InputError(f"samples_per_m2 = {samples_per_m2!r}: must be > 0 ([report] samples_per_m2)")
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    tri = vertices[faces]
-    cross = face_cross(vertices, faces)
-    area2 = np.linalg.norm(cross, axis=1)
-    rng = np.random.default_rng(seed)
-    count = np.floor(0.5 * area2 * samples_per_m2 + rng.random(len(faces))).astype(np.int64)
-    count[area2 <= 1e-12] = 0
-    face = np.repeat(np.arange(len(faces)), count)
-    r1, r2 = rng.random(len(face)), rng.random(len(face))
-    # Uniform in a triangle: sqrt on the first coordinate.
-    s1 = np.sqrt(r1)
-    w0, w1, w2 = 1.0 - s1, s1 * (1.0 - r2), s1 * r2
-    t = tri[face]
-    points = w0[:, None] * t[:, 0] + w1[:, None] * t[:, 1] + w2[:, None] * t[:, 2]
-    normals = cross[face] / area2[face, None]
-    return points, normals, face
 
 
 def class_distance_any(params: ViewpointParams, cls: str) -> float:
@@ -157,8 +129,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
         raise InputError(f"views: missing columns {missing}; expected the internal viewpoint table")
     rc = raycaster if raycaster is not None else MeshRaycaster(vertices, faces)
     pts, nrm, face = samples if samples is not None else surface_samples(vertices, faces, report.samples_per_m2)
-    sample_cls = np.array([CLASS_NAMES.get(int(c), "unclassified") for c in range(max(CLASS_NAMES) + 1)],
-                          dtype=object)[np.clip(labels[face], 0, max(CLASS_NAMES))]
+    sample_cls = sample_classes(labels, face)
     classes = [c for c in (*PHOTO_CLASSES, "unclassified") if np.any(sample_cls == c)]
     dist_of = {c: class_distance_any(params, c) for c in classes}
     d_max = params.d_max_factor * np.array([dist_of[c] for c in sample_cls]) if len(pts) else np.zeros(0)

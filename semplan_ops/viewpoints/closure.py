@@ -2,8 +2,10 @@
 
 The planner is otherwise open-loop: views dropped or pushed away by the safety shell (§3.5.1) and the
 sky-view raise (§3.5.2) are never replaced. This stage scores the FINAL, safe views on grid samples of
-every class's surface targets (reconstructability H of Smith et al., `reconstructability`), finds the
-holes (H < H_T), clusters them into patches, and adds views:
+every class's surface targets (reconstructability H of Smith et al., `reconstructability`) and, as one
+more group, on the evaluator's area samples of the building-labelled mesh faces (`mesh_building_samples`:
+what the report's building coverage is measured on; a model face set back or a wall foot the model cuts
+off is a hole there only), finds the holes (H < H_T), clusters them into patches, and adds views:
 
 - candidates around each patch's mean normal n, aimed at the patch centre c, along n turned by
   `turn_steps_deg` in azimuth and tilted by `tilt_steps_deg` in elevation (up to 75 deg: from above,
@@ -47,6 +49,7 @@ from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import (CameraParams, ClosureParams, SafetyParams, SkyViewParams,
                                      ViewpointParams)
 from semplan_ops.core.errors import InputError
+from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
@@ -99,6 +102,16 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
                 "building_id": np.zeros(0, np.int64), "target_id": np.zeros(0, np.int64), "area_m2": np.zeros(0)}
     return {k: np.concatenate(v) if k in ("cls", "building_id", "target_id", "area_m2") else np.vstack(v)
             for k, v in out.items()}
+
+
+def mesh_building_samples(vertices, faces, face_labels, samples_per_m2: float) -> dict:
+    """The evaluator's samples of the building-labelled mesh faces (`evaluation.samples.surface_samples`
+    at samples_per_m2 = [report] samples_per_m2, classes by `sample_classes`): what the report's building
+    coverage is measured on. vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,) planner codes.
+    Returns dict points (M, 3), normals (M, 3) unit, area_m2 (M,) (1 / samples_per_m2 each)."""
+    pts, nrm, face = surface_samples(vertices, faces, samples_per_m2)
+    keep = sample_classes(face_labels, face) == "building"
+    return {"points": pts[keep], "normals": nrm[keep], "area_m2": np.full(int(keep.sum()), 1.0 / samples_per_m2)}
 
 
 def hole_patches(points: np.ndarray, normals: np.ndarray, group: np.ndarray, link_m: float,
@@ -220,14 +233,17 @@ def _coverage(ok: np.ndarray, keys: list, group: np.ndarray) -> dict:
 def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster, collider: ShellCollider,
                    building_heights: dict, params: ClosureParams = ClosureParams(),
                    viewpoints: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
-                   safety: SafetyParams = SafetyParams(), skyview: SkyViewParams = SkyViewParams()
-                   ) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
+                   safety: SafetyParams = SafetyParams(), skyview: SkyViewParams = SkyViewParams(),
+                   mesh_samples: dict | None = None) -> tuple[pd.DataFrame, pd.DataFrame, dict]:
     """Add views that close the coverage holes of the final views (see the module docstring).
 
     views: final safe views (sky_view_ratios table; dropped rows are ignored); targets: photo_targets
     (classes with a target of 0 are neither scored nor closed);
     raycaster: `MeshRaycaster` of the proxy; collider: `ShellCollider` of the DSM shell;
-    building_heights: building_id -> (base_z, top_z) m (for the sky-view test of low building views).
+    building_heights: building_id -> (base_z, top_z) m (for the sky-view test of low building views);
+    mesh_samples: `mesh_building_samples` (the evaluator's building samples), one more group with the target
+    params.mesh_building_target (None or a target of 0: not scored); each takes the building_id of the
+    nearest building target sample.
 
     Returns (final views, patches, summary). final views: the kept input rows (all columns) plus the added
     rows (capture "stop", strip_id -1, kind "surface", safety_status "unchanged", aimed at their patch
@@ -237,6 +253,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     Target samples under the shell (2 cells out along their normal) are left out (n_buried_samples); the
     others move along their normal onto the first proxy surface within 2 cells in front of or behind them.
     summary: n_samples, n_buried_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
+    mesh_coverage_before / mesh_coverage_after {"building": fraction} (with mesh_samples),
     building_coverage_before / building_coverage_after {building_id: fraction}, targets {class: target},
     groups_under_target [names], open_patches n, seconds.
     """
@@ -261,6 +278,19 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         hit = raycaster.first_hit_distance(s["points"] + snap_m * s["normals"], -s["normals"])
         snap = hit <= 2.0 * snap_m
         s["points"][snap] += (snap_m - hit[snap])[:, None] * s["normals"][snap]
+    on_mesh = np.zeros(len(s["points"]), dtype=bool)
+    if mesh_samples is not None and len(mesh_samples["points"]) and params.mesh_building_target > 0:
+        m = len(mesh_samples["points"])
+        is_b = s["cls"] == "building"
+        mbid = (s["building_id"][is_b][cKDTree(s["points"][is_b]).query(mesh_samples["points"])[1]]
+                if is_b.any() else np.full(m, -1, dtype=np.int64))
+        s = {"points": np.vstack([s["points"], mesh_samples["points"]]),
+             "normals": np.vstack([s["normals"], mesh_samples["normals"]]),
+             "cls": np.concatenate([s["cls"], np.full(m, "building", dtype=object)]),
+             "building_id": np.concatenate([s["building_id"], mbid]),
+             "target_id": np.concatenate([s["target_id"], np.full(m, -1, dtype=np.int64)]),
+             "area_m2": np.concatenate([s["area_m2"], mesh_samples["area_m2"]])}
+        on_mesh = np.concatenate([on_mesh, np.ones(m, dtype=bool)])
     pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
     h_t = viewpoints.h_threshold
     dist_of = {c: viewpoints.class_distance(c) for c in PHOTO_CLASSES}
@@ -269,11 +299,12 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     vis0 = visibility(pts, nrm, pos0, kept["pitch_deg"].to_numpy(np.float64), kept["yaw_deg"].to_numpy(np.float64),
                       raycaster, camera, d_max if len(pts) else 1.0, viewpoints.ray_offset_m)
     h = reconstructability(pts, nrm, pos0, vis0, d_max, h_cap=h_t) if len(pts) else np.zeros(0)
-    # groups: each building, each other class
-    keys = sorted({(c, int(b)) for c, b in zip(cls, bid)}, key=lambda k: (PHOTO_CLASSES.index(k[0]), k[1]))
+    # groups: each building, each other class, and the mesh's building samples (key building_id -2)
+    gkey = np.where(on_mesh, -2, bid)
+    keys = sorted({(c, int(b)) for c, b in zip(cls, gkey)}, key=lambda k: (PHOTO_CLASSES.index(k[0]), k[1]))
     gid = {k: i for i, k in enumerate(keys)}
-    group = np.array([gid[(c, int(b))] for c, b in zip(cls, bid)], dtype=np.int64)
-    target = np.array([params.target(c) for c, _ in keys])
+    group = np.array([gid[(c, int(b))] for c, b in zip(cls, gkey)], dtype=np.int64)
+    target = np.array([params.mesh_building_target if b == -2 else params.target(c) for c, b in keys])
     n_in = np.bincount(group, minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
     ok_before = h >= h_t
     n_ok = np.bincount(group[ok_before], minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
@@ -381,17 +412,22 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                                 "hole_area_m2": hole_area, "open_area_m2": open_area,
                                 "views_added": added.astype(np.int64),
                                 "status": np.where(still, "open", "closed").astype(object), "reason": reason})
-    names = [c if b < 0 else f"building {b}" for c, b in keys]
+    names = [c if b == -1 else "building (mesh)" if b == -2 else f"building {b}" for c, b in keys]
     before, after = _coverage(ok_before, names, group), _coverage(ok_after, names, group)
-    per_class = {c: (float(np.mean(ok_before[cls == c])), float(np.mean(ok_after[cls == c])))
-                 for c in PHOTO_CLASSES if np.any(cls == c)}
-    summary = {"n_samples": int(len(pts)), "n_buried_samples": int(buried.sum()), "n_views_in": int(len(kept)),
+    per_class = {c: (float(np.mean(ok_before[(cls == c) & ~on_mesh])), float(np.mean(ok_after[(cls == c) & ~on_mesh])))
+                 for c in PHOTO_CLASSES if np.any((cls == c) & ~on_mesh)}
+    summary = {"n_samples": int((~on_mesh).sum()), "n_mesh_samples": int(on_mesh.sum()),
+               "n_buried_samples": int(buried.sum()), "n_views_in": int(len(kept)),
                "views_added": {c: int(np.sum(pcls[cpatch[chosen]] == c)) if len(chosen) else 0 for c in per_class},
                "coverage_before": {c: v[0] for c, v in per_class.items()},
                "coverage_after": {c: v[1] for c, v in per_class.items()},
-               "building_coverage_before": {int(b): before[n] for (c, b), n in zip(keys, names) if c == "building"},
-               "building_coverage_after": {int(b): after[n] for (c, b), n in zip(keys, names) if c == "building"},
-               "targets": {c: params.target(c) for c in per_class},
+               "mesh_coverage_before": {"building": before[n] for (c, b), n in zip(keys, names) if b == -2},
+               "mesh_coverage_after": {"building": after[n] for (c, b), n in zip(keys, names) if b == -2},
+               "building_coverage_before": {int(b): before[n] for (c, b), n in zip(keys, names)
+                                            if c == "building" and b != -2},
+               "building_coverage_after": {int(b): after[n] for (c, b), n in zip(keys, names)
+                                           if c == "building" and b != -2},
+               "targets": {c: params.target(c) for c in per_class}, "mesh_target": params.mesh_building_target,
                "groups_under_target": [n for n, g in zip(names, range(len(keys))) if need[g] and target[g] > 0],
                "open_patches": int((patches["status"] == "open").sum()),
                "seconds": time.perf_counter() - t0}
@@ -533,6 +569,9 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
     for c in summary.get("coverage_after", {}):
         lines.append(f"coverage closure {c}: {summary['coverage_before'][c]:.3f} -> {summary['coverage_after'][c]:.3f} "
                      f"(target {summary['targets'][c]:.2f}), +{summary['views_added'].get(c, 0)} views")
+    for c, v in summary.get("mesh_coverage_after", {}).items():
+        lines.append(f"coverage closure {c} (mesh faces, as the report scores it): "
+                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_target']:.2f})")
     under = summary.get("groups_under_target", [])
     if under:
         lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")

@@ -21,7 +21,8 @@ EXPECTED_EDGES = {
     "viewpoints": {"viewpoints_building", "viewpoints_ground", "viewpoints_vegetation", "viewpoints_water"},
     "safe_viewpoints": {"viewpoints", "dsm_shell", "safety_params"},
     "sky_view_ratios": {"safe_viewpoints", "proxy_mesh", "skyview_params"},
-    "coverage_closure": {"sky_view_ratios", "photo_targets", "proxy_mesh", "dsm_shell", "closure_params"},
+    "coverage_closure": {"sky_view_ratios", "photo_targets", "proxy_mesh", "dsm_shell", "closure_params",
+                         "segmented_mesh", "report_samples_params"},
     "energy_graph": {"coverage_closure", "dsm_shell", "route_params"},
     "aco_route": {"energy_graph", "route_params"},
 }

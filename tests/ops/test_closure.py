@@ -20,7 +20,9 @@ from semplan_ops.targets.decomposition import photo_targets
 from semplan_ops.targets.outlines import _empty_table
 from semplan_ops.targets.polyfit import building_summary, buildings_line, model_edges_closed, reconstruct_buildings
 from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
-from semplan_ops.viewpoints.closure import OPEN_REASONS, candidate_views, close_coverage, closure_lines
+from semplan_ops.evaluation.evaluate import evaluate_views
+from semplan_ops.viewpoints.closure import (OPEN_REASONS, candidate_views, close_coverage, closure_lines,
+                                          mesh_building_samples)
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
@@ -226,3 +228,41 @@ def test_a_canyon_foot_the_gimbal_cannot_reach_stays_open_and_is_named():
     assert s["building_coverage_after"][0] < P.closure.building_target and s["groups_under_target"] == ["building 0"]
     lines = closure_lines(s, patches, (500.0, 0.0, 0.0))
     assert any(line.startswith("open patch") and "(building 0" in line and " at 49" in line for line in lines)
+
+
+def _roof_target(half_x: float, half_y: float, top: float) -> pd.DataFrame:
+    """photo_targets table of one flat roof |x| <= half_x, |y| <= half_y at z = top, facing up."""
+    g = shapely.Polygon([(-half_x, -half_y, top), (half_x, -half_y, top), (half_x, half_y, top), (-half_x, half_y, top)])
+    return pd.DataFrame({"target_id": [0], "kind": ["surface"], "class": ["building"], "geometry": [shapely.to_wkb(g)],
+                         "nx": [0.0], "ny": [0.0], "nz": [1.0], "area_m2": [4 * half_x * half_y], "length_m": [np.nan],
+                         "building_id": [0], "source_id": [0]})
+
+
+def test_closure_closes_the_building_faces_the_evaluator_scores_not_only_the_targets():
+    # the model has the roof only (a model that misses the walls): closing the targets leaves the walls
+    # of the mesh unseen, which is where the report measures building coverage
+    block = (lambda x, y: (np.abs(x) <= 10) & (np.abs(y) <= 6), flat(10.0))
+    v, f, lab = draped_scene(60.0, [block])
+    # the draped walls are wound inwards: face them out, as a photographed facade is
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    inward = (np.abs(n[:, 2]) < 1e-9) & (np.einsum("ij,ij->i", n[:, :2], v[f].mean(axis=1)[:, :2]) < 0)
+    f[inward] = f[inward][:, ::-1]
+    col = ShellCollider(build_dsm_shell(v, f, P.safety.cell_size_m))
+    rc = MeshRaycaster(v, f)
+    roof = _roof_target(10.0, 6.0, 10.0)
+    mesh = mesh_building_samples(v, f, lab, P.report.samples_per_m2)
+    params = replace(P.closure, mesh_building_target=0.9)
+    only_targets, _, s0 = close_coverage(_no_views(), roof, rc, col, {0: (0.0, 10.0)}, params, P.viewpoints,
+                                         P.camera, P.safety, P.skyview)
+    final, patches, s = close_coverage(_no_views(), roof, rc, col, {0: (0.0, 10.0)}, params, P.viewpoints,
+                                       P.camera, P.safety, P.skyview, mesh)
+    assert s0["mesh_coverage_after"] == {} and s["mesh_coverage_before"] == {"building": 0.0}
+    assert s["mesh_coverage_after"]["building"] >= 0.9 and s["building_coverage_after"][0] >= params.building_target
+    assert len(final) > len(only_targets) and s["n_mesh_samples"] == len(mesh["points"])
+    assert set(s["building_coverage_after"]) == {0} and (patches["building_id"] == 0).all()
+    # the closure's figure is the evaluator's: same samples, same classes, same H
+    scored = evaluate_views(v, f, lab, final, P.viewpoints, P.camera, P.report, raycaster=rc)
+    assert scored["coverage_by_class"]["building"] == pytest.approx(s["mesh_coverage_after"]["building"], abs=1e-12)
+    walls = final[(final["closure_patch"] >= 0) & (final["pitch_deg"] > -60.0)]
+    assert len(walls) >= 4
+    assert any("mesh faces" in line for line in closure_lines(s, patches))
