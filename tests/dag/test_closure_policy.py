@@ -23,9 +23,10 @@ def test_shortfall_writes_the_mission_and_names_it_unless_required(tmp_path, iso
                                                                     make_site, set_key, test_model):
     instance, _ = isolated_state
     sites_dir = tmp_path / "sites"
-    # every building to full coverage: more than the shell lets the closure reach
+    # every building to full coverage: more than the shell lets the closure reach (closing the mesh's
+    # building faces as well adds the views that reach this site's last target patch: off here)
     make_site(sites_dir, "gap", 51, small_site_params,
-              "[closure]\nbuilding_target = 1.0\n[report]\nbuilding_coverage_min = 1.0")
+              "[closure]\nbuilding_target = 1.0\nmesh_building_target = 0.0\n[report]\nbuilding_coverage_min = 1.0")
     artifacts = tmp_path / "artifacts"
     defs = build_definitions(str(sites_dir), str(artifacts), model=test_model)
     site = discover_sites(sites_dir)["gap"]
