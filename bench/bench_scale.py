@@ -74,28 +74,25 @@ def profiled_plan(profile: Path, argv: list[str]) -> int:
     done.set()
     sampler.join()
     import dagster as dg
-    from dagster._core.events import DagsterEventType
+    from semplan_dag.planner import StepClock
 
     instance = dg.DagsterInstance.get()
     steps, inside = [], []
     for record in instance.get_run_records(dg.RunsFilter(tags={"semplan/pid": str(os.getpid())})):
         if record.create_timestamp.timestamp() < t0:
             continue
-        started = {}
+        clock = StepClock()
         for entry in instance.all_logs(record.dagster_run.run_id):
-            ev = entry.dagster_event
-            if ev is None:
+            step = clock.feed(entry)
+            if step is None:
                 continue
-            if ev.event_type == DagsterEventType.STEP_START:
-                started[ev.step_key] = entry.timestamp
-            elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
-                a, b = started.get(ev.step_key, entry.timestamp), entry.timestamp
-                window = [m for t, m, _ in samples if a <= t <= b] or [0.0]
-                before = [(m, c) for t, m, c in samples if t <= a] or [(0.0, 0.0)]
-                after = [(m, c) for t, m, c in samples if t >= b] or [(0.0, 0.0)]
-                steps.append({"step": ev.step_key, "seconds": b - a, "cpu_s": after[0][1] - before[-1][1],
-                              "start_mb": before[-1][0], "peak_mb": max(window), "end_mb": after[0][0]})
-                inside.append((a, b))
+            key, a, b, _ = step
+            window = [m for t, m, _ in samples if a <= t <= b] or [0.0]
+            before = [(m, c) for t, m, c in samples if t <= a] or [(0.0, 0.0)]
+            after = [(m, c) for t, m, c in samples if t >= b] or [(0.0, 0.0)]
+            steps.append({"step": key, "seconds": b - a, "cpu_s": after[0][1] - before[-1][1],
+                          "start_mb": before[-1][0], "peak_mb": max(window), "end_mb": after[0][0]})
+            inside.append((a, b))
     outside = [m for t, m, _ in samples if not any(a <= t <= b for a, b in inside)] or [0.0]
     steps.append({"step": "(outside steps)", "seconds": samples[-1][0] - samples[0][0] - sum(s["seconds"] for s in steps),
                   "cpu_s": samples[-1][2] - samples[0][2] - sum(s["cpu_s"] for s in steps),

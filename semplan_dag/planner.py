@@ -189,6 +189,26 @@ def fail_orphaned_runs(instance: dg.DagsterInstance) -> list[str]:
     return failed
 
 
+class StepClock:
+    """Pairs the STEP_START and STEP_SUCCESS / STEP_FAILURE events of a run's steps, fed in order.
+    `feed(record)` -> (step_key, start, end, succeeded) with start / end timestamps in s when the record
+    ends a step, else None."""
+
+    def __init__(self) -> None:
+        self.started: dict[str, float] = {}
+
+    def feed(self, record) -> tuple[str, float, float, bool] | None:
+        ev = record.dagster_event
+        if ev is None:
+            return None
+        if ev.event_type == DagsterEventType.STEP_START:
+            self.started[ev.step_key] = record.timestamp
+        elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
+            return (ev.step_key, self.started.get(ev.step_key, record.timestamp), record.timestamp,
+                    ev.event_type == DagsterEventType.STEP_SUCCESS)
+        return None
+
+
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
               until: Sequence[str] | None = None, changed: set[str] | None = None) -> PlanRun:
@@ -270,21 +290,18 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
     job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys),
                                                                   asset_check_selection=checks)
     run_id = str(uuid.uuid4())
-    started: dict[str, float] = {}
+    clock = StepClock()
 
     def on_event(record) -> None:
         """Called by the instance for each event it stores for this run: one progress line per finished step."""
-        ev = record.dagster_event
-        if ev is None:
+        step = clock.feed(record)
+        if step is None:
             return
-        if ev.event_type == DagsterEventType.STEP_START:
-            started[ev.step_key] = record.timestamp
-        elif ev.event_type in (DagsterEventType.STEP_SUCCESS, DagsterEventType.STEP_FAILURE):
-            seconds = record.timestamp - started.get(ev.step_key, record.timestamp)
-            run.stage_seconds[ev.step_key] = seconds
-            release_free_heap()
-            if progress:
-                progress(ev.step_key, seconds, "ok" if ev.event_type == DagsterEventType.STEP_SUCCESS else "FAILED")
+        key, start, end, ok = step
+        run.stage_seconds[key] = end - start
+        release_free_heap()
+        if progress:
+            progress(key, end - start, "ok" if ok else "FAILED")
 
     instance.add_event_listener(run_id, on_event)
     with _partitions_read_once(instance):
