@@ -26,11 +26,14 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_c
     home = check_home(home_point(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], collider.shell,
                                  params.site.takeoff, mesh.origin), collider)
     model = EnergyModel.from_params(params.route, params.mission)
-    graph = build_energy_graph(coverage_closure.tables["views"], collider, params.safety.d_safe, model, home, params.camera)
-    finite = np.isfinite(graph.cost)
+    graph = build_energy_graph(coverage_closure.tables["views"], collider, params.safety.d_safe, model, home, params.camera,
+                               neighbours=params.route.graph_neighbours,
+                               dense_max_nodes=params.route.dense_graph_max_nodes)
+    finite = np.isfinite(graph.leg_cost if graph.is_sparse else graph.cost)
     return versioned(ArrayBundle(arrays=graph.to_arrays()), nodes=int(graph.n_nodes), photos=int(graph.n_photos),
                      photos_on_move=int(graph.view_on_move.sum()), photo_stops=int(graph.n_stops),
-                     strips=len(graph.strip_ids), detoured_legs=int(graph.n_detours),
+                     strips=len(graph.strip_ids), detoured_legs=int(graph.n_detours), legs=int(graph.n_legs),
+                     sparse=bool(graph.is_sparse),
                      detours_around=int(graph.detour_around.sum()),
                      unreachable_legs=int((~finite).sum()), home=[float(v) for v in home])
 

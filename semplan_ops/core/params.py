@@ -416,6 +416,11 @@ class RouteParams(ParamGroup):
     aco_beta: float = _p(3.0, 0.0)
     aco_evaporation: float = _p(0.1, 0.0, 1.0, lo_open=True)
     candidate_list_size: int = _p(15, 2)
+    # Beyond the paper (issue 18, big sites): above this many graph nodes the energy graph keeps only each
+    # node's graph_neighbours nearest legs (plus strip and home legs) and costs any other leg on demand, so
+    # memory grows ~linearly with the views instead of with their square.
+    dense_graph_max_nodes: int = _p(1500, 3, doc="largest energy graph whose every leg is costed (n x n)")
+    graph_neighbours: int = _p(24, 2, doc="legs costed exactly per node of a larger (sparse) energy graph")
     seed: int = _p(0, 0)
 
     @property

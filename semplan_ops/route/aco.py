@@ -19,13 +19,16 @@ closed tours (see `EnergyGraph`); the returned energy is summed with the directe
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
 import numba
 import numpy as np
+from numba.extending import overload
 
-from semplan_ops.route.energy import EnergyGraph
+from semplan_ops.core.errors import InfeasiblePlanError
+from semplan_ops.route.energy import EnergyGraph, _demand_leg, _lookup
 from semplan_ops.core.params import RouteParams
 
 #: Probability that the MMAS converged colony rebuilds the best tour (Stuetzle & Hoos' p_best).
@@ -60,7 +63,7 @@ def tour_energy(graph: EnergyGraph, node_order) -> float:
     t = np.asarray(node_order, dtype=np.int64)
     a, b = t, np.roll(t, -1)
     forced = graph.node_partner[a] == b
-    e = graph.cost[a[~forced], b[~forced]].sum()
+    e = graph.leg_costs(a[~forced], b[~forced]).sum()
     sidx = np.searchsorted(graph.strip_ids, graph.node_strip[a[forced]])
     forward = graph.strip_nodes[sidx, 0] == a[forced]
     e += np.where(forward, graph.strip_cost[sidx, 0], graph.strip_cost[sidx, 1]).sum()
@@ -89,14 +92,50 @@ def _solver_matrix(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> np.ndar
     d = graph.symmetric_cost()
     if cluster_switch_j > 0:
         c = graph.node_cluster
-        switch = (c[:, None] != c[None, :]) & (c[:, None] != -1) & (c[None, :] != -1)
-        d = d + cluster_switch_j * switch
+        d = d + cluster_switch_j * _switches(c[:, None], c[None, :])
     a = graph.strip_nodes
     d[a[:, 0], a[:, 1]] = 0.0
     d[a[:, 1], a[:, 0]] = 0.0
     if not np.all(np.isfinite(d)):
         raise RuntimeError("energy graph has infinite legs: some viewpoint has no safe connection")
     return d
+
+
+@numba.vectorize(["boolean(int64, int64)"], cache=True)
+def _switches(ci, cj):
+    """The one cluster-switch rule: a leg between flight-order groups ci != cj, neither of them home (-1),
+    is charged cluster_switch_j by the solvers."""
+    return ci != cj and ci != -1 and cj != -1
+
+
+def _sparse_solver(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> tuple:
+    """The solvers' costs of a sparse graph as the tuple the numba kernels read (`_d`): per stored leg k
+    the symmetric cost (c_ij + c_ji) / 2 plus the cluster switch, 0 on forced strip edges; any other leg
+    on demand (`_demand_cost`, memoised in a hash table). Same rules as `_solver_matrix`."""
+    n = graph.n_nodes
+    ptr, to = graph.leg_ptr, graph.leg_to
+    src = np.repeat(np.arange(n, dtype=np.int64), np.diff(ptr))
+    rev = np.searchsorted(src * n + to, to * n + src)
+    sval = 0.5 * (graph.leg_cost + graph.leg_cost[rev])
+    if cluster_switch_j > 0:
+        sval = sval + cluster_switch_j * _switches(graph.node_cluster[src], graph.node_cluster[to])
+    sval[graph.node_partner[src] == to] = 0.0
+    if not np.all(np.isfinite(sval)):
+        raise RuntimeError("energy graph has infinite legs: some viewpoint has no safe connection")
+    size = 1 << int(np.clip(np.ceil(np.log2(64 * n)), 16, 22))
+    return (ptr, to, sval, graph.node_partner.astype(np.int64), graph.node_xyz, graph.node_cluster.astype(np.int64),
+            float(cluster_switch_j), *graph.demand_args(), np.full(size, -1, dtype=np.int64), np.zeros(size))
+
+
+def _sparse_candidates(sp: tuple, k: int) -> np.ndarray:
+    """(n, k') nearest stored legs of each node by solver cost, nearest first (k' = min(k, fewest stored
+    legs of a node))."""
+    ptr, to, sval = sp[0], sp[1], sp[2]
+    degree = np.diff(ptr)
+    k = int(min(k, degree.min()))
+    src = np.repeat(np.arange(len(degree)), degree)
+    order = np.lexsort((sval, src))
+    return np.ascontiguousarray(to[order][ptr[:-1, None] + np.arange(k)]).astype(np.int64)
 
 
 def _candidates(d: np.ndarray, k: int) -> np.ndarray:
@@ -110,14 +149,80 @@ def _candidates(d: np.ndarray, k: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------------
-# numba kernels
+# numba kernels. The local search and the final polish read costs through `_d`, so they work on a dense
+# (n, n) matrix (exactly as before) or on a sparse graph's tuple (`_sparse_solver`).
+
+_HASH_PROBES = 32
+
+
+@numba.njit(cache=True)
+def _demand_cost(sp, i, j):
+    """Solver cost of the on-demand leg i - j of a sparse graph (symmetric part + cluster switch),
+    memoised in the tuple's open-addressing table (a full probe run overwrites its last slot)."""
+    partner, xyz, cluster = sp[3], sp[4], sp[5]
+    keys, vals = sp[15], sp[16]
+    n = partner.shape[0]
+    key = min(i, j) * n + max(i, j)
+    mask = keys.shape[0] - 1
+    h = ((key ^ (key >> 17)) * 0x9E3779B1) & mask
+    slot = h
+    for r in range(_HASH_PROBES):
+        slot = (h + r) & mask
+        if keys[slot] == key:
+            return vals[slot]
+        if keys[slot] == -1:
+            break
+    e_ij, e_ji, _ = _demand_leg(xyz[i, 0], xyz[i, 1], xyz[i, 2], xyz[j, 0], xyz[j, 1], xyz[j, 2],
+                                sp[7], sp[8], sp[9], sp[10], sp[11], sp[12], sp[13], sp[14])
+    v = 0.5 * (e_ij + e_ji)
+    if _switches(cluster[i], cluster[j]):
+        v += sp[6]
+    keys[slot] = key
+    vals[slot] = v
+    return v
+
+
+@numba.njit(cache=True)
+def _sparse_cost(sp, i, j):
+    """Solver cost i - j of a sparse graph: 0 on the diagonal and forced strip edges, the stored leg's,
+    else on demand."""
+    if i == j or sp[3][i] == j:
+        return 0.0
+    k = _lookup(sp[0], sp[1], i, j)
+    if k >= 0:
+        return sp[2][k]
+    return _demand_cost(sp, i, j)
+
+
+def _d(dd, i, j):
+    """Solver cost i - j: dd[i, j] of a dense matrix, `_sparse_cost` of a sparse graph's tuple."""
+    return dd[i, j] if isinstance(dd, np.ndarray) else _sparse_cost(dd, i, j)
+
+
+def _is_dense(dd):
+    """True for a dense cost matrix (the kernels then recompute tour lengths exactly as before)."""
+    return isinstance(dd, np.ndarray)
+
+
+@overload(_d, jit_options={"cache": True})
+def _d_overload(dd, i, j):
+    if isinstance(dd, numba.types.Array):
+        return lambda dd, i, j: dd[i, j]
+    return lambda dd, i, j: _sparse_cost(dd, i, j)
+
+
+@overload(_is_dense, jit_options={"cache": True})
+def _is_dense_overload(dd):
+    dense = isinstance(dd, numba.types.Array)
+    return lambda dd: dense
+
 
 @numba.njit(cache=True)
 def _tour_length(d, t):
     s = 0.0
     n = t.shape[0]
     for i in range(n):
-        s += d[t[i], t[(i + 1) % n]]
+        s += _d(d, t[i], t[(i + 1) % n])
     return s
 
 
@@ -173,7 +278,8 @@ def _local_search(d, t, cand, partner, active):
     """2-opt + Or-opt (segments of 1-3 nodes, both orientations) in place, until no move improves
     around an active node. Never removes a forced edge (partner[a] == b). Don't-look bits drive the
     search: `active` (n,) bool marks the nodes to start from (all of them for a full local optimum;
-    an ant's tour only activates the ends of edges not in the best tour). Modifies `active`."""
+    an ant's tour only activates the ends of edges not in the best tour). Modifies `active`. Returns
+    the total gain (the tour got this much shorter). d: cost matrix or sparse tuple (`_d`)."""
     n = t.shape[0]
     pos = np.empty(n, dtype=np.int64)
     for k in range(n):
@@ -186,6 +292,7 @@ def _local_search(d, t, cand, partner, active):
             stack[top] = t[n - 1 - k]
             top += 1
     ncand = cand.shape[1]
+    total = 0.0
     while top > 0:
         top -= 1
         a = stack[top]
@@ -199,18 +306,19 @@ def _local_search(d, t, cand, partner, active):
             b = t[(ia + 1) % n] if direction == 0 else t[(ia - 1) % n]
             if partner[a] == b:
                 continue
-            dab = d[a, b]
+            dab = _d(d, a, b)
             for k in range(ncand):
                 c = cand[a, k]
-                g1 = dab - d[a, c]
+                g1 = dab - _d(d, a, c)
                 if g1 <= _EPS:
                     break
                 ic = pos[c]
                 e = t[(ic + 1) % n] if direction == 0 else t[(ic - 1) % n]
                 if c == b or e == a or partner[c] == e:
                     continue
-                gain = g1 + d[c, e] - d[b, e]
+                gain = g1 + _d(d, c, e) - _d(d, b, e)
                 if gain > _EPS:
+                    total += gain
                     if direction == 0:
                         _reverse(t, pos, (ia + 1) % n, ic)
                     else:
@@ -242,7 +350,7 @@ def _local_search(d, t, cand, partner, active):
                 q = t[(i + seg_len) % n]
                 if partner[p] == s1 or partner[s2] == q:
                     continue
-                g_rem = d[p, s1] + d[s2, q] - d[p, q]
+                g_rem = _d(d, p, s1) + _d(d, s2, q) - _d(d, p, q)
                 if g_rem <= _EPS:
                     continue
                 for end in range(2):
@@ -251,7 +359,7 @@ def _local_search(d, t, cand, partner, active):
                     x = s1 if end == 0 else s2
                     for k in range(ncand):
                         c = cand[x, k]
-                        if d[x, c] >= g_rem:
+                        if _d(d, x, c) >= g_rem:
                             break
                         off = (pos[c] - i) % n
                         if off < seg_len:
@@ -265,8 +373,9 @@ def _local_search(d, t, cand, partner, active):
                                 continue
                             # x sits next to c, the other segment end next to y.
                             other = s2 if x == s1 else s1
-                            added = d[c, x] + d[other, y] - d[c, y]
+                            added = _d(d, c, x) + _d(d, other, y) - _d(d, c, y)
                             if g_rem - added > _EPS:
+                                total += g_rem - added
                                 # after: c, x..other, y ; before: y, other..x, c
                                 rev = (x == s2) if after == 1 else (x == s1)
                                 _or_move(t, pos, i, seg_len, c, after == 1, rev)
@@ -279,6 +388,7 @@ def _local_search(d, t, cand, partner, active):
                                 break
                         if improved:
                             break
+    return total
 
 
 @numba.njit(cache=True)
@@ -368,10 +478,12 @@ def _changed_ends(t, succ, pred, active):
 def _kick_polish(d, t, cand, partner, kicks, max_seg):
     """Iterated local search on the tour t (in place): `kicks` segment-local double-bridge kicks (swap
     two adjacent runs of 1..max_seg nodes, never cutting a forced edge), each followed by the local
-    search from the six cut ends, kept when the tour gets shorter. Uses numba's seeded RNG."""
+    search from the six cut ends, kept when the tour gets shorter. Uses numba's seeded RNG. d: cost
+    matrix or sparse tuple (`_d`)."""
     n = t.shape[0]
     if n < 8:
         return
+    dense = _is_dense(d)
     best_len = _tour_length(d, t)
     trial = np.empty(n, dtype=np.int64)
     active = np.zeros(n, dtype=np.bool_)
@@ -399,8 +511,13 @@ def _kick_polish(d, t, cand, partner, kicks, max_seg):
         active[:] = False
         for x in (a, b1, b2, c1, c2, e):
             active[x] = True
-        _local_search(d, trial, cand, partner, active)
-        length = _tour_length(d, trial)
+        gain = _local_search(d, trial, cand, partner, active)
+        if dense:
+            length = _tour_length(d, trial)
+        else:
+            # A sparse graph's tour length is updated from the kick's three edges and the search's gain.
+            length = (best_len + _d(d, a, c1) + _d(d, c2, b1) + _d(d, b2, e) - _d(d, a, b1) - _d(d, b2, c1)
+                      - _d(d, c2, e) - gain)
         if length < best_len - _EPS:
             best_len = length
             t[:] = trial
@@ -489,6 +606,167 @@ def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed)
     return best, it
 
 
+@numba.njit(cache=True)
+def _cand_costs(sp, cand):
+    """(n, k) solver costs of the candidate edges of a sparse graph."""
+    out = np.empty(cand.shape)
+    for i in range(cand.shape[0]):
+        for k in range(cand.shape[1]):
+            out[i, k] = _sparse_cost(sp, i, cand[i, k])
+    return out
+
+
+@numba.njit(cache=True)
+def _construct_sparse(sp, cand_total, cand, partner, start, t, greedy):
+    """`_construct` on a sparse graph's tuple `sp`: the same choice among the candidates by weight
+    cand_total (n, k); with no unvisited candidate left, the unvisited node of the cheapest stored leg,
+    else the unvisited node of the cheapest straight leg (length x energy per metre + climb_n |dz| / 2
+    + cluster switch: a lower bound of its cost)."""
+    n = t.shape[0]
+    ptr, to, sval, xyz, cluster = sp[0], sp[1], sp[2], sp[4], sp[5]
+    per_m, climb_n = sp[13], sp[14]
+    left = np.arange(n)
+    where = np.arange(n)
+    ncand = cand.shape[1]
+    w = np.empty(ncand)
+    nxt = start
+    for step in range(n):
+        if step > 0:
+            cur = t[step - 1]
+            nxt = -1
+            p = partner[cur]
+            size = n - step
+            if p >= 0 and where[p] < size:
+                nxt = p
+            else:
+                acc = 0.0
+                for k in range(ncand):
+                    j = cand[cur, k]
+                    w[k] = cand_total[cur, k] if where[j] < size else 0.0
+                    acc += w[k]
+                if acc > 0.0 and greedy:
+                    for k in range(ncand):
+                        if w[k] > 0.0:
+                            nxt = cand[cur, k]
+                            break
+                elif acc > 0.0:
+                    r = np.random.random() * acc
+                    run = 0.0
+                    for k in range(ncand):
+                        run += w[k]
+                        if w[k] > 0.0 and run >= r:
+                            nxt = cand[cur, k]
+                            break
+                    if nxt < 0:
+                        for k in range(ncand - 1, -1, -1):
+                            if w[k] > 0.0:
+                                nxt = cand[cur, k]
+                                break
+                else:
+                    best = np.inf
+                    for k in range(ptr[cur], ptr[cur + 1]):
+                        j = to[k]
+                        if where[j] < size and sval[k] < best:
+                            best = sval[k]
+                            nxt = j
+                    if nxt < 0:
+                        for k in range(size):
+                            j = left[k]
+                            dx = xyz[j, 0] - xyz[cur, 0]
+                            dy = xyz[j, 1] - xyz[cur, 1]
+                            dz = xyz[j, 2] - xyz[cur, 2]
+                            e = math.sqrt(dx * dx + dy * dy + dz * dz) * per_m + 0.5 * climb_n * abs(dz)
+                            if _switches(cluster[cur], cluster[j]):
+                                e += sp[6]
+                            if e < best:
+                                best = e
+                                nxt = j
+        t[step] = nxt
+        last = n - step - 1
+        k = where[nxt]
+        other = left[last]
+        left[k], left[last] = other, nxt
+        where[other], where[nxt] = k, last
+
+
+@numba.njit(cache=True)
+def _deposit(tau, cand_total, eta, cand, a, b, amount, tau_max, alpha):
+    """Pheromone deposit on the candidate edge a -> b of a sparse colony (none when b is not a candidate
+    of a), clamped to tau_max, and its choice weight."""
+    for k in range(cand.shape[1]):
+        if cand[a, k] == b:
+            v = min(tau[a, k] + amount, tau_max)
+            tau[a, k] = v
+            cand_total[a, k] = (v if alpha == 1.0 else v ** alpha) * eta[a, k]
+            return
+
+
+@numba.njit(cache=True)
+def _mmas_sparse(sp, eta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed):
+    """`_mmas` on a sparse graph: pheromone and choice weights on the candidate edges only (n, k);
+    eta (n, k) = eta^beta of each candidate edge. Returns (best tour, iterations run)."""
+    np.random.seed(seed)
+    n = partner.shape[0]
+    ncand = cand.shape[1]
+    best = np.empty(n, dtype=np.int64)
+    cand_total = eta.copy()
+    _construct_sparse(sp, cand_total, cand, partner, 0, best, True)
+    active = np.ones(n, dtype=np.bool_)
+    _local_search(sp, best, cand, partner, active)
+    succ = np.empty(n, dtype=np.int64)
+    pred = np.empty(n, dtype=np.int64)
+    _neighbours(best, succ, pred)
+    best_len = _tour_length(sp, best)
+    avg = max(n / 2.0, 2.0)
+    root = _P_BEST ** (1.0 / n)
+    tau_max = 1.0 / (rho * max(best_len, 1e-12))
+    tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+    tau = np.full((n, ncand), tau_max)
+    for i in range(n):
+        for k in range(ncand):
+            cand_total[i, k] = (tau_max if alpha == 1.0 else tau_max ** alpha) * eta[i, k]
+    t = np.empty(n, dtype=np.int64)
+    it_best = np.empty(n, dtype=np.int64)
+    unchanged = 0
+    it = 0
+    while it < max_iter and unchanged < stall:
+        it += 1
+        it_len = np.inf
+        for _ in range(n_ants):
+            _construct_sparse(sp, cand_total, cand, partner, 0, t, False)
+            _changed_ends(t, succ, pred, active)
+            _local_search(sp, t, cand, partner, active)
+            length = _tour_length(sp, t)
+            if length < it_len:
+                it_len = length
+                it_best[:] = t
+        if it_len < best_len - _EPS:
+            best_len = it_len
+            best[:] = it_best
+            _neighbours(best, succ, pred)
+            unchanged = 0
+            tau_max = 1.0 / (rho * best_len)
+            tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+        else:
+            unchanged += 1
+        every = 5 if it < 25 else (3 if it < 75 else (2 if it < 125 else 1))
+        dep = best if it % every == 0 else it_best
+        dep_len = best_len if it % every == 0 else it_len
+        for i in range(n):
+            for k in range(ncand):
+                v = min(max(tau[i, k] * (1.0 - rho), tau_min), tau_max)
+                tau[i, k] = v
+                cand_total[i, k] = (v if alpha == 1.0 else v ** alpha) * eta[i, k]
+        amount = 1.0 / max(dep_len, 1e-12)
+        for k in range(n):
+            a = dep[k]
+            b = dep[(k + 1) % n]
+            _deposit(tau, cand_total, eta, cand, a, b, amount, tau_max, alpha)
+            _deposit(tau, cand_total, eta, cand, b, a, amount, tau_max, alpha)
+    _kick_polish(sp, best, cand, partner, _KICKS_PER_NODE * n, _KICK_MAX_SEG)
+    return best, it
+
+
 def _rotate_home(t: np.ndarray) -> np.ndarray:
     """The cyclic tour rotated to start at node 0."""
     k = int(np.flatnonzero(t == 0)[0])
@@ -499,20 +777,31 @@ def solve_aco(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
     """MAX-MIN ant colony optimisation of the closed tour from home (§3.6).
 
     Uses params.aco_iterations, aco_stall_iterations, aco_ants, aco_alpha, aco_beta, aco_evaporation,
-    candidate_list_size and seed; the same seed gives the same route.
+    candidate_list_size and seed; the same seed gives the same route. On a sparse graph the candidates
+    are each node's cheapest stored legs and the colony's pheromone lives on them (`_mmas_sparse`).
     """
     t0 = time.perf_counter()
     n = graph.n_nodes
     if n <= 3:
         order = np.arange(n, dtype=np.int64)
         return Route(order, tour_energy(graph, order), "aco", 0, time.perf_counter() - t0)
-    d = _solver_matrix(graph, params.cluster_switch_j)
-    scale = float(d[d > 0].mean()) if np.any(d > 0) else 1.0
-    eta_beta = (1.0 / (d / scale + 1e-6)) ** params.aco_beta
-    cand = _candidates(d, params.candidate_list_size)
     partner = graph.node_partner.astype(np.int64)
-    tour, iters = _mmas(d, eta_beta, cand, partner, params.aco_ants, params.aco_iterations,
-                        params.aco_stall_iterations, params.aco_alpha, params.aco_evaporation, params.seed)
+    if graph.is_sparse:
+        sp = _sparse_solver(graph, params.cluster_switch_j)
+        cand = _sparse_candidates(sp, params.candidate_list_size)
+        sval = sp[2]
+        scale = float(sval[sval > 0].mean()) if np.any(sval > 0) else 1.0
+        c = _cand_costs(sp, cand)
+        eta = np.ascontiguousarray((1.0 / (c / scale + 1e-6)) ** params.aco_beta)
+        tour, iters = _mmas_sparse(sp, eta, cand, partner, params.aco_ants, params.aco_iterations,
+                                   params.aco_stall_iterations, params.aco_alpha, params.aco_evaporation, params.seed)
+    else:
+        d = _solver_matrix(graph, params.cluster_switch_j)
+        scale = float(d[d > 0].mean()) if np.any(d > 0) else 1.0
+        eta_beta = (1.0 / (d / scale + 1e-6)) ** params.aco_beta
+        cand = _candidates(d, params.candidate_list_size)
+        tour, iters = _mmas(d, eta_beta, cand, partner, params.aco_ants, params.aco_iterations,
+                            params.aco_stall_iterations, params.aco_alpha, params.aco_evaporation, params.seed)
     order = _rotate_home(tour)
     check_tour(graph, order)
     return Route(order, tour_energy(graph, order), "aco", int(iters), time.perf_counter() - t0)
@@ -531,6 +820,9 @@ def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0, cluster_switch_j
 
     t0 = time.perf_counter()
     n = graph.n_nodes
+    if graph.is_sparse:
+        raise InfeasiblePlanError(f"[route] solver = \"lkh\" needs every leg of the energy graph: its {n} nodes are more "
+                                  "than [route] dense_graph_max_nodes; raise that or use solver = \"aco\"")
     if n <= 3:
         order = np.arange(n, dtype=np.int64)
         return Route(order, tour_energy(graph, order), "lkh", 0, time.perf_counter() - t0)

@@ -213,6 +213,16 @@ class EnergyGraph:
       Climb work makes it asymmetric, but only through a potential: c[i, j] - c[j, i] =
       m g (z_j - z_i) whatever path is flown, so any closed tour costs the same as with the symmetric
       part (c + c.T) / 2 and the solvers work on that exactly (see `symmetric_cost`).
+      A sparse graph (more than `[route] dense_graph_max_nodes` nodes) has cost of shape (0, 0) and
+      stores its legs instead: leg_ptr (n + 1,), leg_to (m,), leg_cost (m,) J, the legs i -> leg_to[k]
+      for k in leg_ptr[i]:leg_ptr[i + 1], each row sorted by leg_to and the set symmetric (i -> j stored
+      iff j -> i is): each node's `[route] graph_neighbours` nearest nodes by straight-leg energy, both
+      ends of its strip and home, costed exactly like the dense legs. Any other leg is costed on demand
+      (`leg_costs`): straight when it is surely clear of the d_safe-grown shell on demand_grid (the
+      outer dilated shell tops, (gx, gy) m, cell demand_cell m from demand_origin (2,) LOCAL, sampled
+      every demand_step m, clearance demand_clearance m), else over the shell; straight energy is
+      energy_per_m_j x length + climb_n x metres climbed. A dense graph has leg_ptr of length 0 and an
+      empty demand_grid.
     - node_view_ids (n,) int64 (-1 for home), node_xyz (n, 3) LOCAL, node_strip (n,) int64 strip_id or -1,
       node_partner (n,) int64: the other end of the node's strip or -1.
     - strips: strip_ids (S,), strip_nodes (S, 2) node indices (first, last end), strip_view_ids
@@ -259,11 +269,53 @@ class EnergyGraph:
     strip_stops: np.ndarray
     view_on_move: np.ndarray
     node_cluster: np.ndarray
+    leg_ptr: np.ndarray
+    leg_to: np.ndarray
+    leg_cost: np.ndarray
+    demand_grid: np.ndarray
+    demand_origin: np.ndarray
+    demand_cell: float
+    demand_step: float
+    demand_clearance: float
+    energy_per_m_j: float
+    climb_n: float
     settle_energy_j: float = 0.0
 
     @property
     def n_nodes(self) -> int:
         return len(self.node_view_ids)
+
+    @property
+    def is_sparse(self) -> bool:
+        """The legs are a sparse set (leg_ptr, leg_to, leg_cost) plus on-demand legs, not the (n, n) cost."""
+        return len(self.leg_ptr) > 0
+
+    @property
+    def n_legs(self) -> int:
+        """Directed legs held: n (n - 1) for a dense graph, the stored ones for a sparse one."""
+        return len(self.leg_to) if self.is_sparse else self.n_nodes * (self.n_nodes - 1)
+
+    def demand_args(self) -> tuple:
+        """The on-demand leg inputs of the numba kernels (`_demand_leg`), in order."""
+        return (self.demand_grid, float(self.demand_origin[0]), float(self.demand_origin[1]), float(self.demand_cell),
+                float(self.demand_step), float(self.demand_clearance), float(self.energy_per_m_j), float(self.climb_n))
+
+    def leg_costs(self, a, b) -> np.ndarray:
+        """Energies (J) of the transit legs node a[k] -> node b[k]; a, b (m,) int node indices -> (m,)
+        float64 (0 where a == b). Dense: cost[a, b]. Sparse: the stored leg, else the on-demand leg."""
+        a = np.asarray(a, dtype=np.int64).reshape(-1)
+        b = np.asarray(b, dtype=np.int64).reshape(-1)
+        if not self.is_sparse:
+            return self.cost[a, b]
+        return _sparse_costs(self.leg_ptr, self.leg_to, self.leg_cost, self.node_xyz, a, b, *self.demand_args())
+
+    def stored_leg(self, a: int, b: int) -> int:
+        """Index into leg_to / leg_cost of the stored leg node a -> node b of a sparse graph, -1 if none."""
+        return int(_lookup(self.leg_ptr, self.leg_to, int(a), int(b)))
+
+    @functools.cached_property
+    def _node_of_view(self) -> dict:
+        return {int(v): k for k, v in enumerate(self.node_view_ids)}
 
     @property
     def n_photos(self) -> int:
@@ -296,34 +348,37 @@ class EnergyGraph:
             mid = self.detour_corners[t]
             mid = mid[np.isfinite(mid[:, 0])]
         else:
-            mid = np.zeros((0, 3))
+            mid = self._demand_detour(lo, hi)
         if lo == -1:
             mid = np.vstack([self.takeoff[None], mid]) if not np.allclose(self.takeoff, self.home) else mid
         return mid if view_a < view_b else mid[::-1]
 
+    def _demand_detour(self, view_lo: int, view_hi: int) -> np.ndarray:
+        """Corners (k, 3), k <= 2, of the on-demand leg view_lo -> view_hi of a sparse graph (none for a
+        stored straight leg, a leg that is not between two graph nodes, or a dense graph)."""
+        if not self.is_sparse or view_lo < 0:
+            return np.zeros((0, 3))
+        a, b = self._node_of_view.get(view_lo), self._node_of_view.get(view_hi)
+        if a is None or b is None or self.stored_leg(a, b) >= 0:
+            return np.zeros((0, 3))
+        p, q = self.node_xyz[a], self.node_xyz[b]
+        _, _, h = _demand_leg(p[0], p[1], p[2], q[0], q[1], q[2], *self.demand_args())
+        if not np.isfinite(h):
+            return np.zeros((0, 3))
+        corners = _corner_pair(np.array([[p[0], p[1], max(h, p[2])]]), np.array([[q[0], q[1], max(h, q[2])]]),
+                               p[None], q[None])[0]
+        return corners[np.isfinite(corners[:, 0])]
+
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """Flat numpy arrays (for Zarr); `from_arrays` inverts it."""
-        return {
-            "cost": self.cost, "node_view_ids": self.node_view_ids, "node_xyz": self.node_xyz,
-            "node_strip": self.node_strip, "node_partner": self.node_partner, "strip_ids": self.strip_ids,
-            "strip_nodes": self.strip_nodes, "strip_view_ids": self.strip_view_ids,
-            "strip_offsets": self.strip_offsets, "strip_cost": self.strip_cost, "view_ids": self.view_ids,
-            "view_xyz": self.view_xyz, "view_pitch_deg": self.view_pitch_deg, "view_yaw_deg": self.view_yaw_deg,
-            "photo_energy_j": np.array([self.photo_energy_j]), "home": self.home, "takeoff": self.takeoff,
-            "detour_keys": self.detour_keys, "detour_corners": self.detour_corners,
-            "detour_around": self.detour_around, "strip_speed": self.strip_speed, "strip_stops": self.strip_stops,
-            "view_on_move": self.view_on_move, "node_cluster": self.node_cluster,
-            "settle_energy_j": np.array([self.settle_energy_j]),
-        }
+        """Flat numpy arrays (for Zarr), scalars as (1,) arrays; `from_arrays` inverts it."""
+        return {f.name: np.array([getattr(self, f.name)]) if f.type == "float" else getattr(self, f.name)
+                for f in dataclasses.fields(self)}
 
     @classmethod
     def from_arrays(cls, arrays: dict) -> "EnergyGraph":
         """Inverse of `to_arrays` (accepts any mapping of array-likes, e.g. a Zarr group)."""
-        names = [f.name for f in dataclasses.fields(cls)]
-        a = {k: np.asarray(arrays[k]) for k in names}
-        a["photo_energy_j"] = float(a["photo_energy_j"][0])
-        a["settle_energy_j"] = float(a["settle_energy_j"][0])
-        return cls(**a)
+        return cls(**{f.name: float(np.asarray(arrays[f.name])[0]) if f.type == "float" else np.asarray(arrays[f.name])
+                      for f in dataclasses.fields(cls)})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -364,40 +419,111 @@ def _dilated_shell(shell, radius: float) -> _DilatedShell:
 
 
 @numba.njit(cache=True)
+def _scan_one(px, py, pz, qx, qy, qz, grid, inner, ox, oy, cell, step):
+    """Walk the segment p->q at `step` m: (min of z - grid, max of grid under it, min of z - inner), inf /
+    -inf off the grid."""
+    nx, ny = grid.shape
+    dx = qx - px
+    dy = qy - py
+    dz = qz - pz
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    k = int(math.ceil(length / step)) + 1
+    gap = np.inf
+    top = -np.inf
+    own = np.inf
+    for t in range(k):
+        f = t / (k - 1) if k > 1 else 0.0
+        x = px + f * dx
+        y = py + f * dy
+        z = pz + f * dz
+        ix = int(math.floor((x - ox) / cell))
+        iy = int(math.floor((y - oy) / cell))
+        if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
+            continue
+        h = grid[ix, iy]
+        top = max(top, h)
+        gap = min(gap, z - h)
+        own = min(own, z - inner[ix, iy])
+    return gap, top, own
+
+
+@numba.njit(cache=True)
 def _scan_segments(p, q, grid, inner, ox, oy, cell, step):
     """Walk segments p->q (m, 3) at `step` m. Per segment: min of z - grid, max of grid under the
     footprint, min of z - inner (inf / -inf off the grid)."""
     m = p.shape[0]
-    nx, ny = grid.shape
     min_gap = np.empty(m)
     max_elev = np.empty(m)
     min_raw = np.empty(m)
     for s in range(m):
-        dx = q[s, 0] - p[s, 0]
-        dy = q[s, 1] - p[s, 1]
-        dz = q[s, 2] - p[s, 2]
-        length = math.sqrt(dx * dx + dy * dy + dz * dz)
-        k = int(math.ceil(length / step)) + 1
-        gap = np.inf
-        top = -np.inf
-        own = np.inf
-        for t in range(k):
-            f = t / (k - 1) if k > 1 else 0.0
-            x = p[s, 0] + f * dx
-            y = p[s, 1] + f * dy
-            z = p[s, 2] + f * dz
-            ix = int(math.floor((x - ox) / cell))
-            iy = int(math.floor((y - oy) / cell))
-            if ix < 0 or iy < 0 or ix >= nx or iy >= ny:
-                continue
-            h = grid[ix, iy]
-            top = max(top, h)
-            gap = min(gap, z - h)
-            own = min(own, z - inner[ix, iy])
-        min_gap[s] = gap
-        max_elev[s] = top
-        min_raw[s] = own
+        min_gap[s], max_elev[s], min_raw[s] = _scan_one(p[s, 0], p[s, 1], p[s, 2], q[s, 0], q[s, 1], q[s, 2],
+                                                         grid, inner, ox, oy, cell, step)
     return min_gap, max_elev, min_raw
+
+
+@numba.njit(cache=True)
+def _segment_energy(ax, ay, az, bx, by, bz, per_m, climb_n):
+    """`EnergyModel.leg_energy` of one segment a->b: length x per_m + climb_n x metres climbed, J."""
+    dx = bx - ax
+    dy = by - ay
+    dz = bz - az
+    return math.sqrt(dx * dx + dy * dy + dz * dz) * per_m + climb_n * max(dz, 0.0)
+
+
+@numba.njit(cache=True)
+def _demand_leg(px, py, pz, qx, qy, qz, grid, ox, oy, cell, step, clearance, per_m, climb_n):
+    """An on-demand leg p->q of a sparse graph: (e_pq, e_qp, h) J, J, m. Straight (h = -inf) when every
+    sample is clearance + step/2 above the outer dilated shell `grid` (then the collider finds it free
+    too, see `_blocked`); else over the shell at h = the highest grid top under it + clearance + step/2 +
+    _DETOUR_MARGIN_M (climb at p, level, descend at q: `_over_shell`)."""
+    gap, top, _ = _scan_one(px, py, pz, qx, qy, qz, grid, grid, ox, oy, cell, step)
+    if gap > clearance + 0.5 * step:
+        return (_segment_energy(px, py, pz, qx, qy, qz, per_m, climb_n),
+                _segment_energy(qx, qy, qz, px, py, pz, per_m, climb_n), -np.inf)
+    h = top + clearance + 0.5 * step + _DETOUR_MARGIN_M
+    z1 = max(h, pz)
+    z2 = max(h, qz)
+    e_pq = (_segment_energy(px, py, pz, px, py, z1, per_m, climb_n)
+            + _segment_energy(px, py, z1, qx, qy, z2, per_m, climb_n)
+            + _segment_energy(qx, qy, z2, qx, qy, qz, per_m, climb_n))
+    e_qp = (_segment_energy(qx, qy, qz, qx, qy, z2, per_m, climb_n)
+            + _segment_energy(qx, qy, z2, px, py, z1, per_m, climb_n)
+            + _segment_energy(px, py, z1, px, py, pz, per_m, climb_n))
+    return e_pq, e_qp, h
+
+
+@numba.njit(cache=True)
+def _lookup(ptr, to, i, j):
+    """Index of the stored leg i -> j (binary search in row i of the sorted leg_to), -1 if none."""
+    lo = ptr[i]
+    hi = ptr[i + 1]
+    end = hi
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if to[mid] < j:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < end and to[lo] == j else -1
+
+
+@numba.njit(cache=True)
+def _sparse_costs(ptr, to, cost, xyz, a, b, grid, ox, oy, cell, step, clearance, per_m, climb_n):
+    """`EnergyGraph.leg_costs` of a sparse graph: the stored leg a[k] -> b[k], else the on-demand one."""
+    out = np.empty(a.shape[0])
+    for s in range(a.shape[0]):
+        i = a[s]
+        j = b[s]
+        if i == j:
+            out[s] = 0.0
+            continue
+        k = _lookup(ptr, to, i, j)
+        if k >= 0:
+            out[s] = cost[k]
+        else:
+            out[s] = _demand_leg(xyz[i, 0], xyz[i, 1], xyz[i, 2], xyz[j, 0], xyz[j, 1], xyz[j, 2], grid, ox, oy,
+                                 cell, step, clearance, per_m, climb_n)[0]
+    return out
 
 
 def _scan(dil: _DilatedShell, p, q):
@@ -583,7 +709,9 @@ def _cluster_codes(v: pd.DataFrame) -> np.ndarray:
 
 
 def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: EnergyModel, home,
-                       camera: CameraParams = CameraParams()) -> EnergyGraph:
+                       camera: CameraParams = CameraParams(), *,
+                       neighbours: int = RouteParams().graph_neighbours,
+                       dense_max_nodes: int = RouteParams().dense_graph_max_nodes) -> EnergyGraph:
     """Collapsed complete energy graph over home + views (§3.6).
 
     views: internal viewpoint table (view_id, x, y, z LOCAL m, pitch_deg, yaw_deg, strip_id (-1 = point
@@ -600,6 +728,10 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     descend at the end); with a 2.5D shell and no altitude ceiling that detour always exists, so no cost
     is infinite. Legs to and from home take off / land vertically at home to `takeoff_point`.
     Strip-internal legs get the same treatment, at the strip speed.
+
+    Up to dense_max_nodes nodes (`[route] dense_graph_max_nodes`) every leg is costed (the (n, n) cost);
+    above, only each node's `neighbours` (`[route] graph_neighbours`) nearest legs, its strip's and home's
+    are, and the rest are on-demand legs (see `EnergyGraph`).
     """
     missing = [c for c in _VIEW_COLUMNS if c not in views.columns]
     if missing:
@@ -675,24 +807,32 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     n = len(rows)
     cluster = np.r_[-1, _cluster_codes(v)][rows]
 
-    # Graph legs: all node pairs i < j. Home legs start at the take-off point above home.
-    ii, jj = np.triu_indices(n, k=1)
+    node_partner = np.asarray(node_partner, dtype=np.int64)
+    sparse = n > dense_max_nodes
+    if sparse:
+        # Stored legs: each node's nearest by straight-leg energy, its strip partner, home with every node.
+        ii, jj = _sparse_pairs(pts[rows], model, neighbours, node_partner)
+    else:
+        # Graph legs: all node pairs i < j.
+        ii, jj = np.triu_indices(n, k=1)
+        # Around-detours only for the legs a good tour can use: among each node's nearest nodes.
+        near = np.zeros((n, n), dtype=bool)
+        k = min(_AROUND_NEIGHBOURS, n - 1)
+        if k > 0:
+            _, nn = cKDTree(pts[rows]).query(pts[rows], k=k + 1)
+            near[np.repeat(np.arange(n), k + 1), nn.ravel()] = True
+            near |= near.T
     home_leg = ii == 0
-    # Around-detours only for the legs a good tour can use: among each node's nearest nodes.
-    near = np.zeros((n, n), dtype=bool)
-    k = min(_AROUND_NEIGHBOURS, n - 1)
-    if k > 0:
-        _, nn = cKDTree(pts[rows]).query(pts[rows], k=k + 1)
-        near[np.repeat(np.arange(n), k + 1), nn.ravel()] = True
-        near |= near.T
-    # The legs in chunks, so only one chunk's leg temporaries are held at a time (same values).
+    # The legs in chunks, so only one chunk's leg temporaries are held at a time (same values). Home legs
+    # start at the take-off point above home.
     parts = []
     for lo in range(0, len(ii), _LEG_CHUNK):
         c_ii, c_jj = ii[lo:lo + _LEG_CHUNK], jj[lo:lo + _LEG_CHUNK]
         p = pts[rows[c_ii]]
         p[c_ii == 0] = lift
-        e1, e2, b, c, a = _legs_with_detours(model, collider, dil, p, pts[rows[c_jj]], d_safe,
-                                             around=near[c_ii, c_jj] & (c_ii != 0))
+        # A sparse graph stores only near legs: each may go around.
+        allow = (c_ii != 0) if sparse else near[c_ii, c_jj] & (c_ii != 0)
+        e1, e2, b, c, a = _legs_with_detours(model, collider, dil, p, pts[rows[c_jj]], d_safe, around=allow)
         parts.append((e1, e2, b + lo, c, a))
     e_pq, e_qp, blk = (np.concatenate([x[i] for x in parts]) for i in range(3))
     corners_g = np.concatenate([x[3] for x in parts]).reshape(-1, 2, 3)
@@ -702,9 +842,21 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     descend = model.leg_energy(lift[None], home[None])[0]
     e_pq[home_leg] += climb
     e_qp[home_leg] += descend
-    cost = np.zeros((n, n))
-    cost[ii, jj] = e_pq
-    cost[jj, ii] = e_qp
+    if sparse:
+        src, dst = np.r_[ii, jj], np.r_[jj, ii]
+        by_row = np.lexsort((dst, src))
+        legs = {"leg_ptr": np.r_[0, np.cumsum(np.bincount(src, minlength=n))].astype(np.int64),
+                "leg_to": dst[by_row].astype(np.int64), "leg_cost": np.r_[e_pq, e_qp][by_row]}
+        cost = np.zeros((0, 0))
+        demand = {"demand_grid": dil.grid, "demand_origin": np.asarray(dil.origin_xy, dtype=np.float64),
+                  "demand_cell": float(dil.cell), "demand_step": float(dil.step)}
+    else:
+        legs = {"leg_ptr": np.zeros(0, np.int64), "leg_to": np.zeros(0, np.int64), "leg_cost": np.zeros(0)}
+        cost = np.zeros((n, n))
+        cost[ii, jj] = e_pq
+        cost[jj, ii] = e_qp
+        demand = {"demand_grid": np.zeros((0, 0)), "demand_origin": np.zeros(2), "demand_cell": 0.0,
+                  "demand_step": 0.0}
 
     keys = [np.c_[pts_vid[rows[ii[blk]]], pts_vid[rows[jj[blk]]]]]
     corners = [corners_g]
@@ -736,12 +888,37 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
 
     return EnergyGraph(
         cost=cost, node_view_ids=pts_vid[rows].astype(np.int64), node_xyz=pts[rows],
-        node_strip=np.asarray(node_strip, dtype=np.int64), node_partner=np.asarray(node_partner, dtype=np.int64),
+        node_strip=np.asarray(node_strip, dtype=np.int64), node_partner=node_partner,
         strip_ids=np.asarray(strip_ids, dtype=np.int64), strip_nodes=np.asarray(strip_nodes, dtype=np.int64).reshape(-1, 2),
         strip_view_ids=np.concatenate(strip_views).astype(np.int64) if strip_views else np.zeros(0, np.int64),
         strip_offsets=np.asarray(strip_offsets, dtype=np.int64), strip_cost=strip_cost,
         view_ids=vid, view_xyz=xyz, view_pitch_deg=pitch, view_yaw_deg=yaw, photo_energy_j=float(model.photo_energy),
         home=home, takeoff=lift, detour_keys=keys[order], detour_corners=corners, detour_around=around,
         strip_speed=np.asarray(speeds, dtype=np.float64), strip_stops=np.asarray(stops, dtype=np.int64),
-        view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64),
-        settle_energy_j=float(model.settle_energy))
+        view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64), **legs, **demand,
+        demand_clearance=float(d_safe), energy_per_m_j=float(model.energy_per_metre_j),
+        climb_n=float(model.weight_n if model.climb_work else 0.0), settle_energy_j=float(model.settle_energy))
+
+
+def _sparse_pairs(xyz, model: EnergyModel, neighbours: int, partner) -> tuple[np.ndarray, np.ndarray]:
+    """Node pairs (ii (m,), jj (m,)) i < j, unique and sorted, of a sparse graph over nodes xyz (n, 3)
+    (node 0 home): each other node with its `neighbours` nearest other nodes by the symmetric straight-leg
+    energy (length x energy per metre + m g |dz| / 2 with climb work; chosen among its 2 x neighbours
+    nearest in 3D), with its strip partner (partner (n,), -1 for none), and home with every node."""
+    n = len(xyz)
+    m = n - 1
+    k = min(neighbours, m - 1)
+    near = min(2 * k, m - 1)
+    pts = xyz[1:]
+    _, nn = cKDTree(pts).query(pts, k=near + 1)
+    src = np.arange(m)[:, None]
+    delta = pts[nn] - pts[src]
+    climb = model.weight_n if model.climb_work else 0.0
+    e = np.linalg.norm(delta, axis=2) * model.energy_per_metre_j + 0.5 * climb * np.abs(delta[..., 2])
+    e[nn == src] = np.inf
+    pick = np.take_along_axis(nn, np.argsort(e, axis=1, kind="stable")[:, :k], axis=1)
+    strip = np.flatnonzero(partner >= 0)
+    a = np.r_[np.repeat(np.arange(1, n), k), np.zeros(m, np.int64), strip]
+    b = np.r_[pick.ravel() + 1, np.arange(1, n), partner[strip]]
+    key = np.unique(np.minimum(a, b).astype(np.int64) * n + np.maximum(a, b))
+    return key // n, key % n

@@ -96,9 +96,9 @@ def plan_sorties(graph: EnergyGraph, route: Route, params: RouteParams = RoutePa
     cap = params.usable_battery_j
     k = len(entry)
     internal = _unit_internal(graph, entry, exit_)
-    transit = graph.cost[exit_[:-1], entry[1:]]
-    out = graph.cost[0, entry]
-    back = graph.cost[exit_, 0]
+    transit = graph.leg_costs(exit_[:-1], entry[1:])
+    out = graph.leg_costs(np.zeros_like(entry), entry)
+    back = graph.leg_costs(exit_, np.zeros_like(exit_))
     p_int = np.r_[0.0, np.cumsum(internal)]
     p_tr = np.r_[0.0, np.cumsum(transit)]
     alone = out + internal + back
@@ -354,7 +354,8 @@ def route_views(views: pd.DataFrame, collider, home, d_safe: float, params: Rout
     graph with safe detours, the configured solver, battery sorties. Used for the baselines, which are
     routed exactly like the plan."""
     model = EnergyModel.from_params(params)
-    graph = build_energy_graph(views, collider, d_safe, model, home, camera)
+    graph = build_energy_graph(views, collider, d_safe, model, home, camera, neighbours=params.graph_neighbours,
+                               dense_max_nodes=params.dense_graph_max_nodes)
     tour = solve_route(graph, params)
     sorties = plan_sorties(graph, tour, params)
     table = route_table(graph, sorties, model)
