@@ -36,6 +36,8 @@ _P_BEST = 0.05
 #: Final iterated local search: double-bridge kicks per node, longest run moved by a kick (nodes).
 _KICKS_PER_NODE = 20
 _KICK_MAX_SEG = 30
+#: Largest sparse graph LKH expands to its full matrix (elkai holds it as Python lists), nodes.
+_LKH_MAX_SPARSE_NODES = 6000
 #: Minimum energy improvement counted as a move or a new best, J.
 _EPS = 1e-7
 
@@ -815,14 +817,16 @@ def solve_lkh(graph: EnergyGraph, runs: int = 1, seed: int = 0, cluster_switch_j
     non-strip edge (strip edges cost 0), which makes dropping a strip edge always worse in LKH's moves.
     The tour is verified to keep every strip whole. `seed` is accepted for API symmetry (elkai fixes
     LKH's own seed). cluster_switch_j: the same group-switch charge as the ACO's (`_solver_matrix`).
+    A sparse graph is expanded to all its legs (stored and on demand, `EnergyGraph.dense_cost`), up to
+    _LKH_MAX_SPARSE_NODES nodes.
     """
     import elkai
 
     t0 = time.perf_counter()
     n = graph.n_nodes
-    if graph.is_sparse:
-        raise InfeasiblePlanError(f"[route] solver = \"lkh\" needs every leg of the energy graph: its {n} nodes are more "
-                                  "than [route] dense_graph_max_nodes; raise that or use solver = \"aco\"")
+    if graph.is_sparse and n > _LKH_MAX_SPARSE_NODES:
+        raise InfeasiblePlanError(f"[route] solver = \"lkh\" takes every leg of the energy graph as one matrix: its {n} "
+                                  f"nodes are more than {_LKH_MAX_SPARSE_NODES}; use solver = \"aco\"")
     if n <= 3:
         order = np.arange(n, dtype=np.int64)
         return Route(order, tour_energy(graph, order), "lkh", 0, time.perf_counter() - t0)

@@ -326,9 +326,22 @@ class EnergyGraph:
         """Photos taken at a stop (each costs photo_energy_j)."""
         return int((~self.view_on_move).sum())
 
+    def dense_cost(self) -> np.ndarray:
+        """(n, n) energies of every transit leg: `cost`, or a sparse graph's stored and on-demand legs
+        (n^2 floats: for references such as LKH on graphs of a few thousand nodes)."""
+        if not self.is_sparse:
+            return self.cost
+        n = self.n_nodes
+        out = np.empty((n, n))
+        cols = np.arange(n)
+        for i in range(n):
+            out[i] = self.leg_costs(np.full(n, i), cols)
+        return out
+
     def symmetric_cost(self) -> np.ndarray:
         """(c + c.T) / 2, (n, n): exact for closed tours (the climb asymmetry is a potential)."""
-        return 0.5 * (self.cost + self.cost.T)
+        c = self.dense_cost()
+        return 0.5 * (c + c.T)
 
     @functools.cached_property
     def _encoded_keys(self) -> np.ndarray:

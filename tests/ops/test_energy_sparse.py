@@ -120,11 +120,25 @@ def test_sparse_graph_round_trips_through_arrays():
         np.testing.assert_array_equal(back.detour(va, vb), sparse.detour(va, vb))
 
 
-def test_sparse_parameters_are_validated_and_lkh_asks_for_a_dense_graph():
+def test_sparse_parameters_are_validated():
     with pytest.raises(ParameterError, match="graph_neighbours"):
         RouteParams(graph_neighbours=1)
     with pytest.raises(ParameterError, match="dense_graph_max_nodes"):
         RouteParams(dense_graph_max_nodes=2)
+
+
+def test_lkh_reads_every_leg_of_a_sparse_graph(monkeypatch):
+    from semplan_ops.route import aco
+
     _, sparse, _, _ = graphs()
-    with pytest.raises(InfeasiblePlanError, match="dense_graph_max_nodes"):
+    n = sparse.n_nodes
+    full = sparse.dense_cost()
+    a, b = np.nonzero(~np.eye(n, dtype=bool))
+    np.testing.assert_array_equal(full[a, b], sparse.leg_costs(a, b))
+    assert np.all(np.diag(full) == 0)
+    lkh = solve_lkh(sparse, runs=3)
+    check_tour(sparse, lkh.node_order)
+    assert solve_aco(sparse, RouteParams()).energy_j <= 1.01 * lkh.energy_j
+    monkeypatch.setattr(aco, "_LKH_MAX_SPARSE_NODES", n - 1)
+    with pytest.raises(InfeasiblePlanError, match="solver"):
         solve_lkh(sparse)
