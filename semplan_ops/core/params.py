@@ -418,8 +418,10 @@ class RouteParams(ParamGroup):
     candidate_list_size: int = _p(15, 2)
     # Beyond the paper (issue 18, big sites): above this many graph nodes the energy graph keeps only each
     # node's graph_neighbours nearest legs (plus strip and home legs) and costs any other leg on demand, so
-    # memory grows ~linearly with the views instead of with their square.
-    dense_graph_max_nodes: int = _p(1500, 3, doc="largest energy graph whose every leg is costed (n x n)")
+    # memory grows ~linearly with the views instead of with their square (a dense graph holds ~8 n x n
+    # float arrays while it is built and solved: ~400 MB at 2,500 nodes). The sparse solver is slower per
+    # node (~6x on 1,540 nodes), so graphs of this size and below stay dense.
+    dense_graph_max_nodes: int = _p(2500, 3, doc="largest energy graph whose every leg is costed (n x n)")
     graph_neighbours: int = _p(24, 2, doc="legs costed exactly per node of a larger (sparse) energy graph")
     seed: int = _p(0, 0)
 

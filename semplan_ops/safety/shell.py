@@ -15,6 +15,7 @@ upwards, until free, or dropped past the rotation limit.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import fcl
@@ -197,28 +198,36 @@ def _as_points(name, a) -> np.ndarray:
 class ShellCollider:
     """Collision queries against a DSM shell.
 
-    Holds one fcl.Box per occupied cell in a single `fcl.DynamicAABBTreeCollisionManager` (`.manager`)
-    and the grid itself; the public queries are vectorised on the grid and exact for the union of
-    the cell boxes. `boxes_collide(..., backend="fcl")` answers the same question through fcl.
+    Holds the grid itself and, built on first use, one fcl.Box per occupied cell in a single
+    `fcl.DynamicAABBTreeCollisionManager` (`.manager`); the public queries are vectorised on the grid
+    and exact for the union of the cell boxes. `boxes_collide(..., backend="fcl")` answers the same
+    question through fcl, and `clearance` asks it only for points far from every box.
     """
 
     def __init__(self, shell: DSMShell):
         self.shell = shell
-        lo, hi = shell.cell_boxes()
-        size = hi - lo
-        centre = (lo + hi) / 2
-        # python-fcl has no batch constructor: one object per occupied cell (~30 us each).
-        self._objects = [fcl.CollisionObject(fcl.Box(*s), fcl.Transform(c)) for s, c in zip(size, centre)]
-        self.manager = fcl.DynamicAABBTreeCollisionManager()
-        self.manager.registerObjects(self._objects)
-        self.manager.setup()
         # Empty cells are -inf so max-over-cells ignores them; the box bottom is always base_z.
         self._top = np.where(shell.occupied(), shell.elevation, -np.inf)
         self._blocking_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
+    @functools.cached_property
+    def manager(self) -> fcl.DynamicAABBTreeCollisionManager:
+        """The fcl manager of the cell boxes, built on first use: ~800 bytes and ~5 us per box (a 650 m
+        site at 1 m cells has ~420k), which most queries never need."""
+        lo, hi = self.shell.cell_boxes()
+        size = hi - lo
+        centre = (lo + hi) / 2
+        # python-fcl has no batch constructor: one object per occupied cell. The manager does not keep
+        # the Python objects alive: they are held here.
+        self._objects = [fcl.CollisionObject(fcl.Box(*s), fcl.Transform(c)) for s, c in zip(size, centre)]
+        manager = fcl.DynamicAABBTreeCollisionManager()
+        manager.registerObjects(self._objects)
+        manager.setup()
+        return manager
+
     @property
     def n_boxes(self) -> int:
-        return len(self._objects)
+        return int(np.count_nonzero(self.shell.occupied()))
 
     def _cell_index(self, xy):
         return np.floor((xy - self.shell.origin_xy) / self.shell.cell_size).astype(np.int64)
