@@ -5,7 +5,10 @@ one per height level), roof strips, ground strips at 50 m and scattered point vi
 (2) 1,000 random 3D views, half in strips of 5; (3) 1,000 random point views (no strips).
 ACO is warmed up first (numba compile time reported separately), then run for several seeds.
 
-    .venv/bin/python bench/bench_route.py [--seeds 3] [--lkh-runs 1]
+    .venv/bin/python bench/bench_route.py [--seeds 3] [--lkh-runs 1] [--sparse]
+
+With --sparse each instance is also solved on its sparse graph (the leg set of big sites, see
+`build_energy_graph`) against the same LKH.
 """
 
 from __future__ import annotations
@@ -121,8 +124,9 @@ def _peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench(name, views, collider, home, seeds, lkh_runs):
-    """Print graph build time, LKH and ACO (several seeds) energies and times for one instance."""
+def bench(name, views, collider, home, seeds, lkh_runs, sparse=False):
+    """Print graph build time, LKH and ACO (several seeds) energies and times for one instance; with
+    sparse, also ACO on the instance's sparse graph (`build_energy_graph(..., dense_max_nodes=3)`)."""
     model = EnergyModel.from_params(RouteParams())
     t, c = time.perf_counter(), time.process_time()
     graph = build_energy_graph(views, collider, D_SAFE, model, home)
@@ -151,6 +155,18 @@ def bench(name, views, collider, home, seeds, lkh_runs):
     print(f"ACO median {statistics.median(ratios):.4f} x LKH (worst {max(ratios):.4f}; transit median "
           f"{statistics.median(transit):.4f}, worst {max(transit):.4f}), median {statistics.median(times):.2f} s wall, "
           f"{statistics.median(cpus):.2f} s CPU")
+    if sparse:
+        # The sparse leg set of big sites on the same views: each node's graph_neighbours nearest legs,
+        # the rest on demand; the same LKH (of every exact leg) as the reference.
+        t, c = time.perf_counter(), time.process_time()
+        small = build_energy_graph(views, collider, D_SAFE, model, home, dense_max_nodes=3)
+        print(f"sparse graph: {small.n_legs} of {graph.n_legs} legs stored, {time.perf_counter() - t:.2f} s wall, "
+              f"{time.process_time() - c:.2f} s CPU")
+        for seed in range(seeds):
+            t, c = time.perf_counter(), time.process_time()
+            aco = solve_aco(small, RouteParams(seed=seed))
+            print(f"ACO sparse seed {seed}: {aco.energy_j / 3600:.3f} Wh = {aco.energy_j / lkh.energy_j:.4f} x LKH, "
+                  f"{aco.iterations} iterations, {time.perf_counter() - t:.2f} s wall, {time.process_time() - c:.2f} s CPU")
     route = solve_aco(graph, RouteParams(seed=0))
     sorties = plan_sorties(graph, route, RouteParams())
     summary = route_summary(route_table(graph, sorties, model), graph.home, model)
@@ -166,6 +182,7 @@ def main():
     ap.add_argument("--views", help="safe_viewpoints Parquet of a planned site (with --shell)")
     ap.add_argument("--shell", help="dsm_shell Zarr of the same site")
     ap.add_argument("--only-artifacts", action="store_true", help="skip the synthetic instances")
+    ap.add_argument("--sparse", action="store_true", help="also solve each instance's sparse energy graph")
     args = ap.parse_args()
 
     views, collider, home = synthetic_instance(0, 2.0)
@@ -175,16 +192,17 @@ def main():
     print(f"warm-up (numba compile, or load from its cache): {time.perf_counter() - t:.2f} s")
     if args.views and args.shell:
         bench(f"pipeline artifacts {args.views}", *artifact_instance(args.views, args.shell), args.seeds,
-              args.lkh_runs)
+              args.lkh_runs, args.sparse)
     if args.only_artifacts:
         print(f"\npeak memory (maxrss): {_peak_mb():.0f} MB")
         return
     bench("synthetic site (facade/roof/ground strips + point views)", views, collider, home,
-          args.seeds, args.lkh_runs)
+          args.seeds, args.lkh_runs, args.sparse)
     bench("same site, sparser (about the paper's 617 images)", *synthetic_instance(0, 1.0), args.seeds,
-          args.lkh_runs)
-    bench("random 3D views, half in strips of 5", *random_instance(0, 1000), args.seeds, args.lkh_runs)
-    bench("random 3D views, all point views", *random_instance(0, 1000, 0.0), args.seeds, args.lkh_runs)
+          args.lkh_runs, args.sparse)
+    bench("random 3D views, half in strips of 5", *random_instance(0, 1000), args.seeds, args.lkh_runs, args.sparse)
+    bench("random 3D views, all point views", *random_instance(0, 1000, 0.0), args.seeds, args.lkh_runs,
+          args.sparse)
     print(f"\npeak memory (maxrss): {_peak_mb():.0f} MB")
 
 
