@@ -15,6 +15,10 @@ a segment keeps every strip inside it whole and flips its direction); an Or-opt 
 
 Costs: the solvers minimise the symmetric part (c + c.T) / 2 of the transit costs, which is exact for
 closed tours (see `EnergyGraph`); the returned energy is summed with the directed costs.
+
+Big sites: on a sparse energy graph (above `[route] dense_graph_max_nodes`) the candidate lists are each
+node's cheapest stored legs, the pheromone lives on them only (`_mmas_sparse`), and any other leg a move
+or the tour's closing needs is costed on demand (`EnergyGraph.leg_costs`), so memory is O(n k).
 """
 
 from __future__ import annotations
@@ -154,6 +158,7 @@ def _candidates(d: np.ndarray, k: int) -> np.ndarray:
 # numba kernels. The local search and the final polish read costs through `_d`, so they work on a dense
 # (n, n) matrix (exactly as before) or on a sparse graph's tuple (`_sparse_solver`).
 
+#: Slots probed in the on-demand cost table of a sparse graph before the last one is overwritten.
 _HASH_PROBES = 32
 
 
