@@ -1,6 +1,7 @@
 """Benchmark of the coverage closure (issue 14) on varied sites: per site the buildings (model kind,
 closure coverage per building before -> after), the building coverage before -> after (targets, and the
-evaluator's samples of the building faces: "mesh"), views added, the
+evaluator's samples of the building faces: "mesh"), the vegetation coverage on the evaluator's samples of the
+vegetation faces before -> after, views added, the
 smallest distance of an added view to the mesh itself (open3d, not the shell; >= d_safe expected) and the
 closure stage time (median of --runs).
 
@@ -34,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "ops"))
 
 from hard_scenes import courtyard_scene, hillside_scene, street_scene  # noqa: E402
-from semplan_ops.core.labels import fold_sum_labels  # noqa: E402
+from semplan_ops.core.labels import PHOTO_CLASSES, fold_sum_labels  # noqa: E402
 from semplan_ops.core.params import PlanParams  # noqa: E402
 from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell  # noqa: E402
 from semplan_ops.safety.skyview import raise_low_views  # noqa: E402
@@ -42,7 +43,7 @@ from semplan_ops.segmentation.planes import segment_planes  # noqa: E402
 from semplan_ops.targets.decomposition import photo_targets  # noqa: E402
 from semplan_ops.targets.outlines import terrain_polygons  # noqa: E402
 from semplan_ops.targets.polyfit import building_summary, reconstruct_buildings  # noqa: E402
-from semplan_ops.viewpoints.closure import close_coverage, mesh_building_samples  # noqa: E402
+from semplan_ops.viewpoints.closure import close_coverage, mesh_class_samples  # noqa: E402
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster  # noqa: E402
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints  # noqa: E402
 
@@ -106,11 +107,14 @@ def main():
         for _ in range(args.runs):
             t = time.perf_counter()
             out = close_coverage(final_in, tg, rc, col, heights, p.closure, p.viewpoints, p.camera, p.safety, p.skyview,
-                                 mesh_building_samples(v, f, lab, p.report.samples_per_m2))
+                                 mesh_class_samples(v, f, lab, p.report.samples_per_m2,
+                                                    [c for c in PHOTO_CLASSES if p.closure.mesh_target(c) > 0]))
             times.append(time.perf_counter() - t)
         final, patches, s = out
         cb, ca = s["coverage_before"].get("building", float("nan")), s["coverage_after"].get("building", float("nan"))
         mb, ma = s["mesh_coverage_before"].get("building", float("nan")), s["mesh_coverage_after"].get("building", float("nan"))
+        vb, va = (s["mesh_coverage_before"].get("vegetation", float("nan")),
+                  s["mesh_coverage_after"].get("vegetation", float("nan")))
         terrain = {c: f"{s['coverage_before'][c]:.2f}->{s['coverage_after'][c]:.2f}" for c in s["coverage_after"] if c != "building"}
         models = {b["building_id"]: b["model"] for b in building_summary(bp)}
         per = ", ".join(f"{b}:{models.get(b, '?')}:{s['building_coverage_before'][b]:.2f}->{c:.2f}"
@@ -122,6 +126,7 @@ def main():
         reasons = open_["reason"].value_counts().to_dict() if len(open_) else {}
         print(f"{Path(name).name:<10} {len(f):>7} {len(final_in):>6} {dropped:>7} {cb:>10.3f} -> {ca:<9.3f} "
               f"{sum(s['views_added'].values()):>6} {clr:>5.2f} {statistics.median(times):>9.2f}  mesh {mb:.3f}->{ma:.3f}  "
+              f"vegetation mesh {vb:.3f}->{va:.3f}  "
               f"{per}  open {reasons}  "
               f"terrain {terrain} (plan to sky view {prep:.0f} s; added by class {s['views_added']})", flush=True)
 

@@ -7,9 +7,10 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
+from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.evaluation.samples import surface_samples
 from semplan_ops.safety.shell import ShellCollider
-from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_building_samples
+from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_class_samples
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
@@ -20,8 +21,8 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
             description="The final views: the safe, sky-checked views plus views added around the patches "
                         "they leave below the H threshold (each through the shell, sight-line, gimbal and "
                         "sky-view tests); tables `views` and `patches` (what stayed open and why). Holes "
-                        "are sought on the targets and on the evaluator's samples of the building faces (by "
-                        "the planner's own segmentation).")
+                        "are sought on the targets and on the evaluator's samples of the building and "
+                        "vegetation faces (by the planner's own segmentation).")
 def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
                      photo_targets: pd.DataFrame, proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
                      building_polygons: pd.DataFrame, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
@@ -40,7 +41,8 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
         views, photo_targets, raycaster,
         ShellCollider(bundle_to_shell(dsm_shell)), heights, params.closure, params.viewpoints, params.camera,
         params.safety, params.skyview,
-        mesh_building_samples(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], params.report.samples_per_m2))
+        mesh_class_samples(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], params.report.samples_per_m2,
+                           [c for c in PHOTO_CLASSES if params.closure.mesh_target(c) > 0]))
     lines = closure_lines(summary, patches, mesh.origin)
     for line in lines:
         context.log.info(line)

@@ -3,9 +3,11 @@
 The planner is otherwise open-loop: views dropped or pushed away by the safety shell (§3.5.1) and the
 sky-view raise (§3.5.2) are never replaced. This stage scores the FINAL, safe views on grid samples of
 every class's surface targets (reconstructability H of Smith et al., `reconstructability`) and, as one
-more group, on the evaluator's area samples of the building-labelled mesh faces (`mesh_building_samples`:
-what the report's building coverage is measured on; a model face set back or a wall foot the model cuts
-off is a hole there only), finds the holes (H < H_T), clusters them into patches, and adds views:
+more group per class, on the evaluator's area samples of the building- and vegetation-labelled mesh faces
+(`mesh_class_samples`, by the planner's own labels: what the report's coverage is measured on; a model
+face set back or a wall foot the model cuts off is a hole there only, and so are the crown sides of the
+trees, which the vegetation targets -- nadir polygons of the canopy -- leave out), finds the holes
+(H < H_T), clusters them into patches, and adds views:
 
 - candidates around each patch's mean normal n, aimed at the patch centre c, along n turned by
   `turn_steps_deg` in azimuth and tilted by `tilt_steps_deg` in elevation (up to 75 deg: from above,
@@ -20,7 +22,9 @@ off is a hole there only), finds the holes (H < H_T), clusters them into patches
   nearest planned view), until every group (each building; each other class) meets its target
   (`ClosureParams`) or no candidate adds anything. H is a sum over view pairs, so a sample no view sees
   gains nothing from one view: then the candidate seeing the most deficit that another candidate also
-  sees is taken as a seed (as `strips.select_point_views` does).
+  sees is taken as a seed (as `strips.select_point_views` does). A crown-side patch gets oblique views
+  at the vegetation distance from around its clump (its normal turned and tilted), and one such view
+  sees the sides of every crown in its footprint that face it.
 
 Patches that stay open get a reason: "gimbal limit" (no candidate within the gimbal range), "no safe
 pose" (all in the gimbal range hit the shell), "no sight line" (all safe ones have the shell between
@@ -104,14 +108,17 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
             for k, v in out.items()}
 
 
-def mesh_building_samples(vertices, faces, face_labels, samples_per_m2: float) -> dict:
-    """The evaluator's samples of the building-labelled mesh faces (`evaluation.samples.surface_samples`
-    at samples_per_m2 = [report] samples_per_m2, classes by `sample_classes`): what the report's building
-    coverage is measured on. vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,) planner codes.
-    Returns dict points (M, 3), normals (M, 3) unit, area_m2 (M,) (1 / samples_per_m2 each)."""
+def mesh_class_samples(vertices, faces, face_labels, samples_per_m2: float, classes=("building",)) -> dict:
+    """The evaluator's samples of the mesh faces of `classes` (`evaluation.samples.surface_samples` at
+    samples_per_m2 = [report] samples_per_m2, classes by `sample_classes` of face_labels): what the report's
+    coverage of those classes is measured on. vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,)
+    planner codes. Returns dict points (M, 3), normals (M, 3) unit, cls (M,) object, area_m2 (M,)
+    (1 / samples_per_m2 each)."""
     pts, nrm, face = surface_samples(vertices, faces, samples_per_m2)
-    keep = sample_classes(face_labels, face) == "building"
-    return {"points": pts[keep], "normals": nrm[keep], "area_m2": np.full(int(keep.sum()), 1.0 / samples_per_m2)}
+    cls = sample_classes(face_labels, face)
+    keep = np.isin(cls, list(classes))
+    return {"points": pts[keep], "normals": nrm[keep], "cls": cls[keep],
+            "area_m2": np.full(int(keep.sum()), 1.0 / samples_per_m2)}
 
 
 def hole_patches(points: np.ndarray, normals: np.ndarray, group: np.ndarray, link_m: float,
@@ -241,9 +248,9 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     (classes with a target of 0 are neither scored nor closed);
     raycaster: `MeshRaycaster` of the proxy; collider: `ShellCollider` of the DSM shell;
     building_heights: building_id -> (base_z, top_z) m (for the sky-view test of low building views);
-    mesh_samples: `mesh_building_samples` (the evaluator's building samples), one more group with the target
-    params.mesh_building_target (None or a target of 0: not scored); each takes the building_id of the
-    nearest building target sample.
+    mesh_samples: `mesh_class_samples` (the evaluator's samples of some classes' faces), one more group per
+    class with the target params.mesh_target(class) (None or a target of 0: not scored); a building sample
+    takes the building_id of the nearest building target sample, the others -1.
 
     Returns (final views, patches, summary). final views: the kept input rows (all columns) plus the added
     rows (capture "stop", strip_id -1, kind "surface", safety_status "unchanged", aimed at their patch
@@ -253,7 +260,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     Target samples under the shell (2 cells out along their normal) are left out (n_buried_samples); the
     others move along their normal onto the first proxy surface within 2 cells in front of or behind them.
     summary: n_samples, n_buried_samples, views_added {class: n}, coverage_before / coverage_after {class: fraction},
-    mesh_coverage_before / mesh_coverage_after {"building": fraction} (with mesh_samples),
+    mesh_coverage_before / mesh_coverage_after {class: fraction}, mesh_targets {class: target} (the mesh
+    groups),
     building_coverage_before / building_coverage_after {building_id: fraction}, targets {class: target},
     groups_under_target [names], open_patches n, seconds.
     """
@@ -279,17 +287,21 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         snap = hit <= 2.0 * snap_m
         s["points"][snap] += (snap_m - hit[snap])[:, None] * s["normals"][snap]
     on_mesh = np.zeros(len(s["points"]), dtype=bool)
-    if mesh_samples is not None and len(mesh_samples["points"]) and params.mesh_building_target > 0:
-        m = len(mesh_samples["points"])
-        is_b = s["cls"] == "building"
-        mbid = (s["building_id"][is_b][cKDTree(s["points"][is_b]).query(mesh_samples["points"])[1]]
-                if is_b.any() else np.full(m, -1, dtype=np.int64))
-        s = {"points": np.vstack([s["points"], mesh_samples["points"]]),
-             "normals": np.vstack([s["normals"], mesh_samples["normals"]]),
-             "cls": np.concatenate([s["cls"], np.full(m, "building", dtype=object)]),
+    if mesh_samples is not None:
+        use = np.array([params.mesh_target(c) > 0 for c in mesh_samples["cls"]], dtype=bool)
+        ms = {k: v[use] for k, v in mesh_samples.items()}
+        m = len(ms["points"])
+        # building samples take the building of the nearest building target sample, others no building
+        mbid = np.full(m, -1, dtype=np.int64)
+        is_b, mb = s["cls"] == "building", ms["cls"] == "building"
+        if is_b.any() and mb.any():
+            mbid[mb] = s["building_id"][is_b][cKDTree(s["points"][is_b]).query(ms["points"][mb])[1]]
+        s = {"points": np.vstack([s["points"], ms["points"]]),
+             "normals": np.vstack([s["normals"], ms["normals"]]),
+             "cls": np.concatenate([s["cls"], ms["cls"].astype(object)]),
              "building_id": np.concatenate([s["building_id"], mbid]),
              "target_id": np.concatenate([s["target_id"], np.full(m, -1, dtype=np.int64)]),
-             "area_m2": np.concatenate([s["area_m2"], mesh_samples["area_m2"]])}
+             "area_m2": np.concatenate([s["area_m2"], ms["area_m2"]])}
         on_mesh = np.concatenate([on_mesh, np.ones(m, dtype=bool)])
     pts, nrm, cls, bid = s["points"], s["normals"], s["cls"], s["building_id"]
     h_t = viewpoints.h_threshold
@@ -299,12 +311,12 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     vis0 = visibility(pts, nrm, pos0, kept["pitch_deg"].to_numpy(np.float64), kept["yaw_deg"].to_numpy(np.float64),
                       raycaster, camera, d_max if len(pts) else 1.0, viewpoints.ray_offset_m)
     h = reconstructability(pts, nrm, pos0, vis0, d_max, h_cap=h_t) if len(pts) else np.zeros(0)
-    # groups: each building, each other class, and the mesh's building samples (key building_id -2)
+    # groups: each building, each other class, and each class's mesh samples (key building_id -2)
     gkey = np.where(on_mesh, -2, bid)
     keys = sorted({(c, int(b)) for c, b in zip(cls, gkey)}, key=lambda k: (PHOTO_CLASSES.index(k[0]), k[1]))
     gid = {k: i for i, k in enumerate(keys)}
     group = np.array([gid[(c, int(b))] for c, b in zip(cls, gkey)], dtype=np.int64)
-    target = np.array([params.mesh_building_target if b == -2 else params.target(c) for c, b in keys])
+    target = np.array([params.mesh_target(c) if b == -2 else params.target(c) for c, b in keys])
     n_in = np.bincount(group, minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
     ok_before = h >= h_t
     n_ok = np.bincount(group[ok_before], minlength=len(keys)) if len(keys) else np.zeros(0, np.int64)
@@ -412,22 +424,23 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                                 "hole_area_m2": hole_area, "open_area_m2": open_area,
                                 "views_added": added.astype(np.int64),
                                 "status": np.where(still, "open", "closed").astype(object), "reason": reason})
-    names = [c if b == -1 else "building (mesh)" if b == -2 else f"building {b}" for c, b in keys]
+    names = [c if b == -1 else f"{c} (mesh)" if b == -2 else f"building {b}" for c, b in keys]
     before, after = _coverage(ok_before, names, group), _coverage(ok_after, names, group)
     per_class = {c: (float(np.mean(ok_before[(cls == c) & ~on_mesh])), float(np.mean(ok_after[(cls == c) & ~on_mesh])))
                  for c in PHOTO_CLASSES if np.any((cls == c) & ~on_mesh)}
     summary = {"n_samples": int((~on_mesh).sum()), "n_mesh_samples": int(on_mesh.sum()),
                "n_buried_samples": int(buried.sum()), "n_views_in": int(len(kept)),
-               "views_added": {c: int(np.sum(pcls[cpatch[chosen]] == c)) if len(chosen) else 0 for c in per_class},
+               "views_added": {c: int(np.sum(pcls[cpatch[chosen]] == c)) if len(chosen) else 0
+                               for c in PHOTO_CLASSES if c in per_class or (c, -2) in gid},
                "coverage_before": {c: v[0] for c, v in per_class.items()},
                "coverage_after": {c: v[1] for c, v in per_class.items()},
-               "mesh_coverage_before": {"building": before[n] for (c, b), n in zip(keys, names) if b == -2},
-               "mesh_coverage_after": {"building": after[n] for (c, b), n in zip(keys, names) if b == -2},
+               "mesh_coverage_before": {c: before[n] for (c, b), n in zip(keys, names) if b == -2},
+               "mesh_coverage_after": {c: after[n] for (c, b), n in zip(keys, names) if b == -2},
                "building_coverage_before": {int(b): before[n] for (c, b), n in zip(keys, names)
                                             if c == "building" and b != -2},
                "building_coverage_after": {int(b): after[n] for (c, b), n in zip(keys, names)
                                            if c == "building" and b != -2},
-               "targets": {c: params.target(c) for c in per_class}, "mesh_target": params.mesh_building_target,
+               "targets": {c: params.target(c) for c in per_class}, "mesh_targets": {c: params.mesh_target(c) for (c, b) in keys if b == -2},
                "groups_under_target": [n for n, g in zip(names, range(len(keys))) if need[g] and target[g] > 0],
                "open_patches": int((patches["status"] == "open").sum()),
                "seconds": time.perf_counter() - t0}
@@ -571,7 +584,8 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
                      f"(target {summary['targets'][c]:.2f}), +{summary['views_added'].get(c, 0)} views")
     for c, v in summary.get("mesh_coverage_after", {}).items():
         lines.append(f"coverage closure {c} (mesh faces, as the report scores it): "
-                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_target']:.2f})")
+                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_targets'][c]:.2f})"
+                     + ("" if c in summary.get("coverage_after", {}) else f", +{summary['views_added'].get(c, 0)} views"))
     under = summary.get("groups_under_target", [])
     if under:
         lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")

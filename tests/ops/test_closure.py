@@ -19,11 +19,12 @@ from semplan_ops.safety.skyview import raise_low_views
 from semplan_ops.targets.decomposition import photo_targets
 from semplan_ops.targets.outlines import _empty_table
 from semplan_ops.targets.polyfit import building_summary, buildings_line, model_edges_closed, reconstruct_buildings
-from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
+from semplan_ops.core.labels import BUILDING, VEGETATION
+from semplan_ops.viewpoints.camera import footprint_m, pitch_yaw_from_direction
 from semplan_ops.evaluation.evaluate import evaluate_views
 from semplan_ops.viewpoints.closure import (OPEN_REASONS, candidate_views, close_coverage, closure_lines,
-                                          mesh_building_samples)
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+                                          mesh_class_samples)
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 
 P = PlanParams()
@@ -238,19 +239,24 @@ def _roof_target(half_x: float, half_y: float, top: float) -> pd.DataFrame:
                          "building_id": [0], "source_id": [0]})
 
 
+def _face_walls_out(v: np.ndarray, f: np.ndarray) -> None:
+    """The draped walls of a scene centred on (0, 0) are wound inwards: face them out (in place), as a
+    photographed facade is."""
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    inward = (np.abs(n[:, 2]) < 1e-9) & (np.einsum("ij,ij->i", n[:, :2], v[f].mean(axis=1)[:, :2]) < 0)
+    f[inward] = f[inward][:, ::-1]
+
+
 def test_closure_closes_the_building_faces_the_evaluator_scores_not_only_the_targets():
     # the model has the roof only (a model that misses the walls): closing the targets leaves the walls
     # of the mesh unseen, which is where the report measures building coverage
     block = (lambda x, y: (np.abs(x) <= 10) & (np.abs(y) <= 6), flat(10.0))
     v, f, lab = draped_scene(60.0, [block])
-    # the draped walls are wound inwards: face them out, as a photographed facade is
-    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    inward = (np.abs(n[:, 2]) < 1e-9) & (np.einsum("ij,ij->i", n[:, :2], v[f].mean(axis=1)[:, :2]) < 0)
-    f[inward] = f[inward][:, ::-1]
+    _face_walls_out(v, f)
     col = ShellCollider(build_dsm_shell(v, f, P.safety.cell_size_m))
     rc = MeshRaycaster(v, f)
     roof = _roof_target(10.0, 6.0, 10.0)
-    mesh = mesh_building_samples(v, f, lab, P.report.samples_per_m2)
+    mesh = mesh_class_samples(v, f, lab, P.report.samples_per_m2)
     params = replace(P.closure, mesh_building_target=0.9)
     only_targets, _, s0 = close_coverage(_no_views(), roof, rc, col, {0: (0.0, 10.0)}, params, P.viewpoints,
                                          P.camera, P.safety, P.skyview)
@@ -266,3 +272,71 @@ def test_closure_closes_the_building_faces_the_evaluator_scores_not_only_the_tar
     walls = final[(final["closure_patch"] >= 0) & (final["pitch_deg"] > -60.0)]
     assert len(walls) >= 4
     assert any("mesh faces" in line for line in closure_lines(s, patches))
+
+
+def _tree_on_a_lawn():
+    """A 100 m lawn with one tree clump: a dome canopy of radius 8 m, 3 m eaves draped to the ground (the
+    crown sides a nadir flight barely sees) and a 10 m top, labelled vegetation; walls facing out.
+    Returns (vertices, faces, labels, collider, raycaster)."""
+    r = 8.0
+    crown = (lambda x, y: np.hypot(x, y) <= r,
+             lambda x, y: 3.0 + 7.0 * np.sqrt(np.clip(1.0 - (np.hypot(x, y) / r) ** 2, 0.0, 1.0)))
+    v, f, lab = draped_scene(100.0, [crown])
+    lab = np.where(lab == BUILDING, VEGETATION, lab)
+    _face_walls_out(v, f)
+    return v, f, lab, ShellCollider(build_dsm_shell(v, f, P.safety.cell_size_m)), MeshRaycaster(v, f)
+
+
+def _nadir_sweep(half_m: float, altitude_m: float, forward: float, side: float) -> pd.DataFrame:
+    """A nadir lawnmower over |x|, |y| <= half_m at altitude_m: the views of a terrain sweep (ground class)."""
+    fw, fh = footprint_m(altitude_m, P.camera)
+    xs = np.arange(-half_m, half_m + 1e-9, (1.0 - side) * float(fw))
+    ys = np.arange(-half_m, half_m + 1e-9, (1.0 - forward) * float(fh))
+    X, Y = (a.ravel() for a in np.meshgrid(xs, ys, indexing="ij"))
+    n = len(X)
+    return pd.DataFrame({"view_id": np.arange(n), "x": X, "y": Y, "z": np.full(n, altitude_m),
+                         "pitch_deg": np.full(n, -90.0), "yaw_deg": np.zeros(n),
+                         "class": np.full(n, "ground", dtype=object), "building_id": np.full(n, -1),
+                         "target_x": X, "target_y": Y, "target_z": np.zeros(n), "strip_id": np.zeros(n, np.int64)})
+
+
+def test_closure_sees_the_crown_sides_of_a_lone_tree_that_the_nadir_sweep_misses():
+    v, f, lab, col, rc = _tree_on_a_lawn()
+    nadir = _nadir_sweep(50.0, P.viewpoints.class_distance("ground"), P.viewpoints.vegetation_sweep_forward_overlap,
+                         P.viewpoints.side_overlap)
+    mesh = mesh_class_samples(v, f, lab, P.report.samples_per_m2, ("vegetation",))
+    sides = np.abs(mesh["normals"][:, 2]) < 0.3
+    assert set(mesh["cls"]) == {"vegetation"} and sides.mean() > 0.3
+    no_targets = _wall_target(0.0).iloc[:0]
+    # the old closure scores vegetation on the nadir targets only: without the mesh group it adds nothing
+    old, _, s0 = close_coverage(nadir, no_targets, rc, col, {}, P.closure, P.viewpoints, P.camera, P.safety,
+                                P.skyview)
+    assert len(old) == len(nadir) and s0["mesh_coverage_after"] == {}
+    before = evaluate_views(v, f, lab, nadir, P.viewpoints, P.camera, P.report, raycaster=rc)
+    assert before["coverage_by_class"]["vegetation"] < P.closure.mesh_vegetation_target
+    final, patches, s = close_coverage(nadir, no_targets, rc, col, {}, P.closure, P.viewpoints, P.camera, P.safety,
+                                       P.skyview, mesh)
+    assert s["mesh_coverage_before"]["vegetation"] == pytest.approx(before["coverage_by_class"]["vegetation"], abs=1e-12)
+    assert s["mesh_coverage_after"]["vegetation"] >= P.closure.mesh_vegetation_target
+    added = final[final["closure_patch"] >= 0]
+    assert len(added) == s["views_added"]["vegetation"] > 0 and (added["class"] == "vegetation").all()
+    # the evaluator agrees (same samples, same H) and the crown sides are what was closed
+    after = evaluate_views(v, f, lab, final, P.viewpoints, P.camera, P.report, raycaster=rc)
+    assert after["coverage_by_class"]["vegetation"] == pytest.approx(s["mesh_coverage_after"]["vegetation"], abs=1e-12)
+    h_of = lambda views: reconstructability(  # noqa: E731
+        mesh["points"][sides], mesh["normals"][sides], views[["x", "y", "z"]].to_numpy(np.float64),
+        visibility(mesh["points"][sides], mesh["normals"][sides], views[["x", "y", "z"]].to_numpy(np.float64),
+                   views["pitch_deg"].to_numpy(np.float64), views["yaw_deg"].to_numpy(np.float64), rc, P.camera,
+                   P.viewpoints.d_max_factor * P.viewpoints.class_distance("vegetation"), P.viewpoints.ray_offset_m),
+        P.viewpoints.d_max_factor * P.viewpoints.class_distance("vegetation"))
+    assert np.mean(h_of(nadir) >= P.viewpoints.h_threshold) < 0.5
+    assert np.mean(h_of(final) >= P.viewpoints.h_threshold) >= 0.9
+    # oblique views from around the clump, safe and reachable like every closure view
+    assert (added["pitch_deg"] > -75.0).all()
+    azimuth = np.degrees(np.arctan2(added["y"], added["x"]))
+    assert len(np.unique(np.floor(azimuth / 90.0))) >= 3
+    assert (adjust_viewpoints(added, col, P.safety)["safety_status"] == "unchanged").all()
+    pos = added[["x", "y", "z"]].to_numpy(np.float64)
+    assert rc.scene.compute_distance(o3d.core.Tensor(pos.astype(np.float32))).numpy().min() >= P.safety.d_safe
+    assert not col.segments_blocked(pos, pos, P.safety.d_safe).any()
+    assert any("vegetation (mesh faces" in line and "views" in line for line in closure_lines(s, patches))
