@@ -501,11 +501,13 @@ class ClosureParams(ParamGroup):
     # inside the proxy, a wall foot the model cuts off): closure closes those samples too (issue 16: the
     # plan's building coverage at or above the geometry-only baseline's, ~0.99 on the demo)
     mesh_building_target: float = _p(0.99, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the building-labelled mesh faces")
-    # most of a canopy's surface is crown sides (|nz| < 0.3: ~75 % of the evaluator's vegetation samples on
-    # the demo), which the nadir sweeps see at grazing angles; the vegetation targets are the nadir polygons
-    # only, so the closure closes the evaluator's samples of the vegetation-labelled faces with oblique views
-    # (issue 16: vegetation coverage within 3 points of the geometry-only baseline's)
-    mesh_vegetation_target: float = _p(0.97, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the vegetation-labelled mesh faces")
+    # most of a canopy's surface is crown sides (|nz| < 0.3), which the nadir sweeps see at grazing angles;
+    # the vegetation targets are the nadir polygons only, so the closure closes the evaluator's samples of the
+    # vegetation-labelled faces with oblique views (issue 16: vegetation coverage within 3 points of the
+    # geometry-only baseline's, 0.967-0.977). Measured on the demo and the campus / courtyard / riverside
+    # sites of bench_energy, closure alone: 0.96 adds 18 / 17 / 34 / 22 views for vegetation 0.915 / 0.911 /
+    # 0.854 / 0.888 -> 0.960-0.962; 0.97 adds 23 / 21 / 44 / 31 views for 0.970-0.973
+    mesh_vegetation_target: float = _p(0.96, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the vegetation-labelled mesh faces")
     samples_per_m2: float = _p(0.5, 0.0, lo_open=True, doc="grid density of the building target samples; other classes / multiplier^2")
     patch_link_m: float = _p(3.0, 0.0, lo_open=True, doc="holes closer than this (and facing alike) form one patch, m")
     patch_size_factor: float = _p(0.5, 0.0, lo_open=True, doc="patches are cut into cells of this x class distance")
