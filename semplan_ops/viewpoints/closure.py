@@ -440,7 +440,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                                             if c == "building" and b != -2},
                "building_coverage_after": {int(b): after[n] for (c, b), n in zip(keys, names)
                                            if c == "building" and b != -2},
-               "targets": {c: params.target(c) for c in per_class}, "mesh_targets": {c: params.mesh_target(c) for (c, b) in keys if b == -2},
+               "targets": {c: params.target(c) for c in per_class},
+               "mesh_targets": {c: params.mesh_target(c) for (c, b) in keys if b == -2},
                "groups_under_target": [n for n, g in zip(names, range(len(keys))) if need[g] and target[g] > 0],
                "open_patches": int((patches["status"] == "open").sum()),
                "seconds": time.perf_counter() - t0}
@@ -585,7 +586,9 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
     for c, v in summary.get("mesh_coverage_after", {}).items():
         lines.append(f"coverage closure {c} (mesh faces, as the report scores it): "
                      f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_targets'][c]:.2f})"
-                     + ("" if c in summary.get("coverage_after", {}) else f", +{summary['views_added'].get(c, 0)} views"))
+                     # a class closed on its mesh samples only gets its views counted here
+                     + ("" if c in summary.get("coverage_after", {})
+                        else f", +{summary['views_added'].get(c, 0)} views"))
     under = summary.get("groups_under_target", [])
     if under:
         lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")

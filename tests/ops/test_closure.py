@@ -316,7 +316,8 @@ def test_closure_sees_the_crown_sides_of_a_lone_tree_that_the_nadir_sweep_misses
     assert before["coverage_by_class"]["vegetation"] < P.closure.mesh_vegetation_target
     final, patches, s = close_coverage(nadir, no_targets, rc, col, {}, P.closure, P.viewpoints, P.camera, P.safety,
                                        P.skyview, mesh)
-    assert s["mesh_coverage_before"]["vegetation"] == pytest.approx(before["coverage_by_class"]["vegetation"], abs=1e-12)
+    assert s["mesh_coverage_before"]["vegetation"] == pytest.approx(before["coverage_by_class"]["vegetation"],
+                                                                   abs=1e-12)
     assert s["mesh_coverage_after"]["vegetation"] >= P.closure.mesh_vegetation_target
     added = final[final["closure_patch"] >= 0]
     assert len(added) == s["views_added"]["vegetation"] > 0 and (added["class"] == "vegetation").all()
