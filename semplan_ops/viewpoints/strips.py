@@ -68,7 +68,7 @@ _CEIL_EPS = 1e-9
 _H_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
-           "InputError", "strip_spacings", "surface_strips", "line_strip",
+           "InputError", "strip_spacings", "wall_row_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "class_viewpoints", "prune_redundant_strips", "merge_viewpoints"]
 
 
@@ -153,9 +153,20 @@ def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, n
     return line_idx[srt], b[srt, 1], b[srt, 3]
 
 
+def wall_row_spacings(distance_m: float, camera: CameraParams, row_forward_overlap: float,
+                      side_overlap: float, row_band: float) -> tuple[float, float, float]:
+    """(row_spacing_m, sample_spacing_m, band_m) of the horizontal rows on a tilted surface (issue 16):
+    a row moves along the image WIDTH, so its samples are (1 - row_forward_overlap) GSD pixels_w apart and
+    rows (1 - side_overlap) GSD pixels_h apart; one row images a band of row_band x the footprint height."""
+    width_m, height_m = footprint_m(float(distance_m), camera)
+    return (float((1.0 - side_overlap) * height_m), float((1.0 - row_forward_overlap) * width_m),
+            float(row_band * height_m))
+
+
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
                    forward_overlap: float = 0.65, side_overlap: float = 0.5,
-                   nadir_tolerance_deg: float = 5.0) -> dict:
+                   nadir_tolerance_deg: float = 5.0, row_forward_overlap: float = 0.0,
+                   row_band: float = 0.0) -> dict:
     """Flight strips and viewpoints on one planar surface target.
 
     polygon: shapely Polygon Z (LOCAL m, holes allowed; vertices are projected on the plane through
@@ -164,10 +175,22 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     (0-based, local to this target), order (M,) int (sample order along its strip), n_strips,
     strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
     is outside the gimbal range and no views are made, e.g. the underside of a building model).
+
+    row_forward_overlap > 0 (beyond the paper, issue 16): a tilted surface (facade, pitched roof) is flown
+    in horizontal rows instead of the paper's columns along the image's up vector (`wall_row_spacings`):
+    a surface whose extent across the rows (along the fall line) is at most the band of one row gets a
+    single row at its middle, a taller one ceil((W - band) / row_spacing) + 1 rows centred on it, each
+    clipped and sampled like a column. Flown on the move, the higher forward overlap costs images, not
+    path: one row is one pass along the surface, where the columns climb each column and hop between
+    them (measured on the demo's facades: path of the building views -xx %).
     """
     n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
     nadir, pitch, yaw, axis, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
+    rows = row_forward_overlap > 0 and not nadir
+    band = 0.0
+    if rows:
+        strip_sp, sample_sp, band = wall_row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
@@ -188,14 +211,19 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
         best = np.lexsort((ang, width, n_lines))[0]
         t2 = t2s[best]
     else:
-        t2 = np.array([axis @ e1, axis @ e2])
+        # columns run along the camera's up vector; rows along its right vector (horizontal)
+        t3_axis = np.cross(axis, n) if rows else axis
+        t2 = np.array([t3_axis @ e1, t3_axis @ e2])
         t2 /= np.linalg.norm(t2)
     a2 = np.array([-t2[1], t2[0]])
     rot = shapely.transform(poly2, lambda c: np.stack([c @ a2, c @ t2], axis=1))
     amin, tmin, amax, tmax = rot.bounds
     width = amax - amin
     small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
-    k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
+    if rows:
+        k = 1 if width <= band else int(np.ceil((width - band) / strip_sp - _CEIL_EPS)) + 1
+    else:
+        k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
     li, t0, t1 = line_pieces(rot, a_lines, strip_sp)
     if len(li) == 0:
@@ -433,7 +461,7 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
     for geom, n, kind, tid, bid in zip(geoms, normals, sel["kind"], sel["target_id"], sel["building_id"]):
         if kind == "surface":
             res = surface_strips(geom, n, d, camera, params.forward_overlap, params.side_overlap,
-                                 params.nadir_tolerance_deg)
+                                 params.nadir_tolerance_deg, params.wall_row_forward_overlap, params.wall_row_band)
         else:
             res = line_strip(geom, n, d, camera, params.forward_overlap, params.nadir_tolerance_deg)
         skipped += not res["in_gimbal"]
