@@ -64,6 +64,8 @@ CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
 _GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
+#: Samples a row on a tilted surface (`surface_strips` rows) extends beyond each end of its piece.
+_ROW_END_SAMPLES = 1.0
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
 _H_EPS = 1e-9
 
@@ -229,6 +231,9 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     if len(li) == 0:
         return out
     a_piece = a_lines[li]
+    if rows:
+        # a row's ends are seen by fewer of its views than its middle: it starts and ends one sample outside
+        t0, t1 = t0 - _ROW_END_SAMPLES * sample_sp, t1 + _ROW_END_SAMPLES * sample_sp
     piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
     t3 = t2[0] * e1 + t2[1] * e2
     a3 = a2[0] * e1 + a2[1] * e2
