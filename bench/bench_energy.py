@@ -12,7 +12,7 @@ the semantic model is trained once) and measured from its output folder:
 - ACO vs LKH on the plan's energy graph (the same solver objective, the tour energy compared).
 
     PYTHONPATH=$PWD .venv/bin/python bench/bench_energy.py [--sites 6] [--work /tmp/bench_energy]
-        [--seed-offset K] [--styles campus,street]
+        [--seed-offset K] [--styles campus,street] [--breakdown] [--measure-only]
 """
 
 from __future__ import annotations
@@ -67,6 +67,90 @@ def transit_share(out: Path) -> tuple[float, float, dict]:
     return float((leg[~photo].sum() + leg[switch].sum()) / total), float(total), by_class
 
 
+def view_kinds(views: pd.DataFrame) -> pd.Series:
+    """Kind of each photo (by view_id) for the path breakdown: building views as facade (|n_z| <= 0.7),
+    roof, crease (line targets), point or closure (added by the coverage closure); terrain views by class
+    (point views as "<class> point")."""
+    cls = views["class"].astype(str).to_numpy()
+    kind = views["kind"].astype(str).to_numpy()
+    roof = views["target_nz"].to_numpy(np.float64) > 0.7
+    out = np.where(kind == "point", np.char.add(cls.astype(str), " point"), cls)
+    out = np.where(cls == "building", np.select([kind == "line", kind == "point", roof],
+                                                ["crease", "building point", "roof"], "facade"), out)
+    if "closure_patch" in views.columns:
+        out = np.where(views["closure_patch"].to_numpy() >= 0, np.char.add("closure ", cls.astype(str)), out)
+    return pd.Series(out, index=views["view_id"].to_numpy())
+
+
+def path_breakdown(route: pd.DataFrame, views: pd.DataFrame) -> pd.DataFrame:
+    """Where the path goes: one row per hop between consecutive photos of a sortie (the legs from one
+    photo to the next, detour corners included) and per sortie's flight to its first and from its last
+    photo ("home"). Columns: cat ("strip" inside one strip, "building hop" between two strips or views
+    of one building, "class hop" between two views of one class off buildings, "switch" between buildings or
+    classes, "home"), kind (of the photo the hop arrives at, `view_kinds`), m (path), detour_m (m minus
+    the straight distance), transit_m (legs into transit rows, the transit share's part)."""
+    kinds = view_kinds(views)
+    v = views.set_index("view_id")
+    xyz = route[["x", "y", "z"]].to_numpy(np.float64)
+    vid = route["view_id"].to_numpy()
+    sortie = route["sortie"].to_numpy()
+    first = np.r_[True, sortie[1:] != sortie[:-1]]
+    last = np.r_[sortie[1:] != sortie[:-1], True]
+    home = pd.DataFrame(xyz[last], index=sortie[last]).loc[sortie].to_numpy()
+    prev = np.vstack([xyz[:1], xyz[:-1]])
+    prev[first] = home[first]
+    leg = np.linalg.norm(xyz - prev, axis=1)
+    strip, bid, cls = v["strip_id"], v["building_id"], v["class"]
+    rows = []
+    for s in np.unique(sortie):
+        idx = np.flatnonzero(sortie == s)
+        ph = idx[vid[idx] >= 0]
+        if not len(ph):
+            continue
+        for lo, hi in ((idx[0], ph[0]), (ph[-1] + 1, idx[-1])):
+            rows.append(("home", "home", leg[lo:hi + 1].sum(), 0.0, leg[lo:hi + 1].sum()))
+        for a, b in zip(ph[:-1], ph[1:]):
+            va, vb = vid[a], vid[b]
+            if strip[va] >= 0 and strip[va] == strip[vb]:
+                cat = "strip"
+            elif bid[va] >= 0 and bid[va] == bid[vb]:
+                cat = "building hop"
+            elif bid[va] < 0 and bid[vb] < 0 and cls[va] == cls[vb]:
+                cat = "class hop"
+            else:
+                cat = "switch"
+            m = leg[a + 1:b + 1].sum()
+            rows.append((cat, kinds[vb], m, m - np.linalg.norm(xyz[b] - xyz[a]), leg[a + 1:b].sum()))
+    return pd.DataFrame(rows, columns=["cat", "kind", "m", "detour_m", "transit_m"])
+
+
+def print_breakdown(label: str, route: pd.DataFrame, views: pd.DataFrame) -> None:
+    """Print `path_breakdown` per category and per (category, photo kind): km, share of the path, hops."""
+    b = path_breakdown(route, views)
+    total = b["m"].sum()
+    photos = view_kinds(views).reindex(route["view_id"][route["view_id"] >= 0]).value_counts()
+    print(f"  {label}: path {total / 1e3:.2f} km, photos " + ", ".join(f"{k} {n}" for k, n in photos.items()))
+    for cat, g in b.groupby("cat"):
+        per = g.groupby("kind")["m"].agg(["sum", "count"]).sort_values("sum", ascending=False)
+        print(f"    {cat:12s} {g['m'].sum() / 1e3:6.2f} km {g['m'].sum() / total:5.1%} (detours +{g['detour_m'].sum():.0f} m): "
+              + ", ".join(f"{k} {r['sum'] / total:.1%} ({int(r['count'])}, {r['sum'] / r['count']:.1f} m)"
+                          for k, r in per.iterrows()))
+
+
+def breakdowns(artifacts: Path, site: str) -> None:
+    """Path breakdown of the plan and of the geometric baseline from the artifact store."""
+    from upath import UPath
+
+    from semplan_dag.io_manager import load_artifact
+
+    store = UPath(artifacts)
+    views = load_artifact(store / "coverage_closure" / f"{site}.zarr", "bundle").tables["views"]
+    print_breakdown("plan", load_artifact(store / "aco_route" / f"{site}.parquet", "table"), views)
+    print_breakdown("geometric baseline",
+                    load_artifact(store / "baseline_geometric_route" / f"{site}.zarr", "bundle").tables["route"],
+                    load_artifact(store / "baseline_geometric" / f"{site}.parquet", "table"))
+
+
 def aco_vs_lkh(artifacts: Path, site: str, params: PlanParams) -> float:
     """Tour energy of the ACO over LKH's on the plan's stored energy graph (same objective)."""
     from upath import UPath
@@ -89,6 +173,9 @@ def main() -> None:
     ap.add_argument("--seed-offset", type=int, default=0,
                     help="added to every site's seed (other unseen sites of the same styles)")
     ap.add_argument("--styles", default="", help="comma-separated subset of the styles (default all)")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="print where the path goes (strips, hops, switches, home) for the plan and the baseline")
+    ap.add_argument("--measure-only", action="store_true", help="skip planning, measure the plans already in --work")
     args = ap.parse_args()
     work = args.work.resolve()
     (work / "sites").mkdir(parents=True, exist_ok=True)
@@ -105,11 +192,13 @@ def main() -> None:
             synth_site_dir(seed, site_dir, SynthParams(**over))
         out = work / "out" / name
         t = time.perf_counter()
-        run = subprocess.run([*semplan, "plan", str(site_dir), "--out", str(out), "--artifacts",
-                              str(work / "artifacts")], cwd=work, env=env, capture_output=True, text=True)
+        if not args.measure_only:
+            run = subprocess.run([*semplan, "plan", str(site_dir), "--out", str(out), "--artifacts",
+                                  str(work / "artifacts")], cwd=work, env=env, capture_output=True, text=True)
         seconds = time.perf_counter() - t
         if not (out / "report.json").exists():
-            print(f"{name}: plan failed ({run.returncode}): {run.stderr.strip().splitlines()[-1:]}")
+            print(f"{name}: plan failed" + ("" if args.measure_only else
+                                            f" ({run.returncode}): {run.stderr.strip().splitlines()[-1:]}"))
             continue
         report = json.loads((out / "report.json").read_text())
         g = report["comparison"]["baselines"]["geometric"]
@@ -127,6 +216,8 @@ def main() -> None:
               + " ".join(f"{c[2:]} {v:+.3f}" for c, v in r.items() if c.startswith("d_"))
               + f"  ({seconds:.0f} s)", flush=True)
         print("           plan path by class: " + ", ".join(f"{c} {v:.0%}" for c, v in by_class.items()), flush=True)
+        if args.breakdown:
+            breakdowns(work / "artifacts", name)
     if rows:
         df = pd.DataFrame(rows)
         print(f"median over {len(df)} sites: images {df['images'].median():.3f} (max {df['images'].max():.3f}), "

@@ -70,7 +70,7 @@ _ROW_END_SAMPLES = 1.0
 _H_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
-           "InputError", "strip_spacings", "wall_row_spacings", "surface_strips", "line_strip",
+           "InputError", "strip_spacings", "row_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "class_viewpoints", "prune_redundant_strips", "merge_viewpoints"]
 
 
@@ -102,6 +102,12 @@ def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
     ok = (count >= 2) & ~bad
     out[on[ok[inv]]] = CAPTURE_DISTANCE
     return out
+
+
+def _row_count(width: np.ndarray, spacing: float, band: float) -> np.ndarray:
+    """Rows over across extents width (K,) m: 1 within one band, else ceil((W - band) / spacing) + 1."""
+    extra = np.ceil(np.maximum(np.asarray(width, dtype=np.float64) - band, 0.0) / spacing - _CEIL_EPS)
+    return np.where(width <= band, 1, extra + 1).astype(np.int64)
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
@@ -155,14 +161,18 @@ def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, n
     return line_idx[srt], b[srt, 1], b[srt, 3]
 
 
-def wall_row_spacings(distance_m: float, camera: CameraParams, row_forward_overlap: float,
-                      side_overlap: float, row_band: float) -> tuple[float, float, float]:
-    """(row_spacing_m, sample_spacing_m, band_m) of the horizontal rows on a tilted surface (issue 16):
-    a row moves along the image WIDTH, so its samples are (1 - row_forward_overlap) GSD pixels_w apart and
-    rows (1 - side_overlap) GSD pixels_h apart; one row images a band of row_band x the footprint height."""
+def row_spacings(distance_m: float, camera: CameraParams, row_forward_overlap: float, side_overlap: float,
+                 row_band: float, nadir: bool) -> tuple[float, float, float]:
+    """(strip_spacing_m, sample_spacing_m, band_m) of rows (issue 16, `surface_strips`). A row on a
+    tilted surface runs horizontally, along the image WIDTH: samples (1 - row_forward_overlap) GSD
+    pixels_w apart, rows (1 - side_overlap) GSD pixels_h apart, one row imaging a band of row_band x the
+    footprint height across it. A nadir row runs along the image height like the paper's strips:
+    samples (1 - row_forward_overlap) GSD pixels_h apart, rows (1 - side_overlap) GSD pixels_w apart, the
+    band row_band x the footprint width."""
     width_m, height_m = footprint_m(float(distance_m), camera)
-    return (float((1.0 - side_overlap) * height_m), float((1.0 - row_forward_overlap) * width_m),
-            float(row_band * height_m))
+    along, across = (height_m, width_m) if nadir else (width_m, height_m)
+    return (float((1.0 - side_overlap) * across), float((1.0 - row_forward_overlap) * along),
+            float(row_band * across))
 
 
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
@@ -189,10 +199,10 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
     nadir, pitch, yaw, axis, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
-    rows = row_forward_overlap > 0 and not nadir
+    rows = row_forward_overlap > 0
     band = 0.0
     if rows:
-        strip_sp, sample_sp, band = wall_row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band)
+        strip_sp, sample_sp, band = row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band, nadir)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
@@ -209,7 +219,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
         t2s = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         a2s = np.stack([-t2s[:, 1], t2s[:, 0]], axis=1)
         width = np.ptp(ext2 @ a2s.T, axis=0)
-        n_lines = np.maximum(1, np.ceil(width / strip_sp - _CEIL_EPS))
+        n_lines = _row_count(width, strip_sp, band) if rows else np.maximum(1, np.ceil(width / strip_sp - _CEIL_EPS))
         best = np.lexsort((ang, width, n_lines))[0]
         t2 = t2s[best]
     else:
@@ -223,7 +233,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     width = amax - amin
     small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
     if rows:
-        k = 1 if width <= band else int(np.ceil((width - band) / strip_sp - _CEIL_EPS)) + 1
+        k = int(_row_count(np.array([width]), strip_sp, band)[0])
     else:
         k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
@@ -466,7 +476,7 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
     for geom, n, kind, tid, bid in zip(geoms, normals, sel["kind"], sel["target_id"], sel["building_id"]):
         if kind == "surface":
             res = surface_strips(geom, n, d, camera, params.forward_overlap, params.side_overlap,
-                                 params.nadir_tolerance_deg, params.wall_row_forward_overlap, params.wall_row_band)
+                                 params.nadir_tolerance_deg, params.row_forward_overlap, params.row_band)
         else:
             res = line_strip(geom, n, d, camera, params.forward_overlap, params.nadir_tolerance_deg)
         skipped += not res["in_gimbal"]

@@ -319,3 +319,76 @@ def test_prune_keeps_every_view_a_sample_needs():
     after = surface_reconstructability(out, targets, None, ViewpointParams(), CAM, 0.5)["building"]
     assert after["fraction_h_ok"] == before["fraction_h_ok"] == 1.0
     assert len(out) == len(views) and out.attrs["pruned_views"] == 0
+
+
+def _wall(length, height):
+    return shapely.Polygon([(0, 0, 0), (length, 0, 0), (length, 0, height), (0, 0, height)])
+
+
+def _flown_m(res):
+    """Path of a surface's strips flown one after the other: each strip end to end plus the hop from
+    one strip's end to the next strip's nearer end (m)."""
+    strips = [res["samples"][res["strip"] == k][np.argsort(res["order"][res["strip"] == k])]
+              for k in range(res["n_strips"])]
+    path, at = 0.0, strips[0][0]
+    for s in strips:
+        s = s if np.linalg.norm(s[0] - at) <= np.linalg.norm(s[-1] - at) else s[::-1]
+        path += np.linalg.norm(s[0] - at) + np.linalg.norm(np.diff(s, axis=0), axis=1).sum()
+        at = s[-1]
+    return path
+
+
+def test_low_wall_is_one_row_along_it():
+    # issue 16: a wall within one row's band is flown in one pass along it (image width along the row,
+    # 80 % forward overlap), one sample beyond each end, at mid-height; the paper's columns climb 4
+    # columns and hop between them
+    width_m, height_m = footprint_m(15.0, CAM)
+    rows = surface_strips(_wall(30, 10), [0, -1, 0], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    cols = surface_strips(_wall(30, 10), [0, -1, 0], 15.0, CAM, 0.65, 0.5)
+    assert rows["n_strips"] == 1 and cols["n_strips"] == math.ceil(30 / (0.5 * width_m)) + 1 == 4
+    assert (rows["strip_spacing_m"], rows["sample_spacing_m"]) == pytest.approx((0.5 * height_m, 0.2 * width_m))
+    np.testing.assert_allclose(abs(rows["strip_direction"]), [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(rows["samples"][:, 2], 5.0)
+    spacing = 0.2 * width_m
+    x = np.sort(rows["samples"][:, 0])
+    assert len(x) == math.ceil((30 + 2 * spacing) / spacing)
+    np.testing.assert_allclose(np.diff(x), spacing)
+    assert x[0] < -spacing / 2 and x[-1] > 30 + spacing / 2
+    assert _flown_m(rows) < 0.7 * _flown_m(cols)
+
+
+def test_wall_rows_keep_the_wall_reconstructable():
+    # the row's ends are where its views are fewest: with them one sample outside, every sample of the
+    # wall reaches H_T (without, ~30 % of a 30 m wall's samples near its ends fall short)
+    targets = pd.DataFrame([dict(target_id=0, kind="surface", geometry=shapely.to_wkb(_wall(30, 10)), nx=0.0,
+                                 ny=-1.0, nz=0.0, area_m2=300.0, length_m=0.0, building_id=0,
+                                 **{"class": "building"})])
+    views = class_viewpoints(targets, "building", ViewpointParams(), CAM)
+    assert views["strip_id"].nunique() == 1 and (views["capture"] == "distance").all()
+    assert surface_reconstructability(views, targets, None, ViewpointParams(), CAM, 0.5)["building"]["fraction_h_ok"] == 1.0
+    columns = class_viewpoints(targets, "building", ViewpointParams(row_forward_overlap=0.0), CAM)
+    assert columns["strip_id"].nunique() == 4  # 0 = the paper's columns
+
+
+def test_tall_wall_and_pitched_roof_rows():
+    width_m, height_m = footprint_m(15.0, CAM)
+    band, row_sp = 0.8 * height_m, 0.5 * height_m
+    # taller than a band: ceil((W - band) / row spacing) + 1 rows, centred, a row spacing apart
+    tall = surface_strips(_wall(40, 25), [0, -1, 0], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    k = math.ceil((25 - band) / row_sp) + 1
+    assert tall["n_strips"] == k == 3
+    z = np.unique(tall["samples"][:, 2].round(6))
+    np.testing.assert_allclose(z, 12.5 + (np.arange(k) - (k - 1) / 2) * row_sp, atol=1e-6)
+    # a 30 deg roof plane 8 m up its slope: one row along the eaves, the camera pitched at the plane
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    roof = shapely.Polygon([(0, 0, 0), (20, 0, 0), (20, 8 * c, 8 * s), (0, 8 * c, 8 * s)])
+    res = surface_strips(roof, [0, -s, c], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    assert res["n_strips"] == 1
+    np.testing.assert_allclose(abs(res["strip_direction"]), [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(res["pitch_deg"], -60.0, atol=1e-6)
+
+
+def test_wall_row_overlap_not_below_the_forward_overlap():
+    with pytest.raises(ParameterError, match="row_forward_overlap"):
+        ViewpointParams(row_forward_overlap=0.5)
+    assert ViewpointParams(row_forward_overlap=0.0).row_forward_overlap == 0.0
