@@ -326,6 +326,12 @@ class ViewpointParams(ParamGroup):
     # at every class's range) are dropped before the coverage closure (strips.prune_redundant_strips).
     # Measured on the campus site (seed 31): 915 -> 849 images, evaluator coverage building 0.985 -> 0.984,
     # vegetation 0.911 -> 0.910.
+    # Beyond the paper (issue 16): tilted surfaces (facades, pitched roofs) flown in horizontal rows along the
+    # image width (strips.surface_strips) at this forward overlap; one row images row_band x the footprint
+    # height. 0 = the paper's columns along the image's up vector.
+    row_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
+                                         doc="forward overlap of the rows on tilted surfaces; 0 = columns")
+    row_band: float = _p(0.8, 0.0, 1.0, lo_open=True, doc="band one row images, fraction of the footprint height")
     prune_redundant_strips: bool = True
     prune_h_factor: float = _p(1.0, 1.0, doc="pruning keeps each sample's H (when >= H_T) up to this x H_T")
 
@@ -335,6 +341,9 @@ class ViewpointParams(ParamGroup):
             if unknown:
                 raise ParameterError(f"[viewpoints] {key} = {list(getattr(self, key))}: unknown class {unknown[0]!r}; "
                                      f"known: {list(PHOTO_CLASSES)}")
+        if 0.0 < self.row_forward_overlap < self.forward_overlap:
+            raise ParameterError(f"[viewpoints] row_forward_overlap = {self.row_forward_overlap}: must be 0 "
+                                 f"(columns) or at least forward_overlap = {self.forward_overlap}")
         if "building" in self.sweep_classes:
             raise ParameterError("[viewpoints] sweep_classes: 'building' cannot be swept (facades need their own "
                                  "strips); use ground, vegetation, water")
