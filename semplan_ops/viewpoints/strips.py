@@ -64,7 +64,7 @@ CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
 _GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
-#: Samples a row on a tilted surface (`surface_strips` rows) extends beyond each end of its piece.
+#: Samples a row on a flat surface (`surface_strips` rows) extends beyond each end of its piece.
 _ROW_END_SAMPLES = 1.0
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
 _H_EPS = 1e-9
@@ -162,17 +162,14 @@ def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, n
 
 
 def row_spacings(distance_m: float, camera: CameraParams, row_forward_overlap: float, side_overlap: float,
-                 row_band: float, nadir: bool) -> tuple[float, float, float]:
-    """(strip_spacing_m, sample_spacing_m, band_m) of rows (issue 16, `surface_strips`). A row on a
-    tilted surface runs horizontally, along the image WIDTH: samples (1 - row_forward_overlap) GSD
-    pixels_w apart, rows (1 - side_overlap) GSD pixels_h apart, one row imaging a band of row_band x the
-    footprint height across it. A nadir row runs along the image height like the paper's strips:
-    samples (1 - row_forward_overlap) GSD pixels_h apart, rows (1 - side_overlap) GSD pixels_w apart, the
-    band row_band x the footprint width."""
+                 row_band: float) -> tuple[float, float, float]:
+    """(strip_spacing_m, sample_spacing_m, band_m) of the rows on a flat surface (issue 16,
+    `surface_strips`): rows (1 - side_overlap) GSD pixels_w apart like the paper's strips, samples
+    (1 - row_forward_overlap) GSD pixels_h apart, one row imaging a band of row_band x the footprint width
+    across it."""
     width_m, height_m = footprint_m(float(distance_m), camera)
-    along, across = (height_m, width_m) if nadir else (width_m, height_m)
-    return (float((1.0 - side_overlap) * across), float((1.0 - row_forward_overlap) * along),
-            float(row_band * across))
+    return (float((1.0 - side_overlap) * width_m), float((1.0 - row_forward_overlap) * height_m),
+            float(row_band * width_m))
 
 
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
@@ -188,13 +185,13 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
     is outside the gimbal range and no views are made, e.g. the underside of a building model).
 
-    row_forward_overlap > 0 (beyond the paper, issue 16): a tilted surface (facade, pitched roof) is flown
-    in horizontal rows instead of the paper's columns along the image's up vector (`wall_row_spacings`):
-    a surface whose extent across the rows (along the fall line) is at most the band of one row gets a
-    single row at its middle, a taller one ceil((W - band) / row_spacing) + 1 rows centred on it, each
-    clipped and sampled like a column. Flown on the move, the higher forward overlap costs images, not
-    path: one row is one pass along the surface, where the columns climb each column and hop between
-    them (measured on the demo's facades: path of the building views -xx %).
+    row_forward_overlap > 0 (beyond the paper, issue 16): a flat (nadir) surface is flown in rows at that
+    forward overlap (`row_spacings`): one row when its across extent W is at most one row's band, else
+    ceil((W - band) / strip_spacing) + 1 rows centred on it; each row starts and ends one sample beyond
+    its piece (a row's ends are seen by fewer of its views than its middle). Flown on the move, forward
+    overlap costs images, not path: a roof up to ~17 m wide is one pass where the paper's rule flies
+    ceil(W / s) + 1 strips and the hops between them. Tilted surfaces keep the paper's columns (flown in
+    rows, facades are pruned only at the rows' ends and lost path on the campus site: 7.23 -> 7.54 km).
     """
     n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
@@ -202,7 +199,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     rows = row_forward_overlap > 0 and nadir
     band = 0.0
     if rows:
-        strip_sp, sample_sp, band = row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band, nadir)
+        strip_sp, sample_sp, band = row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
@@ -223,9 +220,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
         best = np.lexsort((ang, width, n_lines))[0]
         t2 = t2s[best]
     else:
-        # columns run along the camera's up vector; rows along its right vector (horizontal)
-        t3_axis = np.cross(axis, n) if rows else axis
-        t2 = np.array([t3_axis @ e1, t3_axis @ e2])
+        t2 = np.array([axis @ e1, axis @ e2])
         t2 /= np.linalg.norm(t2)
     a2 = np.array([-t2[1], t2[0]])
     rot = shapely.transform(poly2, lambda c: np.stack([c @ a2, c @ t2], axis=1))
@@ -242,7 +237,6 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
         return out
     a_piece = a_lines[li]
     if rows:
-        # a row's ends are seen by fewer of its views than its middle: it starts and ends one sample outside
         t0, t1 = t0 - _ROW_END_SAMPLES * sample_sp, t1 + _ROW_END_SAMPLES * sample_sp
     piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
     t3 = t2[0] * e1 + t2[1] * e2

@@ -319,3 +319,60 @@ def test_prune_keeps_every_view_a_sample_needs():
     after = surface_reconstructability(out, targets, None, ViewpointParams(), CAM, 0.5)["building"]
     assert after["fraction_h_ok"] == before["fraction_h_ok"] == 1.0
     assert len(out) == len(views) and out.attrs["pruned_views"] == 0
+
+
+def _flown_m(res):
+    """Path of a surface's strips flown one after the other: each strip end to end plus the hop from
+    one strip's end to the next strip's nearer end (m)."""
+    strips = [res["samples"][res["strip"] == k][np.argsort(res["order"][res["strip"] == k])]
+              for k in range(res["n_strips"])]
+    path, at = 0.0, strips[0][0]
+    for s in strips:
+        s = s if np.linalg.norm(s[0] - at) <= np.linalg.norm(s[-1] - at) else s[::-1]
+        path += np.linalg.norm(s[0] - at) + np.linalg.norm(np.diff(s, axis=0), axis=1).sum()
+        at = s[-1]
+    return path
+
+
+def test_flat_roof_is_one_row():
+    # issue 16: a roof within one row's band (0.8 x footprint width across) is one pass at 80 % forward
+    # overlap, one sample beyond each end; the paper's rule flies ceil(15 / s) + 1 = 3 strips
+    width_m, height_m = footprint_m(15.0, CAM)
+    roof = rect(30, 15, z=8.0)
+    rows = surface_strips(roof, [0, 0, 1], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    paper = surface_strips(roof, [0, 0, 1], 15.0, CAM, 0.65, 0.5)
+    assert rows["n_strips"] == 1 and paper["n_strips"] == math.ceil(15 / (0.5 * width_m)) + 1 == 3
+    spacing = 0.2 * height_m
+    assert (rows["strip_spacing_m"], rows["sample_spacing_m"]) == pytest.approx((0.5 * width_m, spacing))
+    x = np.sort(rows["samples"][:, 0])
+    assert len(x) == math.ceil((30 + 2 * spacing) / spacing)
+    np.testing.assert_allclose(np.diff(x), spacing)
+    assert x[0] < -spacing / 2 and x[-1] > 30 + spacing / 2
+    np.testing.assert_allclose(rows["samples"][:, 1], 7.5)
+    np.testing.assert_allclose(rows["pitch_deg"], -90.0)
+    assert _flown_m(rows) < 0.5 * _flown_m(paper)
+
+
+def test_wide_flat_surface_rows_and_walls_keep_columns():
+    width_m, _ = footprint_m(15.0, CAM)
+    band, s = 0.8 * width_m, 0.5 * width_m
+    res = surface_strips(rect(100, 60), [0, 0, 1], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    k = math.ceil((60 - band) / s) + 1
+    assert res["n_strips"] == k == 5
+    y = np.unique(res["samples"][:, 1].round(6))
+    np.testing.assert_allclose(y, 30 + (np.arange(k) - (k - 1) / 2) * s, atol=1e-6)
+    # walls keep the paper's columns whatever the row overlap
+    wall = shapely.Polygon([(0, 0, 0), (30, 0, 0), (30, 0, 10), (0, 0, 10)])
+    cols = surface_strips(wall, [0, -1, 0], 15.0, CAM, 0.65, 0.5, 5.0, 0.8, 0.8)
+    assert cols["n_strips"] == math.ceil(30 / s) + 1 and abs(cols["strip_direction"][2]) == pytest.approx(1.0)
+
+
+def test_roof_rows_keep_the_roof_reconstructable():
+    targets = pd.DataFrame([dict(target_id=0, kind="surface", geometry=shapely.to_wkb(rect(30, 15, z=8.0)), nx=0.0,
+                                 ny=0.0, nz=1.0, area_m2=450.0, length_m=0.0, building_id=0, **{"class": "building"})])
+    views = class_viewpoints(targets, "building", ViewpointParams(), CAM)
+    assert views["strip_id"].nunique() == 1 and (views["capture"] == "distance").all()
+    assert surface_reconstructability(views, targets, None, ViewpointParams(), CAM, 0.5)["building"]["fraction_h_ok"] == 1.0
+    assert class_viewpoints(targets, "building", ViewpointParams(row_forward_overlap=0.0), CAM)["strip_id"].nunique() == 3
+    with pytest.raises(ParameterError, match="row_forward_overlap"):
+        ViewpointParams(row_forward_overlap=0.5)
