@@ -132,7 +132,8 @@ def print_breakdown(label: str, route: pd.DataFrame, views: pd.DataFrame) -> Non
     print(f"  {label}: path {total / 1e3:.2f} km, photos " + ", ".join(f"{k} {n}" for k, n in photos.items()))
     for cat, g in b.groupby("cat"):
         per = g.groupby("kind")["m"].agg(["sum", "count"]).sort_values("sum", ascending=False)
-        print(f"    {cat:12s} {g['m'].sum() / 1e3:6.2f} km {g['m'].sum() / total:5.1%} (detours +{g['detour_m'].sum():.0f} m): "
+        print(f"    {cat:12s} {g['m'].sum() / 1e3:6.2f} km {g['m'].sum() / total:5.1%} (detours +{g['detour_m'].sum():.0f} m, "
+              f"into transit rows {g['transit_m'].sum() / total:.1%}): "
               + ", ".join(f"{k} {r['sum'] / total:.1%} ({int(r['count'])}, {r['sum'] / r['count']:.1f} m)"
                           for k, r in per.iterrows()))
 
