@@ -321,11 +321,6 @@ class ViewpointParams(ParamGroup):
     # fewer scattered point-target stops, +11 images.
     vegetation_sweep_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
                                                  doc="forward overlap of the vegetation sweeps")
-    # Beyond the paper (issue 16): flat surfaces (roofs) flown in rows at this forward overlap, one row per
-    # row_band x footprint width across (strips.surface_strips); 0 = the paper's strips.
-    row_forward_overlap: float = _p(0.80, 0.0, 0.95, hi_open=True,
-                                    doc="forward overlap of the rows on flat surfaces; 0 = the paper's strips")
-    row_band: float = _p(0.8, 0.0, 1.0, lo_open=True, doc="band one row images, fraction of the footprint width")
     # Beyond the paper (issue 16): after the safety and sky-view steps, building strips (then strip end
     # views) whose removal costs no site-surface sample with H >= H_T any H (up to prune_h_factor x H_T,
     # at every class's range) are dropped before the coverage closure (strips.prune_redundant_strips).
@@ -340,9 +335,6 @@ class ViewpointParams(ParamGroup):
             if unknown:
                 raise ParameterError(f"[viewpoints] {key} = {list(getattr(self, key))}: unknown class {unknown[0]!r}; "
                                      f"known: {list(PHOTO_CLASSES)}")
-        if 0.0 < self.row_forward_overlap < self.forward_overlap:
-            raise ParameterError(f"[viewpoints] row_forward_overlap = {self.row_forward_overlap}: must be 0 "
-                                 f"(the paper's strips) or at least forward_overlap = {self.forward_overlap}")
         if "building" in self.sweep_classes:
             raise ParameterError("[viewpoints] sweep_classes: 'building' cannot be swept (facades need their own "
                                  "strips); use ground, vegetation, water")

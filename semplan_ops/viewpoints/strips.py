@@ -64,13 +64,11 @@ CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
 _GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
-#: Samples a row on a flat surface (`surface_strips` rows) extends beyond each end of its piece.
-_ROW_END_SAMPLES = 1.0
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
 _H_EPS = 1e-9
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
-           "InputError", "strip_spacings", "row_spacings", "surface_strips", "line_strip",
+           "InputError", "strip_spacings", "surface_strips", "line_strip",
            "point_candidates", "select_point_views", "class_viewpoints", "prune_redundant_strips", "merge_viewpoints"]
 
 
@@ -102,12 +100,6 @@ def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
     ok = (count >= 2) & ~bad
     out[on[ok[inv]]] = CAPTURE_DISTANCE
     return out
-
-
-def _row_count(width: np.ndarray, spacing: float, band: float) -> np.ndarray:
-    """Rows over across extents width (K,) m: 1 within one band, else ceil((W - band) / spacing) + 1."""
-    extra = np.ceil(np.maximum(np.asarray(width, dtype=np.float64) - band, 0.0) / spacing - _CEIL_EPS)
-    return np.where(width <= band, 1, extra + 1).astype(np.int64)
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):
@@ -161,21 +153,9 @@ def line_pieces(rot, a_lines: np.ndarray, spacing: float) -> tuple[np.ndarray, n
     return line_idx[srt], b[srt, 1], b[srt, 3]
 
 
-def row_spacings(distance_m: float, camera: CameraParams, row_forward_overlap: float, side_overlap: float,
-                 row_band: float) -> tuple[float, float, float]:
-    """(strip_spacing_m, sample_spacing_m, band_m) of the rows on a flat surface (issue 16,
-    `surface_strips`): rows (1 - side_overlap) GSD pixels_w apart like the paper's strips, samples
-    (1 - row_forward_overlap) GSD pixels_h apart, one row imaging a band of row_band x the footprint width
-    across it."""
-    width_m, height_m = footprint_m(float(distance_m), camera)
-    return (float((1.0 - side_overlap) * width_m), float((1.0 - row_forward_overlap) * height_m),
-            float(row_band * width_m))
-
-
 def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = CameraParams(),
                    forward_overlap: float = 0.65, side_overlap: float = 0.5,
-                   nadir_tolerance_deg: float = 5.0, row_forward_overlap: float = 0.0,
-                   row_band: float = 0.0) -> dict:
+                   nadir_tolerance_deg: float = 5.0) -> dict:
     """Flight strips and viewpoints on one planar surface target.
 
     polygon: shapely Polygon Z (LOCAL m, holes allowed; vertices are projected on the plane through
@@ -184,22 +164,10 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     (0-based, local to this target), order (M,) int (sample order along its strip), n_strips,
     strip_direction (3,) unit, strip_spacing_m, sample_spacing_m, in_gimbal (False: the required pitch
     is outside the gimbal range and no views are made, e.g. the underside of a building model).
-
-    row_forward_overlap > 0 (beyond the paper, issue 16): a flat (nadir) surface is flown in rows at that
-    forward overlap (`row_spacings`): one row when its across extent W is at most one row's band, else
-    ceil((W - band) / strip_spacing) + 1 rows centred on it; each row starts and ends one sample beyond
-    its piece (a row's ends are seen by fewer of its views than its middle). Flown on the move, forward
-    overlap costs images, not path: a roof up to ~17 m wide is one pass where the paper's rule flies
-    ceil(W / s) + 1 strips and the hops between them. Tilted surfaces keep the paper's columns (flown in
-    rows, facades are pruned only at the rows' ends and lost path on the campus site: 7.23 -> 7.54 km).
     """
     n = unit_normals(normal, "surface target")
     strip_sp, sample_sp = strip_spacings(distance_m, camera, forward_overlap, side_overlap)
     nadir, pitch, yaw, axis, ok = plane_view_pose(n, camera, nadir_tolerance_deg)
-    rows = row_forward_overlap > 0 and nadir
-    band = 0.0
-    if rows:
-        strip_sp, sample_sp, band = row_spacings(distance_m, camera, row_forward_overlap, side_overlap, row_band)
     out = _empty_strips()
     out.update(strip_spacing_m=strip_sp, sample_spacing_m=sample_sp, in_gimbal=ok)
     if not ok or polygon is None or polygon.is_empty:
@@ -216,7 +184,7 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
         t2s = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         a2s = np.stack([-t2s[:, 1], t2s[:, 0]], axis=1)
         width = np.ptp(ext2 @ a2s.T, axis=0)
-        n_lines = _row_count(width, strip_sp, band) if rows else np.maximum(1, np.ceil(width / strip_sp - _CEIL_EPS))
+        n_lines = np.maximum(1, np.ceil(width / strip_sp - _CEIL_EPS))
         best = np.lexsort((ang, width, n_lines))[0]
         t2 = t2s[best]
     else:
@@ -227,17 +195,12 @@ def surface_strips(polygon, normal, distance_m: float, camera: CameraParams = Ca
     amin, tmin, amax, tmax = rot.bounds
     width = amax - amin
     small = width <= strip_sp / 2 and tmax - tmin <= sample_sp
-    if rows:
-        k = int(_row_count(np.array([width]), strip_sp, band)[0])
-    else:
-        k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
+    k = 1 if small else int(np.ceil(width / strip_sp - _CEIL_EPS)) + 1
     a_lines = amin + (width - (k - 1) * strip_sp) / 2 + np.arange(k) * strip_sp
     li, t0, t1 = line_pieces(rot, a_lines, strip_sp)
     if len(li) == 0:
         return out
     a_piece = a_lines[li]
-    if rows:
-        t0, t1 = t0 - _ROW_END_SAMPLES * sample_sp, t1 + _ROW_END_SAMPLES * sample_sp
     piece, t_pos, order = _centred(t0, t1 - t0, sample_sp)
     t3 = t2[0] * e1 + t2[1] * e2
     a3 = a2[0] * e1 + a2[1] * e2
@@ -470,7 +433,7 @@ def class_viewpoints(targets: pd.DataFrame, cls: str, params: ViewpointParams = 
     for geom, n, kind, tid, bid in zip(geoms, normals, sel["kind"], sel["target_id"], sel["building_id"]):
         if kind == "surface":
             res = surface_strips(geom, n, d, camera, params.forward_overlap, params.side_overlap,
-                                 params.nadir_tolerance_deg, params.row_forward_overlap, params.row_band)
+                                 params.nadir_tolerance_deg)
         else:
             res = line_strip(geom, n, d, camera, params.forward_overlap, params.nadir_tolerance_deg)
         skipped += not res["in_gimbal"]
