@@ -243,6 +243,32 @@ def _gain_rows(rows, view, indptr, indices, selected, samples, normals, position
     return out
 
 
+@numba.njit(cache=True)
+def _loss_rows(rows, removed, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
+    """For each sample in `rows`: the decrease of its H when the views with removed[v] leave the views
+    with selected[v] (removed implies selected): the sum of c(s, r, w) over its visible pairs of selected
+    views with r removed, each pair once."""
+    out = np.zeros(len(rows))
+    for k in range(len(rows)):
+        s = rows[k]
+        lo, hi = indptr[s], indptr[s + 1]
+        acc = 0.0
+        for i in range(lo, hi):
+            r = indices[i]
+            if not removed[r]:
+                continue
+            p = positions[r]
+            for j in range(lo, hi):
+                w = indices[j]
+                # a pair of two removed views is counted from its lower view index
+                if w == r or not selected[w] or (removed[w] and w < r):
+                    continue
+                acc += _pair_c(samples[s, 0], samples[s, 1], samples[s, 2], normals[s, 0], normals[s, 1],
+                               normals[s, 2], p, positions[w], dmax[s], k1, a1, k3, a3)
+        out[k] = acc
+    return out
+
+
 def pair_contribution(sample, normal, p1, p2, d_max, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> float:
     """c(s, V1, V2) of one sample (3,), unit normal (3,) and two view positions (3,), d_max in m."""
     s = np.asarray(sample, dtype=np.float64)
@@ -302,6 +328,15 @@ class ViewGains:
                           np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
                           self.d_max, *self._constants)
 
+
+    def loss(self, removed, rows, selected) -> np.ndarray:
+        """Decrease of H (k,) of the samples `rows` (k,) when the views with removed (V,) bool leave
+        the views with selected (V,) bool (every removed view selected): for each, the sum of
+        c(s, r, w) over the pairs of selected views that see it with r removed (a pair of two removed
+        views once), i.e. H(selected) - H(selected and not removed) up to rounding."""
+        return _loss_rows(np.asarray(rows, dtype=np.int64), np.asarray(removed, dtype=np.bool_), self._indptr,
+                          self._indices, np.asarray(selected, dtype=np.bool_), self.samples, self.normals,
+                          self.positions, self.d_max, *self._constants)
 
 def reconstructability_gain(view: int, samples, normals, positions, visible: sp.csr_matrix, selected,
                             d_max, rows=None, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> tuple[np.ndarray, np.ndarray]:

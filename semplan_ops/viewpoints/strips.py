@@ -524,34 +524,50 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
         return out
     # each sample is protected at every class's range: the evaluator scores it at its own class's
     ranges = np.unique([params.d_max_factor * params.class_distance(c) for c in params.classes])
-    dmax = np.repeat(ranges, len(pts))
-    pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
     h_t = params.h_threshold
     cap = params.prune_h_factor * h_t
     pos = out[["x", "y", "z"]].to_numpy(np.float64)
-    vis = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
-                     dmax, params.ray_offset_m)
     cols_of = np.flatnonzero(active)  # H counts the active views only; column k of vis is row cols_of[k]
-    vis = vis[:, cols_of].tocsr()
-    by_col = vis.tocsc()
+    pos_a = pos[cols_of]
+    # One visibility at the longest range: a pair within a shorter range is visible there too (the
+    # frustum, front-side and sight-line tests do not depend on the range); row block g of vis is the
+    # samples at ranges[g], keeping the pairs within it (the range test of `visibility`).
+    far = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
+                     ranges[-1], params.ray_offset_m)[:, cols_of].tocoo()
+    rel = pts[far.row] - pos_a[far.col]
+    d2 = np.einsum("ij,ij->i", rel, rel)
+    blocks = [sp.csr_matrix((np.ones(int(m.sum()), dtype=bool), (far.row[m], far.col[m])),
+                            shape=(len(pts), len(cols_of))) for m in (d2 <= r * r for r in ranges)]
+    vis = sp.vstack(blocks, format="csr")
+    vis.sort_indices()
+    dmax = np.repeat(ranges, len(pts))
+    pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
+    h_all = reconstructability(pts, nrm, pos_a, vis, dmax)
+    h0 = np.minimum(h_all, cap)
+    # Only the protected samples are followed, by their exact H: a removal lowers it by the pairs of
+    # the removed views (`ViewGains.loss`), so a test costs the removed views' pairs, not a new H.
+    rows_p = np.flatnonzero(h0 >= h_t)
+    gains = ViewGains(pts[rows_p], nrm[rows_p], pos_a, vis[rows_p], dmax[rows_p])
+    h_now = h_all[rows_p]
+    h_floor = h0[rows_p] - _H_EPS
+    by_col = gains.visible.tocsc()
     col_index = np.full(len(out), -1, dtype=np.int64)
     col_index[cols_of] = np.arange(len(cols_of))
-    h0 = reconstructability(pts, nrm, pos[cols_of], vis, dmax, h_cap=cap)
-    h0 = np.minimum(h0, cap)
-    protect = h0 >= h_t
+    live = np.ones(len(cols_of), dtype=bool)
+    removed = np.zeros(len(cols_of), dtype=bool)
 
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
         rows = np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
-        rows = rows[protect[rows]]
-        keep[idx] = False
         if len(rows):
-            live = np.flatnonzero(keep[cols_of])
-            h = reconstructability(pts[rows], nrm[rows], pos[cols_of[live]], vis[rows][:, live], dmax[rows],
-                                   h_cap=cap)
-            if (np.minimum(h, cap) < h0[rows] - _H_EPS).any():
-                keep[idx] = True
+            removed[c] = True
+            h = h_now[rows] - gains.loss(removed, rows, live)
+            removed[c] = False
+            if (np.minimum(h, cap) < h_floor[rows]).any():
                 return False
+            h_now[rows] = h
+        live[c] = False
+        keep[idx] = False
         return True
 
     sid = out["strip_id"].to_numpy()

@@ -9,7 +9,7 @@ import trimesh
 
 from semplan_ops.viewpoints.camera import in_frustum_pairs, pitch_yaw_from_direction
 from semplan_ops.core.params import CameraParams
-from semplan_ops.viewpoints.reconstructability import (MeshRaycaster, pair_contribution, reconstructability,
+from semplan_ops.viewpoints.reconstructability import (MeshRaycaster, ViewGains, pair_contribution, reconstructability,
     reconstructability_gain, visibility)
 from semplan_ops.core.errors import InputError
 
@@ -126,6 +126,26 @@ def test_gain_equals_h_difference():
     np.testing.assert_allclose(gain, h_after - h_before, rtol=1e-12)
     assert (gain > 0).all()
 
+
+
+def test_loss_equals_h_difference():
+    # samples seeing different subsets of 6 views; removing views 1 and 4 (both selected) from the
+    # selected views 0-4 lowers H by exactly H(selected) - H(selected without them)
+    rng = np.random.default_rng(5)
+    s = np.column_stack([rng.uniform(-5, 5, (8, 2)), np.zeros(8)])
+    n = np.tile([0.0, 0, 1], (8, 1))
+    pos = np.column_stack([rng.uniform(-10, 10, (6, 2)), rng.uniform(12, 18, 6)])
+    dense = rng.random((8, 6)) < 0.8
+    vis = sp.csr_matrix(dense)
+    selected = np.array([True, True, True, True, True, False])
+    removed = np.array([False, True, False, False, True, False])
+    rows = np.array([0, 3, 5, 7])
+    loss = ViewGains(s, n, pos, vis, 30.0).loss(removed, rows, selected)
+    h_before = reconstructability(s, n, pos[selected], vis[:, selected], 30.0)
+    left = selected & ~removed
+    h_after = reconstructability(s, n, pos[left], vis[:, left], 30.0)
+    np.testing.assert_allclose(loss, (h_before - h_after)[rows], rtol=1e-12, atol=1e-15)
+    assert (loss > 0).any()
 
 def test_raycaster_hits_and_occlusion():
     rc = MeshRaycaster(*ground_mesh())

@@ -11,7 +11,7 @@ import trimesh
 
 from semplan_ops.viewpoints.camera import footprint_m
 from semplan_ops.core.params import CameraParams, ViewpointParams
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster, visibility
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.viewpoints.coverage import polygon_samples, surface_reconstructability
 from semplan_ops.viewpoints.strips import (VIEW_COLUMNS, class_viewpoints, line_strip, merge_viewpoints,
                                     point_candidates, prune_redundant_strips, select_point_views, strip_spacings,
@@ -319,3 +319,77 @@ def test_prune_keeps_every_view_a_sample_needs():
     after = surface_reconstructability(out, targets, None, ViewpointParams(), CAM, 0.5)["building"]
     assert after["fraction_h_ok"] == before["fraction_h_ok"] == 1.0
     assert len(out) == len(views) and out.attrs["pruned_views"] == 0
+
+
+def prune_reference(views, samples, normals, raycaster, params, camera):
+    """The pruning greedy written straightforwardly: visibility per range on the tiled samples, and
+    every removal test recomputes the capped H of the samples the removed views see from scratch.
+    Returns the kept rows like `prune_redundant_strips`."""
+    out = views.reset_index(drop=True)
+    active = (out["safety_status"] != "dropped").to_numpy() if "safety_status" in out else np.ones(len(out), bool)
+    cand = active & (out["class"] == "building").to_numpy() & (out["strip_id"].to_numpy() >= 0)
+    ranges = np.unique([params.d_max_factor * params.class_distance(c) for c in params.classes])
+    dmax = np.repeat(ranges, len(samples))
+    pts, nrm = np.tile(samples, (len(ranges), 1)), np.tile(normals, (len(ranges), 1))
+    cap = params.prune_h_factor * params.h_threshold
+    pos = out[["x", "y", "z"]].to_numpy(np.float64)
+    vis = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
+                     dmax, params.ray_offset_m).tocsc()
+    keep = active.copy()
+
+    def capped_h(rows, live):
+        sub = vis[:, np.flatnonzero(live)].tocsr()[rows]
+        return np.minimum(reconstructability(pts[rows], nrm[rows], pos[live], sub, dmax[rows], h_cap=cap), cap)
+
+    h0 = capped_h(np.arange(len(pts)), active)
+    protect = h0 >= params.h_threshold
+
+    def removable(idx):
+        rows = np.flatnonzero(np.asarray(vis[:, idx].sum(axis=1)).ravel() > 0)
+        rows = rows[protect[rows]]
+        keep[idx] = False
+        if len(rows) and (capped_h(rows, keep) < h0[rows] - 1e-9).any():
+            keep[idx] = True
+            return False
+        return True
+
+    sid, order = out["strip_id"].to_numpy(), out["strip_order"].to_numpy()
+    members = {k: np.flatnonzero(cand & (sid == k)) for k in np.unique(sid[cand]).tolist()}
+    by_size = sorted(members, key=lambda k: (len(members[k]), k))
+    n_strips = sum(removable(members[k]) for k in by_size)
+    for k in by_size:
+        run = members[k][keep[members[k]]]
+        run = run[np.argsort(order[run], kind="stable")]
+        lo, hi = 0, len(run) - 1
+        while lo < hi and removable(run[lo:lo + 1]):
+            lo += 1
+        while hi > lo and removable(run[hi:hi + 1]):
+            hi -= 1
+    return out[keep | ~active].reset_index(drop=True), n_strips
+
+
+@pytest.mark.parametrize("jitter", [0.0, 1.5])
+def test_prune_equals_the_straightforward_greedy(jitter):
+    # overlapping strips (the box's strips flown twice, the twin moved by a random offset) and ground
+    # views that see the walls at the ground's range: whole strips and strip ends go, others stay
+    targets, rc = box_site()
+    params = ViewpointParams()
+    single = class_viewpoints(targets, "building", params, CAM)
+    twin = single.copy()
+    rng = np.random.default_rng(3)
+    twin[["x", "y", "z"]] += 0.2 + jitter * rng.standard_normal((len(twin), 3))
+    twin["strip_id"] += single["strip_id"].max() + 1
+    ground = class_viewpoints(targets, "ground", params, CAM)
+    ground["strip_id"] += twin["strip_id"].max() + 1
+    views = pd.concat([single, twin, ground], ignore_index=True)
+    views["safety_status"] = "unchanged"
+    views.loc[views.index[[2, 40]], "safety_status"] = "dropped"
+    samples, normals = building_samples(targets, 1.0)
+    out = prune_redundant_strips(views, samples, normals, rc, params, CAM)
+    ref, n_strips = prune_reference(views, samples, normals, rc, params, CAM)
+    assert 0 < out.attrs["pruned_views"] < (views["class"] == "building").sum() - len(single) // 2
+    pd.testing.assert_frame_equal(out, ref)
+    assert out.attrs["pruned_strips"] == n_strips
+    # views were taken off strip ends too, not only whole strips
+    kept_strips = set(out.loc[out["class"] == "building", "strip_id"])
+    assert any(0 < (out["strip_id"] == k).sum() < (views["strip_id"] == k).sum() for k in kept_strips)
