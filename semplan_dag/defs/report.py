@@ -15,13 +15,12 @@ from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.defs.semantics import training_data
 from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
+from semplan_ops.evaluation.baselines import BASELINE_KINDS, BASELINE_ROUTE, baseline_scoring_params, baseline_views
 from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
 )
 from semplan_ops.evaluation.report import SCENE_MAX_FACES, ReportScene
-from semplan_ops.core.params import RouteParams
 from semplan_ops.route.energy import EnergyModel, check_home
 from semplan_ops.route.sorties import home_point, route_summary, route_views
 from semplan_ops.safety.shell import ShellCollider
@@ -31,8 +30,6 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 EVALUATION_PARAMS = ("report", "report_samples", "viewpoints", "camera")
 #: Parameter groups a baseline's views read: never [route], so a route change keeps them.
 BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report", "report_samples")
-#: The baselines are flown with the paper's vehicle and route settings, whatever the site's [route] says.
-BASELINE_ROUTE = RouteParams()
 
 
 def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
@@ -88,10 +85,10 @@ def _baseline_assets(kind: str, description: str):
         return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline, kind)
 
     @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
-                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate"),
+                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate", "evaluation.baselines"),
                 ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
-                            "vehicle and route settings (RouteParams defaults): a fixed reference that a [route] "
+                            "vehicle and route settings (`baselines.BASELINE_ROUTE`): a fixed reference that a [route] "
                             "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:

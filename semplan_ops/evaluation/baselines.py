@@ -34,7 +34,7 @@ from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch
 from semplan_ops.core.geometry import (check_mesh_arrays, check_per_face, face_areas, face_areas_normals,
                                        face_centroids, face_cross)
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
-from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
+from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_capture, strip_spacings
@@ -306,6 +306,12 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
 
 #: The comparison baselines by name, as `baseline_views` builds them.
 BASELINE_KINDS = ("geometric", "oblique")
+#: How the baselines are flown: the paper's vehicle and route settings (RouteParams defaults) whatever
+#: the site's [route] says, with a smaller ant colony (5 ants, stop after 10 iterations without a better
+#: tour, against 20 / 50). Every ant's tour still gets the local search and the best tour the kick
+#: polish, which set the quality: on the demo's geometric baseline (1,116 nodes) seeds 0-2 give tours
+#: of 184.4-185.0 Wh against 184.7-185.2 Wh with the default colony, for a tenth of the solver time.
+BASELINE_ROUTE = RouteParams(aco_ants=5, aco_stall_iterations=10)
 
 
 def baseline_views(kind: str, vertices, faces, face_labels, params, collider,

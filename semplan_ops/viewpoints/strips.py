@@ -66,6 +66,8 @@ _GIMBAL_FIXED_DEG = 0.5
 _CEIL_EPS = 1e-9
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
 _H_EPS = 1e-9
+#: The pruning tests a removal on this many samples with the least H margin first, then on the rest.
+_PRUNE_FIRST_ROWS = 64
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
@@ -559,13 +561,18 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
         rows = np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
-        if len(rows):
-            removed[c] = True
-            h = h_now[rows] - gains.loss(removed, rows, live)
-            removed[c] = False
-            if (np.minimum(h, cap) < h_floor[rows]).any():
+        # min(H, cap) < h_floor <=> H < h_floor (h_floor < cap). The samples with the least margin come
+        # first: most removals are refused, and a refusal shows on them.
+        rows = rows[np.argsort(h_now[rows] - h_floor[rows], kind="stable")]
+        h = np.empty(len(rows))
+        removed[c] = True
+        for lo, hi in ((0, min(_PRUNE_FIRST_ROWS, len(rows))), (min(_PRUNE_FIRST_ROWS, len(rows)), len(rows))):
+            h[lo:hi] = h_now[rows[lo:hi]] - gains.loss(removed, rows[lo:hi], live)
+            if (h[lo:hi] < h_floor[rows[lo:hi]]).any():
+                removed[c] = False
                 return False
-            h_now[rows] = h
+        removed[c] = False
+        h_now[rows] = h
         live[c] = False
         keep[idx] = False
         return True

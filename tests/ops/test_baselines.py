@@ -1,15 +1,17 @@
 """Baseline plans: geometry-only (Metashape-like) and oblique photogrammetry, analytic counts on planes."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 import trimesh
 
-from semplan_ops.evaluation.baselines import (geometric_viewpoints, oblique_viewpoints, orientation_bins, sector_offset,
-                                   site_ground_z)
+from semplan_ops.evaluation.baselines import (BASELINE_ROUTE, geometric_viewpoints, oblique_viewpoints, orientation_bins,
+                                              sector_offset, site_ground_z)
 from semplan_ops.core.labels import BUILDING, GROUND
-from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
+from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, ViewpointParams
+from semplan_ops.route.aco import check_tour, solve_aco, solve_lkh
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_spacings
 
 CAM = CameraParams()
@@ -124,3 +126,22 @@ def test_oblique_grid_nadir_plus_four():
     second = views[views["strip_id"] == 1].sort_values("strip_order")
     assert first["y"].iloc[-1] > first["y"].iloc[0] and second["y"].iloc[-1] < second["y"].iloc[0]
     assert (views.groupby("strip_id")["strip_order"].nunique() == 5 * ny).all()
+
+
+def test_baseline_route_colony_flies_as_well_as_the_default():
+    # the baselines' smaller ant colony (BASELINE_ROUTE) finds tours as short as the default colony's and
+    # LKH's on a random instance with strips and an obstacle
+    from test_aco import random_graph
+
+    g = random_graph(n_points=60, n_strips=12, seed=4)
+    lkh = solve_lkh(g, runs=3)
+    for seed in (0, 1):
+        small = solve_aco(g, dataclasses.replace(BASELINE_ROUTE, seed=seed))
+        default = solve_aco(g, RouteParams(seed=seed))
+        check_tour(g, small.node_order)
+        assert small.energy_j <= 1.01 * lkh.energy_j
+        assert small.energy_j <= 1.01 * default.energy_j
+    assert (BASELINE_ROUTE.aco_ants, BASELINE_ROUTE.aco_stall_iterations) < (RouteParams().aco_ants,
+                                                                              RouteParams().aco_stall_iterations)
+    assert dataclasses.replace(BASELINE_ROUTE, aco_ants=RouteParams().aco_ants,
+                               aco_stall_iterations=RouteParams().aco_stall_iterations) == RouteParams()
