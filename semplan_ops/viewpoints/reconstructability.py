@@ -24,7 +24,7 @@ import open3d as o3d
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from semplan_ops.viewpoints.camera import camera_basis, frustum_contains, half_fov_tangents
+from semplan_ops.viewpoints.camera import camera_basis, half_fov_tangents
 from semplan_ops.core.geometry import check_mesh_arrays
 from semplan_ops.core.params import CameraParams
 from semplan_ops.core.errors import InputError
@@ -111,6 +111,29 @@ def _broadcast_dmax(d_max, n: int) -> np.ndarray:
     return d
 
 
+@numba.njit(cache=True)
+def _seen_pairs(s_idx, v_idx, samples, normals, positions, forward, right, up, dmax, tx, ty):
+    """Which candidate pairs (sample s_idx[k], view v_idx[k]) pass `visibility`'s geometric tests ->
+    (N,) bool: |sV| <= dmax[s], the view on the front side of the sample, and the sample inside the
+    view's frustum (the test of `camera.frustum_contains`: in front of the camera, |x| <= tx z and
+    |y| <= ty z in the camera frame, tx / ty the half-FOV tangents), pair by pair without temporaries."""
+    keep = np.zeros(len(s_idx), dtype=np.bool_)
+    for k in range(len(s_idx)):
+        s, v = s_idx[k], v_idx[k]
+        rx = samples[s, 0] - positions[v, 0]
+        ry = samples[s, 1] - positions[v, 1]
+        rz = samples[s, 2] - positions[v, 2]
+        if rx * rx + ry * ry + rz * rz > dmax[s] * dmax[s]:
+            continue
+        if rx * normals[s, 0] + ry * normals[s, 1] + rz * normals[s, 2] >= 0.0:
+            continue
+        z = rx * forward[v, 0] + ry * forward[v, 1] + rz * forward[v, 2]
+        x = rx * right[v, 0] + ry * right[v, 1] + rz * right[v, 2]
+        y = rx * up[v, 0] + ry * up[v, 1] + rz * up[v, 2]
+        keep[k] = z > 0.0 and abs(x) <= tx * z and abs(y) <= ty * z
+    return keep
+
+
 def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshRaycaster | None,
                camera: CameraParams = CameraParams(), d_max=np.inf, offset_m: float = 0.05) -> sp.csr_matrix:
     """Visibility indicator v(s, V) of samples (S, 3) with unit normals (S, 3) from views -> (S, V) bool CSR.
@@ -143,6 +166,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     # optical axis (phi = half diagonal field of view), ~3x smaller than the ball of radius R.
     cos_phi = 1.0 / math.sqrt(1.0 + float(np.hypot(*half_fov_tangents(camera))) ** 2)
     scale = 1.0 / (2.0 * cos_phi) if cos_phi > 0.5 else 0.0
+    tx, ty = half_fov_tangents(camera)
     rows, cols = [], []
     for g, range_m in enumerate(values):
         members = np.flatnonzero(group == g)
@@ -154,11 +178,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
             near = tree.sparse_distance_matrix(cKDTree(centres[lo:hi]), radius, output_type="ndarray")
             s_idx = members[near["i"]]
             v_idx = near["j"].astype(np.int64) + lo
-            rel = samples[s_idx] - positions[v_idx]
-            keep = np.einsum("ij,ij->i", rel, rel) <= dmax[s_idx] ** 2
-            keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
-            s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
-            keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
+            keep = _seen_pairs(s_idx, v_idx, samples, normals, positions, forward, right, up, dmax, tx, ty)
             s_idx, v_idx = s_idx[keep], v_idx[keep]
             # Occlusion per block, so only one block's candidate rays are held at a time.
             if raycaster is not None and len(s_idx):
