@@ -195,16 +195,11 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
 
 
 @numba.njit(cache=True)
-def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
-    """Smith et al. contribution c(s, p, q) for one sample and two view positions p, q (3,)."""
-    ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
-    vx, vy, vz = q[0] - sx, q[1] - sy, q[2] - sz
-    du = math.sqrt(ux * ux + uy * uy + uz * uz)
-    dv = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if du == 0.0 or dv == 0.0:
-        return 0.0
+def _pair_c_of(ux, uy, uz, du, cu, vx, vy, vz, dv, cv, dmax, k1, a1, k3, a3):
+    """Smith et al. contribution c(s, p, q) from the offsets u = p - s, v = q - s (m) of the two views,
+    their lengths du, dv > 0 and the cosines cu = u.n / du, cv = v.n / dv to the sample's normal."""
     # theta = the larger observation angle, i.e. the smaller cosine.
-    cos_theta = min((ux * nx + uy * ny + uz * nz) / du, (vx * nx + vy * ny + vz * nz) / dv)
+    cos_theta = min(cu, cv)
     if cos_theta <= 0.0:
         return 0.0
     d = max(du, dv)
@@ -219,19 +214,47 @@ def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
 
 
 @numba.njit(cache=True)
+def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
+    """Smith et al. contribution c(s, p, q) for one sample and two view positions p, q (3,)."""
+    ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+    vx, vy, vz = q[0] - sx, q[1] - sy, q[2] - sz
+    du = math.sqrt(ux * ux + uy * uy + uz * uz)
+    dv = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if du == 0.0 or dv == 0.0:
+        return 0.0
+    return _pair_c_of(ux, uy, uz, du, (ux * nx + uy * ny + uz * nz) / du, vx, vy, vz, dv,
+                      (vx * nx + vy * ny + vz * nz) / dv, dmax, k1, a1, k3, a3)
+
+
+@numba.njit(cache=True)
 def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
-    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap."""
+    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap.
+    Each view's offset, distance and cosine are computed once per row (the same values `_pair_c` uses)."""
     n = len(indptr) - 1
     h = np.zeros(n)
+    k_max = 0
+    for s in range(n):
+        k_max = max(k_max, indptr[s + 1] - indptr[s])
+    off = np.empty((k_max, 3))
+    dist = np.empty(k_max)
+    cos = np.empty(k_max)
     for s in range(n):
         lo, hi = indptr[s], indptr[s + 1]
         sx, sy, sz = samples[s, 0], samples[s, 1], samples[s, 2]
         nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+        for i in range(hi - lo):
+            p = positions[indices[lo + i]]
+            ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+            off[i, 0], off[i, 1], off[i, 2] = ux, uy, uz
+            dist[i] = math.sqrt(ux * ux + uy * uy + uz * uz)
+            cos[i] = (ux * nx + uy * ny + uz * nz) / dist[i] if dist[i] != 0.0 else 0.0
         acc = 0.0
-        for i in range(lo, hi):
-            p = positions[indices[i]]
-            for j in range(i + 1, hi):
-                acc += _pair_c(sx, sy, sz, nx, ny, nz, p, positions[indices[j]], dmax[s], k1, a1, k3, a3)
+        for i in range(hi - lo):
+            if dist[i] != 0.0:
+                for j in range(i + 1, hi - lo):
+                    if dist[j] != 0.0:
+                        acc += _pair_c_of(off[i, 0], off[i, 1], off[i, 2], dist[i], cos[i], off[j, 0], off[j, 1],
+                                          off[j, 2], dist[j], cos[j], dmax[s], k1, a1, k3, a3)
             if acc >= h_cap:
                 break
         h[s] = acc
