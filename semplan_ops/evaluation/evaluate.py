@@ -12,6 +12,9 @@ same rule: d_max of a sample = d_max_factor x the photography distance of its ow
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 import open3d as o3d
 import pandas as pd
@@ -50,19 +53,22 @@ def _photo_views(views: pd.DataFrame, route: pd.DataFrame) -> pd.DataFrame:
     return views.loc[np.isin(known, ids)].reset_index(drop=True)
 
 
-def _min_per_row(vis, values: np.ndarray) -> np.ndarray:
-    """Minimum of `values` (nnz,) over each CSR row; inf for empty rows."""
-    out = np.full(vis.shape[0], np.inf)
-    nonempty = np.flatnonzero(np.diff(vis.indptr) > 0)
-    if len(nonempty):
-        out[nonempty] = np.minimum.reduceat(values, vis.indptr[nonempty])
+@numba.njit(cache=True)
+def _nearest_rows(indptr, indices, pts, pos):
+    """Per CSR row s: the smallest distance from pts[s] to pos[v] over the row's views v; inf if empty."""
+    out = np.full(len(indptr) - 1, np.inf)
+    for s in range(len(indptr) - 1):
+        for k in range(indptr[s], indptr[s + 1]):
+            v = indices[k]
+            dx, dy, dz = pts[s, 0] - pos[v, 0], pts[s, 1] - pos[v, 1], pts[s, 2] - pos[v, 2]
+            out[s] = min(out[s], math.sqrt(dx * dx + dy * dy + dz * dz))
     return out
 
 
 def _nearest_view(vis, pts: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """Distance (m) from each sample (S, 3) to its nearest visible view (vis (S, V) CSR) -> (S,), inf if none."""
-    rows = np.repeat(np.arange(vis.shape[0]), np.diff(vis.indptr))
-    return _min_per_row(vis, np.linalg.norm(pts[rows] - pos[vis.indices], axis=1))
+    return _nearest_rows(vis.indptr.astype(np.int64), vis.indices.astype(np.int64),
+                         np.ascontiguousarray(pts, dtype=np.float64), np.ascontiguousarray(pos, dtype=np.float64))
 
 
 def leg_points(route: pd.DataFrame, home=None, step_m: float = LEG_SAMPLE_STEP_M,
