@@ -15,7 +15,7 @@ from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.defs.semantics import training_data
 from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
 from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.evaluation.baselines import BASELINE_KINDS, BASELINE_ROUTE, baseline_scoring_params, baseline_views
+from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
 from semplan_ops.evaluation.completeness import plan_completeness
 from semplan_ops.evaluation.evaluate import (
     combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
@@ -92,6 +92,8 @@ def _baseline_assets(kind: str, description: str):
                             "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
+        from semplan_ops.evaluation.baselines import BASELINE_ROUTE
+
         params = sites.params(context)
         mesh = bundle_to_mesh(proxy_mesh)
         collider = ShellCollider(bundle_to_shell(dsm_shell))
