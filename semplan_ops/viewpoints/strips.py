@@ -504,8 +504,9 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     of a building is seen far above H_T. samples (S, 3) / unit normals (S, 3): points of the site surface
     to protect, LOCAL m (e.g. `evaluation.evaluate.surface_samples` of the proxy mesh, so what the
     evaluator scores and the building model leaves out is protected too). H uses every view of the table
-    but the dropped ones (safety_status "dropped", if the column exists), d_max = the building class's
-    (only building views are removed), accumulated up to cap = params.prune_h_factor x H_T.
+    but the dropped ones (safety_status "dropped", if the column exists); each sample is protected at
+    every class's d_max (d_max_factor x the class distance: the evaluator scores it at its own class's);
+    H counts up to cap = params.prune_h_factor x H_T. Only building views are removed.
     In order of size (fewest views first, then strip_id), a whole building strip (class "building",
     strip_id >= 0) is removed when no sample it sees with H >= H_T loses any of its capped H; then, strip
     by strip, views are taken off its ends (lowest, then highest strip_order) under the same test, so a
