@@ -131,7 +131,8 @@ def cmd_plan(args) -> int:
         return _fail(str(exc))
 
     from semplan_dag.export import export_site, summary_lines
-    from semplan_dag.uptodate import changed_sources, is_up_to_date, plan_state, record_plan
+    from semplan_dag.uptodate import (changed_sources, is_up_to_date, plan_state, record_export, record_plan,
+                                      recorded_export)
 
     status, defs = 0, None
     for site in targets:
@@ -162,11 +163,13 @@ def cmd_plan(args) -> int:
                 record_plan(instance, site, state if run.success else None)
         out = out_of(site)
         try:
-            written = export_site(args.artifacts, site, out, params[site.name].camera)
+            done = export_site(args.artifacts, site, out, params[site.name].camera,
+                               previous=recorded_export(instance, site, out))
         except (SemplanError, OSError) as exc:
             status = _fail(f"site {site.name}: export to {out} failed: {exc}")
             continue
-        for line in summary_lines(args.artifacts, site, written, out):
+        record_export(instance, site, out, done.record)
+        for line in summary_lines(args.artifacts, site, done, out):
             print(line)
         print(f"  done in {time.perf_counter() - t0:.1f} s -> {out}/")
     return status

@@ -14,6 +14,7 @@ difference -- a source file, the store, the settings -- takes the full path.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.util
 import json
@@ -31,8 +32,10 @@ def _key(site: str) -> str:
     return f"semplan/plan_stamp/{site}"
 
 
+@functools.cache
 def source_tree_hash() -> str:
-    """sha256 (16 hex) of every .py file of semplan_ops and semplan_dag (paths and bytes)."""
+    """sha256 (16 hex) of every .py file of semplan_ops and semplan_dag (paths and bytes), read once per
+    process."""
     h = hashlib.sha256()
     for package in PACKAGES:
         root = Path(importlib.util.find_spec(package).origin).parent
@@ -87,3 +90,24 @@ def changed_sources(instance: dg.DagsterInstance, site: SiteInputs, state: dict)
 def record_plan(instance: dg.DagsterInstance, site: SiteInputs, state: dict | None) -> None:
     """Record (or, with None, forget) the state of the site's last successful full plan."""
     instance.run_storage.set_cursor_values({_key(site.name): json.dumps(state, sort_keys=True) if state else ""})
+
+
+def _export_key(site: SiteInputs, out: Path) -> str:
+    folder = hashlib.sha256(str(Path(out).resolve()).encode()).hexdigest()[:16]
+    return f"semplan/export/{site.name}/{folder}"
+
+
+def recorded_export(instance: dg.DagsterInstance, site: SiteInputs, out: Path) -> dict | None:
+    """The record of the last export of `site` into the folder `out` (`export.Export.record`), None when
+    there is none."""
+    raw = instance.run_storage.get_cursor_values({_export_key(site, out)}).get(_export_key(site, out))
+    try:
+        record = json.loads(raw) if raw else None
+    except ValueError:
+        return None
+    return record if isinstance(record, dict) else None
+
+
+def record_export(instance: dg.DagsterInstance, site: SiteInputs, out: Path, record: dict) -> None:
+    """Keep the record of an export of `site` into `out` for the next one."""
+    instance.run_storage.set_cursor_values({_export_key(site, out): json.dumps(record, sort_keys=True)})

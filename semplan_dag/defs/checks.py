@@ -11,8 +11,6 @@ from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_shell
 from semplan_dag.defs.common import site_partitions
 from semplan_dag.sites import SiteStore
-from semplan_ops.route.sorties import shell_violations
-from semplan_ops.safety.shell import ShellCollider
 
 
 @dg.asset_check(asset="plan_report", blocking=True, partitions_def=site_partitions,
@@ -22,6 +20,9 @@ from semplan_ops.safety.shell import ShellCollider
 def route_clear_of_shell(context: dg.AssetCheckExecutionContext, sites: SiteStore, plan_report,
                          aco_route: pd.DataFrame, dsm_shell: ArrayBundle, energy_graph: ArrayBundle
                          ) -> dg.AssetCheckResult:
+    from semplan_ops.route.sorties import shell_violations
+    from semplan_ops.safety.shell import ShellCollider
+
     d_safe = sites.params(context).safety.d_safe
     found = shell_violations(aco_route, energy_graph["home"], ShellCollider(bundle_to_shell(dsm_shell)), d_safe)
     return dg.AssetCheckResult(

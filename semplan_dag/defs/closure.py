@@ -7,11 +7,6 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.evaluation.samples import surface_samples
-from semplan_ops.safety.shell import ShellCollider
-from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_building_samples
-from semplan_ops.viewpoints.strips import prune_redundant_strips
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
 
 @site_asset(group="safety", params=("closure", "viewpoints", "camera", "safety", "skyview", "report_samples"),
@@ -25,6 +20,13 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_view_ratios: pd.DataFrame,
                      photo_targets: pd.DataFrame, proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
                      building_polygons: pd.DataFrame, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    # the viewpoint modules (open3d, numba) are imported when the step runs, not with the definitions
+    from semplan_ops.evaluation.samples import surface_samples
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_building_samples
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+    from semplan_ops.viewpoints.strips import prune_redundant_strips
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     heights = {int(b): (float(lo), float(hi)) for b, lo, hi in

@@ -6,14 +6,11 @@ import pandas as pd
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.defs.common import site_asset, site_partitions, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.mission.build import build_missions, mission_files_markdown
-from semplan_ops.mission.validate import check_mission_files
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 
 
 @site_asset(group="mission", params=("mission", "mission_settle", "site", "camera", "route", "checks"), ops=("mission.build", "mission.common", "mission.registry", "mission.waypoints", "mission.qgc_plan",
-                 "mission.wpml", "mission.geojson", "core.geodesy", "route.sorties"),
+                 "mission.wpml", "mission.geojson", "core.geodesy", "route.rows"),
             deps=["plan_report"],
             # after the report and never past one of its failed blocking checks
             automation=dg.AutomationCondition.eager() & dg.AutomationCondition.all_deps_blocking_checks_passed(),
@@ -22,6 +19,9 @@ from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
 def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_route: pd.DataFrame,
                    energy_graph: ArrayBundle, proxy_mesh: ArrayBundle,
                    coverage_closure: ArrayBundle) -> dg.Output[FileBundle]:
+    from semplan_ops.core.geodesy import LocalGeoref
+    from semplan_ops.mission.build import build_missions, mission_files_markdown
+
     params = sites.params(context)
     # the views' targets, for the heading (region of interest) of each photo
     final_views = coverage_closure.tables["views"]
@@ -50,6 +50,8 @@ def flight_mission(context: dg.AssetExecutionContext, sites: SiteStore, aco_rout
                             "= its views; images = photo views in every format.")
 def mission_files_fly_as_written(context: dg.AssetCheckExecutionContext, sites: SiteStore,
                                  flight_mission: FileBundle) -> dg.AssetCheckResult:
+    from semplan_ops.mission.validate import check_mission_files
+
     params = sites.params(context).mission
     report = flight_mission.attrs
     problems, figures = check_mission_files(flight_mission.files, report["item_budget"], params.settle_s,

@@ -1,6 +1,8 @@
 """Plan evaluation (§4, measured): the two baselines, the evaluation of each plan's views (cached:
 coverage depends on the photo poses, not on the flight order), the baselines' routes, and the report.
-The blocking checks that guard the mission files are in `checks.py`."""
+The blocking checks that guard the mission files are in `checks.py`. The evaluator, the route figures and
+the report writers are imported by the steps that use them (a plan that runs none of them, e.g. a
+[mission] change, imports none of open3d, numba or plotly)."""
 
 import base64
 import json
@@ -14,18 +16,8 @@ from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.defs.semantics import training_data
 from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
-from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
-from semplan_ops.evaluation.completeness import plan_completeness
-from semplan_ops.evaluation.evaluate import (
-    combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
-)
-from semplan_ops.evaluation.report import SCENE_MAX_FACES, ReportScene
 from semplan_ops.core.params import RouteParams
-from semplan_ops.route.energy import EnergyModel, check_home
-from semplan_ops.route.sorties import home_point, route_summary, route_views
-from semplan_ops.safety.shell import ShellCollider
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
 #: Parameter groups the evaluation of a set of views reads.
 EVALUATION_PARAMS = ("report", "report_samples", "viewpoints", "camera")
@@ -43,6 +35,11 @@ def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
 
 def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle,
               dsm_shell: ArrayBundle, photos: pd.DataFrame, kind: str = "plan") -> dg.Output[dict]:
+    from semplan_ops.evaluation.baselines import baseline_scoring_params
+    from semplan_ops.evaluation.evaluate import evaluate_views, surface_samples
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     scoring = params.viewpoints if kind == "plan" else baseline_scoring_params(kind, params.viewpoints, params.report)
@@ -65,6 +62,9 @@ def plan_coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mes
 
 
 def _site_home(params, mesh, face_labels, collider) -> np.ndarray:
+    from semplan_ops.route.energy import check_home
+    from semplan_ops.route.sorties import home_point
+
     return check_home(home_point(mesh.vertices, mesh.faces, face_labels, collider.shell, params.site.takeoff,
                                  mesh.origin), collider)
 
@@ -74,6 +74,9 @@ def _baseline_assets(kind: str, description: str):
                 ops=("evaluation.baselines",), description=description)
     def views(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+        from semplan_ops.evaluation.baselines import baseline_views
+        from semplan_ops.safety.shell import ShellCollider
+
         mesh = bundle_to_mesh(proxy_mesh)
         kept, generated = baseline_views(kind, mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh),
                                          sites.params(context), ShellCollider(bundle_to_shell(dsm_shell)))
@@ -95,6 +98,11 @@ def _baseline_assets(kind: str, description: str):
                             "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
+        from semplan_ops.evaluation.evaluate import evaluate_route
+        from semplan_ops.route.sorties import route_views
+        from semplan_ops.safety.shell import ShellCollider
+        from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
         params = sites.params(context)
         mesh = bundle_to_mesh(proxy_mesh)
         collider = ShellCollider(bundle_to_shell(dsm_shell))
@@ -119,12 +127,14 @@ baseline_assets = [
 
 
 @site_asset(group="report", params=("report", "report_samples"), ops=("evaluation.report",),
-            description="The mesh as the report draws it: a copy decimated by class (about "
-                        f"{SCENE_MAX_FACES:,} faces) for the 3D view and the top-view class map, by the "
+            description="The mesh as the report draws it: a copy decimated by class (at most "
+                        "evaluation.report.SCENE_MAX_FACES faces) for the 3D view and the top-view class map, by the "
                         "evaluation labels. Made once per mesh and labels: a route or mission change "
                         "re-draws the report without decimating the mesh again.")
 def report_scene(context: dg.AssetExecutionContext, proxy_mesh: ArrayBundle,
                  segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    from semplan_ops.evaluation.report import ReportScene
+
     mesh = bundle_to_mesh(proxy_mesh)
     scene = ReportScene.of_mesh(mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh))
     arrays = {"vertices": scene.vertices, "faces": scene.faces, "labels": scene.labels,
@@ -133,7 +143,10 @@ def report_scene(context: dg.AssetExecutionContext, proxy_mesh: ArrayBundle,
                      faces=len(scene.faces))
 
 
-def bundle_to_scene(bundle: ArrayBundle) -> ReportScene:
+def bundle_to_scene(bundle: ArrayBundle):
+    """The `report_scene` artifact as an evaluation.report.ReportScene."""
+    from semplan_ops.evaluation.report import ReportScene
+
     return ReportScene(vertices=bundle["vertices"], faces=bundle["faces"], labels=bundle["labels"],
                        class_grid=bundle["class_grid"], x0=float(bundle.attrs["x0"]), y0=float(bundle.attrs["y0"]),
                        cell_m=float(bundle.attrs["cell_m"]))
@@ -178,9 +191,15 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
                 building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
                 plan_coverage: dict, report_scene: ArrayBundle, **baselines) -> dg.Output[FileBundle]:
-    # the page and figure writers (jinja2, plotly, matplotlib) are imported when a report is drawn
+    from semplan_ops.core.geodesy import LocalGeoref
+    from semplan_ops.evaluation.completeness import plan_completeness
+    from semplan_ops.evaluation.evaluate import combine_figures, compare, evaluate_route, route_photo_ids
     from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
     from semplan_ops.evaluation.report_html import report_html
+    from semplan_ops.route.energy import EnergyModel
+    from semplan_ops.route.sorties import route_summary
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)

@@ -1,4 +1,5 @@
-"""Low-energy route (§3.6): the collapsed energy graph with safe detours, the ACO tour, battery sorties."""
+"""Low-energy route (§3.6): the collapsed energy graph with safe detours, the ACO tour, battery sorties.
+The route modules (numba) are imported by the steps that use them."""
 
 
 import dagster as dg
@@ -9,10 +10,6 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.route.aco import solve_route
-from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph, check_home
-from semplan_ops.route.sorties import home_point, plan_sorties, route_summary, route_table
-from semplan_ops.safety.shell import ShellCollider
 
 
 @site_asset(group="route", params=("route", "safety", "site", "camera", "mission_settle"), ops=("route.energy",),
@@ -20,6 +17,10 @@ from semplan_ops.safety.shell import ShellCollider
                         "blocked legs replaced by their cheapest safe detour.")
 def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_closure: ArrayBundle,
                  dsm_shell: ArrayBundle, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    from semplan_ops.route.energy import EnergyModel, build_energy_graph, check_home
+    from semplan_ops.route.sorties import home_point
+    from semplan_ops.safety.shell import ShellCollider
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     collider = ShellCollider(bundle_to_shell(dsm_shell))
@@ -38,6 +39,10 @@ def energy_graph(context: dg.AssetExecutionContext, sites: SiteStore, coverage_c
 @site_asset(group="route", params=("route",), ops=("route.aco", "route.sorties", "route.energy"),
             description="The route: ACO (or LKH) tour over the energy graph, split into battery sorties.")
 def aco_route(context: dg.AssetExecutionContext, sites: SiteStore, energy_graph: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.route.aco import solve_route
+    from semplan_ops.route.energy import EnergyGraph, EnergyModel
+    from semplan_ops.route.sorties import plan_sorties, route_summary, route_table
+
     params = sites.params(context).route
     graph = EnergyGraph.from_arrays(energy_graph.arrays)
     model = EnergyModel.from_params(params)

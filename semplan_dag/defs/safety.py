@@ -1,4 +1,5 @@
-"""Flight safety (§3.5): the DSM safety shell, collision-adjusted viewpoints, the RTK sky-view check."""
+"""Flight safety (§3.5): the DSM safety shell, collision-adjusted viewpoints, the RTK sky-view check.
+The safety modules (open3d) are imported by the steps that use them."""
 
 
 import dagster as dg
@@ -9,14 +10,13 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell, shell_to_bundle
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
-from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints, build_dsm_shell
-from semplan_ops.safety.skyview import HeightBound, raise_low_views
 
 
 @site_asset(group="safety", params=("safety",), ops=("safety.shell",),
             description="Gridded DSM safety shell: top elevation of the proxy per cell (§3.5.1).")
 def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    from semplan_ops.safety.shell import build_dsm_shell
+
     mesh = bundle_to_mesh(proxy_mesh)
     shell = build_dsm_shell(mesh.vertices, mesh.faces, sites.params(context).safety.cell_size_m)
     return versioned(shell_to_bundle(shell), rows=int(shell.shape[0]), columns=int(shell.shape[1]),
@@ -29,6 +29,8 @@ def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: A
                         "colliding ones rotated upwards about their sample, or dropped.")
 def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoints: pd.DataFrame,
                     dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.safety.shell import ShellCollider, adjust_viewpoints
+
     safety = sites.params(context).safety
     collider = ShellCollider(bundle_to_shell(dsm_shell))
     table = adjust_viewpoints(viewpoints, collider, safety)
@@ -49,6 +51,10 @@ def safe_viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, viewpoi
 def sky_view_ratios(context: dg.AssetExecutionContext, sites: SiteStore, safe_viewpoints: pd.DataFrame,
                     proxy_mesh: ArrayBundle, dsm_shell: ArrayBundle,
                     building_polygons: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.safety.skyview import HeightBound, raise_low_views
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     views = safe_viewpoints[safe_viewpoints["safety_status"] != "dropped"].reset_index(drop=True)

@@ -9,15 +9,14 @@ from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
 from semplan_dag.defs.common import site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
-from semplan_ops.targets.outlines import terrain_polygons as compute_terrain_polygons
-from semplan_ops.targets.polyfit import building_summary, buildings_line, reconstruct_buildings
-from semplan_ops.targets.decomposition import photo_targets as decompose_targets
 
 
 @site_asset(group="targets", params=("targets",), ops=("targets.polyfit",),
             description="Lightweight closed polygonal building models (Polyfit, Nan & Wonka 2017), one per building.")
 def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                       segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.targets.polyfit import building_summary, buildings_line, reconstruct_buildings
+
     mesh = bundle_to_mesh(proxy_mesh)
     table, reports = reconstruct_buildings(mesh.vertices, mesh.faces, segmented_mesh["face_labels"],
                                            sites.params(context).targets)
@@ -43,6 +42,8 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
             description="Non-building plane segments as simplified polygons (alpha shape + Douglas-Peucker).")
 def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.targets.outlines import terrain_polygons as compute_terrain_polygons
+
     mesh = bundle_to_mesh(proxy_mesh)
     table = compute_terrain_polygons(mesh.vertices, mesh.faces, plane_segments["face_segment"],
                                      plane_segments.tables["segments"], segmented_mesh["face_labels"],
@@ -56,6 +57,8 @@ def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_
             description="Point / line / surface photography targets of every class.")
 def photo_targets(context: dg.AssetExecutionContext, sites: SiteStore, building_polygons: pd.DataFrame,
                   terrain_polygons: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.targets.decomposition import photo_targets as decompose_targets
+
     table = decompose_targets(building_polygons, terrain_polygons, sites.params(context).targets)
     counts = table.groupby(["class", "kind"]).size() if len(table) else pd.Series(dtype=int)
     return versioned(table, targets=len(table),

@@ -1,5 +1,6 @@
 """Multi-resolution viewpoints (§3.4.2): one flight-strip table per class, then the merged set with
-submodular point-target views."""
+submodular point-target views. The viewpoint modules (open3d, numba) are imported by the steps that use
+them."""
 
 
 import dagster as dg
@@ -10,9 +11,6 @@ from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.sites import SiteStore
 from semplan_ops.core.labels import PHOTO_CLASSES
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
-from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
-from semplan_ops.viewpoints.sweeps import sweep_viewpoints
 
 #: Classes whose asset may fly sweeps (which of them do is `[viewpoints] sweep_classes`); they read the DSM.
 TERRAIN_CLASSES = ("ground", "vegetation", "water")
@@ -31,6 +29,8 @@ def _class_asset(cls: str):
                                 "region and altitude band, terrain-following) plus strips on the rest.")
         def _sweep_asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
                          dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+            from semplan_ops.viewpoints.sweeps import sweep_viewpoints
+
             params = sites.params(context)
             table = sweep_viewpoints(photo_targets, cls, bundle_to_shell(dsm_shell), params.viewpoints, params.camera)
             return versioned(table, views=len(table), strips=int(table["strip_id"].nunique()) if len(table) else 0,
@@ -45,6 +45,8 @@ def _class_asset(cls: str):
                 params=("viewpoints", f"viewpoints_{cls}", "camera", *(("safety",) if cls == "building" else ())),
                 description=f"Flight-strip viewpoints on the {cls} surface and line targets.")
     def _asset(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+        from semplan_ops.viewpoints.strips import class_viewpoints
+
         params = sites.params(context)
         table = class_viewpoints(photo_targets, cls, params.viewpoints, params.camera,
                                  params.safety if cls == "building" else None)
@@ -63,6 +65,9 @@ class_assets = [_class_asset(cls) for cls in PHOTO_CLASSES]
             description="All viewpoints: the class tables merged plus greedy submodular point-target views.")
 def viewpoints(context: dg.AssetExecutionContext, sites: SiteStore, photo_targets: pd.DataFrame,
                proxy_mesh: ArrayBundle, **class_tables: pd.DataFrame) -> dg.Output[pd.DataFrame]:
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+    from semplan_ops.viewpoints.strips import merge_viewpoints
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     tables = {name.removeprefix("viewpoints_"): t for name, t in class_tables.items()}

@@ -39,6 +39,7 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_capture, strip_spacings
 from semplan_ops.core.errors import InputError
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
 #: Polar-angle limits (deg) of the normal-orientation rings: nadir cap, sloped roofs, facades, overhangs.
 _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)
@@ -302,10 +303,6 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
         "building_id": np.full(m, -1, dtype=np.int64), "distance_m": np.full(m, alt),
         "capture": strip_capture(strip, pitch, yaw),
     })[list(VIEW_COLUMNS)]
-
-
-#: The comparison baselines by name, as `baseline_views` builds them.
-BASELINE_KINDS = ("geometric", "oblique")
 
 
 def baseline_views(kind: str, vertices, faces, face_labels, params, collider,

@@ -21,7 +21,7 @@ from semplan_ops.core.geometry import face_areas
 from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.evaluation.samples import sample_classes, surface_samples
-from semplan_ops.route.sorties import home_legs, leg_starts
+from semplan_ops.route.rows import home_legs, leg_starts
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 

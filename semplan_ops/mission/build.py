@@ -35,7 +35,7 @@ from semplan_ops.mission.qgc_plan import route_fence, user_fence
 from semplan_ops.mission.registry import PART_FORMATS, PLAN_FORMATS
 from semplan_ops.mission.waypoints import PART_OVERHEAD_ITEMS, mission_items, row_item_counts
 from semplan_ops.mission.wpml import placemark_groups
-from semplan_ops.route.sorties import landing_rows
+from semplan_ops.route.rows import landing_rows
 
 
 def build_missions(route: pd.DataFrame, home, georef: LocalGeoref, params: MissionParams = MissionParams(),

@@ -22,7 +22,7 @@ from pymavlink import mavutil
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.core.geodesy import LocalGeoref
 from semplan_ops.core.params import CameraParams, MissionParams
-from semplan_ops.route.sorties import ROUTE_COLUMNS
+from semplan_ops.route.rows import ROUTE_COLUMNS
 
 ML = mavutil.mavlink
 #: WGS84 ellipsoid for ground distances.

@@ -38,6 +38,7 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
+from semplan_ops.viewpoints.columns import VIEW_COLUMNS, VIEWPOINT_OUTPUT_COLUMNS
 from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
 from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
@@ -47,14 +48,6 @@ from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reco
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
-#: Internal viewpoint table (one row per photo), see the helpers' brief / DESIGN.md viewpoints.parquet.
-VIEW_COLUMNS: tuple[str, ...] = (
-    "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
-    "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
-    "target_id", "building_id", "distance_m", "capture",
-)
-#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16 and `capture`.
-VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = (*VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1], "capture")
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
 TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
 #: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a

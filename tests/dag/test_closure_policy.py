@@ -36,12 +36,12 @@ def test_shortfall_writes_the_mission_and_names_it_unless_required(tmp_path, iso
     assert run.success, run.error
     assert "flight_mission" in run.planned and "coverage_closure" in run.planned
     out = tmp_path / "out"
-    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera)
-    assert any(w.startswith("mission") for w in written)
+    done = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera)
+    assert any(w.startswith("mission") for w in done.written)
     report = json.loads((out / "report.json").read_text())
     assert report["closure"]["open_patches"], "an unreachable target leaves open patches"
     assert any(u.startswith("patch ") for u in report["under_target"])
-    lines = summary_lines(str(artifacts), site, written, out)
+    lines = summary_lines(str(artifacts), site, done, out)
     assert any("open patch" in line and " at " in line for line in lines)
     assert any(line.strip().startswith("WARNING under target") for line in lines)
     html = (out / "report.html").read_text()

@@ -46,7 +46,7 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     run = plan_site(defs, instance, site)
     assert run.success, run.error
     out = tmp_path / "out"
-    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera)
+    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera).files
     for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
                  "report.json", "report.html"):
         assert name in written, name

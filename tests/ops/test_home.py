@@ -54,7 +54,7 @@ def test_takeoff_on_a_roof_is_rejected(scene):
 
 
 def test_landing_rows_are_the_sortie_ends_at_home():
-    from semplan_ops.route.sorties import HOME_TOLERANCE_M, landing_rows
+    from semplan_ops.route.rows import HOME_TOLERANCE_M, landing_rows
 
     home = np.array([1.0, 2.0, 0.0])
     xyz = np.array([[1.0, 2.0, 20.0], [5.0, 5.0, 30.0], home + [0.0, 0.0, 0.4 * HOME_TOLERANCE_M],

@@ -9,8 +9,8 @@ import pytest
 from semplan_ops.route.aco import solve_aco
 from semplan_ops.route.energy import EnergyModel, build_energy_graph
 from semplan_ops.core.params import RouteParams
-from semplan_ops.route.sorties import (ROUTE_COLUMNS, ROUTE_TABLE_COLUMNS, home_legs, leg_starts, plan_sorties,
-                                      route_summary, route_table, sortie_ends, tour_units)
+from semplan_ops.route.rows import ROUTE_COLUMNS, ROUTE_TABLE_COLUMNS, home_legs, leg_starts, sortie_ends
+from semplan_ops.route.sorties import plan_sorties, route_summary, route_table, tour_units
 from semplan_ops.safety.shell import DSMShell, ShellCollider
 from semplan_ops.core.errors import InfeasiblePlanError
 
