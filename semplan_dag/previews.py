@@ -76,7 +76,8 @@ def _top_view_md(df: pd.DataFrame) -> str:
     if "sortie" in sub.columns:
         for s, g in sub.groupby("sortie", sort=True):
             ax.plot(g["x"], g["y"], lw=0.6, label=f"sortie {s}")
-        ax.legend(fontsize=6, loc="best")
+        # a fixed corner: "best" tests every candidate place against every plotted point
+        ax.legend(fontsize=6, loc="upper right")
     if "class" in sub.columns:
         colours = sub["class"].astype(str).map(lambda c: _CLASS_HEX.get(c, "#777777"))
         ax.scatter(sub["x"], sub["y"], s=2, c=colours.tolist())
@@ -84,7 +85,8 @@ def _top_view_md(df: pd.DataFrame) -> str:
         ax.scatter(sub["x"], sub["y"], s=2, c="#1f77b4")
     ax.set_aspect("equal", adjustable="datalim")
     ax.tick_params(labelsize=6)
-    fig.tight_layout()
+    # fixed margins: tight_layout measures every label's text extent
+    fig.subplots_adjust(left=0.14, right=0.97, bottom=0.1, top=0.97)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return f"![top view](data:image/png;base64,{base64.b64encode(buf.getvalue()).decode()})"

@@ -342,7 +342,8 @@ def report_figures_png(evaluation: dict, comparison: dict, vertices, faces, face
     e.set_ylabel("images")
     e2.set_ylabel("energy (Wh)")
     e.set_title("Images (left bars) and energy (right bars)")
-    fig.tight_layout()
+    # fixed margins: tight_layout measures every label's text extent, a third of the figure's time
+    fig.subplots_adjust(left=0.05, right=0.95, bottom=0.05, top=0.96, wspace=0.2, hspace=0.2)
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     return buf.getvalue()

@@ -15,15 +15,19 @@ import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyproj
 import shapely
-import trimesh
 from pymavlink import mavutil, mavwp
 
 from semplan_ops.mission.common import GEOD, strip_photos
 from semplan_ops.mission.wpml import DJI_MIN_SPACING_M
+
+if TYPE_CHECKING:
+    # only the type of check_buildings_mesh's argument: the mission checks do not import trimesh
+    import trimesh
 
 ML = mavutil.mavlink
 _NAV_COMMANDS = {ML.MAV_CMD_NAV_WAYPOINT, ML.MAV_CMD_NAV_TAKEOFF, ML.MAV_CMD_NAV_LAND, ML.MAV_CMD_NAV_DELAY,
