@@ -154,29 +154,58 @@ def bundle_to_scene(bundle: ArrayBundle):
 
 def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     """Duration of each asset's latest materialization for this site, from the event log."""
-    from dagster._core.events import DagsterEventType
-
     seconds: dict[str, float] = {}
-    durations: dict[str, dict[str, float]] = {}
+    latest: dict[str, str] = {}
     # source assets are observed, never materialized: no step to time
     sources = {SITE_MESH, training_data.key.to_user_string(), *param_source_names()}
-    for key in instance.get_asset_keys():
+    for record in instance.get_asset_records():
+        key = record.asset_entry.asset_key
         if key.to_user_string() in sources:
             continue
-        partitions = None if key.path[0] == "semantic_model" else [site]
-        result = instance.fetch_materializations(dg.AssetRecordsFilter(asset_key=key, asset_partitions=partitions),
-                                                 limit=1)
-        if not result.records:
-            continue
-        run_id = result.records[0].event_log_entry.run_id
-        if run_id not in durations:
-            durations[run_id] = {
-                e.dagster_event.step_key: e.dagster_event.event_specific_data.duration_ms / 1000.0
-                for e in instance.all_logs(run_id, of_type=DagsterEventType.STEP_SUCCESS)}
-        step = key.to_python_identifier()
+        partition = None if key.path[0] == "semantic_model" else site
+        last = record.asset_entry.last_materialization_record
+        if last is None or last.event_log_entry.dagster_event.partition != partition:
+            # the asset's latest materialization (one query for all assets) is of another site: ask for this one
+            result = instance.fetch_materializations(
+                dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None), limit=1)
+            last = result.records[0] if result.records else None
+        if last is not None:
+            latest[key.to_user_string()] = last.event_log_entry.run_id
+    durations = _step_seconds(instance, set(latest.values()))
+    for key, run_id in latest.items():
+        step = dg.AssetKey.from_user_string(key).to_python_identifier()
         if step in durations[run_id]:
-            seconds[key.to_user_string()] = round(durations[run_id][step], 3)
+            seconds[key] = round(durations[run_id][step], 3)
     return seconds
+
+
+def _step_seconds_key(run_id: str) -> str:
+    return f"semplan/step_seconds/{run_id}"
+
+
+def _step_seconds(instance: dg.DagsterInstance, run_ids: set[str]) -> dict[str, dict[str, float]]:
+    """run id -> {step key: duration s} of its successful steps. A finished run's durations are read from its
+    event log once and then kept in the instance's key-value store: every report after a re-plan reads the
+    steps of the earlier runs that made its inputs, and opening each run's event log costs more than the
+    report's own queries."""
+    from dagster._core.events import DagsterEventType
+
+    cached = instance.run_storage.get_cursor_values({_step_seconds_key(r) for r in run_ids})
+    found = {r: json.loads(cached[_step_seconds_key(r)]) for r in run_ids if cached.get(_step_seconds_key(r))}
+    missing = run_ids - found.keys()
+    if not missing:
+        return found
+    finished = {r.dagster_run.run_id for r in instance.get_run_records(dg.RunsFilter(run_ids=list(missing)))
+                if r.dagster_run.is_finished}
+    keep = {}
+    for run_id in missing:
+        found[run_id] = {e.dagster_event.step_key: e.dagster_event.event_specific_data.duration_ms / 1000.0
+                         for e in instance.all_logs(run_id, of_type=DagsterEventType.STEP_SUCCESS)}
+        if run_id in finished:
+            keep[_step_seconds_key(run_id)] = json.dumps(found[run_id])
+    if keep:
+        instance.run_storage.set_cursor_values(keep)
+    return found
 
 
 @site_asset(group="report", params=("report", "report_samples", "route", "site", "viewpoints", "checks"),
