@@ -46,7 +46,9 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     run = plan_site(defs, instance, site)
     assert run.success, run.error
     out = tmp_path / "out"
-    written = export_site(str(artifacts), site, out, PlanParams.from_toml(site.params_file).camera).files
+    camera = PlanParams.from_toml(site.params_file).camera
+    done = export_site(str(artifacts), site, out, camera)
+    written = done.files
     for name in ("segmentation.ply", "buildings.ply", "viewpoints.parquet", "route.parquet", "route.geojson",
                  "report.json", "report.html"):
         assert name in written, name
@@ -79,10 +81,22 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     problems, figures = check_mission_files(files, 700, params.settle_s, params.fence_margin_m)
     assert problems == [] and figures["n_images"] == {"waypoints": len(views), "kmz": len(views)}
 
+    # an export after nothing changed writes nothing; a group with a file gone is written again, the same bytes
+    again = export_site(str(artifacts), site, out, camera, previous=done.record)
+    assert again.written == [] and sorted(again.kept) == sorted(done.files)
+    buildings = (out / "buildings.ply").read_bytes()
+    (out / "buildings.ply").unlink()
+    mended = export_site(str(artifacts), site, out, camera, previous=again.record)
+    assert mended.written == ["buildings.ply"] and (out / "buildings.ply").read_bytes() == buildings
+
     set_key(toml, "mission", "fence_margin_m", "30.0")
     mission = plan_site(defs, instance, site)
     assert mission.success, mission.error
     assert mission.planned == ["flight_mission"]
+    # only the files made from the re-stored mission are written again
+    remissioned = export_site(str(artifacts), site, out, camera, previous=mended.record)
+    assert remissioned.written and all(w.startswith("mission") or w == "route.geojson" for w in remissioned.written)
+    assert "segmentation.ply" in remissioned.kept and "report.html" in remissioned.kept
 
     set_key(toml, "route", "speed_m_s", "6.0")
     rerouted = plan_site(defs, instance, site)
