@@ -39,6 +39,7 @@ from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_capture, strip_spacings
 from semplan_ops.core.errors import InputError
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
 #: Polar-angle limits (deg) of the normal-orientation rings: nadir cap, sloped roofs, facades, overhangs.
 _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)
@@ -304,8 +305,6 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
     })[list(VIEW_COLUMNS)]
 
 
-#: The comparison baselines by name, as `baseline_views` builds them.
-BASELINE_KINDS = ("geometric", "oblique")
 #: How the baselines are flown: the paper's vehicle and route settings (RouteParams defaults) whatever
 #: the site's [route] says, with a smaller ant colony (5 ants, stop after 10 iterations without a better
 #: tour, against 20 / 50). Every ant's tour still gets the local search and the best tour the kick
