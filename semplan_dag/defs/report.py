@@ -1,6 +1,8 @@
 """Plan evaluation (§4, measured): the two baselines, the evaluation of each plan's views (cached:
 coverage depends on the photo poses, not on the flight order), the baselines' routes, and the report.
-The blocking checks that guard the mission files are in `checks.py`."""
+The blocking checks that guard the mission files are in `checks.py`. The evaluator, the route figures and
+the report writers are imported by the steps that use them (a plan that runs none of them, e.g. a
+[mission] change, imports none of open3d, numba or plotly)."""
 
 import base64
 import json
@@ -14,25 +16,12 @@ from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
 from semplan_dag.defs.common import site_asset, versioned
 from semplan_dag.defs.semantics import training_data
 from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
-from semplan_ops.core.geodesy import LocalGeoref
-from semplan_ops.evaluation.baselines import BASELINE_KINDS, baseline_scoring_params, baseline_views
-from semplan_ops.evaluation.completeness import plan_completeness
-from semplan_ops.evaluation.evaluate import (
-    combine_figures, compare, evaluate_route, evaluate_views, route_photo_ids, surface_samples,
-)
-from semplan_ops.evaluation.report import SCENE_MAX_FACES, ReportScene
-from semplan_ops.core.params import RouteParams
-from semplan_ops.route.energy import EnergyModel, check_home
-from semplan_ops.route.sorties import home_point, route_summary, route_views
-from semplan_ops.safety.shell import ShellCollider
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
 #: Parameter groups the evaluation of a set of views reads.
 EVALUATION_PARAMS = ("report", "report_samples", "viewpoints", "camera")
 #: Parameter groups a baseline's views read: never [route], so a route change keeps them.
 BASELINE_PARAMS = ("viewpoints", "camera", "safety", "report", "report_samples")
-#: The baselines are flown with the paper's vehicle and route settings, whatever the site's [route] says.
-BASELINE_ROUTE = RouteParams()
 
 
 def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
@@ -43,6 +32,11 @@ def evaluation_labels(mesh, segmented_mesh: ArrayBundle) -> np.ndarray:
 
 def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh: ArrayBundle,
               dsm_shell: ArrayBundle, photos: pd.DataFrame, kind: str = "plan") -> dg.Output[dict]:
+    from semplan_ops.evaluation.baselines import baseline_scoring_params
+    from semplan_ops.evaluation.evaluate import evaluate_views, surface_samples
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)
     scoring = params.viewpoints if kind == "plan" else baseline_scoring_params(kind, params.viewpoints, params.report)
@@ -65,6 +59,9 @@ def plan_coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mes
 
 
 def _site_home(params, mesh, face_labels, collider) -> np.ndarray:
+    from semplan_ops.route.energy import check_home
+    from semplan_ops.route.sorties import home_point
+
     return check_home(home_point(mesh.vertices, mesh.faces, face_labels, collider.shell, params.site.takeoff,
                                  mesh.origin), collider)
 
@@ -74,6 +71,9 @@ def _baseline_assets(kind: str, description: str):
                 ops=("evaluation.baselines",), description=description)
     def views(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
+        from semplan_ops.evaluation.baselines import baseline_views
+        from semplan_ops.safety.shell import ShellCollider
+
         mesh = bundle_to_mesh(proxy_mesh)
         kept, generated = baseline_views(kind, mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh),
                                          sites.params(context), ShellCollider(bundle_to_shell(dsm_shell)))
@@ -88,13 +88,19 @@ def _baseline_assets(kind: str, description: str):
         return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline, kind)
 
     @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
-                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate"),
+                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate", "evaluation.baselines"),
                 ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
-                            "vehicle and route settings (RouteParams defaults): a fixed reference that a [route] "
+                            "vehicle and route settings (`baselines.BASELINE_ROUTE`): a fixed reference that a [route] "
                             "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
+        from semplan_ops.evaluation.baselines import BASELINE_ROUTE
+        from semplan_ops.evaluation.evaluate import evaluate_route
+        from semplan_ops.route.sorties import route_views
+        from semplan_ops.safety.shell import ShellCollider
+        from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+
         params = sites.params(context)
         mesh = bundle_to_mesh(proxy_mesh)
         collider = ShellCollider(bundle_to_shell(dsm_shell))
@@ -119,12 +125,14 @@ baseline_assets = [
 
 
 @site_asset(group="report", params=("report", "report_samples"), ops=("evaluation.report",),
-            description="The mesh as the report draws it: a copy decimated by class (about "
-                        f"{SCENE_MAX_FACES:,} faces) for the 3D view and the top-view class map, by the "
+            description="The mesh as the report draws it: a copy decimated by class (at most "
+                        "evaluation.report.SCENE_MAX_FACES faces) for the 3D view and the top-view class map, by the "
                         "evaluation labels. Made once per mesh and labels: a route or mission change "
                         "re-draws the report without decimating the mesh again.")
 def report_scene(context: dg.AssetExecutionContext, proxy_mesh: ArrayBundle,
                  segmented_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
+    from semplan_ops.evaluation.report import ReportScene
+
     mesh = bundle_to_mesh(proxy_mesh)
     scene = ReportScene.of_mesh(mesh.vertices, mesh.faces, evaluation_labels(mesh, segmented_mesh))
     arrays = {"vertices": scene.vertices, "faces": scene.faces, "labels": scene.labels,
@@ -133,7 +141,10 @@ def report_scene(context: dg.AssetExecutionContext, proxy_mesh: ArrayBundle,
                      faces=len(scene.faces))
 
 
-def bundle_to_scene(bundle: ArrayBundle) -> ReportScene:
+def bundle_to_scene(bundle: ArrayBundle):
+    """The `report_scene` artifact as an evaluation.report.ReportScene."""
+    from semplan_ops.evaluation.report import ReportScene
+
     return ReportScene(vertices=bundle["vertices"], faces=bundle["faces"], labels=bundle["labels"],
                        class_grid=bundle["class_grid"], x0=float(bundle.attrs["x0"]), y0=float(bundle.attrs["y0"]),
                        cell_m=float(bundle.attrs["cell_m"]))
@@ -141,29 +152,58 @@ def bundle_to_scene(bundle: ArrayBundle) -> ReportScene:
 
 def _stage_seconds(instance: dg.DagsterInstance, site: str) -> dict[str, float]:
     """Duration of each asset's latest materialization for this site, from the event log."""
-    from dagster._core.events import DagsterEventType
-
     seconds: dict[str, float] = {}
-    durations: dict[str, dict[str, float]] = {}
+    latest: dict[str, str] = {}
     # source assets are observed, never materialized: no step to time
     sources = {SITE_MESH, training_data.key.to_user_string(), *param_source_names()}
-    for key in instance.get_asset_keys():
+    for record in instance.get_asset_records():
+        key = record.asset_entry.asset_key
         if key.to_user_string() in sources:
             continue
-        partitions = None if key.path[0] == "semantic_model" else [site]
-        result = instance.fetch_materializations(dg.AssetRecordsFilter(asset_key=key, asset_partitions=partitions),
-                                                 limit=1)
-        if not result.records:
-            continue
-        run_id = result.records[0].event_log_entry.run_id
-        if run_id not in durations:
-            durations[run_id] = {
-                e.dagster_event.step_key: e.dagster_event.event_specific_data.duration_ms / 1000.0
-                for e in instance.all_logs(run_id, of_type=DagsterEventType.STEP_SUCCESS)}
-        step = key.to_python_identifier()
+        partition = None if key.path[0] == "semantic_model" else site
+        last = record.asset_entry.last_materialization_record
+        if last is None or last.event_log_entry.dagster_event.partition != partition:
+            # the asset's latest materialization (one query for all assets) is of another site: ask for this one
+            result = instance.fetch_materializations(
+                dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None), limit=1)
+            last = result.records[0] if result.records else None
+        if last is not None:
+            latest[key.to_user_string()] = last.event_log_entry.run_id
+    durations = _step_seconds(instance, set(latest.values()))
+    for key, run_id in latest.items():
+        step = dg.AssetKey.from_user_string(key).to_python_identifier()
         if step in durations[run_id]:
-            seconds[key.to_user_string()] = round(durations[run_id][step], 3)
+            seconds[key] = round(durations[run_id][step], 3)
     return seconds
+
+
+def _step_seconds_key(run_id: str) -> str:
+    return f"semplan/step_seconds/{run_id}"
+
+
+def _step_seconds(instance: dg.DagsterInstance, run_ids: set[str]) -> dict[str, dict[str, float]]:
+    """run id -> {step key: duration s} of its successful steps. A finished run's durations are read from its
+    event log once and then kept in the instance's key-value store: every report after a re-plan reads the
+    steps of the earlier runs that made its inputs, and opening each run's event log costs more than the
+    report's own queries."""
+    from dagster._core.events import DagsterEventType
+
+    cached = instance.run_storage.get_cursor_values({_step_seconds_key(r) for r in run_ids})
+    found = {r: json.loads(cached[_step_seconds_key(r)]) for r in run_ids if cached.get(_step_seconds_key(r))}
+    missing = run_ids - found.keys()
+    if not missing:
+        return found
+    finished = {r.dagster_run.run_id for r in instance.get_run_records(dg.RunsFilter(run_ids=list(missing)))
+                if r.dagster_run.is_finished}
+    keep = {}
+    for run_id in missing:
+        found[run_id] = {e.dagster_event.step_key: e.dagster_event.event_specific_data.duration_ms / 1000.0
+                         for e in instance.all_logs(run_id, of_type=DagsterEventType.STEP_SUCCESS)}
+        if run_id in finished:
+            keep[_step_seconds_key(run_id)] = json.dumps(found[run_id])
+    if keep:
+        instance.run_storage.set_cursor_values(keep)
+    return found
 
 
 @site_asset(group="report", params=("report", "report_samples", "route", "site", "viewpoints", "checks"),
@@ -178,9 +218,15 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                 segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, coverage_closure: ArrayBundle,
                 building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
                 plan_coverage: dict, report_scene: ArrayBundle, **baselines) -> dg.Output[FileBundle]:
-    # the page and figure writers (jinja2, plotly, matplotlib) are imported when a report is drawn
+    from semplan_ops.core.geodesy import LocalGeoref
+    from semplan_ops.evaluation.completeness import plan_completeness
+    from semplan_ops.evaluation.evaluate import combine_figures, compare, evaluate_route, route_photo_ids
     from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
     from semplan_ops.evaluation.report_html import report_html
+    from semplan_ops.route.energy import EnergyModel
+    from semplan_ops.route.sorties import route_summary
+    from semplan_ops.safety.shell import ShellCollider
+    from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 
     params = sites.params(context)
     mesh = bundle_to_mesh(proxy_mesh)

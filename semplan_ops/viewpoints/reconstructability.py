@@ -24,7 +24,7 @@ import open3d as o3d
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from semplan_ops.viewpoints.camera import camera_basis, frustum_contains, half_fov_tangents
+from semplan_ops.viewpoints.camera import camera_basis, half_fov_tangents
 from semplan_ops.core.geometry import check_mesh_arrays
 from semplan_ops.core.params import CameraParams
 from semplan_ops.core.errors import InputError
@@ -111,6 +111,29 @@ def _broadcast_dmax(d_max, n: int) -> np.ndarray:
     return d
 
 
+@numba.njit(cache=True)
+def _seen_pairs(s_idx, v_idx, samples, normals, positions, forward, right, up, dmax, tx, ty):
+    """Which candidate pairs (sample s_idx[k], view v_idx[k]) pass `visibility`'s geometric tests ->
+    (N,) bool: |sV| <= dmax[s], the view on the front side of the sample, and the sample inside the
+    view's frustum (the test of `camera.frustum_contains`: in front of the camera, |x| <= tx z and
+    |y| <= ty z in the camera frame, tx / ty the half-FOV tangents), pair by pair without temporaries."""
+    keep = np.zeros(len(s_idx), dtype=np.bool_)
+    for k in range(len(s_idx)):
+        s, v = s_idx[k], v_idx[k]
+        rx = samples[s, 0] - positions[v, 0]
+        ry = samples[s, 1] - positions[v, 1]
+        rz = samples[s, 2] - positions[v, 2]
+        if rx * rx + ry * ry + rz * rz > dmax[s] * dmax[s]:
+            continue
+        if rx * normals[s, 0] + ry * normals[s, 1] + rz * normals[s, 2] >= 0.0:
+            continue
+        z = rx * forward[v, 0] + ry * forward[v, 1] + rz * forward[v, 2]
+        x = rx * right[v, 0] + ry * right[v, 1] + rz * right[v, 2]
+        y = rx * up[v, 0] + ry * up[v, 1] + rz * up[v, 2]
+        keep[k] = z > 0.0 and abs(x) <= tx * z and abs(y) <= ty * z
+    return keep
+
+
 def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshRaycaster | None,
                camera: CameraParams = CameraParams(), d_max=np.inf, offset_m: float = 0.05) -> sp.csr_matrix:
     """Visibility indicator v(s, V) of samples (S, 3) with unit normals (S, 3) from views -> (S, V) bool CSR.
@@ -143,6 +166,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     # optical axis (phi = half diagonal field of view), ~3x smaller than the ball of radius R.
     cos_phi = 1.0 / math.sqrt(1.0 + float(np.hypot(*half_fov_tangents(camera))) ** 2)
     scale = 1.0 / (2.0 * cos_phi) if cos_phi > 0.5 else 0.0
+    tx, ty = half_fov_tangents(camera)
     rows, cols = [], []
     for g, range_m in enumerate(values):
         members = np.flatnonzero(group == g)
@@ -154,11 +178,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
             near = tree.sparse_distance_matrix(cKDTree(centres[lo:hi]), radius, output_type="ndarray")
             s_idx = members[near["i"]]
             v_idx = near["j"].astype(np.int64) + lo
-            rel = samples[s_idx] - positions[v_idx]
-            keep = np.einsum("ij,ij->i", rel, rel) <= dmax[s_idx] ** 2
-            keep &= np.einsum("ij,ij->i", rel, normals[s_idx]) < 0  # view on the front side
-            s_idx, v_idx, rel = s_idx[keep], v_idx[keep], rel[keep]
-            keep = frustum_contains(rel, forward[v_idx], right[v_idx], up[v_idx], camera)
+            keep = _seen_pairs(s_idx, v_idx, samples, normals, positions, forward, right, up, dmax, tx, ty)
             s_idx, v_idx = s_idx[keep], v_idx[keep]
             # Occlusion per block, so only one block's candidate rays are held at a time.
             if raycaster is not None and len(s_idx):
@@ -175,16 +195,11 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
 
 
 @numba.njit(cache=True)
-def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
-    """Smith et al. contribution c(s, p, q) for one sample and two view positions p, q (3,)."""
-    ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
-    vx, vy, vz = q[0] - sx, q[1] - sy, q[2] - sz
-    du = math.sqrt(ux * ux + uy * uy + uz * uz)
-    dv = math.sqrt(vx * vx + vy * vy + vz * vz)
-    if du == 0.0 or dv == 0.0:
-        return 0.0
+def _pair_c_of(ux, uy, uz, du, cu, vx, vy, vz, dv, cv, dmax, k1, a1, k3, a3):
+    """Smith et al. contribution c(s, p, q) from the offsets u = p - s, v = q - s (m) of the two views,
+    their lengths du, dv > 0 and the cosines cu = u.n / du, cv = v.n / dv to the sample's normal."""
     # theta = the larger observation angle, i.e. the smaller cosine.
-    cos_theta = min((ux * nx + uy * ny + uz * nz) / du, (vx * nx + vy * ny + vz * nz) / dv)
+    cos_theta = min(cu, cv)
     if cos_theta <= 0.0:
         return 0.0
     d = max(du, dv)
@@ -199,19 +214,47 @@ def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
 
 
 @numba.njit(cache=True)
+def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
+    """Smith et al. contribution c(s, p, q) for one sample and two view positions p, q (3,)."""
+    ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+    vx, vy, vz = q[0] - sx, q[1] - sy, q[2] - sz
+    du = math.sqrt(ux * ux + uy * uy + uz * uz)
+    dv = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if du == 0.0 or dv == 0.0:
+        return 0.0
+    return _pair_c_of(ux, uy, uz, du, (ux * nx + uy * ny + uz * nz) / du, vx, vy, vz, dv,
+                      (vx * nx + vy * ny + vz * nz) / dv, dmax, k1, a1, k3, a3)
+
+
+@numba.njit(cache=True)
 def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
-    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap."""
+    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap.
+    Each view's offset, distance and cosine are computed once per row (the same values `_pair_c` uses)."""
     n = len(indptr) - 1
     h = np.zeros(n)
+    k_max = 0
+    for s in range(n):
+        k_max = max(k_max, indptr[s + 1] - indptr[s])
+    off = np.empty((k_max, 3))
+    dist = np.empty(k_max)
+    cos = np.empty(k_max)
     for s in range(n):
         lo, hi = indptr[s], indptr[s + 1]
         sx, sy, sz = samples[s, 0], samples[s, 1], samples[s, 2]
         nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+        for i in range(hi - lo):
+            p = positions[indices[lo + i]]
+            ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+            off[i, 0], off[i, 1], off[i, 2] = ux, uy, uz
+            dist[i] = math.sqrt(ux * ux + uy * uy + uz * uz)
+            cos[i] = (ux * nx + uy * ny + uz * nz) / dist[i] if dist[i] != 0.0 else 0.0
         acc = 0.0
-        for i in range(lo, hi):
-            p = positions[indices[i]]
-            for j in range(i + 1, hi):
-                acc += _pair_c(sx, sy, sz, nx, ny, nz, p, positions[indices[j]], dmax[s], k1, a1, k3, a3)
+        for i in range(hi - lo):
+            if dist[i] != 0.0:
+                for j in range(i + 1, hi - lo):
+                    if dist[j] != 0.0:
+                        acc += _pair_c_of(off[i, 0], off[i, 1], off[i, 2], dist[i], cos[i], off[j, 0], off[j, 1],
+                                          off[j, 2], dist[j], cos[j], dmax[s], k1, a1, k3, a3)
             if acc >= h_cap:
                 break
         h[s] = acc
@@ -240,6 +283,32 @@ def _gain_rows(rows, view, indptr, indices, selected, samples, normals, position
     for k in range(len(rows)):
         out[k] = pair_sum(rows[k], view, indptr, indices, selected, samples, normals, positions, dmax,
                           k1, a1, k3, a3)
+    return out
+
+
+@numba.njit(cache=True)
+def _loss_rows(rows, removed, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
+    """For each sample in `rows`: the decrease of its H when the views with removed[v] leave the views
+    with selected[v] (removed implies selected): the sum of c(s, r, w) over its visible pairs of selected
+    views with r removed, each pair once."""
+    out = np.zeros(len(rows))
+    for k in range(len(rows)):
+        s = rows[k]
+        lo, hi = indptr[s], indptr[s + 1]
+        acc = 0.0
+        for i in range(lo, hi):
+            r = indices[i]
+            if not removed[r]:
+                continue
+            p = positions[r]
+            for j in range(lo, hi):
+                w = indices[j]
+                # a pair of two removed views is counted from its lower view index
+                if w == r or not selected[w] or (removed[w] and w < r):
+                    continue
+                acc += _pair_c(samples[s, 0], samples[s, 1], samples[s, 2], normals[s, 0], normals[s, 1],
+                               normals[s, 2], p, positions[w], dmax[s], k1, a1, k3, a3)
+        out[k] = acc
     return out
 
 
@@ -302,6 +371,15 @@ class ViewGains:
                           np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
                           self.d_max, *self._constants)
 
+
+    def loss(self, removed, rows, selected) -> np.ndarray:
+        """Decrease of H (k,) of the samples `rows` (k,) when the views with removed (V,) bool leave
+        the views with selected (V,) bool (every removed view selected): for each, the sum of
+        c(s, r, w) over the pairs of selected views that see it with r removed (a pair of two removed
+        views once), i.e. H(selected) - H(selected and not removed) up to rounding."""
+        return _loss_rows(np.asarray(rows, dtype=np.int64), np.asarray(removed, dtype=np.bool_), self._indptr,
+                          self._indices, np.asarray(selected, dtype=np.bool_), self.samples, self.normals,
+                          self.positions, self.d_max, *self._constants)
 
 def reconstructability_gain(view: int, samples, normals, positions, visible: sp.csr_matrix, selected,
                             d_max, rows=None, k1=K1, alpha1=ALPHA1, k3=K3, alpha3=ALPHA3) -> tuple[np.ndarray, np.ndarray]:

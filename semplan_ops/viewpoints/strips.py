@@ -38,6 +38,7 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
+from semplan_ops.viewpoints.columns import VIEW_COLUMNS, VIEWPOINT_OUTPUT_COLUMNS
 from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
 from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
@@ -47,14 +48,6 @@ from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reco
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
-#: Internal viewpoint table (one row per photo), see the helpers' brief / DESIGN.md viewpoints.parquet.
-VIEW_COLUMNS: tuple[str, ...] = (
-    "view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "target_x", "target_y", "target_z",
-    "target_nx", "target_ny", "target_nz", "class", "kind", "gsd_m", "strip_id", "strip_order",
-    "target_id", "building_id", "distance_m", "capture",
-)
-#: The viewpoints.parquet output columns (DESIGN.md): the internal table's first 16 and `capture`.
-VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = (*VIEW_COLUMNS[:VIEW_COLUMNS.index("strip_id") + 1], "capture")
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
 TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
 #: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
@@ -66,6 +59,8 @@ _GIMBAL_FIXED_DEG = 0.5
 _CEIL_EPS = 1e-9
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
 _H_EPS = 1e-9
+#: The pruning tests a removal on this many samples with the least H margin first, then on the rest.
+_PRUNE_FIRST_ROWS = 64
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
@@ -502,8 +497,9 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     of a building is seen far above H_T. samples (S, 3) / unit normals (S, 3): points of the site surface
     to protect, LOCAL m (e.g. `evaluation.evaluate.surface_samples` of the proxy mesh, so what the
     evaluator scores and the building model leaves out is protected too). H uses every view of the table
-    but the dropped ones (safety_status "dropped", if the column exists), d_max = the building class's
-    (only building views are removed), accumulated up to cap = params.prune_h_factor x H_T.
+    but the dropped ones (safety_status "dropped", if the column exists); each sample is protected at
+    every class's d_max (d_max_factor x the class distance: the evaluator scores it at its own class's);
+    H counts up to cap = params.prune_h_factor x H_T. Only building views are removed.
     In order of size (fewest views first, then strip_id), a whole building strip (class "building",
     strip_id >= 0) is removed when no sample it sees with H >= H_T loses any of its capped H; then, strip
     by strip, views are taken off its ends (lowest, then highest strip_order) under the same test, so a
@@ -524,34 +520,55 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
         return out
     # each sample is protected at every class's range: the evaluator scores it at its own class's
     ranges = np.unique([params.d_max_factor * params.class_distance(c) for c in params.classes])
-    dmax = np.repeat(ranges, len(pts))
-    pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
     h_t = params.h_threshold
     cap = params.prune_h_factor * h_t
     pos = out[["x", "y", "z"]].to_numpy(np.float64)
-    vis = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
-                     dmax, params.ray_offset_m)
     cols_of = np.flatnonzero(active)  # H counts the active views only; column k of vis is row cols_of[k]
-    vis = vis[:, cols_of].tocsr()
-    by_col = vis.tocsc()
+    pos_a = pos[cols_of]
+    # One visibility at the longest range: a pair within a shorter range is visible there too (the
+    # frustum, front-side and sight-line tests do not depend on the range); row block g of vis is the
+    # samples at ranges[g], keeping the pairs within it (the range test of `visibility`).
+    far = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
+                     ranges[-1], params.ray_offset_m)[:, cols_of].tocoo()
+    rel = pts[far.row] - pos_a[far.col]
+    d2 = np.einsum("ij,ij->i", rel, rel)
+    blocks = [sp.csr_matrix((np.ones(int(m.sum()), dtype=bool), (far.row[m], far.col[m])),
+                            shape=(len(pts), len(cols_of))) for m in (d2 <= r * r for r in ranges)]
+    vis = sp.vstack(blocks, format="csr")
+    vis.sort_indices()
+    dmax = np.repeat(ranges, len(pts))
+    pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
+    h_all = reconstructability(pts, nrm, pos_a, vis, dmax)
+    h0 = np.minimum(h_all, cap)
+    # Only the protected samples are followed, by their exact H: a removal lowers it by the pairs of
+    # the removed views (`ViewGains.loss`), so a test costs the removed views' pairs, not a new H.
+    rows_p = np.flatnonzero(h0 >= h_t)
+    gains = ViewGains(pts[rows_p], nrm[rows_p], pos_a, vis[rows_p], dmax[rows_p])
+    h_now = h_all[rows_p]
+    h_floor = h0[rows_p] - _H_EPS
+    by_col = gains.visible.tocsc()
     col_index = np.full(len(out), -1, dtype=np.int64)
     col_index[cols_of] = np.arange(len(cols_of))
-    h0 = reconstructability(pts, nrm, pos[cols_of], vis, dmax, h_cap=cap)
-    h0 = np.minimum(h0, cap)
-    protect = h0 >= h_t
+    live = np.ones(len(cols_of), dtype=bool)
+    removed = np.zeros(len(cols_of), dtype=bool)
 
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
         rows = np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
-        rows = rows[protect[rows]]
-        keep[idx] = False
-        if len(rows):
-            live = np.flatnonzero(keep[cols_of])
-            h = reconstructability(pts[rows], nrm[rows], pos[cols_of[live]], vis[rows][:, live], dmax[rows],
-                                   h_cap=cap)
-            if (np.minimum(h, cap) < h0[rows] - _H_EPS).any():
-                keep[idx] = True
+        # min(H, cap) < h_floor <=> H < h_floor (h_floor < cap). The samples with the least margin come
+        # first: most removals are refused, and a refusal shows on them.
+        rows = rows[np.argsort(h_now[rows] - h_floor[rows], kind="stable")]
+        h = np.empty(len(rows))
+        removed[c] = True
+        for lo, hi in ((0, min(_PRUNE_FIRST_ROWS, len(rows))), (min(_PRUNE_FIRST_ROWS, len(rows)), len(rows))):
+            h[lo:hi] = h_now[rows[lo:hi]] - gains.loss(removed, rows[lo:hi], live)
+            if (h[lo:hi] < h_floor[rows[lo:hi]]).any():
+                removed[c] = False
                 return False
+        removed[c] = False
+        h_now[rows] = h
+        live[c] = False
+        keep[idx] = False
         return True
 
     sid = out["strip_id"].to_numpy()
