@@ -53,7 +53,7 @@ from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
 from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.viewpoints.camera import gsd_from_distance
-from semplan_ops.viewpoints.strips import CAPTURE_DISTANCE, CAPTURE_STOP, strip_capture
+from semplan_ops.viewpoints.columns import CAPTURE_DISTANCE, CAPTURE_STOP, strip_capture
 
 G_ACC = 9.80665  # standard gravity, m/s^2
 

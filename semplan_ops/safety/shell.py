@@ -25,7 +25,6 @@ from scipy import ndimage
 from semplan_ops.viewpoints.camera import pitch_yaw_from_direction
 from semplan_ops.core.geometry import check_mesh_arrays
 from semplan_ops.core.params import SafetyParams
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.core.errors import InputError
 
 #: Bounds of the grid interval (m); the paper uses 0.5-1 m.
@@ -124,6 +123,8 @@ def _first_hit_down(vertices, faces, origins, raycaster):
     directions = np.zeros_like(origins)
     directions[:, 2] = -1.0
     if raycaster is None:
+        from semplan_ops.viewpoints.reconstructability import MeshRaycaster  # open3d: only when building a shell
+
         raycaster = MeshRaycaster(vertices, faces)
     return np.asarray(raycaster.first_hit_distance(origins, directions), dtype=np.float64)
 

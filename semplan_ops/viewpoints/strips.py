@@ -38,7 +38,8 @@ import pandas as pd
 import scipy.sparse as sp
 import shapely
 
-from semplan_ops.viewpoints.columns import VIEW_COLUMNS, VIEWPOINT_OUTPUT_COLUMNS
+from semplan_ops.viewpoints.columns import (CAPTURE_DISTANCE, CAPTURE_STOP, VIEW_COLUMNS, VIEWPOINT_OUTPUT_COLUMNS,
+                                            strip_capture)
 from semplan_ops.viewpoints.camera import footprint_m, gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
 from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
@@ -50,11 +51,6 @@ from semplan_ops.core.errors import InputError, ParameterError
 
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
 TARGET_COLUMNS: tuple[str, ...] = tuple(c for c in PHOTO_TARGET_COLUMNS if c != "source_id")
-#: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
-#: distance trigger (DESIGN.md viewpoints.parquet). A table without the column is all "stop".
-CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
-#: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
-_GIMBAL_FIXED_DEG = 0.5
 #: Tolerance when dividing an extent by a spacing, so an exact multiple does not round up.
 _CEIL_EPS = 1e-9
 #: H values closer than this are equal (the pruning test compares H before and after a removal).
@@ -73,28 +69,6 @@ def strip_spacings(distance_m: float, camera: CameraParams, forward_overlap: flo
     between structural lines and (1 - h_overlap) GSD pixels_h between samples along a line."""
     width_m, height_m = footprint_m(float(distance_m), camera)
     return float((1.0 - side_overlap) * width_m), float((1.0 - forward_overlap) * height_m)
-
-
-def strip_capture(strip_id, pitch_deg, yaw_deg) -> np.ndarray:
-    """Capture mode (N,) object of views: "distance" for the views of a strip (strip_id >= 0, >= 2 views)
-    whose gimbal is fixed along it (every pitch and yaw within 0.5 deg of the strip's first), else "stop".
-    strip_id (N,) int, pitch_deg (N,), yaw_deg (N,) degrees."""
-    sid = np.asarray(strip_id, dtype=np.int64)
-    pitch = np.asarray(pitch_deg, dtype=np.float64)
-    yaw = np.asarray(yaw_deg, dtype=np.float64)
-    out = np.full(len(sid), CAPTURE_STOP, dtype=object)
-    on = np.flatnonzero(sid >= 0)
-    if len(on) == 0:
-        return out
-    _, inv, count = np.unique(sid[on], return_inverse=True, return_counts=True)
-    first = np.zeros(len(count), dtype=np.int64)
-    first[inv[::-1]] = on[::-1]
-    dyaw = np.abs((yaw[on] - yaw[first[inv]] + 180.0) % 360.0 - 180.0)
-    off = (np.abs(pitch[on] - pitch[first[inv]]) > _GIMBAL_FIXED_DEG) | (dyaw > _GIMBAL_FIXED_DEG)
-    bad = np.bincount(inv, weights=off, minlength=len(count)) > 0
-    ok = (count >= 2) & ~bad
-    out[on[ok[inv]]] = CAPTURE_DISTANCE
-    return out
 
 
 def _centred(start: np.ndarray, length: np.ndarray, spacing: float):

@@ -76,7 +76,7 @@ def test_altitude_follows_a_slope():
 
 
 def test_strip_capture_needs_a_fixed_gimbal_and_two_views():
-    from semplan_ops.viewpoints.strips import strip_capture
+    from semplan_ops.viewpoints.columns import strip_capture
 
     sid = np.array([0, 0, 0, 1, 1, 2, -1, -1])
     pitch = np.array([-90, -90, -90, -30, -20, -90, -90, -90.0])
