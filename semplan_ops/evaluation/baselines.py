@@ -37,7 +37,8 @@ from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
 from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import adjust_viewpoints
-from semplan_ops.viewpoints.strips import VIEW_COLUMNS, strip_capture, strip_spacings
+from semplan_ops.viewpoints.columns import VIEW_COLUMNS, strip_capture
+from semplan_ops.viewpoints.strips import strip_spacings
 from semplan_ops.core.errors import InputError
 from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
@@ -130,7 +131,7 @@ def geometric_viewpoints(vertices, faces, params: ViewpointParams = ViewpointPar
     fill the `class` column (majority class by area). Cells whose view pitch is outside the gimbal range
     get no view. Returns the internal viewpoint table (kind "surface", target_id = cell id,
     building_id -1, strip_id/strip_order along the grid rows of a bin and depth layer, capture by
-    `strips.strip_capture`).
+    `columns.strip_capture`).
     """
     vertices, faces, labels = _check_mesh(vertices, faces, face_labels)
     d = params.distance_m

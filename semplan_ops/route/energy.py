@@ -734,7 +734,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
     camera: exposure and shot interval for the strip speed.
 
     A strip is flown on the move when its views ask for it (capture "distance") and its gimbal is still
-    fixed along it after the safety adjustments (`strips.strip_capture`) and its photos are apart;
+    fixed along it after the safety adjustments (`columns.strip_capture`) and its photos are apart;
     otherwise each of its photos is a stop. A leg whose straight segment comes closer than d_safe to the
     shell is flown around the obstacle at the leg's altitude (legs among each node's nearest nodes, when
     cheaper) or over the shell (climb at the start to the safe altitude over its footprint, level,
