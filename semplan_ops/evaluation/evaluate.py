@@ -183,9 +183,9 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
         "view_ids": sorted(int(v) for v in photos["view_id"]),
     }
     if collider is not None:
-        shell_views = collider.clearance(pos) if len(pos) else np.zeros(0)
-        out["min_shell_clearance_views_m"] = float(shell_views.min()) if len(pos) else None
-        out["worst_shell_view_id"] = int(photos["view_id"].iloc[int(np.argmin(shell_views))]) if len(pos) else None
+        nearest, k = collider.min_clearance(pos) if len(pos) else (None, None)
+        out["min_shell_clearance_views_m"] = nearest
+        out["worst_shell_view_id"] = int(photos["view_id"].iloc[k]) if len(pos) else None
     return out
 
 
@@ -218,9 +218,9 @@ def evaluate_route(route: pd.DataFrame, summary: dict, raycaster: MeshRaycaster,
         "worst_leg_order": int(route["order"].iloc[leg[int(np.argmin(leg_clear))]]) if len(leg_clear) else None,
     }
     if collider is not None:
-        shell_legs = collider.clearance(lp) if len(lp) else np.zeros(0)
-        out["min_shell_clearance_legs_m"] = float(shell_legs.min()) if len(lp) else None
-        out["worst_shell_leg_order"] = int(route["order"].iloc[leg[int(np.argmin(shell_legs))]]) if len(lp) else None
+        nearest, k = collider.min_clearance(lp) if len(lp) else (None, None)
+        out["min_shell_clearance_legs_m"] = nearest
+        out["worst_shell_leg_order"] = int(route["order"].iloc[leg[k]]) if len(lp) else None
     return out
 
 

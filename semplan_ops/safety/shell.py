@@ -340,6 +340,29 @@ class ShellCollider:
         (vectorised); a point with no box that close gets its distance from fcl's distance query.
         """
         points = _as_points("points", points)
+        out, far = self._window_clearance(points, window_m)
+        if np.any(far):
+            out[far] = self._distance_fcl(points[far])
+        return out
+
+    def min_clearance(self, points, window_m: float = 10.0) -> tuple[float, int]:
+        """(smallest `clearance` of points (N >= 1, 3), m; index of that point). Exact, like `clearance`,
+        but fcl's per-point query runs only when no point has a box within `window_m` (a far point
+        cannot be the nearest then): a route's thousands of leg samples above the roofs cost nothing."""
+        points = _as_points("points", points)
+        if len(points) == 0:
+            raise InputError("min_clearance: no points")
+        out, far = self._window_clearance(points, window_m)
+        if far.all():
+            out = self._distance_fcl(points)
+        else:
+            out[far] = np.inf
+        k = int(np.argmin(out))
+        return float(out[k]), k
+
+    def _window_clearance(self, points, window_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distance (N,) to the nearest box within window_m of each point's cell, m; far (N,) bool: no box
+        that close, the distance there is only a lower bound)."""
         d = self.shell.cell_size
         r = max(int(np.ceil(window_m / d)), 1)
         m, n = self.shell.shape
@@ -361,10 +384,7 @@ class ShellCollider:
             dz = np.maximum(np.maximum(self.shell.base_z - z, z - top), 0.0)
             dist = np.sqrt(dx[:, :, None] ** 2 + dy[:, None, :] ** 2 + dz ** 2).min(axis=(1, 2))
             out[s:s + len(p)] = dist
-        far = out > r * d
-        if np.any(far):
-            out[far] = self._distance_fcl(points[far])
-        return out
+        return out, out > r * d
 
     def _distance_fcl(self, points) -> np.ndarray:
         if self.n_boxes == 0:

@@ -135,6 +135,19 @@ def test_clearance_matches_fcl_distance(site):
     assert got[-2] == pytest.approx(60.0, abs=1e-6) and got[-1] == pytest.approx(40.0, abs=1e-6)
 
 
+def test_min_clearance_is_the_smallest_clearance(site):
+    _, _, collider = site
+    rng = np.random.default_rng(5)
+    pts = rng.uniform([-5, -5, 0.2], [65, 65, 60], (500, 3))
+    ref = collider.clearance(pts)
+    assert collider.min_clearance(pts) == (pytest.approx(ref.min(), abs=1e-9), int(np.argmin(ref)))
+    # every point beyond the 10 m grid window: the exact distance comes from fcl
+    high = np.array([[20.0, 30.0, 80.0], [20.0, 30.0, 45.0], [-40.0, 30.0, 60.0]])
+    assert collider.min_clearance(high) == (pytest.approx(25.0, abs=1e-6), 1)
+    with pytest.raises(InputError, match="no points"):
+        collider.min_clearance(np.zeros((0, 3)))
+
+
 def test_point_inside(site):
     _, _, collider = site
     pts = np.array([[20.0, 30.0, 19.0], [20.0, 30.0, 21.0], [5.0, 5.0, -0.5], [5.0, 5.0, 0.5], [-3.0, 30.0, 1.0]])
