@@ -24,7 +24,8 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     # the viewpoint modules (open3d, numba) are imported when the step runs, not with the definitions
     from semplan_ops.evaluation.samples import surface_samples
     from semplan_ops.safety.shell import ShellCollider
-    from semplan_ops.viewpoints.closure import close_coverage, closure_lines, mesh_class_samples
+    from semplan_ops.evaluation.completeness import closure_lines
+    from semplan_ops.viewpoints.closure import close_coverage, mesh_class_samples
     from semplan_ops.viewpoints.reconstructability import MeshRaycaster
     from semplan_ops.viewpoints.strips import prune_redundant_strips
 

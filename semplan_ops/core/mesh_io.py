@@ -15,9 +15,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
-import trimesh
 from PIL import Image
-from trimesh.exchange.ply import load_ply
 
 from semplan_ops.core import geometry
 from semplan_ops.core.fileio import atomic_write_bytes
@@ -320,6 +318,8 @@ def _flat_corners(values, n_poly: int, width: int) -> np.ndarray | None:
 def _read_ply(path: Path) -> _RawMesh:
     blob = path.read_bytes()
     header = _ply_header(path, blob)
+    from trimesh.exchange.ply import load_ply  # the readers' imports wait for a read: ProxyMesh users skip them
+
     try:
         elements = load_ply(io.BytesIO(blob), skip_materials=True, fix_texture=False)["metadata"]["_ply_raw"]
     except ValueError as exc:
@@ -545,6 +545,8 @@ def _read_gltf(path: Path) -> _RawMesh:
         declared = int(np.frombuffer(blob[8:12], "<u4")[0])
         if declared != len(blob):
             raise _truncated(path, "bytes", declared, len(blob))
+    import trimesh
+
     scene = trimesh.load(path, process=False, force="scene")
     meshes = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh)]
     if not meshes:
@@ -577,7 +579,7 @@ def _read_gltf(path: Path) -> _RawMesh:
     return raw
 
 
-def _visual_face_colors(mesh: trimesh.Trimesh) -> np.ndarray | None:
+def _visual_face_colors(mesh: "trimesh.Trimesh") -> np.ndarray | None:
     """Face colours (F,3) in [0, 1] of a trimesh visual without sampling a texture: face colours, vertex
     colours averaged to faces, or a material's base colour factor; None when it has none."""
     visual = mesh.visual

@@ -573,30 +573,3 @@ def _default(column: pd.Series, n: int) -> np.ndarray:
     if kind == "b":
         return np.zeros(n, dtype=bool)
     return np.full(n, "", dtype=object)
-
-
-def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), max_patches: int = 5) -> list[str]:
-    """Plain-text lines of a closure summary for the CLI and the report: coverage before -> after and
-    views added per class, groups under target, and the largest open patches with reason and position
-    (x, y, z + origin, i.e. the input mesh's frame)."""
-    lines = []
-    for c in summary.get("coverage_after", {}):
-        lines.append(f"coverage closure {c}: {summary['coverage_before'][c]:.3f} -> {summary['coverage_after'][c]:.3f} "
-                     f"(target {summary['targets'][c]:.2f}), +{summary['views_added'].get(c, 0)} views")
-    for c, v in summary.get("mesh_coverage_after", {}).items():
-        lines.append(f"coverage closure {c} (mesh faces, as the report scores it): "
-                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_targets'][c]:.2f})"
-                     # a class closed on its mesh samples only gets its views counted here
-                     + ("" if c in summary.get("coverage_after", {})
-                        else f", +{summary['views_added'].get(c, 0)} views"))
-    under = summary.get("groups_under_target", [])
-    if under:
-        lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")
-    if len(patches):
-        op = patches[(patches["status"] == "open") & (patches["reason"] != "target met")]
-        op = op.sort_values("open_area_m2", ascending=False).head(max_patches)
-        for r in op.itertuples(index=False):
-            who = f"building {r.building_id}" if r.building_id >= 0 else r[1]
-            lines.append(f"open patch {r.patch_id} ({who}, {r.open_area_m2:.0f} m^2): {r.reason} at "
-                         f"{r.x + origin[0]:.1f}, {r.y + origin[1]:.1f}, {r.z + origin[2]:.1f}")
-    return lines

@@ -22,8 +22,8 @@ from semplan_ops.targets.polyfit import building_summary, buildings_line, model_
 from semplan_ops.core.labels import BUILDING, VEGETATION
 from semplan_ops.viewpoints.camera import footprint_m, pitch_yaw_from_direction
 from semplan_ops.evaluation.evaluate import evaluate_views
-from semplan_ops.viewpoints.closure import (OPEN_REASONS, candidate_views, close_coverage, closure_lines,
-                                          mesh_class_samples)
+from semplan_ops.evaluation.completeness import closure_lines
+from semplan_ops.viewpoints.closure import OPEN_REASONS, candidate_views, close_coverage, mesh_class_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.viewpoints.strips import class_viewpoints, merge_viewpoints
 

@@ -13,7 +13,8 @@ All coordinates are LOCAL metres (x east, y north, z up). Planes are stored as n
 
 from semplan_ops.targets.polyfit.arrangement import Candidates, candidate_faces
 from semplan_ops.targets.polyfit.assembly import model_edges_closed, model_mesh
-from semplan_ops.targets.polyfit.fallback import MODEL_KINDS, building_summary, buildings_line
+from semplan_ops.evaluation.completeness import building_summary, buildings_line
+from semplan_ops.targets.polyfit.fallback import MODEL_KINDS
 from semplan_ops.targets.polyfit.model import COLUMNS, choose_model, reconstruct_building, reconstruct_buildings
 from semplan_ops.targets.polyfit.planes import Planes, detect_planes, footprint_walls, merge_planes
 from semplan_ops.targets.polyfit.regions import (building_regions, face_adjacency, region_base_heights,
