@@ -460,16 +460,15 @@ def _scan_one(px, py, pz, qx, qy, qz, grid, inner, ox, oy, cell, step):
     return gap, top, own
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _scan_segments(p, q, grid, inner, ox, oy, cell, step):
     """Walk segments p->q (m, 3) at `step` m. Per segment: min of z - grid, max of grid under the
-    footprint, min of z - inner (inf / -inf off the grid). Segments are independent: one per thread (the
-    walk of every leg of the energy graph is its largest cost)."""
+    footprint, min of z - inner (inf / -inf off the grid)."""
     m = p.shape[0]
     min_gap = np.empty(m)
     max_elev = np.empty(m)
     min_raw = np.empty(m)
-    for s in numba.prange(m):
+    for s in range(m):
         min_gap[s], max_elev[s], min_raw[s] = _scan_one(p[s, 0], p[s, 1], p[s, 2], q[s, 0], q[s, 1], q[s, 2],
                                                          grid, inner, ox, oy, cell, step)
     return min_gap, max_elev, min_raw
