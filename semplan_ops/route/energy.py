@@ -589,34 +589,47 @@ def _around(model: EnergyModel, dil: _DilatedShell, p, q, clearance: float, spee
     u = np.where(norm[:, None] > 1e-9, u / np.maximum(norm, 1e-9)[:, None], np.array([1.0, 0.0]))
     perp = np.stack([-u[:, 1], u[:, 0]], axis=1)
     unit = clearance + dil.cell
-    offsets = np.array([s * k * unit for k in _AROUND_OFFSETS for s in (1.0, -1.0)])
     best_e = np.full(b, np.inf)
     best_pq = np.full(b, np.inf)
     best_qp = np.full(b, np.inf)
     corners = np.full((b, 2, 3), np.nan)
     limit = clearance + 0.5 * dil.step
+    speed = None if speed is None else np.broadcast_to(np.asarray(speed, dtype=np.float64), (b,))
     for shape in ("shift", "corner"):
-        for o in offsets:
-            if shape == "shift":
-                c1 = np.column_stack([p[:, :2] + o * perp, zc])
-                c2 = np.column_stack([q[:, :2] + o * perp, zc])
-                segs = ((p, c1), (c1, c2), (c2, q))
-            else:
-                c1 = np.column_stack([0.5 * (p[:, :2] + q[:, :2]) + o * perp, zc])
-                c2 = c1
-                segs = ((p, c1), (c1, q))
-            free = np.ones(b, dtype=bool)
-            for a_, b_ in segs:
-                free &= _scan(dil, a_, b_)[0] > limit
-            if not free.any():
-                continue
-            e_pq = sum(model.leg_energy(a_, b_, speed) for a_, b_ in segs)
-            e_qp = sum(model.leg_energy(b_, a_, speed) for a_, b_ in segs)
-            better = free & (e_pq + e_qp < best_e)
-            best_e[better] = (e_pq + e_qp)[better]
-            best_pq[better], best_qp[better] = e_pq[better], e_qp[better]
-            corners[better, 0] = c1[better]
-            corners[better, 1] = c2[better] if shape == "shift" else np.nan
+        # Within a shape the detour grows longer with the offset, so a leg with a free candidate at one
+        # offset tries no wider one (same choices as trying them all, fewer shell walks).
+        todo = np.ones(b, dtype=bool)
+        for k in _AROUND_OFFSETS:
+            rows = np.flatnonzero(todo)
+            if len(rows) == 0:
+                break
+            pr, qr, zr, wr = p[rows], q[rows], zc[rows], perp[rows]
+            sr = None if speed is None else speed[rows]
+            found = np.zeros(len(rows), dtype=bool)
+            for o in (k * unit, -k * unit):
+                if shape == "shift":
+                    c1 = np.column_stack([pr[:, :2] + o * wr, zr])
+                    c2 = np.column_stack([qr[:, :2] + o * wr, zr])
+                    segs = ((pr, c1), (c1, c2), (c2, qr))
+                else:
+                    c1 = np.column_stack([0.5 * (pr[:, :2] + qr[:, :2]) + o * wr, zr])
+                    c2 = c1
+                    segs = ((pr, c1), (c1, qr))
+                free = np.ones(len(rows), dtype=bool)
+                for a_, b_ in segs:
+                    free &= _scan(dil, a_, b_)[0] > limit
+                if not free.any():
+                    continue
+                found |= free
+                e_pq = sum(model.leg_energy(a_, b_, sr) for a_, b_ in segs)
+                e_qp = sum(model.leg_energy(b_, a_, sr) for a_, b_ in segs)
+                better = free & (e_pq + e_qp < best_e[rows])
+                at = rows[better]
+                best_e[at] = (e_pq + e_qp)[better]
+                best_pq[at], best_qp[at] = e_pq[better], e_qp[better]
+                corners[at, 0] = c1[better]
+                corners[at, 1] = c2[better] if shape == "shift" else np.nan
+            todo[rows[found]] = False
     return best_pq, best_qp, corners
 
 
