@@ -88,14 +88,14 @@ def _baseline_assets(kind: str, description: str):
         return _evaluate(context, sites, proxy_mesh, segmented_mesh, dsm_shell, baseline, kind)
 
     @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
-                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate", "evaluation.baselines"),
+                ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate", "evaluation.baseline_kinds"),
                 ins={"baseline": dg.AssetIn(f"baseline_{kind}")},
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
-                            "vehicle and route settings (`baselines.BASELINE_ROUTE`): a fixed reference that a [route] "
+                            "vehicle and route settings (`baseline_kinds.BASELINE_ROUTE`): a fixed reference that a [route] "
                             "change does not re-fly.")
     def route(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle, baseline: pd.DataFrame) -> dg.Output[ArrayBundle]:
-        from semplan_ops.evaluation.baselines import BASELINE_ROUTE
+        from semplan_ops.evaluation.baseline_kinds import BASELINE_ROUTE
         from semplan_ops.evaluation.evaluate import evaluate_route
         from semplan_ops.route.sorties import route_views
         from semplan_ops.safety.shell import ShellCollider
@@ -219,6 +219,7 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
                 building_polygons: pd.DataFrame, aco_route: pd.DataFrame, energy_graph: ArrayBundle,
                 plan_coverage: dict, report_scene: ArrayBundle, **baselines) -> dg.Output[FileBundle]:
     from semplan_ops.core.geodesy import LocalGeoref
+    from semplan_ops.evaluation.baseline_kinds import BASELINE_ROUTE
     from semplan_ops.evaluation.completeness import plan_completeness
     from semplan_ops.evaluation.evaluate import combine_figures, compare, evaluate_route, route_photo_ids
     from semplan_ops.evaluation.report import report_figures_png, report_json, report_markdown
@@ -259,7 +260,9 @@ def plan_report(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh:
         f"{params.report.oblique_altitude_m:g} m flying distance (reconstructable at its coarser GSD); the "
         f"plan and the geometric baseline with d_max = {params.viewpoints.d_max_factor:g} x each class's distance")
     comparison["comparison_lines"].append(
-        "note: the baselines are flown with the paper's vehicle and route settings ([route] defaults)")
+        "note: the baselines are flown with the paper's vehicle and route settings ([route] defaults, a smaller "
+        f"ant colony: {BASELINE_ROUTE.aco_ants} ants, {BASELINE_ROUTE.aco_stall_iterations} stall iterations), "
+        "whatever this site's [route] says")
     report = report_json(plan, comparison, _stage_seconds(context.instance, context.partition_key))
     report["comparison_lines"] = comparison.get("comparison_lines", [])
     report.update(plan_completeness(building_polygons, coverage_closure.attrs["summary"],

@@ -40,7 +40,7 @@ from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.columns import VIEW_COLUMNS, strip_capture
 from semplan_ops.viewpoints.strips import strip_spacings
 from semplan_ops.core.errors import InputError
-from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS, BASELINE_ROUTE  # noqa: F401  (re-exported)
 
 #: Polar-angle limits (deg) of the normal-orientation rings: nadir cap, sloped roofs, facades, overhangs.
 _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)
@@ -304,14 +304,6 @@ def oblique_viewpoints(vertices, faces, report: ReportParams = ReportParams(),
         "building_id": np.full(m, -1, dtype=np.int64), "distance_m": np.full(m, alt),
         "capture": strip_capture(strip, pitch, yaw),
     })[list(VIEW_COLUMNS)]
-
-
-#: How the baselines are flown: the paper's vehicle and route settings (RouteParams defaults) whatever
-#: the site's [route] says, with a smaller ant colony (5 ants, stop after 10 iterations without a better
-#: tour, against 20 / 50). Every ant's tour still gets the local search and the best tour the kick
-#: polish, which set the quality: on the demo's geometric baseline (1,116 nodes) seeds 0-2 give tours
-#: of 184.4-185.0 Wh against 184.7-185.2 Wh with the default colony, for a tenth of the solver time.
-BASELINE_ROUTE = RouteParams(aco_ants=5, aco_stall_iterations=10)
 
 
 def baseline_views(kind: str, vertices, faces, face_labels, params, collider,
