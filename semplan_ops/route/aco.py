@@ -531,6 +531,24 @@ def _kick_polish(d, t, cand, partner, kicks, max_seg):
 
 
 @numba.njit(cache=True)
+def _mmas_limits(best_len, rho, root, avg):
+    """MMAS pheromone bounds (tau_max, tau_min) for the best tour length so far (Stuetzle & Hoos: tau_min
+    from the probability _P_BEST of constructing the best tour again; root = _P_BEST^(1/n), avg = n/2)."""
+    tau_max = 1.0 / (rho * max(best_len, 1e-12))
+    return tau_max, tau_max * (1.0 - root) / ((avg - 1.0) * root)
+
+
+@numba.njit(cache=True)
+def _deposit_tour(it, best, best_len, it_best, it_len):
+    """(tour, length) that deposits in iteration `it`: iteration-best early, global-best ever more often
+    (Stuetzle & Hoos' schedule)."""
+    every = 5 if it < 25 else (3 if it < 75 else (2 if it < 125 else 1))
+    if it % every == 0:
+        return best, best_len
+    return it_best, it_len
+
+
+@numba.njit(cache=True)
 def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed):
     """MAX-MIN ant system with local search, then `_kick_polish` of the best tour (_KICKS_PER_NODE x n
     kicks). Returns (best tour, iterations run)."""
@@ -552,8 +570,7 @@ def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed)
     best_len = _tour_length(d, best)
     avg = max(n / 2.0, 2.0)
     root = _P_BEST ** (1.0 / n)
-    tau_max = 1.0 / (rho * max(best_len, 1e-12))
-    tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+    tau_max, tau_min = _mmas_limits(best_len, rho, root, avg)
     tau = np.full((n, n), tau_max)
     total = np.empty((n, n))
     for i in range(n):
@@ -581,14 +598,10 @@ def _mmas(d, eta_beta, cand, partner, n_ants, max_iter, stall, alpha, rho, seed)
             best[:] = it_best
             _neighbours(best, succ, pred)
             unchanged = 0
-            tau_max = 1.0 / (rho * best_len)
-            tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+            tau_max, tau_min = _mmas_limits(best_len, rho, root, avg)
         else:
             unchanged += 1
-        # Iteration-best deposits early, global-best ever more often (Stuetzle & Hoos' schedule).
-        every = 5 if it < 25 else (3 if it < 75 else (2 if it < 125 else 1))
-        dep = best if it % every == 0 else it_best
-        dep_len = best_len if it % every == 0 else it_len
+        dep, dep_len = _deposit_tour(it, best, best_len, it_best, it_len)
         # One pass over the matrix (memory-bound): evaporate, clamp to [tau_min, tau_max], and the choice
         # weights of the next iteration; then the deposit on the n tour edges.
         for i in range(n):
@@ -726,8 +739,7 @@ def _mmas_sparse(sp, eta, cand, partner, n_ants, max_iter, stall, alpha, rho, se
     best_len = _tour_length(sp, best)
     avg = max(n / 2.0, 2.0)
     root = _P_BEST ** (1.0 / n)
-    tau_max = 1.0 / (rho * max(best_len, 1e-12))
-    tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+    tau_max, tau_min = _mmas_limits(best_len, rho, root, avg)
     tau = np.full((n, ncand), tau_max)
     for i in range(n):
         for k in range(ncand):
@@ -752,13 +764,10 @@ def _mmas_sparse(sp, eta, cand, partner, n_ants, max_iter, stall, alpha, rho, se
             best[:] = it_best
             _neighbours(best, succ, pred)
             unchanged = 0
-            tau_max = 1.0 / (rho * best_len)
-            tau_min = tau_max * (1.0 - root) / ((avg - 1.0) * root)
+            tau_max, tau_min = _mmas_limits(best_len, rho, root, avg)
         else:
             unchanged += 1
-        every = 5 if it < 25 else (3 if it < 75 else (2 if it < 125 else 1))
-        dep = best if it % every == 0 else it_best
-        dep_len = best_len if it % every == 0 else it_len
+        dep, dep_len = _deposit_tour(it, best, best_len, it_best, it_len)
         for i in range(n):
             for k in range(ncand):
                 v = min(max(tau[i, k] * (1.0 - rho), tau_min), tau_max)
