@@ -1,33 +1,19 @@
 """Ant colony optimisation (MMAS + 2-opt/Or-opt) and the LKH reference on the collapsed graph."""
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from semplan_ops.route.aco import _local_search, _solver_matrix, check_tour, solve_aco, solve_lkh, solve_route, tour_energy
 from semplan_ops.route.energy import EnergyModel, build_energy_graph
 from semplan_ops.core.params import RouteParams
-from semplan_ops.safety.shell import DSMShell, ShellCollider
+from route_scenes import box_site
 
 D_SAFE = 5.0
 
 
 def random_graph(n_points=40, n_strips=10, seed=0, obstacle=True):
-    """Random views over an 100 m x 100 m site (a 15 m box in the middle), n_strips strips of 4."""
-    rng = np.random.default_rng(seed)
-    elev = np.zeros((100, 100))
-    if obstacle:
-        elev[40:60, 40:60] = 15.0
-    collider = ShellCollider(DSMShell(elevation=elev, cell_size=1.0, origin_xy=np.zeros(2), base_z=-1.0))
-    start = rng.uniform(5, 80, (n_strips, 2))
-    k = np.arange(4)
-    strips = np.c_[(start[:, :1] + 5 * k).ravel(), np.repeat(start[:, 1], 4), np.repeat(rng.uniform(22, 35, n_strips), 4)]
-    pts = np.c_[rng.uniform(0, 100, (n_points, 2)), rng.uniform(22, 40, n_points)]
-    xyz = np.vstack([strips, pts])
-    views = pd.DataFrame({"view_id": np.arange(len(xyz)), "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
-                          "pitch_deg": -45.0, "yaw_deg": 0.0,
-                          "strip_id": np.r_[np.repeat(np.arange(n_strips), 4), np.full(n_points, -1)],
-                          "strip_order": np.r_[np.tile(k, n_strips), np.zeros(n_points, dtype=int)]})
+    """Energy graph of random views over a 100 m x 100 m site (a 15 m high box in the middle), n_strips strips of 4."""
+    views, collider = box_site(n_points, n_strips, seed, obstacle)
     model = EnergyModel.from_params(RouteParams())
     return build_energy_graph(views, collider, D_SAFE, model, home=[2, 2, 0])
 

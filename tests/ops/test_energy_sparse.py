@@ -1,7 +1,6 @@
 """The sparse energy graph of big sites (issue 18): k nearest legs per node, the rest costed on demand."""
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from semplan_ops.core.errors import InfeasiblePlanError, ParameterError
@@ -9,7 +8,7 @@ from semplan_ops.core.params import RouteParams
 from semplan_ops.route.aco import check_tour, solve_aco, solve_lkh, tour_energy
 from semplan_ops.route.energy import EnergyGraph, EnergyModel, build_energy_graph
 from semplan_ops.route.sorties import plan_sorties, route_table, shell_violations
-from semplan_ops.safety.shell import DSMShell, ShellCollider
+from route_scenes import box_site
 
 D_SAFE = 5.0
 HOME = [2.0, 2.0, 0.0]
@@ -18,21 +17,7 @@ HOME = [2.0, 2.0, 0.0]
 def scene(n_points=40, n_strips=8, seed=0):
     """Views over a 100 m x 100 m site with a 20 m box (15 m high) in the middle: n_strips strips of 4
     views and n_points point views, all at least D_SAFE clear of the shell."""
-    rng = np.random.default_rng(seed)
-    elev = np.zeros((100, 100))
-    elev[40:60, 40:60] = 15.0
-    collider = ShellCollider(DSMShell(elevation=elev, cell_size=1.0, origin_xy=np.zeros(2), base_z=-1.0))
-    start = rng.uniform(5, 80, (n_strips, 2))
-    k = np.arange(4)
-    strips = np.c_[(start[:, :1] + 5 * k).ravel(), np.repeat(start[:, 1], 4), np.repeat(rng.uniform(22, 35, n_strips), 4)]
-    pts = np.c_[rng.uniform(0, 100, (n_points, 2)), rng.uniform(8, 40, n_points)]
-    pts = pts[collider.clearance(pts) > D_SAFE + 0.5]
-    xyz = np.vstack([strips, pts])
-    views = pd.DataFrame({"view_id": np.arange(len(xyz)), "x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2],
-                          "pitch_deg": -45.0, "yaw_deg": 0.0,
-                          "strip_id": np.r_[np.repeat(np.arange(n_strips), 4), np.full(len(pts), -1)],
-                          "strip_order": np.r_[np.tile(k, n_strips), np.zeros(len(pts), dtype=int)]})
-    return views, collider
+    return box_site(n_points, n_strips, seed, point_z=(8.0, 40.0), clear_of=D_SAFE + 0.5)
 
 
 def graphs(neighbours=6, **kw):
