@@ -34,13 +34,13 @@ from semplan_ops.viewpoints.camera import camera_basis, gsd_from_distance, pitch
 from semplan_ops.core.geometry import (check_mesh_arrays, check_per_face, face_areas, face_areas_normals,
                                        face_centroids, face_cross)
 from semplan_ops.core.labels import CLASS_NAMES, GROUND, UNCLASSIFIED
-from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, ViewpointParams
+from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster
 from semplan_ops.safety.shell import adjust_viewpoints
 from semplan_ops.viewpoints.columns import VIEW_COLUMNS, strip_capture
 from semplan_ops.viewpoints.strips import strip_spacings
 from semplan_ops.core.errors import InputError
-from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS, BASELINE_ROUTE  # noqa: F401  (re-exported)
+from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
 
 #: Polar-angle limits (deg) of the normal-orientation rings: nadir cap, sloped roofs, facades, overhangs.
 _RING_EDGES_DEG = (0.0, 20.0, 60.0, 120.0, 180.0)

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from semplan_ops.evaluation.baselines import (BASELINE_ROUTE, geometric_viewpoints, oblique_viewpoints, orientation_bins,
-                                              sector_offset, site_ground_z)
+from semplan_ops.evaluation.baseline_kinds import BASELINE_ROUTE
+from semplan_ops.evaluation.baselines import (geometric_viewpoints, oblique_viewpoints, orientation_bins, sector_offset,
+                                              site_ground_z)
 from semplan_ops.core.labels import BUILDING, GROUND
 from semplan_ops.core.params import CameraParams, ReportParams, RouteParams, ViewpointParams
 from semplan_ops.route.aco import check_tour, solve_aco, solve_lkh
