@@ -150,6 +150,11 @@ class EnergyModel:
         """(induced + drag power) / v, J/m: the distance term of E_ij."""
         return (self.hover_power_w + self.drag_power_w) / self.speed_m_s
 
+    @property
+    def climb_n(self) -> float:
+        """Work per metre climbed, J/m (= N): m g with `climb_work`, else 0."""
+        return float(self.weight_n) if self.climb_work else 0.0
+
     def energy_per_metre_at(self, speed_m_s) -> np.ndarray:
         """(induced + drag power at speed v) / v, J/m, for speeds (scalar or array, m/s, > 0)."""
         v = np.asarray(speed_m_s, dtype=np.float64)
@@ -923,7 +928,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         strip_speed=np.asarray(speeds, dtype=np.float64), strip_stops=np.asarray(stops, dtype=np.int64),
         view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64), **legs, **demand,
         demand_clearance=float(d_safe), energy_per_m_j=float(model.energy_per_metre_j),
-        climb_n=float(model.weight_n if model.climb_work else 0.0), settle_energy_j=float(model.settle_energy))
+        climb_n=model.climb_n, settle_energy_j=float(model.settle_energy))
 
 
 def _sparse_pairs(xyz, model: EnergyModel, neighbours: int, partner) -> tuple[np.ndarray, np.ndarray]:
@@ -939,8 +944,7 @@ def _sparse_pairs(xyz, model: EnergyModel, neighbours: int, partner) -> tuple[np
     _, nn = cKDTree(pts).query(pts, k=near + 1)
     src = np.arange(m)[:, None]
     delta = pts[nn] - pts[src]
-    climb = model.weight_n if model.climb_work else 0.0
-    e = np.linalg.norm(delta, axis=2) * model.energy_per_metre_j + 0.5 * climb * np.abs(delta[..., 2])
+    e = np.linalg.norm(delta, axis=2) * model.energy_per_metre_j + 0.5 * model.climb_n * np.abs(delta[..., 2])
     e[nn == src] = np.inf
     pick = np.take_along_axis(nn, np.argsort(e, axis=1, kind="stable")[:, :k], axis=1)
     strip = np.flatnonzero(partner >= 0)
