@@ -2,8 +2,8 @@
 coverage closure's before -> after per class, and the patches left open -- for report.json, the CLI
 summary and report.html (`evaluation.report.report_html` renders these fields; issue 14).
 
-Plain tables and text only: the
-report step that formats them imports neither the building modeller nor the closure (open3d, numba)."""
+Plain tables and text only, so the report step that formats them imports neither the building modeller nor
+the closure (open3d, numba)."""
 
 from __future__ import annotations
 
