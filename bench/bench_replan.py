@@ -9,11 +9,17 @@ and artifact store; the first, cold plan trains the semantic model and is report
 --cold-runs plans of a copy of the site under a new name (a fresh partition of the same store: a cold
 plan with the semantic model already trained).
 
+Plans after the first run in the warm planning worker the first one starts (`semplan_dag.worker`), as
+they do for a user; the bench waits for it to listen before the timed plans, and stops it at the end.
+The CPU column is then the command's own, not the plan's. --no-worker plans every time in its own
+process (SEMPLAN_WORKER=0).
+
 --code runs another checkout's code (e.g. main, to compare in the same session); --store starts from a
 copy of a work folder kept by --keep (its instance, artifacts and site: no training plan).
 
     python bench/bench_replan.py [--site data/sites/demo] [--runs 3] [--kinds route mission ...]
                                  [--cold-runs 1] [--code /work/main] [--store DIR] [--keep DIR]
+                                 [--no-worker]
 """
 
 from __future__ import annotations
@@ -97,12 +103,14 @@ def main() -> int:
     parser.add_argument("--code", default=str(REPO), help="checkout whose code runs (default: this one)")
     parser.add_argument("--store", help="start from a copy of this work folder (made with --keep)")
     parser.add_argument("--keep", help="copy the work folder here after the first plan")
+    parser.add_argument("--no-worker", action="store_true", help="plan every time in its own process")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_replan_") as tmp:
         work = Path(tmp) / "work"
         env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"),
                "PYTHONPATH": os.pathsep.join([str(Path(args.code).resolve()),
-                                              os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+                                              os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+               "SEMPLAN_WORKER": "0" if args.no_worker else "1"}
         print(f"code: {Path(args.code).resolve()}", flush=True)
         if args.store:
             shutil.copytree(args.store, work)
@@ -119,50 +127,71 @@ def main() -> int:
         if args.keep:
             shutil.rmtree(args.keep, ignore_errors=True)
             shutil.copytree(work, args.keep)
-        colds = []
-        for run in range(args.cold_runs):
-            fresh = site.parent / f"{site.name}_cold{run + 1}"
-            shutil.copytree(site, fresh)
-            wall, cpu, ran, code = plan(work, fresh, env)
+        try:
+            return measure(args, work, site, env)
+        finally:
+            if not args.no_worker:
+                print(worker(work, env, "stop"))
+
+
+def worker(work: Path, env: dict, action: str) -> str:
+    """`semplan worker <action>` with the plans' interpreter, folder and environment -> what it printed."""
+    return subprocess.run([sys.executable, "-m", "semplan_dag.cli", "worker", action], cwd=work, env=env,
+                          capture_output=True, text=True).stdout.strip()
+
+
+def measure(args, work: Path, site: Path, env: dict) -> int:
+    """The timed plans after the first: cold plans of fresh partitions, then each kind of change."""
+    if not args.no_worker:
+        t = time.perf_counter()
+        while "listening" not in (said := worker(work, env, "status")) and time.perf_counter() - t < 120:
+            time.sleep(0.5)
+        print(f"{said} (waited {time.perf_counter() - t:.1f} s for it)", flush=True)
+    colds = []
+    for run in range(args.cold_runs):
+        fresh = site.parent / f"{site.name}_cold{run + 1}"
+        shutil.copytree(site, fresh)
+        wall, cpu, ran, code = plan(work, fresh, env)
+        if code:
+            print(f"cold plan {run + 1}: failed (exit {code})", file=sys.stderr)
+            return 1
+        colds.append((wall, cpu))
+        print(f"  cold plan, model trained, run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, "
+              f"{len(ran)} steps, load {os.getloadavg()[0]:.1f}", flush=True)
+        shutil.rmtree(fresh)
+    rows = []
+    nochange: list[tuple[float, float]] = []
+    for kind in args.kinds:
+        times, assets = [], set()
+        for run in range(args.runs):
+            if kind == "mesh":
+                move_vertex(site / "mesh.ply", run)
+            else:
+                section, key, values = PARAM_CHANGES[kind]
+                set_key(site / "site.toml", section, key, values[run % len(values)])
+            wall, cpu, ran, code = plan(work, site, env)
             if code:
-                print(f"cold plan {run + 1}: failed (exit {code})", file=sys.stderr)
+                print(f"{kind}: plan failed (exit {code})", file=sys.stderr)
                 return 1
-            colds.append((wall, cpu))
-            print(f"  cold plan, model trained, run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, "
-                  f"{len(ran)} steps, load {os.getloadavg()[0]:.1f}", flush=True)
-            shutil.rmtree(fresh)
-        rows = []
-        nochange: list[tuple[float, float]] = []
-        for kind in args.kinds:
-            times, assets = [], set()
-            for run in range(args.runs):
-                if kind == "mesh":
-                    move_vertex(site / "mesh.ply", run)
-                else:
-                    section, key, values = PARAM_CHANGES[kind]
-                    set_key(site / "site.toml", section, key, values[run % len(values)])
-                wall, cpu, ran, code = plan(work, site, env)
-                if code:
-                    print(f"{kind}: plan failed (exit {code})", file=sys.stderr)
-                    return 1
-                times.append((wall, cpu))
-                assets |= set(ran)
-                print(f"  {kind} run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, "
-                      f"load {os.getloadavg()[0]:.1f}", flush=True)
-                wall0, cpu0, ran0, code0 = plan(work, site, env)
-                nochange.append((wall0, cpu0))
-                if ran0:
-                    print(f"  note: the no-change plan after {kind} ran {ran0}")
-            rows.append((kind, times, sorted(assets)))
-        print(f"\n{'change':<14}{'wall median s':>14}{'min':>7}{'max':>7}{'CPU median s':>14}  assets run")
-        table = rows + [("no change", nochange, ["(after each changed plan)"])] if nochange else rows
-        if colds:
-            table.append(("cold, trained", colds, ["(a fresh partition of the same store)"]))
-        for kind, times, assets in table:
-            walls, cpus = [t[0] for t in times], [t[1] for t in times]
-            print(f"{kind:<14}{statistics.median(walls):14.1f}{min(walls):7.1f}{max(walls):7.1f}"
-                  f"{statistics.median(cpus):14.1f}  {', '.join(assets)}")
-        print(f"load average during the run: {os.getloadavg()[0]:.1f} (1 min) on {os.cpu_count()} cores")
+            times.append((wall, cpu))
+            assets |= set(ran)
+            print(f"  {kind} run {run + 1}: {wall:.1f} s wall, {cpu:.1f} s CPU, {len(ran)} steps, "
+                  f"load {os.getloadavg()[0]:.1f}", flush=True)
+            wall0, cpu0, ran0, code0 = plan(work, site, env)
+            nochange.append((wall0, cpu0))
+            if ran0:
+                print(f"  note: the no-change plan after {kind} ran {ran0}")
+        rows.append((kind, times, sorted(assets)))
+    cpu = "CPU median s" if args.no_worker else "command CPU s"
+    print(f"\n{'change':<14}{'wall median s':>14}{'min':>7}{'max':>7}{cpu:>14}  assets run")
+    table = rows + [("no change", nochange, ["(after each changed plan)"])] if nochange else rows
+    if colds:
+        table.append(("cold, trained", colds, ["(a fresh partition of the same store)"]))
+    for kind, times, assets in table:
+        walls, cpus = [t[0] for t in times], [t[1] for t in times]
+        print(f"{kind:<14}{statistics.median(walls):14.1f}{min(walls):7.1f}{max(walls):7.1f}"
+              f"{statistics.median(cpus):14.1f}  {', '.join(assets)}")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} (1 min) on {os.cpu_count()} cores")
     return 0
 
 

@@ -1,9 +1,4 @@
-"""Dagster wiring of semplan: assets, IO manager, sensors, CLI."""
+"""Dagster wiring of semplan: assets, IO manager, sensors, CLI.
 
-import warnings
-
-import dagster as _dg
-
-# Data versions on Output and observable sources are beta APIs we rely on deliberately.
-warnings.filterwarnings("ignore", category=_dg.BetaWarning)
-warnings.filterwarnings("ignore", category=_dg.PreviewWarning)
+Importing the package imports nothing else: `semplan plan` finds a warm worker (`semplan_dag.worker`)
+before it imports Dagster."""

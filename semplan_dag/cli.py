@@ -11,7 +11,6 @@ from collections import Counter
 from pathlib import Path
 
 from semplan_ops.core.errors import InputError, SemplanError
-from semplan_ops.core.params import SYNTH_STYLES
 
 
 def _setup_home() -> None:
@@ -205,7 +204,25 @@ def cmd_ui(args) -> int:
     return subprocess.call(cmd)
 
 
+def cmd_worker(args) -> int:
+    from semplan_dag import worker
+
+    if not worker.enabled():
+        print("the planning worker is turned off here (SEMPLAN_WORKER=0, or not Linux)")
+        return 0
+    reply = worker.control(args.action)
+    if reply is None:
+        print("no planning worker of this code is listening")
+        return 0
+    running = ", ".join(map(str, reply["running"])) or "none"
+    verb = "stopping" if args.action == "stop" else "listening"
+    print(f"planning worker {reply['pid']} {verb}: {reply['served']} plans served, running: {running}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from semplan_ops.core.params import SYNTH_STYLES
+
     parser = argparse.ArgumentParser(prog="semplan", description="Semantic UAV photo-mission planner.")
     sub = parser.add_subparsers(dest="command", required=True)
     plan = sub.add_parser("plan", help="plan a site (default: the bundled demo site)")
@@ -232,10 +249,24 @@ def build_parser() -> argparse.ArgumentParser:
     ui = sub.add_parser("ui", help="start the Dagster UI on 127.0.0.1")
     ui.add_argument("--port", type=int, default=3000)
     ui.set_defaults(func=cmd_ui)
+    work = sub.add_parser("worker", help="the warm planning process that later plans run in")
+    work.add_argument("action", choices=("status", "stop"),
+                      help="status: is one listening; stop: let the running plans finish, then exit")
+    work.set_defaults(func=cmd_worker)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """`semplan <argv>` in this process. Run as the command (`argv` None), a plan goes to a warm worker
+    of this code when one is listening (`semplan_dag.worker`), and the first plan without one starts one
+    in the background."""
+    if argv is None and sys.argv[1:2] == ["plan"]:
+        from semplan_dag import worker
+
+        status = worker.delegate(sys.argv[1:])
+        if status is not None:
+            return status
+        worker.start_worker()
     args = build_parser().parse_args(argv)
     return args.func(args)
 

@@ -108,7 +108,7 @@ def export_site(base: str, site, out: Path, camera: CameraParams, previous: dict
     [camera] (the achieved GSD of each photo). previous: the `Export.record` of the last export into
     `out` (None: write everything); a group made from the same stored artifacts, with its files as
     they were written, is not written again."""
-    from semplan_dag.uptodate import source_tree_hash
+    from semplan_dag.worker import source_tree_hash
 
     out.mkdir(parents=True, exist_ok=True)
     previous = previous or {}

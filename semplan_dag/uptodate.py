@@ -14,9 +14,7 @@ difference -- a source file, the store, the settings -- takes the full path.
 
 from __future__ import annotations
 
-import functools
 import hashlib
-import importlib.util
 import json
 import os
 from pathlib import Path
@@ -24,25 +22,11 @@ from pathlib import Path
 import dagster as dg
 
 from semplan_dag.sites import SiteInputs, site_versions
-
-PACKAGES = ("semplan_ops", "semplan_dag")
+from semplan_dag.worker import WORKER_SETTINGS, source_tree_hash
 
 
 def _key(site: str) -> str:
     return f"semplan/plan_stamp/{site}"
-
-
-@functools.cache
-def source_tree_hash() -> str:
-    """sha256 (16 hex) of every .py file of semplan_ops and semplan_dag (paths and bytes), read once per
-    process."""
-    h = hashlib.sha256()
-    for package in PACKAGES:
-        root = Path(importlib.util.find_spec(package).origin).parent
-        for path in sorted(root.rglob("*.py")):
-            h.update(str(path.relative_to(root)).encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def _training_files() -> list:
@@ -57,7 +41,7 @@ def plan_state(site: SiteInputs, artifacts: str, sites_dir: str) -> dict:
     {"versions": source asset -> data version, "setup": hash (32 hex) of everything else}."""
     blob = {"paths": site.paths(), "code": source_tree_hash(),
             "artifacts": str(Path(artifacts).resolve()), "sites_dir": str(Path(sites_dir).resolve()),
-            "env": sorted((k, v) for k, v in os.environ.items() if k.startswith("SEMPLAN_")),
+            "env": sorted((k, v) for k, v in os.environ.items() if k.startswith("SEMPLAN_") and k not in WORKER_SETTINGS),
             "training_files": _training_files()}
     setup = hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:32]
     return {"versions": site_versions(site), "setup": setup}

@@ -13,6 +13,9 @@ import pytest
 
 # Tests never touch the developer's .semplan state or DAGSTER_HOME.
 os.environ.setdefault("SEMPLAN_TESTING", "1")
+# Commands the tests start plan in their own process and leave no warm worker behind; test_worker.py
+# turns the worker on for its own commands.
+os.environ.setdefault("SEMPLAN_WORKER", "0")
 
 
 @pytest.fixture(scope="session")

@@ -7,6 +7,7 @@ import functools
 import hashlib
 import importlib.util
 import re
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -14,6 +15,11 @@ import dagster as dg
 
 from semplan_dag.artifacts import content_version
 from semplan_dag.previews import preview_metadata
+
+# data versions on Output and observable sources are beta APIs we rely on deliberately; every module that
+# defines or runs an asset imports this one
+warnings.filterwarnings("ignore", category=dg.BetaWarning)
+warnings.filterwarnings("ignore", category=dg.PreviewWarning)
 
 site_partitions = dg.DynamicPartitionsDefinition(name="site")
 
