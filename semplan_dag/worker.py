@@ -174,10 +174,11 @@ def warm_up() -> None:
 
     for module in pkgutil.walk_packages(semplan_ops.__path__, "semplan_ops."):
         importlib.import_module(module.name)
-    import matplotlib.figure  # noqa: F401
-    import open3d  # noqa: F401
-    import plotly.graph_objects  # noqa: F401
-    import zarr  # noqa: F401
+    # what the assets import inside their bodies and the libraries import on first use (skops alone ~2 s)
+    for name in ("matplotlib.figure", "open3d", "plotly.graph_objects", "plotly.io", "pyarrow.dataset",
+                 "pyarrow.parquet", "sklearn.ensemble", "skops.io", "tabulate", "zarr", "PIL.Image"):
+        importlib.import_module(name)
+    sys.modules["PIL.Image"].init()
 
     @dg.asset
     def warm_up_asset() -> int:
