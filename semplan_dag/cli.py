@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -147,11 +148,9 @@ def cmd_plan(args) -> int:
                 defs = build_definitions(sites_dir=str(sites_dir), artifacts_dir=args.artifacts)
             from semplan_dag.planner import plan_site
 
-            def progress(step: str, seconds: float, state: str) -> None:
-                print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
-
             changed = changed_sources(instance, site, state) if state is not None else None
-            run = plan_site(defs, instance, site, progress, until=args.until, changed=changed)
+            run = plan_site(defs, instance, site, progress_line, until=args.until, changed=changed,
+                            lane_command=_lane_command(args, site) if lanes_enabled() else None)
             if not run.success:
                 # what did materialise (e.g. the plan and report when only the mission files were refused)
                 # is still exported below; the exit status says the plan is incomplete
@@ -172,6 +171,42 @@ def cmd_plan(args) -> int:
             print(line)
         print(f"  done in {time.perf_counter() - t0:.1f} s -> {out}/")
     return status
+
+
+def progress_line(step: str, seconds: float, state: str) -> None:
+    print(f"  {step:<24} {seconds:8.2f} s  {state}", flush=True)
+
+
+def lanes_enabled() -> bool:
+    """Whether a plan runs the report's references in a second process beside the plan (`planner.lanes`);
+    SEMPLAN_LANES=0 runs everything in one process (one process's memory at a time)."""
+    return os.environ.get("SEMPLAN_LANES", "1") != "0"
+
+
+def _lane_command(args, site) -> list[str]:
+    return [sys.executable, "-m", "semplan_dag.cli", "lane", site.name, "--sites-dir", args.sites_dir,
+            "--artifacts", args.artifacts]
+
+
+def cmd_lane(args) -> int:
+    """A lane of `semplan plan` (`planner.run_lane`): set up, then read the request line from stdin (none:
+    exit), run it, print the result line."""
+    _setup_home()
+    import dagster as dg
+
+    from semplan_dag.definitions import build_definitions
+    from semplan_dag.deploy import commit_sqlite_without_fsync
+    from semplan_dag.planner import print_lane_result, run_lane
+
+    commit_sqlite_without_fsync()
+    defs = build_definitions(sites_dir=args.sites_dir, artifacts_dir=args.artifacts)
+    instance = dg.DagsterInstance.get()
+    request = sys.stdin.readline()
+    if not request.strip():
+        return 0
+    result = run_lane(defs, instance, args.site, json.loads(request))
+    print_lane_result(result)
+    return 0 if result["success"] else 1
 
 
 def cmd_synth(args) -> int:
@@ -249,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     ui = sub.add_parser("ui", help="start the Dagster UI on 127.0.0.1")
     ui.add_argument("--port", type=int, default=3000)
     ui.set_defaults(func=cmd_ui)
+    lane = sub.add_parser("lane", help=argparse.SUPPRESS)
+    lane.add_argument("site")
+    lane.add_argument("--sites-dir", required=True)
+    lane.add_argument("--artifacts", required=True)
+    lane.set_defaults(func=cmd_lane)
     work = sub.add_parser("worker", help="the warm planning process that later plans run in")
     work.add_argument("action", choices=("status", "stop"),
                       help="status: is one listening; stop: let the running plans finish, then exit")
@@ -260,13 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     """`semplan <argv>` in this process. Run as the command (`argv` None), a plan goes to a warm worker
     of this code when one is listening (`semplan_dag.worker`), and the first plan without one starts one
     in the background."""
-    if argv is None and sys.argv[1:2] == ["plan"]:
+    if argv is None and sys.argv[1:2] in (["plan"], ["lane"]):
         from semplan_dag import worker
 
         status = worker.delegate(sys.argv[1:])
         if status is not None:
             return status
-        worker.start_worker()
+        if sys.argv[1] == "plan":
+            worker.start_worker()
     args = build_parser().parse_args(argv)
     return args.func(args)
 

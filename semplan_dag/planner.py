@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
 import os
 import socket
+import subprocess
+import threading
 import uuid
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
@@ -23,7 +26,7 @@ from dagster._core.definitions.temporal_context import TemporalContext
 from dagster._core.events import DagsterEventType
 from dagster._time import get_current_datetime
 
-from semplan_dag.defs.common import site_partitions
+from semplan_dag.defs.common import LANE_TAG, site_partitions
 from semplan_dag.sites import SITE_MESH, SiteInputs, recorded_paths, site_versions
 
 QUIET = {"loggers": {"console": {"config": {"log_level": "CRITICAL"}}}}
@@ -211,11 +214,14 @@ class StepClock:
 
 def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInputs,
               progress: Callable[[str, float, str], None] | None = None,
-              until: Sequence[str] | None = None, changed: set[str] | None = None) -> PlanRun:
+              until: Sequence[str] | None = None, changed: set[str] | None = None,
+              lane_command: Sequence[str] | None = None) -> PlanRun:
     """Register, observe, and materialize what is stale or missing for one site (up to `until`),
     in waves so that an asset re-run with identical output leaves its children fresh. `changed`: the
     source assets changed since the site was last fully planned, when known (`uptodate.changed_sources`):
-    only their descendants can be stale or missing, so only those are resolved."""
+    only their descendants can be stale or missing, so only those are resolved. `lane_command`: a
+    command that runs a lane of a wave (`run_lane`) in a second process, so the report's references run
+    beside the plan (`lanes`); None runs every wave in this process, in order."""
     run = PlanRun(site=site.name)
     fail_orphaned_runs(instance)
     register_site(instance, site.name)
@@ -230,16 +236,163 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
         run.planned += [k.to_user_string() for k in wave]
         for partitioned in (False, True):
             batch = [k for k in wave if graph.get(k).is_partitioned == partitioned]
-            if batch and run.success:
-                # a check already evaluated in this pass (and passed, or the pass would have stopped) is
-                # not run again for a later wave: each check runs, and prints, once per plan
-                checks = guarding_checks(graph, batch, instance, site.name if partitioned else None) - run.checked
-                _materialize(defs, instance, batch, site.name if partitioned else None, run, progress, checks)
+            if not batch or not run.success:
+                continue
+            partition = site.name if partitioned else None
+            if partitioned and lane_command:
+                _materialize_in_lanes(defs, instance, graph, batch, partition, run, progress, lane_command)
+            else:
+                _materialize_batch(defs, instance, graph, batch, partition, run, progress)
         # only what was waiting and what depends on this wave can have changed status
         rest = (pending.keys() - set(wave)) | descendants(graph, wave)
         done = {dg.AssetKey.from_user_string(k) for k in run.planned}
         pending = {k: v for k, v in stale_or_missing(graph, instance, site.name, until, keys=rest - done).items()}
     return run
+
+
+def _materialize_batch(defs, instance, graph, keys, partition, run: PlanRun, progress) -> None:
+    # a check already evaluated in this pass (and passed, or the pass would have stopped) is not run
+    # again for a later batch: each check runs, and prints, once per plan
+    checks = guarding_checks(graph, keys, instance, partition) - run.checked
+    _materialize(defs, instance, keys, partition, run, progress, checks)
+
+
+def lanes(graph, batch: Sequence[dg.AssetKey]) -> tuple[list, list, list, list]:
+    """Split a batch (topological order) into (first, plan, side, last): `side` are the assets tagged
+    LANE_TAG, `first` what they need from the batch, `last` what needs them, `plan` everything else.
+    `plan` and `side` share no dependency, so after `first` they can run at once, then `last`. With
+    nothing to run beside the plan, -> (batch, [], [], [])."""
+    side = {k for k in batch if graph.get(k).tags.get(LANE_TAG)}
+    first = {a for k in side for a in graph.get_ancestor_asset_keys(k)} & set(batch) - side
+    last = descendants(graph, side) & set(batch) - side
+    plan = set(batch) - side - first - last
+    if not side or not plan:
+        return list(batch), [], [], []
+    return tuple([k for k in batch if k in part] for part in (first, plan, side, last))
+
+
+def _materialize_in_lanes(defs, instance, graph, batch, partition, run: PlanRun, progress, lane_command) -> None:
+    """Materialize a batch with its side lane (`lanes`) in a second process: started first, so its
+    imports overlap the first part; handed its assets once what they need is stored; joined before the
+    last part. Progress lines of both processes go through `progress`, one line at a time."""
+    first, plan, side, last = lanes(graph, batch)
+    if not side:
+        _materialize_batch(defs, instance, graph, batch, partition, run, progress)
+        return
+    lock = threading.Lock()
+
+    def report(key: str, seconds: float, state: str) -> None:
+        if progress:
+            with lock:
+                progress(key, seconds, state)
+
+    try:
+        lane = _Lane(lane_command, report)
+    except OSError:
+        lane = None
+    try:
+        if first:
+            _materialize_batch(defs, instance, graph, first, partition, run, report)
+        started = lane is not None and run.success and lane.start(
+            side, guarding_checks(graph, side, instance, partition) - run.checked, partition)
+        if started:
+            _materialize_batch(defs, instance, graph, plan, partition, run, report)
+            lane.join(run)
+        else:
+            # no second process (it could not start, or the first part failed): one after the other
+            if lane is not None:
+                lane.cancel()
+            if run.success:
+                _materialize_batch(defs, instance, graph, plan + side, partition, run, report)
+    except BaseException:
+        if lane is not None:
+            lane.cancel()
+        raise
+    if last and run.success:
+        _materialize_batch(defs, instance, graph, last, partition, run, report)
+
+
+#: Line prefixes of a lane process's standard output: a finished step, and the lane's outcome.
+_STEP, _RESULT = "semplan-lane-step\t", "semplan-lane-result\t"
+
+
+class _Lane:
+    """A lane process (`run_lane`, started by `lane_command`): its standard input takes one request
+    line, its standard output gives step lines (passed to `progress`) and one result line."""
+
+    def __init__(self, command: Sequence[str], progress: Callable[[str, float, str], None]) -> None:
+        self.proc = subprocess.Popen(list(command), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        self.progress = progress
+        self.result: dict | None = None
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        # drain the pipe to its end whatever printing does: a full pipe would stall the lane process
+        for line in self.proc.stdout:
+            try:
+                if line.startswith(_STEP):
+                    key, seconds, state = line[len(_STEP):].rstrip("\n").split("\t")
+                    self.progress(key, float(seconds), state)
+                elif line.startswith(_RESULT):
+                    self.result = json.loads(line[len(_RESULT):])
+                else:
+                    print(line, end="", flush=True)
+            except (OSError, ValueError):
+                continue
+
+    def start(self, keys: Sequence[dg.AssetKey], checks, partition: str | None) -> bool:
+        """Hand the lane its assets -> False when the lane process is gone (it failed to start)."""
+        request = {"keys": [k.to_user_string() for k in keys], "partition": partition,
+                   "checks": [[c.asset_key.to_user_string(), c.name] for c in checks]}
+        try:
+            self.proc.stdin.write(json.dumps(request) + "\n")
+            self.proc.stdin.close()
+        except OSError:
+            return False
+        return True
+
+    def join(self, run: PlanRun) -> None:
+        """Wait for the lane and add its outcome to `run`."""
+        self.proc.wait()
+        self.reader.join()
+        if self.result is None:
+            run.success = False
+            run.error = run.error or f"the side lane process ended without a result (exit {self.proc.returncode})"
+            return
+        run.stage_seconds.update(self.result["stage_seconds"])
+        run.checked |= {dg.AssetCheckKey(dg.AssetKey.from_user_string(a), n) for a, n in self.result["checked"]}
+        if not self.result["success"]:
+            run.success = False
+            run.error = run.error or self.result["error"]
+
+    def cancel(self) -> None:
+        """Close the request unsent: the lane process exits without running anything."""
+        try:
+            self.proc.stdin.close()
+        except OSError:
+            pass
+        self.proc.wait()
+        self.reader.join()
+
+
+def run_lane(defs: dg.Definitions, instance: dg.DagsterInstance, site: str, request: dict) -> dict:
+    """In a lane process: materialize the requested assets (and checks) of `site`'s partition, printing
+    a step line per finished step -> the outcome (success, error, stage seconds, checks evaluated)."""
+    run = PlanRun(site=site)
+
+    def progress(key: str, seconds: float, state: str) -> None:
+        print(f"{_STEP}{key}\t{seconds}\t{state}", flush=True)
+
+    keys = [dg.AssetKey.from_user_string(k) for k in request["keys"]]
+    checks = {dg.AssetCheckKey(dg.AssetKey.from_user_string(a), n) for a, n in request["checks"]}
+    _materialize(defs, instance, keys, request["partition"], run, progress, checks)
+    return {"success": run.success, "error": run.error, "stage_seconds": run.stage_seconds,
+            "checked": [[c.asset_key.to_user_string(), c.name] for c in run.checked]}
+
+
+def print_lane_result(result: dict) -> None:
+    print(f"{_RESULT}{json.dumps(result)}", flush=True)
 
 
 def guarding_checks(graph, keys: Sequence[dg.AssetKey], instance: dg.DagsterInstance | None = None,

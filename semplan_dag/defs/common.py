@@ -25,6 +25,12 @@ site_partitions = dg.DynamicPartitionsDefinition(name="site")
 
 IO_MANAGER_KEY = "semplan_io"
 
+#: Asset tag of the assets `semplan plan` may run in a second process beside the rest of their wave
+#: (`planner.lanes`): the report's references (the baselines, the report scene) need only the mesh, its
+#: labels and the shell, and nothing of the plan needs them before the report.
+LANE_TAG = "semplan/lane"
+REFERENCE_LANE = {LANE_TAG: "references"}
+
 
 def param_key(name: str) -> dg.AssetKey:
     """Key of a parameter source asset: a site.toml section, or `viewpoints_<class>`."""

@@ -76,3 +76,33 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params, m
     assert not {"plane_segments", "proxy_mesh", "semantic_model", "dsm_shell"} & set(feat.planned)
 
     assert _mtimes(artifacts, "beta") == beta_before
+
+
+def test_the_report_references_run_beside_the_plan_and_nothing_crosses_the_lanes(tmp_path):
+    import dagster as dg
+
+    from semplan_dag.planner import lanes
+
+    graph = build_definitions(str(tmp_path / "sites"), str(tmp_path / "artifacts")).resolve_asset_graph()
+    batch = [k for level in graph.toposorted_asset_keys_by_level for k in sorted(level)
+             if graph.get(k).is_materializable and graph.get(k).is_partitioned]
+    first, plan, side, last = lanes(graph, batch)
+    names = lambda keys: {k.to_user_string() for k in keys}  # noqa: E731
+    assert names(side) == {f"baseline_{kind}{part}" for kind in ("geometric", "oblique")
+                           for part in ("", "_coverage", "_route")} | {"report_scene"}
+    assert {"proxy_mesh", "segmented_mesh", "dsm_shell"} <= names(first)
+    assert {"building_polygons", "viewpoints", "coverage_closure", "aco_route"} <= names(plan)
+    assert "plan_report" in names(last)
+    assert sorted(first + plan + side + last) == sorted(batch)
+    for key in plan:
+        assert not graph.get_ancestor_asset_keys(key) & set(side), key
+    for key in side:
+        assert not graph.get_ancestor_asset_keys(key) & set(plan + last), key
+    # first, then plan beside side, then last: each part's batch-ancestors are in an earlier part or its own
+    order = {k: i for i, part in enumerate((first, plan, side, last)) for k in part}
+    for key in batch:
+        for parent in graph.get_ancestor_asset_keys(key) & set(batch):
+            assert order[parent] <= order[key] and {order[parent], order[key]} != {1, 2}, (parent, key)
+
+    only_plan = [dg.AssetKey("aco_route"), dg.AssetKey("flight_mission")]
+    assert lanes(graph, only_plan) == (only_plan, [], [], [])
