@@ -16,7 +16,6 @@ import math
 
 import numba
 import numpy as np
-import open3d as o3d
 import pandas as pd
 
 from semplan_ops.viewpoints.camera import gsd_from_distance
@@ -103,6 +102,8 @@ def leg_points(route: pd.DataFrame, home=None, step_m: float = LEG_SAMPLE_STEP_M
 
 def mesh_distance(raycaster: MeshRaycaster, points) -> np.ndarray:
     """Exact unsigned distance (m) from points (N, 3) to the raycaster's mesh -> (N,)."""
+    import open3d as o3d  # the raycaster has imported it: this is a lookup, not a load
+
     points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     out = np.empty(len(points))
     for lo in range(0, len(points), _DIST_CHUNK):

@@ -13,7 +13,6 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 import pandas as pd
 import plotly.graph_objects as go
 
@@ -158,6 +157,8 @@ def decimate_by_class(vertices, faces, face_labels, max_faces: int = SCENE_MAX_F
     labels = np.asarray(face_labels, dtype=np.int64)
     if len(faces) <= max_faces:
         return vertices, faces, labels
+    import open3d as o3d  # only to decimate: a report re-drawn from a stored `ReportScene` never loads it
+
     vs, fs, ls, offset = [], [], [], 0
     for code in np.unique(labels):
         sel = faces[labels == code]

@@ -20,7 +20,6 @@ import math
 
 import numba
 import numpy as np
-import open3d as o3d
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
@@ -62,6 +61,8 @@ class MeshRaycaster:
     """
 
     def __init__(self, vertices, faces):
+        import open3d as o3d  # ~1 s to import: only when a mesh is ray cast, not with the module
+
         vertices, faces = check_mesh_arrays(vertices, faces, "MeshRaycaster", allow_empty=False)
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)),
@@ -73,6 +74,8 @@ class MeshRaycaster:
 
         inf where the ray hits nothing.
         """
+        import open3d as o3d
+
         origins = _as_points("origins", origins)
         directions = _as_points("directions", directions, len(origins))
         out = np.empty(len(origins), dtype=np.float64)
@@ -87,6 +90,8 @@ class MeshRaycaster:
 
         Segments not longer than eps are never occluded.
         """
+        import open3d as o3d
+
         a = _as_points("a", a)
         b = _as_points("b", b, len(a))
         seg = b - a
