@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import io
 import math
-import xml.etree.ElementTree as ET
 import zipfile
+from xml.sax.saxutils import escape
 
 import numpy as np
 import pandas as pd
@@ -16,8 +16,6 @@ from semplan_ops.mission.common import MissionFormat, MissionPart, leg_speeds, r
 
 WPML_NS = "http://www.dji.com/wpmz/1.0.2"
 KML_NS = "http://www.opengis.net/kml/2.2"
-ET.register_namespace("", KML_NS)
-ET.register_namespace("wpml", WPML_NS)
 
 #: DJI's shortest distance between adjacent waypoints, m.
 DJI_MIN_SPACING_M = 0.5
@@ -98,29 +96,29 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     for doc in (template, waylines):
         _mission_config(doc, rows, params, speed)
     t_folder = _sub(template, "Folder")
-    _w(t_folder, "templateType", "waypoint")
-    _w(t_folder, "templateId", 0)
+    _v(t_folder, "templateType", "waypoint")
+    _v(t_folder, "templateId", 0)
     sys_param = _w(t_folder, "waylineCoordinateSysParam")
-    _w(sys_param, "coordinateMode", "WGS84")
-    _w(sys_param, "heightMode", "relativeToStartPoint")
-    _w(t_folder, "autoFlightSpeed", _num(speed))
-    _w(t_folder, "globalHeight", _num(rows["rel_alt"].iloc[0]))
-    _w(t_folder, "caliFlightEnable", 0)
-    _w(t_folder, "gimbalPitchMode", "usePointSetting")
+    _v(sys_param, "coordinateMode", "WGS84")
+    _v(sys_param, "heightMode", "relativeToStartPoint")
+    _v(t_folder, "autoFlightSpeed", _num(speed))
+    _v(t_folder, "globalHeight", _num(rows["rel_alt"].iloc[0]))
+    _v(t_folder, "caliFlightEnable", 0)
+    _v(t_folder, "gimbalPitchMode", "usePointSetting")
     g_heading = _w(t_folder, "globalWaypointHeadingParam")
-    _w(g_heading, "waypointHeadingMode", "followWayline")
-    _w(g_heading, "waypointHeadingAngle", 0)
-    _w(g_heading, "waypointPoiPoint", "0.000000,0.000000,0.000000")
-    _w(g_heading, "waypointHeadingPoiIndex", 0)
-    _w(t_folder, "globalWaypointTurnMode", "toPointAndStopWithDiscontinuityCurvature")
-    _w(t_folder, "globalUseStraightLine", 1)
+    _v(g_heading, "waypointHeadingMode", "followWayline")
+    _v(g_heading, "waypointHeadingAngle", 0)
+    _v(g_heading, "waypointPoiPoint", "0.000000,0.000000,0.000000")
+    _v(g_heading, "waypointHeadingPoiIndex", 0)
+    _v(t_folder, "globalWaypointTurnMode", "toPointAndStopWithDiscontinuityCurvature")
+    _v(t_folder, "globalUseStraightLine", 1)
     w_folder = _sub(waylines, "Folder")
-    _w(w_folder, "templateId", 0)
-    _w(w_folder, "executeHeightMode", "relativeToStartPoint")
-    _w(w_folder, "waylineId", 0)
-    _w(w_folder, "distance", _num(distance))
-    _w(w_folder, "duration", _num(duration))
-    _w(w_folder, "autoFlightSpeed", _num(speed))
+    _v(w_folder, "templateId", 0)
+    _v(w_folder, "executeHeightMode", "relativeToStartPoint")
+    _v(w_folder, "waylineId", 0)
+    _v(w_folder, "distance", _num(distance))
+    _v(w_folder, "duration", _num(duration))
+    _v(w_folder, "autoFlightSpeed", _num(speed))
     recs = list(rows.itertuples(index=False))
     anchor = rows.iloc[[g[0] for g in groups]]  # the placemarks' positions: what the aircraft flies through
     last = recs[-1]
@@ -161,101 +159,101 @@ def wpml_kmz(rows: pd.DataFrame, home, home_wgs, params: MissionParams, speed_m_
     return buf.getvalue(), n_images
 
 
-def _kml_document(created_ms: int | None) -> tuple[ET.Element, ET.Element]:
+def _kml_document(created_ms: int | None) -> tuple[_Element, _Element]:
     """(kml root, its Document); template.kml (created_ms given) carries author and times."""
-    root = ET.Element(f"{{{KML_NS}}}kml")
+    root = _Element("kml")
     doc = _sub(root, "Document")
     if created_ms is not None:
-        _w(doc, "author", "semplan")
-        _w(doc, "createTime", int(created_ms))
-        _w(doc, "updateTime", int(created_ms))
+        _v(doc, "author", "semplan")
+        _v(doc, "createTime", int(created_ms))
+        _v(doc, "updateTime", int(created_ms))
     return root, doc
 
 
-def _mission_config(doc: ET.Element, rows: pd.DataFrame, params: MissionParams, speed: float) -> None:
+def _mission_config(doc: _Element, rows: pd.DataFrame, params: MissionParams, speed: float) -> None:
     """wpml:missionConfig: safe fly-to, land at the end (at the last placemark, above home), go home on RC
     loss, Mavic 3E drone and payload."""
     cfg = _w(doc, "missionConfig")
-    _w(cfg, "flyToWaylineMode", "safely")
-    _w(cfg, "finishAction", "autoLand")
-    _w(cfg, "exitOnRCLost", "executeLostAction")
-    _w(cfg, "executeRCLostAction", "goBack")
-    _w(cfg, "takeOffSecurityHeight", _num(np.clip(rows["rel_alt"].iloc[0], *_DJI_TAKEOFF_HEIGHT)))
-    _w(cfg, "globalTransitionalSpeed", _num(speed))
+    _v(cfg, "flyToWaylineMode", "safely")
+    _v(cfg, "finishAction", "autoLand")
+    _v(cfg, "exitOnRCLost", "executeLostAction")
+    _v(cfg, "executeRCLostAction", "goBack")
+    _v(cfg, "takeOffSecurityHeight", _num(np.clip(rows["rel_alt"].iloc[0], *_DJI_TAKEOFF_HEIGHT)))
+    _v(cfg, "globalTransitionalSpeed", _num(speed))
     # Return-to-home climbs to at least the highest waypoint of the file, so it clears what the route clears.
-    _w(cfg, "globalRTHHeight", _num(max(_DJI_MIN_RTH_M, math.ceil(float(rows["rel_alt"].max())))))
+    _v(cfg, "globalRTHHeight", _num(max(_DJI_MIN_RTH_M, math.ceil(float(rows["rel_alt"].max())))))
     drone = _w(cfg, "droneInfo")
-    _w(drone, "droneEnumValue", params.drone_enum)
-    _w(drone, "droneSubEnumValue", params.drone_sub_enum)
+    _v(drone, "droneEnumValue", params.drone_enum)
+    _v(drone, "droneSubEnumValue", params.drone_sub_enum)
     payload = _w(cfg, "payloadInfo")
-    _w(payload, "payloadEnumValue", params.payload_enum)
-    _w(payload, "payloadPositionIndex", 0)
+    _v(payload, "payloadEnumValue", params.payload_enum)
+    _v(payload, "payloadPositionIndex", 0)
 
 
-def _placemark(folder: ET.Element, height_tag: str, template: bool, index: int, lon: float, lat: float,
-               rel_alt: float, speed: float, heading_deg: float, pitch_deg: float, turn_mode: str) -> ET.Element:
+def _placemark(folder: _Element, height_tag: str, template: bool, index: int, lon: float, lat: float,
+               rel_alt: float, speed: float, heading_deg: float, pitch_deg: float, turn_mode: str) -> _Element:
     """One Placemark: point, index, height, speed, heading, turn mode and (template.kml) gimbalPitchAngle."""
     pm = _sub(folder, "Placemark")
     point = _sub(pm, "Point")
-    _sub(point, "coordinates").text = f"{lon:.9f},{lat:.9f}"
-    _w(pm, "index", index)
-    _w(pm, height_tag, _num(rel_alt))
+    _leaf(point, "coordinates", f"{lon:.9f},{lat:.9f}")
+    _v(pm, "index", index)
+    _v(pm, height_tag, _num(rel_alt))
     if template:
-        _w(pm, "useGlobalHeight", 0)
-        _w(pm, "useGlobalSpeed", 0)
-        _w(pm, "useGlobalHeadingParam", 0)
-        _w(pm, "useGlobalTurnParam", 0)
-        _w(pm, "gimbalPitchAngle", _num(pitch_deg))
-    _w(pm, "waypointSpeed", _num(speed))
+        _v(pm, "useGlobalHeight", 0)
+        _v(pm, "useGlobalSpeed", 0)
+        _v(pm, "useGlobalHeadingParam", 0)
+        _v(pm, "useGlobalTurnParam", 0)
+        _v(pm, "gimbalPitchAngle", _num(pitch_deg))
+    _v(pm, "waypointSpeed", _num(speed))
     _heading_param(pm, heading_deg)
     turn = _w(pm, "waypointTurnParam")
-    _w(turn, "waypointTurnMode", turn_mode)
-    _w(turn, "waypointTurnDampingDist", 0)
-    _w(pm, "useStraightLine", 1)
+    _v(turn, "waypointTurnMode", turn_mode)
+    _v(turn, "waypointTurnDampingDist", 0)
+    _v(pm, "useStraightLine", 1)
     return pm
 
 
-def _heading_param(pm: ET.Element, heading_deg: float) -> None:
+def _heading_param(pm: _Element, heading_deg: float) -> None:
     """waypointHeadingParam: turn smoothly to the true heading (in [-180, 180]); follow the line if unknown."""
     hp = _w(pm, "waypointHeadingParam")
     known = math.isfinite(heading_deg)
-    _w(hp, "waypointHeadingMode", "smoothTransition" if known else "followWayline")
-    _w(hp, "waypointHeadingAngle", _num(wrap180(heading_deg)) if known else 0)
-    _w(hp, "waypointPoiPoint", "0.000000,0.000000,0.000000")
-    _w(hp, "waypointHeadingAngleEnable", int(known))
-    _w(hp, "waypointHeadingPathMode", "followBadArc")
-    _w(hp, "waypointHeadingPoiIndex", 0)
+    _v(hp, "waypointHeadingMode", "smoothTransition" if known else "followWayline")
+    _v(hp, "waypointHeadingAngle", _num(wrap180(heading_deg)) if known else 0)
+    _v(hp, "waypointPoiPoint", "0.000000,0.000000,0.000000")
+    _v(hp, "waypointHeadingAngleEnable", int(known))
+    _v(hp, "waypointHeadingPathMode", "followBadArc")
+    _v(hp, "waypointHeadingPoiIndex", 0)
 
 
-def _action_group(pm: ET.Element, group_id: int, start: int, end: int, trigger_type: str,
-                  trigger_param: float | None = None) -> ET.Element:
+def _action_group(pm: _Element, group_id: int, start: int, end: int, trigger_type: str,
+                  trigger_param: float | None = None) -> _Element:
     group = _w(pm, "actionGroup")
-    _w(group, "actionGroupId", group_id)
-    _w(group, "actionGroupStartIndex", start)
-    _w(group, "actionGroupEndIndex", end)
-    _w(group, "actionGroupMode", "sequence")
+    _v(group, "actionGroupId", group_id)
+    _v(group, "actionGroupStartIndex", start)
+    _v(group, "actionGroupEndIndex", end)
+    _v(group, "actionGroupMode", "sequence")
     trigger = _w(group, "actionTrigger")
-    _w(trigger, "actionTriggerType", trigger_type)
+    _v(trigger, "actionTriggerType", trigger_type)
     if trigger_param is not None:
-        _w(trigger, "actionTriggerParam", _num(trigger_param))
+        _v(trigger, "actionTriggerParam", _num(trigger_param))
     return group
 
 
-_ACTION_TAG = f"{{{WPML_NS}}}action"
+_ACTION_TAG = "wpml:action"
 
 
-def _action(group: ET.Element, func: str, params: tuple) -> None:
+def _action(group: _Element, func: str, params: tuple) -> None:
     # actionId = the action's index among the group's actions (a scan of the children: no path query)
-    n_actions = sum(1 for child in group if child.tag == _ACTION_TAG)
+    n_actions = sum(1 for child in group.children if isinstance(child, _Element) and child.tag == _ACTION_TAG)
     action = _w(group, "action")
-    _w(action, "actionId", n_actions)
-    _w(action, "actionActuatorFunc", func)
+    _v(action, "actionId", n_actions)
+    _v(action, "actionActuatorFunc", func)
     fp = _w(action, "actionActuatorFuncParam")
     for tag, value in params:
-        _w(fp, tag, value)
+        _v(fp, tag, value)
 
 
-def _gimbal_rotate(group: ET.Element, pitch_deg: float) -> None:
+def _gimbal_rotate(group: _Element, pitch_deg: float) -> None:
     _action(group, "gimbalRotate", (
         ("gimbalHeadingYawBase", "aircraft"), ("gimbalRotateMode", "absoluteAngle"),
         ("gimbalPitchRotateEnable", 1), ("gimbalPitchRotateAngle", _num(pitch_deg)),
@@ -264,12 +262,12 @@ def _gimbal_rotate(group: ET.Element, pitch_deg: float) -> None:
         ("payloadPositionIndex", 0)))
 
 
-def _take_photo(group: ET.Element, suffix: str) -> None:
+def _take_photo(group: _Element, suffix: str) -> None:
     _action(group, "takePhoto", (("payloadPositionIndex", 0), ("fileSuffix", suffix), ("payloadLensIndex", "wide"),
                                  ("useGlobalPayloadLensIndex", 0)))
 
 
-def _stop_actions(pm: ET.Element, group_id: int, index: int, views: list, settle_s: float) -> None:
+def _stop_actions(pm: _Element, group_id: int, index: int, views: list, settle_s: float) -> None:
     """actionGroup on reachPoint: per view [rotateYaw], gimbalRotate, hover settle_s, takePhoto, in sequence."""
     group = _action_group(pm, group_id, index, index, "reachPoint")
     for n, r in enumerate(views):
@@ -283,7 +281,7 @@ def _stop_actions(pm: ET.Element, group_id: int, index: int, views: list, settle
         _take_photo(group, f"view{int(r.view_id)}")
 
 
-def _strip_actions(pm: ET.Element, group_id: int, start: int, end: int, pitch_deg: float, spacing_m: float,
+def _strip_actions(pm: _Element, group_id: int, start: int, end: int, pitch_deg: float, spacing_m: float,
                    strip_id: int, settle_s: float) -> None:
     """A distance-triggered strip from placemark start to end: gimbalRotate (+ hover settle_s) on reaching
     the start, then takePhoto every spacing_m (multipleDistance) over the strip."""
@@ -295,16 +293,43 @@ def _strip_actions(pm: ET.Element, group_id: int, start: int, end: int, pitch_de
     _take_photo(shoot, f"strip{strip_id}")
 
 
-def _sub(parent: ET.Element, tag: str) -> ET.Element:
-    return ET.SubElement(parent, f"{{{KML_NS}}}{tag}")
+class _Element:
+    """A write-only XML element: its tag as written (KML tags bare, the default namespace; WPML tags
+    "wpml:<name>") and its children in order, each an `_Element` or a leaf already written as
+    "<tag>text</tag>". The documents are only written, never read back: building them as ElementTree
+    elements and serialising with ElementTree's pure-Python writer took most of the DJI writer's time."""
+
+    __slots__ = ("tag", "children")
+
+    def __init__(self, tag: str):
+        self.tag = tag
+        self.children: list[_Element | str] = []
 
 
-def _w(parent: ET.Element, tag: str, text=None) -> ET.Element:
-    """A wpml:<tag> child, with text when given."""
-    el = ET.SubElement(parent, f"{{{WPML_NS}}}{tag}")
-    if text is not None:
-        el.text = str(text)
+def _sub(parent: _Element, tag: str) -> _Element:
+    """A KML <tag> child element."""
+    el = _Element(tag)
+    parent.children.append(el)
     return el
+
+
+def _w(parent: _Element, tag: str) -> _Element:
+    """A wpml:<tag> child element."""
+    return _sub(parent, f"wpml:{tag}")
+
+
+def _leaf(parent: _Element, tag: str, text) -> None:
+    """A <tag>text</tag> child (text: str(text), XML-escaped)."""
+    text = str(text)
+    # the texts are numbers and names: the test is cheaper than escaping every one
+    if "&" in text or "<" in text or ">" in text:
+        text = escape(text)
+    parent.children.append(f"<{tag}>{text}</{tag}>")
+
+
+def _v(parent: _Element, tag: str, text) -> None:
+    """A wpml:<tag> child with text."""
+    _leaf(parent, f"wpml:{tag}", text)
 
 
 def _num(v) -> str:
@@ -315,11 +340,28 @@ def _num(v) -> str:
     return f"{v:.6f}".rstrip("0").rstrip(".")
 
 
-def _xml_bytes(root: ET.Element) -> bytes:
-    """UTF-8 XML document; serialised to a str first (ElementTree's byte writer is several times slower)."""
-    ET.indent(root)
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode")).encode()
+def _xml_bytes(root: _Element) -> bytes:
+    """The kml root as a UTF-8 XML document: declaration, the root with the KML (default) and wpml
+    namespaces, every element on its own line indented two spaces a level, no final newline (the layout
+    ElementTree's indent and tostring gave, so the files keep their bytes)."""
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', f'<{root.tag} xmlns="{KML_NS}" xmlns:wpml="{WPML_NS}">']
+    _write_children(root, 1, lines)
+    lines.append(f"</{root.tag}>")
+    return "\n".join(lines).encode()
 
+
+def _write_children(el: _Element, depth: int, lines: list[str]) -> None:
+    """Append the children of el and their descendants, one line each indented from depth, to lines."""
+    pad = "  " * depth
+    for child in el.children:
+        if isinstance(child, str):
+            lines.append(pad + child)
+        elif not child.children:
+            lines.append(f"{pad}<{child.tag} />")
+        else:
+            lines.append(f"{pad}<{child.tag}>")
+            _write_children(child, depth + 1, lines)
+            lines.append(f"{pad}</{child.tag}>")
 
 
 def part_file(part: MissionPart) -> tuple[bytes, int]:
