@@ -12,7 +12,6 @@ import io
 import json
 import math
 import tempfile
-import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pyproj
 import shapely
+from lxml import etree
 from pymavlink import mavutil, mavwp
 
 from semplan_ops.mission.common import GEOD, strip_photos
@@ -53,14 +53,14 @@ def _aeqd(lat0: float, lon0: float) -> pyproj.Transformer:
 def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, fence_margin_m: float | None,
                         n_views: int | None = None) -> tuple[list[str], dict]:
     """Every mission file of a `build.build_missions` result read by its consumer's parser (pymavlink
-    MAVWPLoader from a file, json, zipfile + ElementTree) and checked (`check_waypoint_items`,
-    `check_plan_fence` when fence_margin_m is given, `check_wpml`). Problems are prefixed with the file
-    name. The photos of every distance strip are counted from the written geometry (1 + floor(flown
-    length / spacing)) and compared with the strip's views: a `.waypoints` strip has one waypoint per view;
-    a `.kmz` strip is matched, in order, to the `.waypoints` strip of the same file stem that starts within
-    `DJI_MIN_SPACING_M` of it (rows that close share a placemark). With n_views given, every format's total
-    images must equal it. figures: n_images per format (waypoints, kmz), max_items, min_inside_fence_m,
-    min_dji_spacing_m, n_strips_checked per format."""
+    MAVWPLoader from a file, json, zipfile + lxml: xml.etree's parser took 4x as long) and checked
+    (`check_waypoint_items`, `check_plan_fence` when fence_margin_m is given, `check_wpml`). Problems are
+    prefixed with the file name. The photos of every distance strip are counted from the written geometry
+    (1 + floor(flown length / spacing)) and compared with the strip's views: a `.waypoints` strip has one
+    waypoint per view; a `.kmz` strip is matched, in order, to the `.waypoints` strip of the same file stem
+    that starts within `DJI_MIN_SPACING_M` of it (rows that close share a placemark). With n_views given,
+    every format's total images must equal it. figures: n_images per format (waypoints, kmz), max_items,
+    min_inside_fence_m, min_dji_spacing_m, n_strips_checked per format."""
     problems: list[str] = []
     images = {"waypoints": 0, "kmz": 0}
     checked = {"waypoints": 0, "kmz": 0}
@@ -85,8 +85,8 @@ def check_mission_files(files: dict[str, bytes], budget: int, settle_s: float, f
                 inside.append(fig["min_inside_m"])
             elif name.endswith(".kmz"):
                 with zipfile.ZipFile(io.BytesIO(data)) as zf:
-                    found, fig = check_wpml(ET.fromstring(zf.read("wpmz/template.kml")),
-                                            ET.fromstring(zf.read("wpmz/waylines.wpml")))
+                    found, fig = check_wpml(etree.fromstring(zf.read("wpmz/template.kml")),
+                                            etree.fromstring(zf.read("wpmz/waylines.wpml")))
                 images["kmz"] += fig["n_images"]
                 kmz_strips[stem] = fig["strips"]
                 if fig["min_spacing_m"] is not None:
@@ -237,12 +237,13 @@ def check_plan_fence(plan: dict, margin_m: float) -> tuple[list[str], dict]:
 
 
 def check_wpml(template, waylines) -> tuple[list[str], dict]:
-    """DJI WPML documents (ElementTree roots of template.kml and waylines.wpml): adjacent placemarks >=
-    0.5 m apart (3D), every template placemark sets gimbalPitchAngle when gimbalPitchMode is
-    usePointSetting, the mission lands (finishAction autoLand) above home. figures: n_placemarks,
-    min_spacing_m, n_images (takePhoto on reachPoint + 1 + floor(length / spacing) per multipleDistance,
-    length along the group's placemarks), strips: per multipleDistance group {start: (lat, lon, height),
-    placemarks: (first, last), photos, length_m, spacing_m}."""
+    """DJI WPML documents (the roots of template.kml and waylines.wpml, lxml or xml.etree elements: only
+    their common find API is used): adjacent placemarks >= 0.5 m apart (3D), every template placemark
+    sets gimbalPitchAngle when gimbalPitchMode is usePointSetting, the mission lands (finishAction
+    autoLand) above home. figures: n_placemarks, min_spacing_m, n_images (takePhoto on reachPoint + 1 +
+    floor(length / spacing) per multipleDistance, length along the group's placemarks), strips: per
+    multipleDistance group {start: (lat, lon, height), placemarks: (first, last), photos, length_m,
+    spacing_m}."""
     problems = []
     folder = template.find(f"{_KML}Document/{_KML}Folder")
     mode = folder.find(f"{_WPML}gimbalPitchMode").text
