@@ -55,9 +55,10 @@ def run_mode(root: Path, sites: Path, seed: Path, names: list[str], workers: int
     """Plan `names` with at most `workers` CLI processes at once; returns wall time and per-site times."""
     mode = root / f"mode{workers}"
     shutil.copytree(seed, mode)
-    # each plan in its own process (no warm worker): the children's CPU and memory are the plans' own
+    # each plan in one process of its own (no warm worker, no side lane): --workers is the number of
+    # planning processes, and their CPU and memory are the plans' own
     env = {**os.environ, "DAGSTER_HOME": str(mode / "home"), "SEMPLAN_STATE_DIR": str(mode / "state"),
-           "SEMPLAN_WORKER": "0",
+           "SEMPLAN_WORKER": "0", "SEMPLAN_LANES": "0",
            "SEMPLAN_SITES_DIR": str(sites), "SEMPLAN_ARTIFACTS": str(mode / "artifacts")}
     queue = list(names)
     running: dict[str, tuple[subprocess.Popen, float]] = {}

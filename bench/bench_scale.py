@@ -131,8 +131,9 @@ def main() -> int:
         return profiled_plan(Path(args.profile_child), rest)
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_scale_"))
     work.mkdir(parents=True, exist_ok=True)
-    # each plan in its own process (no warm worker): its peak resident memory is the plan's own
-    env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"), "SEMPLAN_WORKER": "0",
+    # each plan in one process of its own (no warm worker, no side lane): its peak resident memory is the
+    # whole plan's
+    env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"), "SEMPLAN_WORKER": "0", "SEMPLAN_LANES": "0",
            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
     semplan = [sys.executable, "-m", "semplan_dag.cli"]
     try:

@@ -41,6 +41,9 @@ WORKER_SETTINGS = ("SEMPLAN_WORKER", "SEMPLAN_WORKER_IDLE_S")
 #: Environment variables read when the libraries are imported (threads, JIT, plotting back end).
 _IMPORT_ENV = ("NUMBA_", "OMP_", "OPENBLAS_", "MKL_", "MPL", "PYTHON")
 DEFAULT_IDLE_S = 600.0
+#: How long a command waits for a worker still warming up before it plans by itself, s.
+READY_TIMEOUT_S = 60.0
+_READY = b"\x01"
 _HEADER = struct.Struct("!Q")
 _INT = struct.Struct("!i")
 
@@ -87,6 +90,12 @@ def _connect(request: dict) -> socket.socket | None:
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
         sock.connect(address())
+        # the request goes only once the worker has taken the connection (after its warm-up): a command
+        # that gave up waiting and planned by itself leaves nothing behind for the worker to run as well
+        sock.settimeout(READY_TIMEOUT_S)
+        if sock.recv(1) != _READY:
+            raise OSError("the worker closed the connection")
+        sock.settimeout(None)
         payload = json.dumps(request).encode()
         socket.send_fds(sock, [_HEADER.pack(len(payload))], [0, 1, 2])
         sock.sendall(payload)
@@ -242,6 +251,11 @@ class _Worker:
 
     def _accept(self) -> None:
         conn, _ = self.listener.accept()
+        try:
+            conn.sendall(_READY)
+        except OSError:
+            conn.close()
+            return
         request, fds = _read_request(conn)
         if request is None:
             conn.close()
