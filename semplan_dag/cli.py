@@ -178,9 +178,15 @@ def progress_line(step: str, seconds: float, state: str) -> None:
 
 
 def lanes_enabled() -> bool:
-    """Whether a plan runs the report's references in a second process beside the plan (`planner.lanes`);
-    SEMPLAN_LANES=0 runs everything in one process (one process's memory at a time)."""
-    return os.environ.get("SEMPLAN_LANES", "1") != "0"
+    """Whether a plan runs the report's references in a second process beside the plan (`planner.lanes`):
+    SEMPLAN_LANES=1 or 0; by default when the warm worker is on (the lane then starts in it at once, not
+    with a second Python start-up of its own)."""
+    setting = os.environ.get("SEMPLAN_LANES", "")
+    if setting in ("0", "1"):
+        return setting == "1"
+    from semplan_dag.worker import enabled
+
+    return enabled()
 
 
 def _lane_command(args, site) -> list[str]:

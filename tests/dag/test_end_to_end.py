@@ -4,6 +4,7 @@ what follows it."""
 
 import json
 import re
+import sys
 
 import pandas as pd
 import pytest
@@ -32,10 +33,18 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     # not written just because it is missing).
     set_key(toml, "report", "building_coverage_min", "0.999")
     set_key(toml, "checks", "require_coverage", "true")
-    for _ in range(2):
-        blocked = plan_site(defs, instance, site)
+    # the report's references (baselines, report scene) run in a lane process beside the plan
+    lane = [sys.executable, "-m", "semplan_dag.cli", "lane", "e2e", "--sites-dir", str(sites_dir),
+            "--artifacts", str(artifacts)]
+    for attempt in range(2):
+        steps = []
+        blocked = plan_site(defs, instance, site, lambda step, seconds, state: steps.append(step), lane_command=lane)
         assert not blocked.success and "building_coverage" in blocked.error
         assert not (artifacts / "flight_mission" / "e2e.files").exists()
+        assert len(steps) == len(set(steps))
+        if attempt == 0:
+            assert {"baseline_geometric_route", "baseline_oblique_coverage", "report_scene", "coverage_closure",
+                    "plan_report"} <= set(steps)
     # By default a shortfall after coverage closure is a warning: the mission is written.
     set_key(toml, "checks", "require_coverage", "false")
     warned = plan_site(defs, instance, site)
