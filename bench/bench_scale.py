@@ -9,7 +9,12 @@ per Dagster step (from the run's step events), its wall and CPU time, the RSS wh
 peak during the step and the growth over the step; the stages that set the peak come first. The time
 outside steps (imports, input checks, Dagster's own work, export) is the row "(outside steps)".
 
-    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR [--tag T]] [--profile]
+With --warm, plans run as `semplan plan` runs them by default: in the warm planning worker the first
+(training) plan starts, with the report's references in a side lane (`semplan_dag.worker`,
+`planner.lanes`). Wall time is then what a user waits; CPU and peak memory are not the plan's (its work is
+in the worker's children), so they are not printed.
+
+    python bench/bench_scale.py [--sizes 120 200 350 650] [--keep DIR [--tag T]] [--profile] [--warm]
 
 Size 650 m gives ~1M faces (about 2.4 faces per m^2 at 1 m edges).
 """
@@ -125,6 +130,7 @@ def main() -> int:
     parser.add_argument("--tag", default="", help="suffix of the site names, so a kept work folder plans them anew")
     parser.add_argument("--profile", action="store_true",
                         help="sample each plan's RSS and print the per-step memory profile")
+    parser.add_argument("--warm", action="store_true", help="plan in the warm worker, with the side lane")
     parser.add_argument("--profile-child", help=argparse.SUPPRESS)
     args, rest = parser.parse_known_args()
     if args.profile_child:
@@ -135,6 +141,8 @@ def main() -> int:
     # whole plan's
     env = {**os.environ, "DAGSTER_HOME": str(work / "dagster"), "SEMPLAN_WORKER": "0", "SEMPLAN_LANES": "0",
            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)}
+    if args.warm:
+        env.update(SEMPLAN_WORKER="1", SEMPLAN_LANES="1")
     semplan = [sys.executable, "-m", "semplan_dag.cli"]
     try:
         sizes = [80.0, *args.sizes]  # the first, small site trains the semantic model
@@ -152,12 +160,21 @@ def main() -> int:
                                                "--out", str(work / "out" / site.name)], work, env)
             last = [line for line in text.splitlines() if line.startswith("  images") or "error" in line]
             label = "model training + plan" if i == 0 else (last[0].strip() if last else f"exit {code}")
-            print(f"{size:7.0f}{faces_of(site / 'mesh.ply'):10d}{wall:9.1f}{cpu:8.1f}{peak:9.0f}  {label}", flush=True)
+            usage = f"{'-':>8}{'-':>9}" if args.warm else f"{cpu:8.1f}{peak:9.0f}"
+            print(f"{size:7.0f}{faces_of(site / 'mesh.ply'):10d}{wall:9.1f}{usage}  {label}", flush=True)
+            if args.warm and i == 0:
+                # the timed plans start once the worker the training plan started is listening
+                deadline = time.monotonic() + 120
+                while time.monotonic() < deadline and "listening" not in subprocess.run(
+                        [*semplan, "worker", "status"], cwd=work, env=env, capture_output=True, text=True).stdout:
+                    time.sleep(0.5)
             if code:
                 print(text[-3000:])
             elif args.profile and i > 0:
                 print_profile(profile)
     finally:
+        if args.warm:
+            subprocess.run([*semplan, "worker", "stop"], cwd=work, env=env, capture_output=True)
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
     return 0
