@@ -1,6 +1,6 @@
 """The warm planning worker (`semplan_dag.worker`): after the first `semplan plan`, later plans of the same
 code run in a child forked from a process that has imported everything already, and end exactly as a plan
-in its own process would: same output, same exit status, Ctrl-C passed on, a killed command takes its
+in its own process would: same output, same exit status, signals passed on, a killed command takes its
 plan with it, and edited code never runs in a worker of the old code.
 
 Every command runs a snapshot of the packages (PYTHONPATH), so the test can edit that code without
@@ -103,14 +103,16 @@ def _running_plan(env: dict, root: Path) -> tuple[subprocess.Popen, int]:
     return proc, child
 
 
-def test_ctrl_c_and_kill_of_the_command_end_its_plan(planner):
+def test_signals_and_kill_of_the_command_end_its_plan(planner):
     env, root, _, _ = planner
+    # a signal to the command reaches its plan: SIGTERM (as SIGINT and SIGHUP, the same forwarding) ends
+    # the child at once, and the command exits with the child's status (SIGINT's effect depends on where
+    # Dagster is when it lands: a failed step, or KeyboardInterrupt)
     proc, child = _running_plan(env, root)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)
-    # interrupted in Dagster's run (a failed step) or before it (KeyboardInterrupt)
-    assert proc.returncode in (2, 130) and ("error" in err or "KeyboardInterrupt" in err)
-    assert child not in _status(env, root)["running"]
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signal.SIGTERM
+    _until("the signalled plan to end", lambda: child not in _status(env, root)["running"], timeout=60)
 
     proc, child = _running_plan(env, root)
     proc.kill()
