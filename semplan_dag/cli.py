@@ -178,7 +178,7 @@ def progress_line(step: str, seconds: float, state: str) -> None:
 
 
 def lanes_enabled() -> bool:
-    """Whether a plan runs the report's references in a second process beside the plan (`planner.lanes`):
+    """Whether a plan runs the report's references in a second process beside the plan (`planner.lane_schedule`):
     SEMPLAN_LANES=1 or 0; by default when the warm worker is on (the lane then starts in it at once, not
     with a second Python start-up of its own)."""
     setting = os.environ.get("SEMPLAN_LANES", "")
@@ -195,8 +195,8 @@ def _lane_command(args, site) -> list[str]:
 
 
 def cmd_lane(args) -> int:
-    """A lane of `semplan plan` (`planner.run_lane`): set up, then read the request line from stdin (none:
-    exit), run it, print the result line."""
+    """A lane of `semplan plan` (`planner.run_lane`): set up, then run each request line read from stdin,
+    printing its result line, until stdin ends; a failed request ends the lane."""
     _setup_home()
     import dagster as dg
 
@@ -207,12 +207,14 @@ def cmd_lane(args) -> int:
     commit_sqlite_without_fsync()
     defs = build_definitions(sites_dir=args.sites_dir, artifacts_dir=args.artifacts)
     instance = dg.DagsterInstance.get()
-    request = sys.stdin.readline()
-    if not request.strip():
-        return 0
-    result = run_lane(defs, instance, args.site, json.loads(request))
-    print_lane_result(result)
-    return 0 if result["success"] else 1
+    for request in sys.stdin:
+        if not request.strip():
+            continue
+        result = run_lane(defs, instance, args.site, json.loads(request))
+        print_lane_result(result)
+        if not result["success"]:
+            return 1
+    return 0
 
 
 def cmd_synth(args) -> int:

@@ -221,7 +221,7 @@ def plan_site(defs: dg.Definitions, instance: dg.DagsterInstance, site: SiteInpu
     source assets changed since the site was last fully planned, when known (`uptodate.changed_sources`):
     only their descendants can be stale or missing, so only those are resolved. `lane_command`: a
     command that runs a lane of a wave (`run_lane`) in a second process, so the report's references run
-    beside the plan (`lanes`); None runs every wave in this process, in order."""
+    beside the plan (`lane_schedule`); None runs every wave in this process, in order."""
     run = PlanRun(site=site.name)
     fail_orphaned_runs(instance)
     register_site(instance, site.name)
@@ -257,26 +257,74 @@ def _materialize_batch(defs, instance, graph, keys, partition, run: PlanRun, pro
     _materialize(defs, instance, keys, partition, run, progress, checks)
 
 
-def lanes(graph, batch: Sequence[dg.AssetKey]) -> tuple[list, list, list, list]:
-    """Split a batch (topological order) into (first, plan, side, last): `side` are the assets tagged
-    LANE_TAG, `first` what they need from the batch, `last` what needs them, `plan` everything else.
-    `plan` and `side` share no dependency, so after `first` they can run at once, then `last`. With
-    nothing to run beside the plan, -> (batch, [], [], [])."""
-    side = {k for k in batch if graph.get(k).tags.get(LANE_TAG)}
-    first = {a for k in side for a in graph.get_ancestor_asset_keys(k)} & set(batch) - side
-    last = descendants(graph, side) & set(batch) - side
-    plan = set(batch) - side - first - last
-    if not side or not plan:
-        return list(batch), [], [], []
-    return tuple([k for k in batch if k in part] for part in (first, plan, side, last))
+def lane_schedule(graph, batch: Sequence[dg.AssetKey]) -> list[tuple[str, list | int]]:
+    """How a batch (topological order) runs in two processes: the assets tagged LANE_TAG in a side lane,
+    the rest here, each in its own order. -> actions for this process, in order: ("run", keys) materializes
+    keys here; ("send", keys) hands the lane its next request; ("wait", n) waits until the lane has done its
+    first n requests. A request is sent as soon as what it needs from this process is stored (a run here
+    ends early for it), and this process waits only before an asset that needs the lane's result. With
+    nothing to run beside anything else -> [("run", batch)]."""
+    batch = list(batch)
+    side = [k for k in batch if graph.get(k).tags.get(LANE_TAG)]
+    main = [k for k in batch if not graph.get(k).tags.get(LANE_TAG)]
+    if not side or not main:
+        return [("run", batch)]
+    members = set(batch)
+    parents = {k: graph.get(k).parent_keys & members for k in batch}
+    on_side = set(side)
+    done: set = set()
+    requests: list[list] = []
+    waited = 0
+    actions: list = []
+    i = j = 0
+
+    def sendable(key, stored) -> bool:
+        return all(p in stored or p in on_side for p in parents[key])
+
+    while i < len(main) or j < len(side):
+        request = []
+        while j < len(side) and sendable(side[j], done):
+            request.append(side[j])
+            j += 1
+        if request:
+            requests.append(request)
+            actions.append(("send", request))
+        sent = {k for r in requests for k in r}
+        received = {k for r in requests[:waited] for k in r}
+        run: list = []
+        while i < len(main):
+            key = main[i]
+            needed = parents[key] & on_side - received
+            if needed:
+                if run or not needed <= sent:
+                    break
+                waited = 1 + max(n for n, r in enumerate(requests) if needed & set(r))
+                actions.append(("wait", waited))
+                received = {k for r in requests[:waited] for k in r}
+                continue
+            run.append(key)
+            i += 1
+            if j < len(side) and sendable(side[j], done | set(run)):
+                break  # the lane can start its next request once this run is stored
+        if run:
+            actions.append(("run", run))
+            done |= set(run)
+        elif not request:
+            raise RuntimeError(f"no lane schedule for {[k.to_user_string() for k in batch]}: not in topological order")
+    if waited < len(requests):
+        actions.append(("wait", len(requests)))
+    if not any(a == "send" for a, _ in actions):
+        return [("run", batch)]
+    return actions
 
 
 def _materialize_in_lanes(defs, instance, graph, batch, partition, run: PlanRun, progress, lane_command) -> None:
-    """Materialize a batch with its side lane (`lanes`) in a second process: started first, so its
-    imports overlap the first part; handed its assets once what they need is stored; joined before the
-    last part. Progress lines of both processes go through `progress`, one line at a time."""
-    first, plan, side, last = lanes(graph, batch)
-    if not side:
+    """Materialize a batch with its side lane (`lane_schedule`) in a second process: started first, so its
+    imports overlap the first run here; handed each request once what it needs is stored; waited for before
+    what needs its results. Progress lines of both processes go through `progress`, one line at a time.
+    Without a lane process (it could not start) the batch runs here, in order."""
+    actions = lane_schedule(graph, batch)
+    if len(actions) == 1:
         _materialize_batch(defs, instance, graph, batch, partition, run, progress)
         return
     lock = threading.Lock()
@@ -289,41 +337,51 @@ def _materialize_in_lanes(defs, instance, graph, batch, partition, run: PlanRun,
     try:
         lane = _Lane(lane_command, report)
     except OSError:
-        lane = None
+        _materialize_batch(defs, instance, graph, batch, partition, run, progress)
+        return
+    handed: set = set()  # checks given to the lane: not run here as well
+    placed: set = set()  # assets run here or handed to the lane
     try:
-        if first:
-            _materialize_batch(defs, instance, graph, first, partition, run, report)
-        started = lane is not None and run.success and lane.start(
-            side, guarding_checks(graph, side, instance, partition) - run.checked, partition)
-        if started:
-            _materialize_batch(defs, instance, graph, plan, partition, run, report)
-            lane.join(run)
-        else:
-            # no second process (it could not start, or the first part failed): one after the other
-            if lane is not None:
-                lane.cancel()
-            if run.success:
-                _materialize_batch(defs, instance, graph, plan + side, partition, run, report)
-    except BaseException:
-        if lane is not None:
-            lane.cancel()
-        raise
-    if last and run.success:
-        _materialize_batch(defs, instance, graph, last, partition, run, report)
+        for action, arg in actions:
+            if not run.success:
+                break
+            if action == "wait":
+                lane.wait(arg, run)
+                continue
+            checks = guarding_checks(graph, arg, instance, partition) - run.checked - handed
+            if action == "run":
+                _materialize(defs, instance, arg, partition, run, report, checks)
+            elif lane.send(arg, checks, partition):
+                handed |= checks
+            elif not lane.sent:
+                # the lane process could not start: the rest of the batch runs here, in order
+                _materialize_batch(defs, instance, graph, [k for k in batch if k not in placed], partition, run,
+                                   report)
+                return
+            else:
+                run.success = False
+                run.error = run.error or "the side lane process ended while the plan was handing it assets"
+            placed |= set(arg)
+    finally:
+        lane.close(run)
 
 
-#: Line prefixes of a lane process's standard output: a finished step, and the lane's outcome.
+#: Line prefixes of a lane process's standard output: a finished step, and the outcome of a request.
 _STEP, _RESULT = "semplan-lane-step\t", "semplan-lane-result\t"
 
 
 class _Lane:
-    """A lane process (`run_lane`, started by `lane_command`): its standard input takes one request
-    line, its standard output gives step lines (passed to `progress`) and one result line."""
+    """A lane process (`run_lane`, started by `lane_command`): its standard input takes request lines, its
+    standard output gives step lines (passed to `progress`) and one result line per request, in order."""
 
     def __init__(self, command: Sequence[str], progress: Callable[[str, float, str], None]) -> None:
         self.proc = subprocess.Popen(list(command), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         self.progress = progress
-        self.result: dict | None = None
+        self.results: list[dict] = []
+        self.taken = 0
+        self.sent = 0
+        self.ended = False
+        self.arrived = threading.Condition()
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
 
@@ -335,49 +393,59 @@ class _Lane:
                     key, seconds, state = line[len(_STEP):].rstrip("\n").split("\t")
                     self.progress(key, float(seconds), state)
                 elif line.startswith(_RESULT):
-                    self.result = json.loads(line[len(_RESULT):])
+                    with self.arrived:
+                        self.results.append(json.loads(line[len(_RESULT):]))
+                        self.arrived.notify_all()
                 else:
                     print(line, end="", flush=True)
             except (OSError, ValueError):
                 continue
+        with self.arrived:
+            self.ended = True
+            self.arrived.notify_all()
 
-    def start(self, keys: Sequence[dg.AssetKey], checks, partition: str | None) -> bool:
-        """Hand the lane its assets -> False when the lane process is gone (it failed to start)."""
+    def send(self, keys: Sequence[dg.AssetKey], checks, partition: str | None) -> bool:
+        """Hand the lane its next request -> False when the lane process is gone (it failed to start)."""
         request = {"keys": [k.to_user_string() for k in keys], "partition": partition,
                    "checks": [[c.asset_key.to_user_string(), c.name] for c in checks]}
         try:
             self.proc.stdin.write(json.dumps(request) + "\n")
-            self.proc.stdin.close()
+            self.proc.stdin.flush()
         except OSError:
             return False
+        self.sent += 1
         return True
 
-    def join(self, run: PlanRun) -> None:
-        """Wait for the lane and add its outcome to `run`."""
-        self.proc.wait()
-        self.reader.join()
-        if self.result is None:
+    def wait(self, n: int, run: PlanRun) -> None:
+        """Wait until the lane has answered its first `n` requests, adding their outcomes to `run`; a lane
+        that ends before fails the run."""
+        with self.arrived:
+            self.arrived.wait_for(lambda: len(self.results) >= n or self.ended)
+        for result in self.results[self.taken:n]:
+            run.stage_seconds.update(result["stage_seconds"])
+            run.checked |= {dg.AssetCheckKey(dg.AssetKey.from_user_string(a), k) for a, k in result["checked"]}
+            if not result["success"]:
+                run.success = False
+                run.error = run.error or result["error"]
+        self.taken = max(self.taken, min(n, len(self.results)))
+        if self.taken < n:
             run.success = False
-            run.error = run.error or f"the side lane process ended without a result (exit {self.proc.returncode})"
-            return
-        run.stage_seconds.update(self.result["stage_seconds"])
-        run.checked |= {dg.AssetCheckKey(dg.AssetKey.from_user_string(a), n) for a, n in self.result["checked"]}
-        if not self.result["success"]:
-            run.success = False
-            run.error = run.error or self.result["error"]
+            run.error = run.error or f"the side lane process ended without a result (exit {self.proc.wait()})"
 
-    def cancel(self) -> None:
-        """Close the request unsent: the lane process exits without running anything."""
+    def close(self, run: PlanRun) -> None:
+        """No more requests: the lane finishes what it was handed (its outcomes go to `run`) and exits."""
         try:
             self.proc.stdin.close()
         except OSError:
             pass
         self.proc.wait()
         self.reader.join()
+        if self.taken < self.sent:
+            self.wait(self.sent, run)
 
 
 def run_lane(defs: dg.Definitions, instance: dg.DagsterInstance, site: str, request: dict) -> dict:
-    """In a lane process: materialize the requested assets (and checks) of `site`'s partition, printing
+    """In a lane process: materialize one request's assets (and checks) of `site`'s partition, printing
     a step line per finished step -> the outcome (success, error, stage seconds, checks evaluated)."""
     run = PlanRun(site=site)
 

@@ -26,10 +26,11 @@ site_partitions = dg.DynamicPartitionsDefinition(name="site")
 IO_MANAGER_KEY = "semplan_io"
 
 #: Asset tag of the assets `semplan plan` may run in a second process beside the rest of their wave
-#: (`planner.lanes`): the report's references (the baselines, the report scene) need only the mesh, its
-#: labels and the shell, and nothing of the plan needs them before the report.
+#: (`planner.lane_schedule`): the safety shell (beside the segmentation), the report's references (the
+#: baselines, the report scene: they need only the mesh, its labels and the shell) and the plan's coverage
+#: (beside the route); nothing of the plan needs them until well after they can start.
 LANE_TAG = "semplan/lane"
-REFERENCE_LANE = {LANE_TAG: "references"}
+SIDE_LANE = {LANE_TAG: "side"}
 
 
 def param_key(name: str) -> dg.AssetKey:

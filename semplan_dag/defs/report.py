@@ -13,7 +13,7 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle, FileBundle
 from semplan_dag.convert import bundle_to_mesh, bundle_to_shell
-from semplan_dag.defs.common import REFERENCE_LANE, site_asset, versioned
+from semplan_dag.defs.common import SIDE_LANE, site_asset, versioned
 from semplan_dag.defs.semantics import training_data
 from semplan_dag.sites import SITE_MESH, SiteStore, param_source_names
 from semplan_ops.evaluation.baseline_kinds import BASELINE_KINDS
@@ -48,7 +48,7 @@ def _evaluate(context, sites: SiteStore, proxy_mesh: ArrayBundle, segmented_mesh
                      **{f"coverage_{k}": float(v) for k, v in figures["coverage_by_class"].items()})
 
 
-@site_asset(group="report", params=EVALUATION_PARAMS, ops=("evaluation.evaluate",),
+@site_asset(group="report", params=EVALUATION_PARAMS, ops=("evaluation.evaluate",), tags=SIDE_LANE,
             description="Coverage (reconstructability), GSD and clearance of the plan's final views, measured "
                         "by the evaluator from the poses; independent of the flight order, so a route change "
                         "keeps it.")
@@ -68,7 +68,7 @@ def _site_home(params, mesh, face_labels, collider) -> np.ndarray:
 
 def _baseline_assets(kind: str, description: str):
     @site_asset(name=f"baseline_{kind}", group="report", params=BASELINE_PARAMS,
-                ops=("evaluation.baselines",), description=description, tags=REFERENCE_LANE)
+                ops=("evaluation.baselines",), description=description, tags=SIDE_LANE)
     def views(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
               segmented_mesh: ArrayBundle, dsm_shell: ArrayBundle) -> dg.Output[pd.DataFrame]:
         from semplan_ops.evaluation.baselines import baseline_views
@@ -80,7 +80,7 @@ def _baseline_assets(kind: str, description: str):
         return versioned(kept, views_generated=generated, views_kept=len(kept))
 
     @site_asset(name=f"baseline_{kind}_coverage", group="report", params=EVALUATION_PARAMS,
-                ops=("evaluation.evaluate",), ins={"baseline": dg.AssetIn(f"baseline_{kind}")}, tags=REFERENCE_LANE,
+                ops=("evaluation.evaluate",), ins={"baseline": dg.AssetIn(f"baseline_{kind}")}, tags=SIDE_LANE,
                 description=f"The {kind} baseline's views measured by the same evaluator as the plan"
                             + (" (scored at its own flying distance)." if kind == "oblique" else "."))
     def coverage(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
@@ -89,7 +89,7 @@ def _baseline_assets(kind: str, description: str):
 
     @site_asset(name=f"baseline_{kind}_route", group="report", params=("safety", "site", "camera"),
                 ops=("route.sorties", "route.energy", "route.aco", "evaluation.evaluate", "evaluation.baseline_kinds"),
-                ins={"baseline": dg.AssetIn(f"baseline_{kind}")}, tags=REFERENCE_LANE,
+                ins={"baseline": dg.AssetIn(f"baseline_{kind}")}, tags=SIDE_LANE,
                 description=f"The {kind} baseline flown from the plan's home over the same shell with the paper's "
                             "vehicle and route settings (`baseline_kinds.BASELINE_ROUTE`): a fixed reference that a [route] "
                             "change does not re-fly.")
@@ -124,7 +124,7 @@ baseline_assets = [
 ]
 
 
-@site_asset(group="report", params=("report", "report_samples"), ops=("evaluation.report",), tags=REFERENCE_LANE,
+@site_asset(group="report", params=("report", "report_samples"), ops=("evaluation.report",), tags=SIDE_LANE,
             description="The mesh as the report draws it: a copy decimated by class (at most "
                         "evaluation.report.SCENE_MAX_FACES faces) for the 3D view and the top-view class map, by the "
                         "evaluation labels. Made once per mesh and labels: a route or mission change "

@@ -8,11 +8,11 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import building_heights, bundle_to_mesh, bundle_to_shell, shell_to_bundle
-from semplan_dag.defs.common import site_asset, versioned
+from semplan_dag.defs.common import SIDE_LANE, site_asset, versioned
 from semplan_dag.sites import SiteStore
 
 
-@site_asset(group="safety", params=("safety",), ops=("safety.shell",),
+@site_asset(group="safety", params=("safety",), ops=("safety.shell",), tags=SIDE_LANE,
             description="Gridded DSM safety shell: top elevation of the proxy per cell (§3.5.1).")
 def dsm_shell(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle) -> dg.Output[ArrayBundle]:
     from semplan_ops.safety.shell import build_dsm_shell

@@ -33,7 +33,8 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
     # not written just because it is missing).
     set_key(toml, "report", "building_coverage_min", "0.999")
     set_key(toml, "checks", "require_coverage", "true")
-    # the report's references (baselines, report scene) run in a lane process beside the plan
+    # the shell, the report's references (baselines, report scene) and the plan's coverage run in a lane
+    # process beside the plan, handed to it in several requests
     lane = [sys.executable, "-m", "semplan_dag.cli", "lane", "e2e", "--sites-dir", str(sites_dir),
             "--artifacts", str(artifacts)]
     for attempt in range(2):
@@ -43,8 +44,8 @@ def test_plan_export_and_targeted_replans(tmp_path, isolated_state, small_site_p
         assert not (artifacts / "flight_mission" / "e2e.files").exists()
         assert len(steps) == len(set(steps))
         if attempt == 0:
-            assert {"baseline_geometric_route", "baseline_oblique_coverage", "report_scene", "coverage_closure",
-                    "plan_report"} <= set(steps)
+            assert {"dsm_shell", "baseline_geometric_route", "baseline_oblique_coverage", "report_scene",
+                    "coverage_closure", "plan_coverage", "plan_report"} <= set(steps)
     # By default a shortfall after coverage closure is a warning: the mission is written.
     set_key(toml, "checks", "require_coverage", "false")
     warned = plan_site(defs, instance, site)

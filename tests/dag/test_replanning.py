@@ -5,6 +5,7 @@ downstream of it only; another site's artifacts are untouched."""
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -78,31 +79,88 @@ def test_replan_only_what_changed(tmp_path, isolated_state, small_site_params, m
     assert _mtimes(artifacts, "beta") == beta_before
 
 
-def test_the_report_references_run_beside_the_plan_and_nothing_crosses_the_lanes(tmp_path):
+def test_the_side_lane_runs_beside_the_plan_and_nothing_runs_before_what_it_needs(tmp_path):
     import dagster as dg
 
-    from semplan_dag.planner import lanes
+    from semplan_dag.planner import lane_schedule
 
     graph = build_definitions(str(tmp_path / "sites"), str(tmp_path / "artifacts")).resolve_asset_graph()
     batch = [k for level in graph.toposorted_asset_keys_by_level for k in sorted(level)
              if graph.get(k).is_materializable and graph.get(k).is_partitioned]
-    first, plan, side, last = lanes(graph, batch)
-    names = lambda keys: {k.to_user_string() for k in keys}  # noqa: E731
-    assert names(side) == {f"baseline_{kind}{part}" for kind in ("geometric", "oblique")
-                           for part in ("", "_coverage", "_route")} | {"report_scene"}
-    assert {"proxy_mesh", "segmented_mesh", "dsm_shell"} <= names(first)
-    assert {"building_polygons", "viewpoints", "coverage_closure", "aco_route"} <= names(plan)
-    assert "plan_report" in names(last)
-    assert sorted(first + plan + side + last) == sorted(batch)
-    for key in plan:
-        assert not graph.get_ancestor_asset_keys(key) & set(side), key
-    for key in side:
-        assert not graph.get_ancestor_asset_keys(key) & set(plan + last), key
-    # first, then plan beside side, then last: each part's batch-ancestors are in an earlier part or its own
-    order = {k: i for i, part in enumerate((first, plan, side, last)) for k in part}
-    for key in batch:
-        for parent in graph.get_ancestor_asset_keys(key) & set(batch):
-            assert order[parent] <= order[key] and {order[parent], order[key]} != {1, 2}, (parent, key)
+    actions = lane_schedule(graph, batch)
+    name = lambda key: key.to_user_string()  # noqa: E731
+    side = [name(k) for a, keys in actions if a == "send" for k in keys]
+    here = [name(k) for a, keys in actions if a == "run" for k in keys]
+    assert set(side) == {f"baseline_{kind}{part}" for kind in ("geometric", "oblique")
+                         for part in ("", "_coverage", "_route")} | {"report_scene", "dsm_shell", "plan_coverage"}
+    assert sorted(side + here) == sorted(name(k) for k in batch) and len(set(side + here)) == len(batch)
+    # replay the schedule: an asset starts only once each of its batch parents is stored, here or by the
+    # lane (the lane's result waited for), and the lane's requests only once theirs are
+    stored, requests = set(), []
+    for action, arg in actions:
+        if action == "wait":
+            stored |= {k for r in requests[:arg] for k in r}
+            continue
+        ahead = set() if action == "run" else {k for r in requests for k in r}
+        for key in arg:
+            missing = graph.get(key).parent_keys & set(batch) - stored - ahead - set(arg[:arg.index(key)])
+            assert not missing, (action, name(key), missing)
+        if action == "run":
+            stored |= set(arg)
+        else:
+            requests.append(arg)
+    assert stored == set(batch)
+    # the shell is computed beside the segmentation, the plan's coverage beside the route
+    order = [(a, [name(k) for k in keys] if a != "wait" else keys) for a, keys in actions]
+    assert order[0] == ("run", ["proxy_mesh"]) and order[1] == ("send", ["dsm_shell"])
+    coverage_sent = next(n for n, (a, keys) in enumerate(order) if a == "send" and "plan_coverage" in keys)
+    route_run = next(n for n, (a, keys) in enumerate(order) if a == "run" and "aco_route" in keys)
+    assert coverage_sent < route_run
 
     only_plan = [dg.AssetKey("aco_route"), dg.AssetKey("flight_mission")]
-    assert lanes(graph, only_plan) == (only_plan, [], [], [])
+    assert lane_schedule(graph, only_plan) == [("run", only_plan)]
+    only_side = [dg.AssetKey("baseline_geometric"), dg.AssetKey("baseline_geometric_route")]
+    assert lane_schedule(graph, only_side) == [("run", only_side)]
+
+
+#: A stand-in lane process: answers each request line with a result line naming its first asset, and ends
+#: without answering a request for "crash".
+_FAKE_LANE = """
+import json, sys
+for line in sys.stdin:
+    request = json.loads(line)
+    if request["keys"] == ["crash"]:
+        sys.exit(3)
+    print("semplan-lane-step\\t" + request["keys"][0] + "\\t0.5\\tok", flush=True)
+    print("semplan-lane-result\\t" + json.dumps({"success": request["keys"] != ["bad"], "error": "bad failed",
+          "stage_seconds": {request["keys"][0]: 0.5}, "checked": []}), flush=True)
+"""
+
+
+def test_a_lane_answers_its_requests_in_order_and_a_lane_that_dies_fails_the_plan():
+    import dagster as dg
+
+    from semplan_dag.planner import PlanRun, _Lane
+
+    steps = []
+    lane = _Lane([sys.executable, "-c", _FAKE_LANE], lambda key, seconds, state: steps.append(key))
+    run = PlanRun(site="s")
+    assert lane.send([dg.AssetKey("dsm_shell")], set(), "s") and lane.send([dg.AssetKey("baselines")], set(), "s")
+    lane.wait(1, run)
+    assert run.success and "dsm_shell" in run.stage_seconds
+    lane.close(run)  # the second request's outcome is taken in on closing
+    assert run.success and set(run.stage_seconds) == {"dsm_shell", "baselines"} and steps == ["dsm_shell", "baselines"]
+
+    lane = _Lane([sys.executable, "-c", _FAKE_LANE], lambda *a: None)
+    run = PlanRun(site="s")
+    lane.send([dg.AssetKey("bad")], set(), "s")
+    lane.wait(1, run)
+    assert not run.success and run.error == "bad failed"
+    lane.close(run)
+
+    lane = _Lane([sys.executable, "-c", _FAKE_LANE], lambda *a: None)
+    run = PlanRun(site="s")
+    lane.send([dg.AssetKey("crash")], set(), "s")
+    lane.wait(1, run)
+    assert not run.success and "ended without a result (exit 3)" in run.error
+    lane.close(run)
