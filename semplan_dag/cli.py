@@ -107,9 +107,9 @@ def cmd_plan(args) -> int:
     _setup_home()
     import dagster as dg
 
-    from semplan_dag.deploy import commit_sqlite_without_fsync
+    from semplan_dag.deploy import tune_plan_process_storage
 
-    commit_sqlite_without_fsync()
+    tune_plan_process_storage()
 
     from semplan_dag.sites import discover_sites
 
@@ -201,10 +201,10 @@ def cmd_lane(args) -> int:
     import dagster as dg
 
     from semplan_dag.definitions import build_definitions
-    from semplan_dag.deploy import commit_sqlite_without_fsync
+    from semplan_dag.deploy import tune_plan_process_storage
     from semplan_dag.planner import print_lane_result, run_lane
 
-    commit_sqlite_without_fsync()
+    tune_plan_process_storage()
     defs = build_definitions(sites_dir=args.sites_dir, artifacts_dir=args.artifacts)
     instance = dg.DagsterInstance.get()
     for request in sys.stdin:

@@ -32,6 +32,7 @@ def warm_up() -> None:
     import semplan_dag.export  # noqa: F401
     import semplan_dag.planner  # noqa: F401
     import semplan_dag.uptodate  # noqa: F401
+    from semplan_dag.deploy import load_migration_scripts_once
 
     for module in pkgutil.walk_packages(semplan_ops.__path__, "semplan_ops."):
         importlib.import_module(module.name)
@@ -40,11 +41,20 @@ def warm_up() -> None:
                  "pyarrow.parquet", "sklearn.ensemble", "skops.io", "tabulate", "zarr", "PIL.Image"):
         importlib.import_module(name)
     sys.modules["PIL.Image"].init()
+    # the first plot of a process loads matplotlib's fonts and text machinery (~0.5 s): the children start
+    # with them loaded (every plan draws the UI previews of its tables)
+    import pandas as pd
+
+    from semplan_dag.previews import preview_metadata
+
+    preview_metadata(pd.DataFrame({"x": [0.0, 1.0], "y": [0.0, 1.0], "class": ["building", "ground"], "sortie": [1, 1]}))
 
     @dg.asset
     def warm_up_asset() -> int:
         return 1
 
+    # the children inherit the loaded migration scripts; they keep their event-log connections themselves
+    load_migration_scripts_once()
     with tempfile.TemporaryDirectory(prefix="semplan-worker-") as home:
         dg.materialize([warm_up_asset], instance=dg.DagsterInstance.local_temp(home))
 
