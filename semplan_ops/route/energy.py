@@ -865,10 +865,10 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         allow = (c_ii != 0) if sparse else near[c_ii, c_jj] & (c_ii != 0)
         e1, e2, b, c, a = _legs_with_detours(model, collider, dil, p, pts[rows[c_jj]], d_safe, around=allow)
         parts.append((e1, e2, b + lo, c, a))
-    e_pq, e_qp, blk = (np.concatenate([x[i] for x in parts]) for i in range(3))
-    corners_g = np.concatenate([x[3] for x in parts]).reshape(-1, 2, 3)
-    around_g = np.concatenate([x[4] for x in parts])
+    e_pq, e_qp, blk, corners_g, around_g = (_concat_taking(parts, i) for i in range(5))
+    corners_g = corners_g.reshape(-1, 2, 3)
     del parts
+    near = None  # (a dense graph's) read by the loop only
     climb = model.leg_energy(home[None], lift[None])[0]
     descend = model.leg_energy(lift[None], home[None])[0]
     e_pq[home_leg] += climb
@@ -878,6 +878,7 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         by_row = np.lexsort((dst, src))
         legs = {"leg_ptr": np.r_[0, np.cumsum(np.bincount(src, minlength=n))].astype(np.int64),
                 "leg_to": dst[by_row].astype(np.int64), "leg_cost": np.r_[e_pq, e_qp][by_row]}
+        del src, dst, by_row
         cost = np.zeros((0, 0))
         demand = {"demand_grid": dil.grid, "demand_origin": np.asarray(dil.origin_xy, dtype=np.float64),
                   "demand_cell": float(dil.cell), "demand_step": float(dil.step)}
@@ -888,10 +889,14 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         cost[jj, ii] = e_qp
         demand = {"demand_grid": np.zeros((0, 0)), "demand_origin": np.zeros(2), "demand_cell": 0.0,
                   "demand_step": 0.0}
-
+    # The detour tables are the graph's largest arrays (a dense graph of a site with many blocked legs:
+    # ~1M detours, 48 B of corners each): the leg arrays and each table's parts are let go as soon as
+    # they are used, so no more than one old and one new copy of the corners are held at a time.
     keys = [np.c_[pts_vid[rows[ii[blk]]], pts_vid[rows[jj[blk]]]]]
+    del ii, jj, blk, e_pq, e_qp, home_leg
     corners = [corners_g]
     arounds = [around_g]
+    del corners_g, around_g
     n_strips = len(strip_ids)
     strip_cost = np.zeros((n_strips, 2))
     if n_strips:
@@ -907,15 +912,16 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         keys.append(np.c_[vid[ip[sblk]], vid[ip[sblk] + 1]])
         corners.append(s_corners)
         arounds.append(s_around)
-    keys = np.concatenate(keys).astype(np.int64)
-    corners = np.concatenate(corners)
+    keys = _concat_taking(keys).astype(np.int64, copy=False)
+    corners = _concat_taking(corners)
     # Key order a < b: legs stored b -> a swap their corners.
     swap = keys[:, 0] > keys[:, 1]
     keys[swap] = keys[swap][:, ::-1]
     corners[swap] = corners[swap][:, ::-1]
+    del swap
     order = np.argsort(keys[:, 0] * _KEY_BASE + keys[:, 1], kind="stable")
     corners = corners[order]
-    around = np.concatenate(arounds)[order]
+    around = _concat_taking(arounds)[order]
 
     return EnergyGraph(
         cost=cost, node_view_ids=pts_vid[rows].astype(np.int64), node_xyz=pts[rows],
@@ -929,6 +935,32 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64), **legs, **demand,
         demand_clearance=float(d_safe), energy_per_m_j=float(model.energy_per_metre_j),
         climb_n=model.climb_n, settle_energy_j=float(model.settle_energy))
+
+
+def _concat_taking(parts: list, field: int | None = None) -> np.ndarray:
+    """np.concatenate of parts (arrays; or, with field, item `field` of each tuple in parts) that lets
+    go of each part once it is copied (the list's reference to it is dropped), so the parts and the
+    whole are not held at once. A single part is returned as it is (no copy)."""
+    def take(i):
+        if field is None:
+            part, parts[i] = parts[i], None
+        else:
+            row = list(parts[i])
+            part, row[field] = row[field], None
+            parts[i] = tuple(row)
+        return part
+
+    if len(parts) == 1:
+        return take(0)
+    first = parts[0] if field is None else parts[0][field]
+    out = np.empty((sum(len(p if field is None else p[field]) for p in parts), *first.shape[1:]),
+                   dtype=np.result_type(*[p if field is None else p[field] for p in parts]))
+    at = 0
+    for i in range(len(parts)):
+        part = take(i)
+        out[at:at + len(part)] = part
+        at += len(part)
+    return out
 
 
 def _sparse_pairs(xyz, model: EnergyModel, neighbours: int, partner) -> tuple[np.ndarray, np.ndarray]:
