@@ -36,8 +36,10 @@ ALPHA3 = math.pi / 4
 
 #: Rays per open3d call; bounds the ray buffers (~24 bytes/ray in, up to ~40 out) to ~60 MB.
 _RAY_CHUNK = 1_000_000
-#: Views per KD-tree query block in `visibility`, bounds the candidate-pair buffers.
-_VIEW_BLOCK = 128
+#: Views per KD-tree query block in `visibility`, bounds the candidate-pair buffers (the result does not
+#: depend on it). 32, not 128 (issue 18): on a 147k-face site a block of 128 wide oblique views held ~0.7M
+#: candidate rays and their temporaries at once, ~110 MB above the evaluator's other memory.
+_VIEW_BLOCK = 32
 #: Above this many distinct d_max values `visibility` uses one tree with the largest range.
 _MAX_RANGE_GROUPS = 8
 
@@ -173,6 +175,7 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
     scale = 1.0 / (2.0 * cos_phi) if cos_phi > 0.5 else 0.0
     tx, ty = half_fov_tangents(camera)
     rows, cols = [], []
+    index = np.int32 if max(n_s, n_v) < np.iinfo(np.int32).max else np.int64
     for g, range_m in enumerate(values):
         members = np.flatnonzero(group == g)
         tree = cKDTree(samples[members])
@@ -189,10 +192,13 @@ def visibility(samples, normals, positions, pitch_deg, yaw_deg, raycaster: MeshR
             if raycaster is not None and len(s_idx):
                 clear = ~raycaster.occluded(samples[s_idx] + offset_m * normals[s_idx], positions[v_idx])
                 s_idx, v_idx = s_idx[clear], v_idx[clear]
-            rows.append(s_idx)
-            cols.append(v_idx)
-    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
+            # The visible pairs are kept until the matrix is built (millions on a big site): as int32,
+            # which the matrix's indices are anyway (scipy picks int32 indices for them either way).
+            rows.append(s_idx.astype(index, copy=False))
+            cols.append(v_idx.astype(index, copy=False))
+            del near, s_idx, v_idx, keep
+    rows = np.concatenate(rows) if rows else np.zeros(0, index)
+    cols = np.concatenate(cols) if cols else np.zeros(0, index)
     vis = sp.csr_matrix((np.ones(len(rows), dtype=bool), (rows, cols)), shape=(n_s, n_v))
     vis.sum_duplicates()
     vis.sort_indices()
