@@ -457,7 +457,7 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
             progress(key, end - start, "ok" if ok else "FAILED")
 
     instance.add_event_listener(run_id, on_event)
-    with _partitions_read_once(instance):
+    with _partitions_read_once(instance), _outputs_not_captured():
         result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET, run_id=run_id,
                                         tags={"semplan/pid": str(os.getpid()), "semplan/host": socket.gethostname()},
                                         raise_on_error=False)
@@ -465,6 +465,32 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
     if not result.success:
         run.success = False
         run.error = _failure_message(result)
+
+
+@contextmanager
+def _outputs_not_captured():
+    """Within the block, `execute_in_process` does not keep every step's output value in memory until the
+    run ends (Dagster captures them for `ExecuteInProcessResult.output_for_node`, which a plan never
+    reads: the IO manager has stored each output, and later steps load their inputs from the store).
+    Captured, a plan's outputs stack on every later step's peak (issue 18: ~40 MB more resident at the
+    end of a 147k-face plan). Dagster's internal switch (`output_capturing_enabled`) is set off; where
+    that internal is missing, outputs are captured as before."""
+    from dagster._core.execution import execute_in_process as module
+
+    capture = getattr(module, "core_execute_in_process", None)
+    if capture is None:
+        yield
+        return
+
+    def without_capture(*args, **kwargs):
+        kwargs["output_capturing_enabled"] = False
+        return capture(*args, **kwargs)
+
+    module.core_execute_in_process = without_capture
+    try:
+        yield
+    finally:
+        module.core_execute_in_process = capture
 
 
 @contextmanager
