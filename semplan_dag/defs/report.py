@@ -107,10 +107,14 @@ def _baseline_assets(kind: str, description: str):
         home = _site_home(params, mesh, segmented_mesh["face_labels"], collider)
         planned = route_views(baseline, collider, home, params.safety.d_safe, BASELINE_ROUTE, params.camera)
         summary = {k: v for k, v in planned.summary.items() if isinstance(v, (int, float, list))}
+        table = planned.table
+        # the energy graph (~90 MB for the geometric baseline of a 147k-face site) is not needed past here:
+        # let it go before the ray caster's scene is built (issue 18)
+        del planned
         # the flight's figures (energy, path, leg clearances) are measured here, once: the report reads them
-        figures = evaluate_route(planned.table, summary, MeshRaycaster(mesh.vertices, mesh.faces), collider)
+        figures = evaluate_route(table, summary, MeshRaycaster(mesh.vertices, mesh.faces), collider)
         return versioned(ArrayBundle(arrays={}, attrs={"summary": summary, "figures": figures},
-                                     tables={"route": planned.table}),
+                                     tables={"route": table}),
                          **{k: v for k, v in summary.items() if isinstance(v, (int, float))})
 
     return [views, coverage, route]

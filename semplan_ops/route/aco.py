@@ -148,7 +148,10 @@ def _candidates(d: np.ndarray, k: int) -> np.ndarray:
     """(n, k') nearest nodes of each node by cost, nearest first, self excluded (k' = min(k, n - 1))."""
     n = len(d)
     k = min(k, n - 1)
-    dd = d + np.diag(np.full(n, np.inf))
+    # Self excluded by an infinite diagonal, set in a copy (not by adding an (n, n) diagonal matrix: one
+    # (n, n) temporary fewer, issue 18; the same order, as d is finite and -0.0 sorts as 0.0).
+    dd = d.copy()
+    np.fill_diagonal(dd, np.inf)
     idx = np.argpartition(dd, k - 1, axis=1)[:, :k] if k < n - 1 else np.argsort(dd, axis=1)[:, :k]
     order = np.argsort(np.take_along_axis(dd, idx, axis=1), axis=1, kind="stable")
     return np.ascontiguousarray(np.take_along_axis(idx, order, axis=1)).astype(np.int64)
