@@ -865,8 +865,10 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         allow = (c_ii != 0) if sparse else near[c_ii, c_jj] & (c_ii != 0)
         e1, e2, b, c, a = _legs_with_detours(model, collider, dil, p, pts[rows[c_jj]], d_safe, around=allow)
         parts.append((e1, e2, b + lo, c, a))
-    e_pq, e_qp, blk, corners_g, around_g = (_concat_taking(parts, i) for i in range(5))
-    corners_g = corners_g.reshape(-1, 2, 3)
+    e_pq, e_qp, blk = (_concat_taking(parts, i) for i in range(3))
+    # The detour tables stay in their chunks until the strip legs' are added: one concatenation.
+    corners = [x[3] for x in parts]
+    arounds = [x[4] for x in parts]
     del parts
     near = None  # (a dense graph's) read by the loop only
     climb = model.leg_energy(home[None], lift[None])[0]
@@ -891,12 +893,9 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
                   "demand_step": 0.0}
     # The detour tables are the graph's largest arrays (a dense graph of a site with many blocked legs:
     # ~1M detours, 48 B of corners each): the leg arrays and each table's parts are let go as soon as
-    # they are used, so no more than one old and one new copy of the corners are held at a time.
+    # they are used, and the corners are put in key order in place, so one copy of them is held.
     keys = [np.c_[pts_vid[rows[ii[blk]]], pts_vid[rows[jj[blk]]]]]
     del ii, jj, blk, e_pq, e_qp, home_leg
-    corners = [corners_g]
-    arounds = [around_g]
-    del corners_g, around_g
     n_strips = len(strip_ids)
     strip_cost = np.zeros((n_strips, 2))
     if n_strips:
@@ -913,14 +912,14 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         corners.append(s_corners)
         arounds.append(s_around)
     keys = _concat_taking(keys).astype(np.int64, copy=False)
-    corners = _concat_taking(corners)
+    corners = np.ascontiguousarray(_concat_taking(corners).reshape(-1, 2, 3))
     # Key order a < b: legs stored b -> a swap their corners.
     swap = keys[:, 0] > keys[:, 1]
     keys[swap] = keys[swap][:, ::-1]
     corners[swap] = corners[swap][:, ::-1]
     del swap
     order = np.argsort(keys[:, 0] * _KEY_BASE + keys[:, 1], kind="stable")
-    corners = corners[order]
+    _take_rows_in_place(corners.reshape(len(corners), 6), order)  # = corners[order], without a copy
     around = _concat_taking(arounds)[order]
 
     return EnergyGraph(
@@ -935,6 +934,27 @@ def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: Ener
         view_on_move=on_move.astype(bool), node_cluster=cluster.astype(np.int64), **legs, **demand,
         demand_clearance=float(d_safe), energy_per_m_j=float(model.energy_per_metre_j),
         climb_n=model.climb_n, settle_energy_j=float(model.settle_energy))
+
+
+@numba.njit(cache=True)
+def _take_rows_in_place(a, order):
+    """a[:] = a[order] for a C-contiguous (m, k) array and a permutation order (m,), in place: each cycle
+    of the permutation is followed once, one row held aside (O(m) time, m bools besides)."""
+    done = np.zeros(len(order), dtype=np.bool_)
+    held = np.empty(a.shape[1], dtype=a.dtype)
+    for start in range(len(order)):
+        if done[start]:
+            continue
+        held[:] = a[start]
+        k = start
+        while True:
+            done[k] = True
+            src = order[k]
+            if src == start:
+                a[k] = held
+                break
+            a[k] = a[src]
+            k = src
 
 
 def _concat_taking(parts: list, field: int | None = None) -> np.ndarray:
