@@ -144,17 +144,27 @@ def _sparse_candidates(sp: tuple, k: int) -> np.ndarray:
     return np.ascontiguousarray(to[order][ptr[:-1, None] + np.arange(k)]).astype(np.int64)
 
 
+#: Rows of the cost matrix `_candidates` ranks at a time (bounds its (rows, n) temporaries).
+_CANDIDATE_ROWS = 256
+
+
 def _candidates(d: np.ndarray, k: int) -> np.ndarray:
-    """(n, k') nearest nodes of each node by cost, nearest first, self excluded (k' = min(k, n - 1))."""
+    """(n, k') nearest nodes of each node by cost, nearest first, self excluded (k' = min(k, n - 1)).
+
+    Ranked a block of rows at a time (each row on its own, so the same candidates as all rows at once):
+    no (n, n) temporaries besides d (issue 18)."""
     n = len(d)
     k = min(k, n - 1)
-    # Self excluded by an infinite diagonal, set in a copy (not by adding an (n, n) diagonal matrix: one
-    # (n, n) temporary fewer, issue 18; the same order, as d is finite and -0.0 sorts as 0.0).
-    dd = d.copy()
-    np.fill_diagonal(dd, np.inf)
-    idx = np.argpartition(dd, k - 1, axis=1)[:, :k] if k < n - 1 else np.argsort(dd, axis=1)[:, :k]
-    order = np.argsort(np.take_along_axis(dd, idx, axis=1), axis=1, kind="stable")
-    return np.ascontiguousarray(np.take_along_axis(idx, order, axis=1)).astype(np.int64)
+    out = np.empty((n, k), dtype=np.int64)
+    for lo in range(0, n, _CANDIDATE_ROWS):
+        hi = min(lo + _CANDIDATE_ROWS, n)
+        # self excluded by an infinite diagonal (the same order as adding one: d is finite)
+        dd = d[lo:hi].copy()
+        dd[np.arange(hi - lo), np.arange(lo, hi)] = np.inf
+        idx = np.argpartition(dd, k - 1, axis=1)[:, :k] if k < n - 1 else np.argsort(dd, axis=1)[:, :k]
+        order = np.argsort(np.take_along_axis(dd, idx, axis=1), axis=1, kind="stable")
+        out[lo:hi] = np.take_along_axis(idx, order, axis=1)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -817,7 +827,11 @@ def solve_aco(graph: EnergyGraph, params: RouteParams = RouteParams()) -> Route:
     else:
         d = _solver_matrix(graph, params.cluster_switch_j)
         scale = float(d[d > 0].mean()) if np.any(d > 0) else 1.0
-        eta_beta = (1.0 / (d / scale + 1e-6)) ** params.aco_beta
+        # (1 / (d / scale + 1e-6)) ** beta, in one (n, n) buffer (the same operations, in place)
+        eta_beta = d / scale
+        eta_beta += 1e-6
+        np.divide(1.0, eta_beta, out=eta_beta)
+        eta_beta **= params.aco_beta
         cand = _candidates(d, params.candidate_list_size)
         tour, iters = _mmas(d, eta_beta, cand, partner, params.aco_ants, params.aco_iterations,
                             params.aco_stall_iterations, params.aco_alpha, params.aco_evaporation, params.seed)
