@@ -507,7 +507,25 @@ def release_free_heap() -> None:
         trim(0)
 
 
+#: glibc's `mallopt` parameter number of M_MMAP_THRESHOLD (malloc.h), and the threshold a plan sets.
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 1 << 20
+
+
+def map_large_allocations() -> None:
+    """Have glibc give every allocation of 1 MB or more its own mapping, returned to the system when it is
+    freed (`mallopt(M_MMAP_THRESHOLD)`; nothing elsewhere). glibc's default threshold rises to 32 MB after
+    the first large free, so a step's numpy temporaries of 1-32 MB are then carved from the heap, whose
+    holes `release_free_heap` returns only after the step: within a step each temporary's peak stacks on
+    the freed ones before it (issue 18: the geometric baseline's energy graph peaked ~70 MB above its live
+    arrays on a 147k-face site). Fixing the threshold also keeps it from rising; no slower on that site."""
+    mallopt = getattr(_LIBC, "mallopt", None)
+    if mallopt is not None:
+        mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
+
+
 def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks) -> None:
+    map_large_allocations()
     job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys),
                                                                   asset_check_selection=checks)
     run_id = str(uuid.uuid4())
@@ -525,7 +543,7 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
             progress(key, end - start, "ok" if ok else "FAILED")
 
     instance.add_event_listener(run_id, on_event)
-    with _partitions_read_once(instance):
+    with _partitions_read_once(instance), _outputs_not_captured():
         result = job.execute_in_process(instance=instance, partition_key=partition, run_config=QUIET, run_id=run_id,
                                         tags={"semplan/pid": str(os.getpid()), "semplan/host": socket.gethostname()},
                                         raise_on_error=False)
@@ -533,6 +551,32 @@ def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks
     if not result.success:
         run.success = False
         run.error = _failure_message(result)
+
+
+@contextmanager
+def _outputs_not_captured():
+    """Within the block, `execute_in_process` does not keep every step's output value in memory until the
+    run ends (Dagster captures them for `ExecuteInProcessResult.output_for_node`, which a plan never
+    reads: the IO manager has stored each output, and later steps load their inputs from the store).
+    Captured, a plan's outputs stack on every later step's peak (issue 18: ~40 MB more resident at the
+    end of a 147k-face plan). Dagster's internal switch (`output_capturing_enabled`) is set off; where
+    that internal is missing, outputs are captured as before."""
+    from dagster._core.execution import execute_in_process as module
+
+    capture = getattr(module, "core_execute_in_process", None)
+    if capture is None:
+        yield
+        return
+
+    def without_capture(*args, **kwargs):
+        kwargs["output_capturing_enabled"] = False
+        return capture(*args, **kwargs)
+
+    module.core_execute_in_process = without_capture
+    try:
+        yield
+    finally:
+        module.core_execute_in_process = capture
 
 
 @contextmanager

@@ -20,3 +20,47 @@ def test_release_free_heap_returns_the_holes_of_freed_arrays():
     release_free_heap()
     assert before - me.memory_info().rss > 32 * 2 ** 20
     assert len(blocks) == 1000
+
+
+def test_outputs_are_not_captured_while_planning():
+    """Inside `_outputs_not_captured`, execute_in_process does not keep step outputs in memory (a plan's
+    IO manager has stored them); outside it, capturing is as Dagster's."""
+    import dagster as dg
+
+    from semplan_dag.planner import _outputs_not_captured
+
+    @dg.op
+    def big() -> int:
+        return 42
+
+    @dg.job
+    def one():
+        big()
+
+    with _outputs_not_captured():
+        result = one.execute_in_process()
+    assert result.success
+    with pytest.raises(Exception):
+        result.output_for_node("big")
+    assert one.execute_in_process().output_for_node("big") == 42
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
+def test_large_arrays_are_returned_when_freed():
+    """With `map_large_allocations`, freed 2 MB arrays leave no resident holes behind, even between live
+    small allocations and after glibc's dynamic threshold would have risen (a freed 16 MB array raises it)."""
+    from semplan_dag.planner import map_large_allocations
+
+    map_large_allocations()
+    me = psutil.Process()
+    raise_threshold = np.ones(2 * 2 ** 20)
+    del raise_threshold
+    before = me.memory_info().rss
+    blocks, kept = [], []
+    for _ in range(64):
+        blocks.append(np.ones(2 ** 18))  # 2 MB
+        kept.append(np.ones(1000))  # 8 KB from the heap, after it
+    assert me.memory_info().rss - before > 96 * 2 ** 20
+    del blocks
+    assert me.memory_info().rss - before < 16 * 2 ** 20
+    assert len(kept) == 64
