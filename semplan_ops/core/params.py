@@ -404,10 +404,12 @@ class RouteParams(ParamGroup):
     calibrate_hover: bool = True
     climb_work: bool = True
     photo_stop_s: float = _p(2.0, 0.0, doc="hover per photo taken at a stop (not on the move), s")
-    # Beyond the paper (issue 16): charged by the solvers (not the energy) on each leg between two groups
-    # of views (a building, a terrain class), so the tour flies a building's strips as one loop and
-    # changes altitude band rarely. ~20 J is one metre of flight at the survey speed.
-    cluster_switch_j: float = _p(400.0, 0.0, doc="solver charge per switch between buildings / classes, J")
+    # Beyond the paper (issue 16): charged by the solvers (not the energy) on each leg between two classes
+    # of views (the buildings, each terrain class), so the tour finishes a class and changes altitude band
+    # rarely. Not between two buildings: charging those made the tour loop each building of a street over
+    # its roofs instead of flying the facing facades along the street (street site 16.9 vs 14.4 km).
+    # ~20 J is one metre of flight at the survey speed.
+    cluster_switch_j: float = _p(400.0, 0.0, doc="solver charge per switch between classes, J")
     solver: str = _p("aco", choices=("aco", "lkh"))
     aco_iterations: int = _p(500, 1)
     aco_ants: int = _p(20, 1)

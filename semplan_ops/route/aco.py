@@ -92,9 +92,9 @@ def check_tour(graph: EnergyGraph, node_order) -> None:
 
 def _solver_matrix(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> np.ndarray:
     """Symmetric transit costs with the forced strip edges at 0 (their cost is a constant of the tour),
-    plus cluster_switch_j (J) on every leg between two flight-order groups (`EnergyGraph.node_cluster`:
-    a building's views, a terrain class), so the tour finishes a building (or a class's sweeps) before it
-    leaves it and switches altitude band rarely; legs from and to home are not charged."""
+    plus cluster_switch_j (J) on every leg between two classes (`_switches` on `EnergyGraph.node_cluster`:
+    the buildings' views, each terrain class), so the tour finishes a class's views before it leaves them
+    and switches altitude band rarely; legs from and to home are not charged."""
     d = graph.symmetric_cost()
     if cluster_switch_j > 0:
         c = graph.node_cluster
@@ -109,9 +109,12 @@ def _solver_matrix(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> np.ndar
 
 @numba.vectorize(["boolean(int64, int64)"], cache=True)
 def _switches(ci, cj):
-    """The one cluster-switch rule: a leg between flight-order groups ci != cj, neither of them home (-1),
-    is charged cluster_switch_j by the solvers."""
-    return ci != cj and ci != -1 and cj != -1
+    """The one cluster-switch rule: a leg between flight-order groups ci != cj of different classes,
+    neither of them home (-1), is charged cluster_switch_j by the solvers. Two buildings (ci, cj >= 0)
+    are one class: a leg between them is not charged, so a street's two facing facades are flown along
+    the street instead of each building in its own loop over the roofs (bench_energy, street site:
+    path 16.9 -> 14.4 km, transit 12.2 -> 9.2 %)."""
+    return ci != cj and ci != -1 and cj != -1 and (ci < 0 or cj < 0)
 
 
 def _sparse_solver(graph: EnergyGraph, cluster_switch_j: float = 0.0) -> tuple:

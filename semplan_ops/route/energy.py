@@ -245,7 +245,9 @@ class EnergyGraph:
       leg, see `takeoff_point`); views: view_ids, view_xyz, view_pitch_deg, view_yaw_deg (sorted by strip),
       view_on_move (N,) bool: the photo is taken on the move (capture "distance"), else at a stop.
     - node_cluster (n,) int64: the group a node's view belongs to for the flight order (a building's
-      views share its building_id >= 0; terrain and unassigned views -2 - class code; home -1).
+      views share its building_id >= 0; terrain and unassigned views -2 - class code; home -1). The
+      solvers charge `[route] cluster_switch_j` on legs between two classes only (`aco._switches`: two
+      buildings count as one class).
     - photo_energy_j: energy of one photo stop; settle_energy_j: energy of the hold at one end of a strip
       flown on the move (included in strip_cost).
     """

@@ -96,3 +96,13 @@ def test_solver_matrix_zeroes_strip_edges_and_is_symmetric():
     d = _solver_matrix(g)
     assert np.allclose(d, d.T)
     assert np.all(d[g.strip_nodes[:, 0], g.strip_nodes[:, 1]] == 0)
+
+
+def test_switch_charge_between_classes_not_between_buildings():
+    # groups: home -1, buildings 0 and 1, ground -3, vegetation -4
+    g = random_graph(n_points=5, n_strips=0, seed=6)
+    g.node_cluster = np.array([-1, 0, 1, 0, -3, -4], dtype=np.int64)[:g.n_nodes]
+    d = _solver_matrix(g, cluster_switch_j=400.0) - _solver_matrix(g)
+    assert d[1, 2] == 0 and d[1, 3] == 0  # building to building: no charge
+    assert d[1, 4] == 400 and d[4, 5] == 400 and d[2, 5] == 400  # building / ground / vegetation
+    assert np.all(d[0] == 0) and np.all(d[:, 0] == 0)  # home legs
