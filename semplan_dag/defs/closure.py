@@ -25,7 +25,7 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     from semplan_ops.evaluation.samples import surface_samples
     from semplan_ops.safety.shell import ShellCollider
     from semplan_ops.evaluation.completeness import closure_lines
-    from semplan_ops.viewpoints.closure import close_coverage, mesh_class_samples
+    from semplan_ops.viewpoints.closure import close_coverage, mesh_class_samples, prune_after_closure
     from semplan_ops.viewpoints.reconstructability import MeshRaycaster
     from semplan_ops.viewpoints.strips import prune_redundant_strips
 
@@ -46,6 +46,12 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
         params.safety, params.skyview,
         mesh_class_samples(mesh.vertices, mesh.faces, segmented_mesh["face_labels"], params.report.samples_per_m2,
                            [c for c in PHOTO_CLASSES if params.closure.mesh_target(c) > 0]))
+    if params.viewpoints.prune_redundant_strips:
+        # the added views make more building strips redundant (the mesh coverage the closure reached holds)
+        views = prune_after_closure(views, mesh.vertices, mesh.faces, raycaster, params.viewpoints, params.camera,
+                                    params.report.samples_per_m2)
+        pruned.update(pruned_after_closure=int(views.attrs.get("pruned_views", 0)))
+        summary["pruned_after_closure"] = pruned["pruned_after_closure"]
     lines = closure_lines(summary, patches, mesh.origin)
     for line in lines:
         context.log.info(line)

@@ -110,6 +110,9 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
                      # a class closed on its mesh samples only gets its views counted here
                      + ("" if c in summary.get("coverage_after", {})
                         else f", +{summary['views_added'].get(c, 0)} views"))
+    if summary.get("pruned_after_closure"):
+        lines.append(f"redundant building views pruned after the closure: {summary['pruned_after_closure']} "
+                     "(the mesh coverage above holds: its samples are protected)")
     under = summary.get("groups_under_target", [])
     if under:
         lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")

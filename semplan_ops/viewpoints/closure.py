@@ -60,6 +60,7 @@ from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_dire
 from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, pair_sum,
                                                        reconstructability, visibility)
+from semplan_ops.viewpoints.strips import prune_redundant_strips
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
 OPEN_REASONS = ("gimbal limit", "no safe pose", "no sight line", "sky view", "no gain")
@@ -573,3 +574,16 @@ def _default(column: pd.Series, n: int) -> np.ndarray:
     if kind == "b":
         return np.zeros(n, dtype=bool)
     return np.full(n, "", dtype=object)
+
+
+def prune_after_closure(views: pd.DataFrame, vertices, faces, raycaster: MeshRaycaster | None,
+                        params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
+                        samples_per_m2: float = 1.0) -> pd.DataFrame:
+    """Drop the building strips (and strip ends) the closure's added views make redundant (issue 16):
+    `strips.prune_redundant_strips` on the final views, protecting the evaluator's own area samples of
+    the mesh (`evaluation.samples.surface_samples` at samples_per_m2 = [report] samples_per_m2, the
+    samples `mesh_class_samples` closes on), so every sample the closure left at H >= H_T keeps it and
+    the report's coverage holds sample for sample. vertices (V, 3) LOCAL m, faces (F, 3). Returns the
+    kept rows (index reset); attrs pruned_strips, pruned_views."""
+    points, normals, _ = surface_samples(vertices, faces, samples_per_m2)
+    return prune_redundant_strips(views, points, normals, raycaster, params, camera)

@@ -341,3 +341,38 @@ def test_closure_sees_the_crown_sides_of_a_lone_tree_that_the_nadir_sweep_misses
     assert rc.scene.compute_distance(o3d.core.Tensor(pos.astype(np.float32))).numpy().min() >= P.safety.d_safe
     assert not col.segments_blocked(pos, pos, P.safety.d_safe).any()
     assert any("vegetation (mesh faces" in line and "views" in line for line in closure_lines(s, patches))
+
+
+def test_prune_after_closure_drops_redundant_strips_and_keeps_the_mesh_coverage():
+    import trimesh
+
+    from semplan_ops.evaluation.samples import surface_samples
+    from semplan_ops.viewpoints.closure import prune_after_closure
+    from test_viewpoints import CAM, box_site
+
+    targets, _ = box_site()
+    box = trimesh.creation.box(extents=(20.0, 15.0, 10.0))
+    box.apply_translation((10.0, 7.5, 5.0))
+    rc = MeshRaycaster(np.asarray(box.vertices), np.asarray(box.faces))
+    params = PlanParams().viewpoints
+    single = class_viewpoints(targets, "building", params, CAM)
+    twin = single.copy()  # the same strips again, 0.2 m aside: most samples far above H_T
+    twin["x"] += 0.2
+    twin["strip_id"] += single["strip_id"].max() + 1
+    closed = single.iloc[:2].copy()  # two views as the closure adds them: stops, no strip
+    closed["strip_id"] = -1
+    views = pd.concat([single, twin, closed], ignore_index=True)
+    out = prune_after_closure(views, box.vertices, box.faces, rc, params, CAM, 1.0)
+
+    pts, nrm, _ = surface_samples(box.vertices, box.faces, 1.0)
+    d_max = params.d_max_factor * params.distance_m
+
+    def h_ok(v):
+        vis = visibility(pts, nrm, v[["x", "y", "z"]].to_numpy(), v["pitch_deg"].to_numpy(), v["yaw_deg"].to_numpy(),
+                         rc, CAM, d_max, params.ray_offset_m)
+        return reconstructability(pts, nrm, v[["x", "y", "z"]].to_numpy(), vis, d_max) >= params.h_threshold
+
+    before, after = h_ok(views), h_ok(out)
+    assert len(out) < len(single) and out.attrs["pruned_views"] == len(views) - len(out)
+    assert np.all(after[before])  # every sample at H >= H_T keeps it
+    assert (out["strip_id"] == -1).sum() == 2  # views off strips are never pruned
