@@ -507,25 +507,7 @@ def release_free_heap() -> None:
         trim(0)
 
 
-#: glibc's `mallopt` parameter number of M_MMAP_THRESHOLD (malloc.h), and the threshold a plan sets.
-_M_MMAP_THRESHOLD = -3
-MMAP_THRESHOLD_BYTES = 1 << 20
-
-
-def map_large_allocations() -> None:
-    """Have glibc give every allocation of 1 MB or more its own mapping, returned to the system when it is
-    freed (`mallopt(M_MMAP_THRESHOLD)`; nothing elsewhere). glibc's default threshold rises to 32 MB after
-    the first large free, so a step's numpy temporaries of 1-32 MB are then carved from the heap, whose
-    holes `release_free_heap` returns only after the step: within a step each temporary's peak stacks on
-    the freed ones before it (issue 18: the geometric baseline's energy graph peaked ~70 MB above its live
-    arrays on a 147k-face site). Fixing the threshold also keeps it from rising; no slower on that site."""
-    mallopt = getattr(_LIBC, "mallopt", None)
-    if mallopt is not None:
-        mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
-
-
 def _materialize(defs, instance, keys, partition, run: PlanRun, progress, checks) -> None:
-    map_large_allocations()
     job = defs.resolve_implicit_global_asset_job_def().get_subset(asset_selection=set(keys),
                                                                   asset_check_selection=checks)
     run_id = str(uuid.uuid4())

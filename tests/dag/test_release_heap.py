@@ -43,24 +43,3 @@ def test_outputs_are_not_captured_while_planning():
     with pytest.raises(Exception):
         result.output_for_node("big")
     assert one.execute_in_process().output_for_node("big") == 42
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mallopt is glibc's")
-def test_large_arrays_are_returned_when_freed():
-    """With `map_large_allocations`, freed 2 MB arrays leave no resident holes behind, even between live
-    small allocations and after glibc's dynamic threshold would have risen (a freed 16 MB array raises it)."""
-    from semplan_dag.planner import map_large_allocations
-
-    map_large_allocations()
-    me = psutil.Process()
-    raise_threshold = np.ones(2 * 2 ** 20)
-    del raise_threshold
-    before = me.memory_info().rss
-    blocks, kept = [], []
-    for _ in range(64):
-        blocks.append(np.ones(2 ** 18))  # 2 MB
-        kept.append(np.ones(1000))  # 8 KB from the heap, after it
-    assert me.memory_info().rss - before > 96 * 2 ** 20
-    del blocks
-    assert me.memory_info().rss - before < 16 * 2 ** 20
-    assert len(kept) == 64
