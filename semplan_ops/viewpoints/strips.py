@@ -462,6 +462,16 @@ def hold_low_views(views: pd.DataFrame, targets: pd.DataFrame, safety: SafetyPar
     return out
 
 
+def _pair_distances_sq(a, b, rows, cols, chunk: int = 1 << 20) -> np.ndarray:
+    """|a[rows] - b[cols]|^2 per pair, (P,), a chunk of pairs at a time: the (P, 3) differences of a big
+    site's millions of visible pairs would be the step's peak (issue 18)."""
+    out = np.empty(len(rows))
+    for start in range(0, len(rows), chunk):
+        rel = a[rows[start:start + chunk]] - b[cols[start:start + chunk]]
+        out[start:start + chunk] = np.einsum("ij,ij->i", rel, rel)
+    return out
+
+
 def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: MeshRaycaster | None,
                            params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams()
                            ) -> pd.DataFrame:
@@ -504,8 +514,7 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     # samples at ranges[g], keeping the pairs within it (the range test of `visibility`).
     far = visibility(pts, nrm, pos, out["pitch_deg"].to_numpy(), out["yaw_deg"].to_numpy(), raycaster, camera,
                      ranges[-1], params.ray_offset_m)[:, cols_of].tocoo()
-    rel = pts[far.row] - pos_a[far.col]
-    d2 = np.einsum("ij,ij->i", rel, rel)
+    d2 = _pair_distances_sq(pts, pos_a, far.row, far.col)
     blocks = [sp.csr_matrix((np.ones(int(m.sum()), dtype=bool), (far.row[m], far.col[m])),
                             shape=(len(pts), len(cols_of))) for m in (d2 <= r * r for r in ranges)]
     vis = sp.vstack(blocks, format="csr")
