@@ -11,6 +11,10 @@ $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found; install Python 3.11 or run make PYTHON=python3"; exit 1; }
 	@[ -x $(VENV)/bin/python ] || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/pip install -q --upgrade pip
+	@# open3d and open3d-cpu are one module under two names: a venv made before pyproject asked for
+	@# open3d-cpu drops the open3d dist first, so the two never write over each other
+	@if grep -q "open3d-cpu" pyproject.toml && $(VENV)/bin/python -c "import sys, platform, importlib.metadata as m; m.version('open3d'); sys.exit(not (sys.platform == 'linux' and platform.machine() == 'x86_64'))" 2>/dev/null; then \
+	  echo "replacing open3d with open3d-cpu in $(VENV)"; $(VENV)/bin/pip uninstall -y -q open3d; fi
 	$(VENV)/bin/pip install -q -e '.[test]'
 	@touch $(STAMP)
 
