@@ -350,6 +350,38 @@ def test_repeated_runs_give_the_same_models():
         assert r1[0]["milp_status"] in ("optimal", "node limit") and r1[0]["milp_nodes"] <= max(params.milp_node_limit, 1)
 
 
+def _roof_and_wall(rng, n=3000):
+    """A flat roof at z = 6 (20 x 10 m), a wall x = 0 below it and 10 % scatter -> points (N, 3), normals (N, 3)."""
+    roof = np.c_[rng.uniform(0, 20, n), rng.uniform(0, 10, n), 6 + rng.normal(0, 0.03, n)]
+    wall = np.c_[rng.normal(0, 0.03, n // 2), rng.uniform(0, 10, n // 2), rng.uniform(0, 6, n // 2)]
+    scatter = rng.uniform((0, 0, 0), (20, 10, 6), (n // 3, 3))
+    normals = np.vstack([np.tile((0, 0, 1.0), (n, 1)), np.tile((1.0, 0, 0), (n // 2, 1)),
+                         rng.normal(size=(n // 3, 3))])
+    return np.vstack([roof, wall, scatter]), normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def test_ransac_finds_the_roof_and_the_wall_and_one_seed_gives_one_answer():
+    """Iterated RANSAC finds the roof (most inliers) first, then the wall; the same seed gives the same
+    planes bit for bit whatever ran before (open3d's threaded segment_plane did not), another seed the
+    same planes to within the noise; collinear points give no plane."""
+    rng = np.random.default_rng(3)
+    pts, nrm = _roof_and_wall(rng)
+    params = TargetParams()
+    first = detect_planes(pts, nrm, params, seed=5)
+    assert len(first) >= 2
+    assert abs(first.normal[0, 2]) > 0.999 and abs(abs(first.offset[0]) - 6.0) < 0.05
+    assert abs(first.normal[1, 0]) > 0.999 and abs(first.offset[1]) < 0.05
+    assert len(first.support[0]) >= 0.95 * 3000 and len(first.support[1]) >= 0.95 * 1500
+    detect_planes(*_roof_and_wall(np.random.default_rng(4)), params, seed=5)
+    again = detect_planes(pts, nrm, params, seed=5)
+    assert np.array_equal(first.normal, again.normal) and np.array_equal(first.offset, again.offset)
+    assert all(np.array_equal(a, b) for a, b in zip(first.support, again.support))
+    other = detect_planes(pts, nrm, params, seed=6)
+    assert np.allclose(np.abs(other.normal[:2]), np.abs(first.normal[:2]), atol=1e-3)
+    line = np.c_[np.linspace(0, 10, 200), np.zeros(200), np.zeros(200)]
+    assert len(detect_planes(line, np.tile((0, 0, 1.0), (200, 1)), params)) == 0
+
+
 def test_milp_outcome_names():
     assert milp_outcome(0, "Optimization terminated successfully.") == "optimal"
     assert milp_outcome(1, "Time limit reached. (HiGHS Status 13: ...)") == "time limit"

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
+import numba
 import numpy as np
-import open3d as o3d
 import shapely
 
 from semplan_ops.core.params import TargetParams
@@ -17,6 +19,8 @@ from semplan_ops.targets.outlines import alpha_triangles
 
 # RANSAC hypotheses per round: with >= 10 % inliers the best plane is found with near certainty.
 _RANSAC_ITERATIONS = 1000
+# A round stops early once this is the probability of having drawn an all-inlier triple of the best plane.
+_RANSAC_CONFIDENCE = 0.99999999
 
 
 @dataclass
@@ -38,25 +42,78 @@ def _pca_plane(pts):
     return n, -float(n @ c)
 
 
+@numba.njit(cache=True)
+def _ransac_plane(points, picks, threshold, confidence):
+    """The plane of the most inliers (|n . p + d| <= threshold, m; ties: the smaller inlier RMSE) among
+    the planes through the point triples `picks` (K, 3) of uniform [0, 1) draws (scaled to indices into
+    points (N, 3)), tried in order, stopping once a triple of the best plane's inliers has been drawn
+    with probability `confidence` -> (n (3,) unit, d, inlier count). Sequential, so a seed gives one
+    answer. Degenerate triples (repeated or collinear points) count as tried."""
+    n_pts = len(points)
+    best_n = np.zeros(3)
+    best_d = 0.0
+    best_count = -1
+    best_sse = math.inf
+    limit = len(picks)
+    it = 0
+    while it < limit:
+        i = min(int(picks[it, 0] * n_pts), n_pts - 1)
+        j = min(int(picks[it, 1] * n_pts), n_pts - 1)
+        k = min(int(picks[it, 2] * n_pts), n_pts - 1)
+        it += 1
+        if i == j or j == k or i == k:
+            continue
+        ax, ay, az = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1], points[j, 2] - points[i, 2]
+        bx, by, bz = points[k, 0] - points[i, 0], points[k, 1] - points[i, 1], points[k, 2] - points[i, 2]
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if length < 1e-12:
+            continue
+        nx, ny, nz = nx / length, ny / length, nz / length
+        d = -(nx * points[i, 0] + ny * points[i, 1] + nz * points[i, 2])
+        count = 0
+        sse = 0.0
+        for m in range(n_pts):
+            r = abs(nx * points[m, 0] + ny * points[m, 1] + nz * points[m, 2] + d)
+            if r <= threshold:
+                count += 1
+                sse += r * r
+        if count > best_count or (count == best_count and sse < best_sse):
+            best_n[0], best_n[1], best_n[2] = nx, ny, nz
+            best_d, best_count, best_sse = d, count, sse
+            w = count / n_pts
+            p_all = w * w * w
+            if p_all >= 1.0:
+                limit = it
+            elif p_all > 0.0:
+                limit = min(limit, int(math.ceil(math.log(1.0 - confidence) / math.log(1.0 - p_all))))
+    return best_n, best_d, best_count
+
+
 def detect_planes(points: np.ndarray, normals: np.ndarray, params: TargetParams = TargetParams(),
                   seed: int = 0) -> Planes:
-    """Iterated RANSAC (open3d `segment_plane`) on points (N, 3) with normals (N, 3).
+    """Iterated RANSAC on points (N, 3) with normals (N, 3); one seed gives one answer.
 
-    Each round takes the best plane of the remaining points (inliers within `ransac_distance_m` whose
-    normal is within `ransac_normal_deg` of the plane's), refits it by PCA and removes them; it stops
-    when fewer than `ransac_min_points` remain or three rounds in a row find no acceptable plane.
+    Each round takes the best plane of the remaining points (`_ransac_plane`: most inliers within
+    `ransac_distance_m`, at most _RANSAC_ITERATIONS hypotheses), keeps its inliers whose normal is within
+    `ransac_normal_deg` of the plane's, refits it by PCA and removes them; it stops when fewer than
+    `ransac_min_points` remain or three rounds in a row find no acceptable plane. (open3d's
+    segment_plane, which this replaces, draws its hypotheses on several threads and gave different
+    planes for the same seed from one run to the next.)
     """
-    o3d.utility.random.seed(seed)
+    rng = np.random.default_rng(seed)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     cos_n = np.cos(np.radians(params.ransac_normal_deg))
     remaining = np.arange(len(points))
     out_n, out_d, out_s = [], [], []
     misses = 0
     while len(remaining) >= params.ransac_min_points and misses < 3:
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[remaining]))
-        model, inl = pc.segment_plane(params.ransac_distance_m, 3, _RANSAC_ITERATIONS)
-        inl = np.asarray(inl, dtype=np.int64)
-        n = np.asarray(model[:3], dtype=np.float64)
-        n /= np.linalg.norm(n)
+        pts = points[remaining]
+        n, d, count = _ransac_plane(pts, rng.random((_RANSAC_ITERATIONS, 3)), float(params.ransac_distance_m),
+                                    _RANSAC_CONFIDENCE)
+        if count < 0:
+            break  # no triple spans a plane: the remaining points are (nearly) collinear
+        inl = np.flatnonzero(np.abs(pts @ n + d) <= params.ransac_distance_m)
         good = inl[np.abs(normals[remaining[inl]] @ n) >= cos_n]
         if len(good) < params.ransac_min_points:
             # a plane across several surfaces (normals disagree): drop its agreeing few, or all if none
