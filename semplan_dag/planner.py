@@ -262,8 +262,11 @@ def lane_schedule(graph, batch: Sequence[dg.AssetKey]) -> list[tuple[str, list |
     the rest here, each in its own order. -> actions for this process, in order: ("run", keys) materializes
     keys here; ("send", keys) hands the lane its next request; ("wait", n) waits until the lane has done its
     first n requests. A request is sent as soon as what it needs from this process is stored (a run here
-    ends early for it), and this process waits only before an asset that needs the lane's result. With
-    nothing to run beside anything else -> [("run", batch)]."""
+    ends early for it), and this process waits only before an asset that needs the lane's result. Of the
+    lane assets that can be sent together, those this process needs soonest go first, each urgency its own
+    request (a lane asset is as urgent as the most urgent of its lane descendants, so it never goes after
+    them), so this process waits for what it needs, not for the references sent with it. With nothing to
+    run beside anything else -> [("run", batch)]."""
     batch = list(batch)
     side = [k for k in batch if graph.get(k).tags.get(LANE_TAG)]
     main = [k for k in batch if not graph.get(k).tags.get(LANE_TAG)]
@@ -272,23 +275,35 @@ def lane_schedule(graph, batch: Sequence[dg.AssetKey]) -> list[tuple[str, list |
     members = set(batch)
     parents = {k: graph.get(k).parent_keys & members for k in batch}
     on_side = set(side)
+    # urgency of a lane asset: the position in `main` of the first asset here that needs it or a lane descendant
+    urgency = {k: len(main) for k in side}
+    for i, key in enumerate(main):
+        for p in parents[key] & on_side:
+            urgency[p] = min(urgency[p], i)
+    for key in reversed(side):
+        for p in parents[key] & on_side:
+            urgency[p] = min(urgency[p], urgency[key])
     done: set = set()
     requests: list[list] = []
     waited = 0
     actions: list = []
-    i = j = 0
+    pending = list(side)
+    i = 0
 
     def sendable(key, stored) -> bool:
         return all(p in stored or p in on_side for p in parents[key])
 
-    while i < len(main) or j < len(side):
-        request = []
-        while j < len(side) and sendable(side[j], done):
-            request.append(side[j])
-            j += 1
-        if request:
+    while i < len(main) or pending:
+        ready = [k for k in pending if sendable(k, done)]
+        # only a prefix of the pending lane assets in batch order can go: one that waits for an asset here
+        # holds back its lane descendants
+        ready = ready[:next((n for n, k in enumerate(pending) if k not in ready), len(pending))]
+        ready.sort(key=lambda k: urgency[k])  # stable: batch order within one urgency
+        for u in sorted({urgency[k] for k in ready}):
+            request = [k for k in ready if urgency[k] == u]
             requests.append(request)
             actions.append(("send", request))
+        pending = pending[len(ready):]
         sent = {k for r in requests for k in r}
         received = {k for r in requests[:waited] for k in r}
         run: list = []
@@ -304,12 +319,12 @@ def lane_schedule(graph, batch: Sequence[dg.AssetKey]) -> list[tuple[str, list |
                 continue
             run.append(key)
             i += 1
-            if j < len(side) and sendable(side[j], done | set(run)):
+            if pending and sendable(pending[0], done | set(run)):
                 break  # the lane can start its next request once this run is stored
         if run:
             actions.append(("run", run))
             done |= set(run)
-        elif not request:
+        elif not ready:
             raise RuntimeError(f"no lane schedule for {[k.to_user_string() for k in batch]}: not in topological order")
     if waited < len(requests):
         actions.append(("wait", len(requests)))

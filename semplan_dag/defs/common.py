@@ -26,9 +26,9 @@ site_partitions = dg.DynamicPartitionsDefinition(name="site")
 IO_MANAGER_KEY = "semplan_io"
 
 #: Asset tag of the assets `semplan plan` may run in a second process beside the rest of their wave
-#: (`planner.lane_schedule`): the safety shell (beside the segmentation), the report's references (the
-#: baselines, the report scene: they need only the mesh, its labels and the shell) and the plan's coverage
-#: (beside the route); nothing of the plan needs them until well after they can start.
+#: (`planner.lane_schedule`): the safety shell (beside the segmentation), the terrain polygons (beside the
+#: building models), the report's references (the baselines, the report scene: they need only the mesh, its
+#: labels and the shell) and the plan's coverage (beside the route).
 LANE_TAG = "semplan/lane"
 SIDE_LANE = {LANE_TAG: "side"}
 

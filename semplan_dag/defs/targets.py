@@ -7,7 +7,7 @@ import pandas as pd
 
 from semplan_dag.artifacts import ArrayBundle
 from semplan_dag.convert import bundle_to_mesh
-from semplan_dag.defs.common import site_asset, table_preview, versioned
+from semplan_dag.defs.common import SIDE_LANE, site_asset, table_preview, versioned
 from semplan_dag.sites import SiteStore
 
 
@@ -38,7 +38,7 @@ def building_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy
     )
 
 
-@site_asset(group="targets", params=("targets",), ops=("targets.outlines",),
+@site_asset(group="targets", params=("targets",), ops=("targets.outlines",), tags=SIDE_LANE,
             description="Non-building plane segments as simplified polygons (alpha shape + Douglas-Peucker).")
 def terrain_polygons(context: dg.AssetExecutionContext, sites: SiteStore, proxy_mesh: ArrayBundle,
                      plane_segments: ArrayBundle, segmented_mesh: ArrayBundle) -> dg.Output[pd.DataFrame]:

@@ -92,7 +92,8 @@ def test_the_side_lane_runs_beside_the_plan_and_nothing_runs_before_what_it_need
     side = [name(k) for a, keys in actions if a == "send" for k in keys]
     here = [name(k) for a, keys in actions if a == "run" for k in keys]
     assert set(side) == {f"baseline_{kind}{part}" for kind in ("geometric", "oblique")
-                         for part in ("", "_coverage", "_route")} | {"report_scene", "dsm_shell", "plan_coverage"}
+                         for part in ("", "_coverage", "_route")} | {"report_scene", "dsm_shell", "plan_coverage",
+                                                                     "terrain_polygons"}
     assert sorted(side + here) == sorted(name(k) for k in batch) and len(set(side + here)) == len(batch)
     # replay the schedule: an asset starts only once each of its batch parents is stored, here or by the
     # lane (the lane's result waited for), and the lane's requests only once theirs are
@@ -116,6 +117,15 @@ def test_the_side_lane_runs_beside_the_plan_and_nothing_runs_before_what_it_need
     coverage_sent = next(n for n, (a, keys) in enumerate(order) if a == "send" and "plan_coverage" in keys)
     route_run = next(n for n, (a, keys) in enumerate(order) if a == "run" and "aco_route" in keys)
     assert coverage_sent < route_run
+    # the terrain polygons go to the lane alone, ahead of the references sent with them, and the building
+    # models run here meanwhile: the plan waits for the terrain only, not for the baselines
+    requests = [keys for a, keys in order if a == "send"]
+    terrain = next(n for n, keys in enumerate(requests) if "terrain_polygons" in keys)
+    assert requests[terrain] == ["terrain_polygons"] and any("baseline_geometric" in r for r in requests[terrain + 1:])
+    models_run = next(n for n, (a, keys) in enumerate(order) if a == "run" and "building_polygons" in keys)
+    targets_run = next(n for n, (a, keys) in enumerate(order) if a == "run" and "photo_targets" in keys)
+    assert order.index(("send", requests[terrain])) < models_run < targets_run
+    assert [keys for a, keys in order[models_run:targets_run] if a == "wait"] == [terrain + 1]
 
     only_plan = [dg.AssetKey("aco_route"), dg.AssetKey("flight_mission")]
     assert lane_schedule(graph, only_plan) == [("run", only_plan)]
