@@ -57,6 +57,9 @@ def _commit_sqlite_without_fsync() -> None:
         event.listen(Engine, "connect", _sqlite_without_fsync)
 
 
+#: Alembic's own ScriptDirectory.from_config (set once it is replaced), and the directories it built, by
+#: (class, script location, version locations).
+_BUILD_SCRIPT_DIRECTORY: list = []
 _SCRIPT_DIRECTORIES: dict = {}
 
 
@@ -71,14 +74,14 @@ def load_migration_scripts_once() -> None:
 
     built = ScriptDirectory.__dict__["from_config"].__func__
     if built is not _cached_script_directory:
-        _SCRIPT_DIRECTORIES["build"] = built
+        _BUILD_SCRIPT_DIRECTORY[:] = [built]
         ScriptDirectory.from_config = classmethod(_cached_script_directory)
 
 
 def _cached_script_directory(cls, config):
     key = (cls, config.get_main_option("script_location"), config.get_main_option("version_locations"))
     if key not in _SCRIPT_DIRECTORIES:
-        _SCRIPT_DIRECTORIES[key] = _SCRIPT_DIRECTORIES["build"](cls, config)
+        _SCRIPT_DIRECTORIES[key] = _BUILD_SCRIPT_DIRECTORY[0](cls, config)
     return _SCRIPT_DIRECTORIES[key]
 
 

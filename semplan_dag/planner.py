@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import itertools
 import json
 import os
 import socket
@@ -294,10 +295,9 @@ def lane_schedule(graph, batch: Sequence[dg.AssetKey]) -> list[tuple[str, list |
         return all(p in stored or p in on_side for p in parents[key])
 
     while i < len(main) or pending:
-        ready = [k for k in pending if sendable(k, done)]
         # only a prefix of the pending lane assets in batch order can go: one that waits for an asset here
         # holds back its lane descendants
-        ready = ready[:next((n for n, k in enumerate(pending) if k not in ready), len(pending))]
+        ready = list(itertools.takewhile(lambda k: sendable(k, done), pending))
         ready.sort(key=lambda k: urgency[k])  # stable: batch order within one urgency
         for u in sorted({urgency[k] for k in ready}):
             request = [k for k in ready if urgency[k] == u]

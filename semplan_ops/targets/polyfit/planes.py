@@ -6,9 +6,8 @@ Planes are stored as n . p + d = 0 with unit n; coordinates LOCAL metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -124,7 +123,7 @@ def detect_planes(points: np.ndarray, normals: np.ndarray, params: TargetParams 
         idx = remaining[good]
         n, d = _pca_plane(points[idx])
         # re-collect inliers of the refitted plane among the remaining points (RANSAC's model is noisy)
-        dist = np.abs(points[remaining] @ n + d)
+        dist = np.abs(pts @ n + d)
         take = (dist <= params.ransac_distance_m) & (np.abs(normals[remaining] @ n) >= cos_n)
         idx = remaining[take] if take.sum() >= len(good) else idx
         out_n.append(n)
