@@ -551,27 +551,29 @@ def _scan(dil: _DilatedShell, p, q):
                           dil.grid, dil.inner, dil.origin_xy[0], dil.origin_xy[1], dil.cell, dil.step)
 
 
-def _blocked(collider, dil: _DilatedShell, p, q, clearance: float) -> np.ndarray:
-    """(m,) bool: segment p->q comes closer than clearance to the shell (`collider.segments_blocked`).
+def _blocked(collider, dil: _DilatedShell, p, q, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(m,) bool: segment p->q comes closer than clearance to the shell (`collider.segments_blocked`),
+    and (m,) the highest outer-dilated grid top under each segment (m; -inf off the grid), which the
+    legs' detours over the shell are set by (`_over_shell`).
 
     Two sure cases are settled on the grid first: free when every sample is clearance + step/2 above the
     outer dilation; blocked when a sample is less than clearance above the inner one (the collider's
     grown top of the sample's cell). The collider decides the rest, in chunks.
     """
-    gap, _, own = _scan(dil, p, q)
+    gap, top, own = _scan(dil, p, q)
     blocked = own < clearance
     unsure = np.flatnonzero(~(gap > clearance + 0.5 * dil.step) & ~blocked)
     for s in range(0, len(unsure), _CHUNK):
         idx = unsure[s:s + _CHUNK]
         blocked[idx] = np.asarray(collider.segments_blocked(p[idx], q[idx], clearance), dtype=bool)
-    return blocked
+    return blocked, top
 
 
-def _over_shell(dil: _DilatedShell, p, q, clearance: float):
+def _over_shell(dil: _DilatedShell, p, q, top, clearance: float):
     """Over-the-shell detours of the legs p->q (m, 3): climb at p to the safe altitude H over the leg's
-    footprint, fly level, descend at q. Returns H (m,) and the two corner points (m, 3) each; a corner
-    at or below its end point's height is the end point itself (no vertical leg there)."""
-    _, top, _ = _scan(dil, p, q)
+    footprint (top (m,): the highest outer-dilated grid top under it, from `_blocked`), fly level,
+    descend at q. Returns the two corner points (m, 3) each; a corner at or below its end point's height
+    is the end point itself (no vertical leg there)."""
     h = np.where(np.isfinite(top), top, -np.inf) + clearance + 0.5 * dil.step + _DETOUR_MARGIN_M
     c1 = p.copy()
     c2 = q.copy()
@@ -650,8 +652,9 @@ def _legs_with_detours(model: EnergyModel, collider, dil, p, q, clearance, speed
     """
     e_pq = model.leg_energy(p, q, speed)
     e_qp = model.leg_energy(q, p, speed)
-    blocked = np.flatnonzero(_blocked(collider, dil, p, q, clearance))
-    c1, c2 = _over_shell(dil, p[blocked], q[blocked], clearance)
+    hit, top = _blocked(collider, dil, p, q, clearance)
+    blocked = np.flatnonzero(hit)
+    c1, c2 = _over_shell(dil, p[blocked], q[blocked], top[blocked], clearance)
     pb, qb = p[blocked], q[blocked]
     sb = None if speed is None else np.broadcast_to(np.asarray(speed, dtype=np.float64), (len(p),))[blocked]
     e_pq[blocked] = model.leg_energy(pb, c1, sb) + model.leg_energy(c1, c2, sb) + model.leg_energy(c2, qb, sb)

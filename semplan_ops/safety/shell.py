@@ -16,9 +16,11 @@ upwards, until free, or dropped past the rotation limit.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import fcl
+import numba
 import numpy as np
 import pandas as pd
 from scipy import ndimage
@@ -399,42 +401,54 @@ class ShellCollider:
         return out
 
 
-def _segments_vs_grid(a, b, grid, origin, d, base_z) -> np.ndarray:
-    """Exact segment-vs-height-grid test for a chunk of segments (see `ShellCollider.segments_blocked`)."""
-    N = len(a)
-    ua = (a[:, :2] - origin) / d
-    ub = (b[:, :2] - origin) / d
-    fa = np.floor(ua).astype(np.int64)
-    fb = np.floor(ub).astype(np.int64)
-    counts = np.abs(fb - fa)
-    ts = [np.zeros(N), np.ones(N)]
-    ids = [np.arange(N), np.arange(N)]
-    for axis in (0, 1):
-        c = counts[:, axis]
-        seg = np.repeat(np.arange(N), c)
-        rank = np.arange(seg.size) - np.repeat(np.cumsum(c) - c, c)
-        forward = ub[seg, axis] > ua[seg, axis]
-        line = np.where(forward, fa[seg, axis] + 1 + rank, fa[seg, axis] - rank)
-        ts.append((line - ua[seg, axis]) / (ub[seg, axis] - ua[seg, axis]))
-        ids.append(seg)
-    t = np.concatenate(ts)
-    seg = np.concatenate(ids)
-    order = np.lexsort((t, seg))
-    t, seg = t[order], seg[order]
-    same = seg[1:] == seg[:-1]
-    t0, t1, s = t[:-1][same], t[1:][same], seg[:-1][same]
+@numba.njit(cache=True)
+def _piece_blocked(ax, ay, az, bx, by, bz, t0, t1, grid, ox, oy, d, base_z) -> bool:
+    """Is the piece t0..t1 of segment a -> b (inside one grid cell) below the top of its cell or base_z?"""
     tm = (t0 + t1) / 2
-    mid = a[s, :2] + tm[:, None] * (b[s, :2] - a[s, :2])
-    ij = np.floor((mid - origin) / d).astype(np.int64)
-    m, n = grid.shape
-    in_grid = (ij[:, 0] >= 0) & (ij[:, 0] < m) & (ij[:, 1] >= 0) & (ij[:, 1] < n)
-    top = np.full(len(s), -np.inf)
-    top[in_grid] = grid[ij[in_grid, 0], ij[in_grid, 1]]
-    za = a[s, 2] + t0 * (b[s, 2] - a[s, 2])
-    zb = a[s, 2] + t1 * (b[s, 2] - a[s, 2])
-    zmin = np.minimum(za, zb)
-    blocked = (zmin < top) | (zmin < base_z)
-    return np.bincount(s[blocked], minlength=N) > 0
+    i = math.floor((ax + tm * (bx - ax) - ox) / d)
+    j = math.floor((ay + tm * (by - ay) - oy) / d)
+    zmin = min(az + t0 * (bz - az), az + t1 * (bz - az))
+    if zmin < base_z:
+        return True
+    return 0 <= i < grid.shape[0] and 0 <= j < grid.shape[1] and zmin < grid[i, j]
+
+
+@numba.njit(cache=True)
+def _line_t(k, f, u0, u1):
+    """Parameter t of the k-th grid line a segment from u0 to u1 (grid units, f = floor(u0)) crosses."""
+    line = f + 1 + k if u1 > u0 else f - k
+    return (line - u0) / (u1 - u0)
+
+
+@numba.njit(cache=True)
+def _segments_vs_grid(a, b, grid, origin, d, base_z) -> np.ndarray:
+    """Exact segment-vs-height-grid test (see `ShellCollider.segments_blocked`): each segment is walked
+    cell by cell, split at the grid lines it crosses in x and in y (two increasing sequences of t merged),
+    and stops at its first blocked piece."""
+    out = np.zeros(a.shape[0], dtype=np.bool_)
+    ox, oy = origin[0], origin[1]
+    for s in range(a.shape[0]):
+        ax, ay, az, bx, by, bz = a[s, 0], a[s, 1], a[s, 2], b[s, 0], b[s, 1], b[s, 2]
+        ux0, uy0, ux1, uy1 = (ax - ox) / d, (ay - oy) / d, (bx - ox) / d, (by - oy) / d
+        fx, fy = math.floor(ux0), math.floor(uy0)
+        nx, ny = abs(math.floor(ux1) - fx), abs(math.floor(uy1) - fy)
+        kx = ky = 0
+        prev = 0.0
+        last = False
+        while not last:
+            if kx < nx and (ky >= ny or _line_t(kx, fx, ux0, ux1) <= _line_t(ky, fy, uy0, uy1)):
+                t = _line_t(kx, fx, ux0, ux1)
+                kx += 1
+            elif ky < ny:
+                t = _line_t(ky, fy, uy0, uy1)
+                ky += 1
+            else:
+                t, last = 1.0, True
+            if _piece_blocked(ax, ay, az, bx, by, bz, prev, t, grid, ox, oy, d, base_z):
+                out[s] = True
+                break
+            prev = t
+    return out
 
 
 #: Safety statuses and reasons written by `adjust_viewpoints`.

@@ -157,7 +157,7 @@ def test_grid_shortcuts_agree_with_the_collider():
     rng = np.random.default_rng(3)
     p = np.c_[rng.uniform(-5, 85, (4000, 2)), rng.uniform(0, 40, 4000)]
     q = np.c_[rng.uniform(-5, 85, (4000, 2)), rng.uniform(0, 40, 4000)]
-    fast = _blocked(collider, _dilated_shell(collider.shell, D_SAFE), p, q, D_SAFE)
+    fast, _ = _blocked(collider, _dilated_shell(collider.shell, D_SAFE), p, q, D_SAFE)
     exact = collider.segments_blocked(p, q, D_SAFE)
     assert 0.1 < exact.mean() < 0.9
     assert np.array_equal(fast, exact)

@@ -104,6 +104,27 @@ def test_segments_blocked_matches_dense_sampling(site):
     assert 0.1 < blocked.mean() < 0.9
 
 
+def test_segments_on_grid_lines_vertical_and_axis_parallel_match_dense_sampling(site):
+    _, shell, collider = site
+    rng = np.random.default_rng(5)
+    d, (ox, oy) = shell.cell_size, shell.origin_xy
+    # ends on grid lines and corners, vertical segments, segments along x and along y
+    a = rng.uniform([-5, -5, 0.5], [65, 65, 25], (600, 3))
+    b = rng.uniform([-5, -5, 0.5], [65, 65, 25], (600, 3))
+    a[:200, :2] = np.round((a[:200, :2] - (ox, oy)) / d) * d + (ox, oy)
+    b[:200, :2] = np.round((b[:200, :2] - (ox, oy)) / d) * d + (ox, oy)
+    b[200:300, :2] = a[200:300, :2]
+    b[300:400, 1] = a[300:400, 1]
+    b[400:500, 0] = a[400:500, 0]
+    blocked = collider.segments_blocked(a, b)
+    t = np.linspace(0, 1, 3001)
+    pts = (a[:, None] + t[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+    ref = collider.point_inside(pts).reshape(len(a), -1).any(axis=1)
+    for part in (slice(0, 200), slice(200, 300), slice(300, 400), slice(400, 500)):
+        assert 0.0 < blocked[part].mean() < 1.0
+    np.testing.assert_array_equal(blocked, ref)
+
+
 def test_segment_clearance_is_conservative(site):
     _, _, collider = site
     rng = np.random.default_rng(3)
