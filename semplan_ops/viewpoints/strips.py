@@ -57,6 +57,8 @@ _CEIL_EPS = 1e-9
 _H_EPS = 1e-9
 #: The pruning tests a removal on this many samples with the least H margin first, then on the rest.
 _PRUNE_FIRST_ROWS = 64
+#: The pruning sums each sample's H up to this x its cap, and exactly only where a removal test needs it.
+_PRUNE_BOUND_FACTOR = 2.0
 
 __all__ = ["VIEW_COLUMNS", "VIEWPOINT_OUTPUT_COLUMNS", "CAPTURE_STOP", "CAPTURE_DISTANCE", "strip_capture",
            "InputError", "strip_spacings", "surface_strips", "line_strip",
@@ -521,19 +523,31 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     vis.sort_indices()
     dmax = np.repeat(ranges, len(pts))
     pts, nrm = np.tile(pts, (len(ranges), 1)), np.tile(nrm, (len(ranges), 1))
-    h_all = reconstructability(pts, nrm, pos_a, vis, dmax)
+    # H is summed up to a bound above the cap (most samples of a dense plan reach it after a few of their
+    # views): a sample that reaches it is followed by that lower bound, a removal test that passes on it
+    # passes on the exact H, and one that fails sums the sample's H again, up to what the test needs.
+    bound = _PRUNE_BOUND_FACTOR * cap
+    h_all = reconstructability(pts, nrm, pos_a, vis, dmax, h_cap=bound)
     h0 = np.minimum(h_all, cap)
-    # Only the protected samples are followed, by their exact H: a removal lowers it by the pairs of
+    # Only the protected samples are followed, by their H: a removal lowers it by the pairs of
     # the removed views (`ViewGains.loss`), so a test costs the removed views' pairs, not a new H.
     rows_p = np.flatnonzero(h0 >= h_t)
     gains = ViewGains(pts[rows_p], nrm[rows_p], pos_a, vis[rows_p], dmax[rows_p])
     h_now = h_all[rows_p]
+    exact = h_now < bound
     h_floor = h0[rows_p] - _H_EPS
     by_col = gains.visible.tocsc()
     col_index = np.full(len(out), -1, dtype=np.int64)
     col_index[cols_of] = np.arange(len(cols_of))
     live = np.ones(len(cols_of), dtype=bool)
     removed = np.zeros(len(cols_of), dtype=bool)
+
+    def resum(rows: np.ndarray, need: float) -> None:
+        # H of the live views, summed up to need + bound: the test's need and a margin for later ones
+        top = need + bound
+        h_now[rows] = reconstructability(gains.samples[rows], gains.normals[rows], pos_a[live],
+                                         gains.visible[rows][:, live], gains.d_max[rows], h_cap=top)
+        exact[rows] = h_now[rows] < top
 
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
@@ -544,8 +558,14 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
         h = np.empty(len(rows))
         removed[c] = True
         for lo, hi in ((0, min(_PRUNE_FIRST_ROWS, len(rows))), (min(_PRUNE_FIRST_ROWS, len(rows)), len(rows))):
-            h[lo:hi] = h_now[rows[lo:hi]] - gains.loss(removed, rows[lo:hi], live)
-            if (h[lo:hi] < h_floor[rows[lo:hi]]).any():
+            part = rows[lo:hi]
+            loss = gains.loss(removed, part, live)
+            h[lo:hi] = h_now[part] - loss
+            redo = (h[lo:hi] < h_floor[part]) & ~exact[part]
+            if redo.any():
+                resum(part[redo], float(np.max(h_floor[part[redo]] + loss[redo])))
+                h[lo:hi][redo] = h_now[part[redo]] - loss[redo]
+            if (h[lo:hi] < h_floor[part]).any():
                 removed[c] = False
                 return False
         removed[c] = False

@@ -369,9 +369,15 @@ def prune_reference(views, samples, normals, raycaster, params, camera):
 
 
 @pytest.mark.parametrize("jitter", [0.0, 1.5])
-def test_prune_equals_the_straightforward_greedy(jitter):
+@pytest.mark.parametrize("bound_factor", [1.0, 2.0])
+def test_prune_equals_the_straightforward_greedy(jitter, bound_factor, monkeypatch):
     # overlapping strips (the box's strips flown twice, the twin moved by a random offset) and ground
-    # views that see the walls at the ground's range: whole strips and strip ends go, others stay
+    # views that see the walls at the ground's range: whole strips and strip ends go, others stay.
+    # The pruning follows most samples by a lower bound of H (bound_factor x the cap; at 1.0 nearly every
+    # protected sample): its choices are still those of the exact greedy.
+    import semplan_ops.viewpoints.strips as strips_module
+
+    monkeypatch.setattr(strips_module, "_PRUNE_BOUND_FACTOR", bound_factor)
     targets, rc = box_site()
     params = ViewpointParams()
     single = class_viewpoints(targets, "building", params, CAM)
