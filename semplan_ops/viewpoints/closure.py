@@ -36,7 +36,6 @@ All coordinates LOCAL metres.
 
 from __future__ import annotations
 
-import heapq
 import math
 import time
 
@@ -58,7 +57,7 @@ from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
 from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _gain_rows, pair_sum,
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _pair_c, pair_sum,
                                                        reconstructability, visibility)
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 
@@ -450,108 +449,144 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
 
 
 @numba.njit(cache=True)
-def _candidate_gains(cands, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
-                     positions, dmax, h_t):
-    """Deficit decrease sum_s A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`, of each candidate view in
-    `cands` over the open hole samples it sees (CSC column), dH = `reconstructability.pair_sum` (its pair
-    contributions with the selected views that see the sample, CSR row)."""
-    out = np.zeros(len(cands))
-    for k in range(len(cands)):
-        u = cands[k]
+def _csr_to_csc(row_ptr, row_idx, col_ptr, col_idx):
+    """Position in the CSC arrays of each CSR entry of one sparse matrix (both with sorted indices)."""
+    out = np.empty(len(row_idx), dtype=np.int64)
+    cursor = row_ptr[:-1].copy()
+    for u in range(len(col_ptr) - 1):
+        for e in range(col_ptr[u], col_ptr[u + 1]):
+            r = col_idx[e]
+            out[cursor[r]] = e
+            cursor[r] += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _deficit_drop(area, h, dh, h_t):
+    """A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`: a sample's deficit decrease when H grows by dH."""
+    return area * (h_deficit(h, h_t) - h_deficit(h + dh, h_t)) if dh > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
+                   positions, dmax, h_t):
+    """Per CSC entry (sample r, candidate u >= n0) of the open samples: ps = `reconstructability.pair_sum`
+    (H added to r by u with the selected views) and term = its deficit decrease; per candidate its gain
+    (the sum of its terms). -> ps (nnz,), term (nnz,), gain (n_all - n0,)."""
+    ps = np.zeros(len(col_idx))
+    term = np.zeros(len(col_idx))
+    gain = np.zeros(len(col_ptr) - 1 - n0)
+    for u in range(n0, len(col_ptr) - 1):
         g = 0.0
         for e in range(col_ptr[u], col_ptr[u + 1]):
             r = col_idx[e]
-            if hh[r] >= h_t or not open_row[r]:
+            if not open_row[r]:
                 continue
-            acc = pair_sum(r, u, row_ptr, row_idx, selected, samples, normals, positions, dmax, K1, ALPHA1, K3, ALPHA3)
-            if acc > 0.0:
-                g += area[r] * (h_deficit(hh[r], h_t) - h_deficit(hh[r] + acc, h_t))
-        out[k] = g
-    return out
+            ps[e] = pair_sum(r, u, row_ptr, row_idx, selected, samples, normals, positions, dmax, K1, ALPHA1, K3,
+                             ALPHA3)
+            term[e] = _deficit_drop(area[r], hh[r], ps[e], h_t)
+            g += term[e]
+        gain[u - n0] = g
+    return ps, term, gain
+
+
+@numba.njit(cache=True)
+def _take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples, normals,
+               positions, dmax):
+    """Candidate v joins the selected views: H of each open sample it sees grows by its ps, and each other
+    unselected candidate u seeing that sample adds c(s, u, v) to its ps there. -> the samples (k,) whose H
+    changed (their terms are stale until `_refresh_terms`)."""
+    selected[v] = True
+    rows = np.empty(col_ptr[v + 1] - col_ptr[v], dtype=np.int64)
+    k = 0
+    for e in range(col_ptr[v], col_ptr[v + 1]):
+        r = col_idx[e]
+        if not open_row[r]:
+            continue
+        hh[r] += ps[e]
+        rows[k] = r
+        k += 1
+        for i in range(row_ptr[r], row_ptr[r + 1]):
+            u = row_idx[i]
+            if u >= n0 and not selected[u]:
+                ps[to_csc[i]] += _pair_c(samples[r, 0], samples[r, 1], samples[r, 2], normals[r, 0], normals[r, 1],
+                                         normals[r, 2], positions[u], positions[v], dmax[r], K1, ALPHA1, K3, ALPHA3)
+    return rows[:k]
+
+
+@numba.njit(cache=True)
+def _refresh_terms(rows, n0, row_ptr, row_idx, to_csc, selected, hh, open_row, area, ps, term, gain, h_t):
+    """Recompute the terms (and the candidates' gains) of the unselected candidates at samples `rows` from
+    their current H, ps and open state (a closed sample's terms are 0)."""
+    for r in rows:
+        for i in range(row_ptr[r], row_ptr[r + 1]):
+            u = row_idx[i]
+            if u < n0 or selected[u]:
+                continue
+            e = to_csc[i]
+            new = _deficit_drop(area[r], hh[r], ps[e], h_t) if open_row[r] else 0.0
+            gain[u - n0] += new - term[e]
+            term[e] = new
 
 
 def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_ok, need_ok, cost, h_t: float,
             min_gain: float, accept) -> tuple[np.ndarray, np.ndarray]:
-    """Lazy greedy choice of candidate views (columns n0.. of vis (S, n0 + C) CSR) by deficit decrease per
-    cost (C,), until every group g has n_ok[g] >= need_ok[g] samples with H >= h_t (n_ok is updated in
-    place) or no candidate decreases the deficit by min_gain. A popped entry is re-evaluated (gains shrink
-    as holes close and groups meet their targets); candidates sharing samples with a chosen view are
-    re-evaluated at once (their pair gains with it grow). When no candidate gains, the one seeing the most
-    open deficit that another candidate also sees is taken as a seed. A candidate about to be chosen is
-    dropped for good when accept(index in [0, C)) is False. Returns (chosen candidate indices (k,) in
+    """Greedy choice of candidate views (columns n0.. of vis (S, n0 + C) CSR, sorted indices) by deficit
+    decrease per cost (C,), until every group g has n_ok[g] >= need_ok[g] samples with H >= h_t (n_ok is
+    updated in place) or no candidate decreases the deficit by min_gain. Each candidate's gain is kept
+    exact as views are chosen: a chosen view adds its pair contribution to the other candidates at the
+    samples they share (H is a sum over view pairs, so gains grow as well as shrink), and the samples that
+    reach h_t or whose group meets its target stop counting. When no candidate gains, the one seeing the
+    most open deficit that another candidate also sees is taken as a seed. A candidate about to be chosen
+    is dropped for good when accept(index in [0, C)) is False. Returns (chosen candidate indices (k,) in
     [0, C), final H of the samples (S,))."""
     csc = vis.tocsc()
     col_ptr, col_idx = csc.indptr.astype(np.int64), csc.indices.astype(np.int64)
     row_ptr, row_idx = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    to_csc = _csr_to_csc(row_ptr, row_idx, col_ptr, col_idx)
     n_all = vis.shape[1]
     selected = np.zeros(n_all, dtype=np.bool_)
     selected[:n0] = True
-    refused = np.zeros(n_all, dtype=bool)
+    refused = np.zeros(n_all - n0, dtype=bool)
     cand_vis = csc[:, n0:]
     n_cand = np.asarray(cand_vis.sum(axis=1)).ravel()
     need = n_ok < need_ok - 1e-9
-
-    def gains(cands):
-        return _candidate_gains(np.asarray(cands, dtype=np.int64), col_ptr, col_idx, row_ptr, row_idx, selected, hh,
-                                need[grp], area, samples, normals, positions, d_max, h_t)
-
-    # heap entries (-gain / cost, candidate, epoch of its gain); a candidate's gain is exact while no view was
-    # chosen since it was computed (`touched` candidates are recomputed at once), and a stale entry is skipped
-    epoch = 0                                        # views chosen so far
-    fresh_at = np.full(n_all, -1, dtype=np.int64)    # epoch of each candidate's newest entry
-    first = np.arange(n0, n_all)
-    fresh_at[first] = 0
-    heap = [(-g / cost[u - n0], int(u), 0) for u, g in zip(first, gains(first))]
-    heapq.heapify(heap)
+    open_row = (hh < h_t) & need[grp]
+    ps, term, gain = _initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples,
+                                    normals, positions, d_max, h_t)
+    by_group = np.argsort(grp, kind="stable")
+    group_start = np.searchsorted(grp[by_group], np.arange(len(need_ok) + 1))
     chosen = []
     while need.any():
-        v = -1
-        while heap:
-            neg, u, at = heapq.heappop(heap)
-            if selected[u] or refused[u] or at != fresh_at[u]:
-                continue
-            if at == epoch:
-                if -neg * cost[u - n0] >= min_gain:
-                    v = u
-                    break
-                continue
-            g = gains([u])[0]
-            if g < min_gain:
-                continue
-            score = g / cost[u - n0]
-            fresh_at[u] = epoch
-            if not heap or score >= -heap[0][0] - 1e-12:
-                v = u
-                break
-            heapq.heappush(heap, (-score, u, epoch))
-        if v < 0:
+        score = np.where(selected[n0:] | refused | (gain < min_gain), -np.inf, gain / cost)
+        c = int(np.argmax(score)) if len(score) else -1
+        if c < 0 or not np.isfinite(score[c]):
             # H is a sum over view pairs: a sample no selected view sees gains nothing from one view
-            weight = np.where((hh < h_t) & need[grp] & (n_cand >= 2), area * h_deficit(hh, h_t), 0.0)
+            weight = np.where(open_row & (n_cand >= 2), area * h_deficit(hh, h_t), 0.0)
             raw = cand_vis.T @ weight
-            seed = np.where((raw >= min_gain) & ~selected[n0:] & ~refused[n0:], raw / cost, -np.inf)
+            seed = np.where((raw >= min_gain) & ~selected[n0:] & ~refused, raw / cost, -np.inf)
             if not len(seed) or not np.isfinite(seed.max()):
                 break
-            v = n0 + int(np.argmax(seed))
-        if not accept(v - n0):
-            refused[v] = True
+            c = int(np.argmax(seed))
+        if not accept(c):
+            refused[c] = True
             continue
-        rows = col_idx[col_ptr[v]:col_ptr[v + 1]]
-        rows = rows[(hh[rows] < h_t) & need[grp[rows]]]
-        delta = _gain_rows(rows, v, row_ptr, row_idx, selected, samples, normals, positions, d_max,
-                           K1, ALPHA1, K3, ALPHA3)
-        selected[v] = True
-        chosen.append(v - n0)
-        was_ok = hh[rows] >= h_t
-        hh[rows] += delta
-        n_cand[rows] -= 1
-        np.add.at(n_ok, grp[rows[(hh[rows] >= h_t) & ~was_ok]], 1)
+        v = n0 + c
+        rows = _take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples,
+                          normals, positions, d_max)
+        chosen.append(c)
+        n_cand[col_idx[col_ptr[v]:col_ptr[v + 1]]] -= 1
+        reached = rows[hh[rows] >= h_t]
+        np.add.at(n_ok, grp[reached], 1)
+        was_needed = need
         need = n_ok < need_ok - 1e-9
-        touched = np.unique(vis[rows].indices).astype(np.int64)
-        touched = touched[(touched >= n0) & ~selected[touched] & ~refused[touched]]
-        epoch += 1
-        fresh_at[touched] = epoch
-        for u, g in zip(touched, gains(touched)):
-            heapq.heappush(heap, (-g / cost[u - n0], int(u), epoch))
+        open_row[reached] = False
+        # a group that met its target closes all its samples: their terms leave every candidate's gain
+        closed = [by_group[group_start[g]:group_start[g + 1]] for g in np.flatnonzero(was_needed & ~need)]
+        closed = np.concatenate(closed)[open_row[np.concatenate(closed)]] if closed else np.zeros(0, np.int64)
+        open_row[closed] = False
+        _refresh_terms(np.concatenate([rows, closed]).astype(np.int64), n0, row_ptr, row_idx, to_csc, selected, hh,
+                       open_row, area, ps, term, gain, h_t)
     return np.asarray(chosen, dtype=np.int64), hh
 
 

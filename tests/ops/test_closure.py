@@ -376,3 +376,78 @@ def test_prune_after_closure_drops_redundant_strips_and_keeps_the_mesh_coverage(
     assert len(out) < len(single) and out.attrs["pruned_views"] == len(views) - len(out)
     assert np.all(after[before])  # every sample at H >= H_T keeps it
     assert (out["strip_id"] == -1).sum() == 2  # views off strips are never pruned
+
+
+def _greedy_reference(vis, n0, pos, pts, nrm, d_max, area, grp, need_ok, cost, h_t, min_gain, refuse):
+    """The closure's greedy written straightforwardly: every round recomputes H of the selected views and
+    every candidate's deficit decrease from scratch."""
+    from semplan_ops.viewpoints.coverage import h_deficit
+    from semplan_ops.viewpoints.reconstructability import reconstructability_gain
+
+    selected = np.zeros(vis.shape[1], dtype=bool)
+    selected[:n0] = True
+    refused, chosen = set(), []
+    while True:
+        cols = np.flatnonzero(selected)
+        h = reconstructability(pts, nrm, pos[cols], vis[:, cols], d_max)
+        n_ok = np.bincount(grp[h >= h_t], minlength=len(need_ok))
+        need = n_ok < need_ok - 1e-9
+        if not need.any():
+            return chosen, h
+        open_row = (h < h_t) & need[grp]
+        best, best_score = -1, -np.inf
+        for u in range(n0, vis.shape[1]):
+            if selected[u] or u - n0 in refused:
+                continue
+            rows = np.flatnonzero(vis[:, u].toarray().ravel() & open_row)
+            _, dh = reconstructability_gain(u, pts, nrm, pos, vis, selected, d_max, rows=rows)
+            g = float(np.sum(area[rows] * (h_deficit(h[rows], h_t) - h_deficit(h[rows] + dh, h_t))))
+            if g >= min_gain and g / cost[u - n0] > best_score:
+                best, best_score = u, g / cost[u - n0]
+        if best < 0:
+            n_cand = np.asarray(vis[:, n0:][:, ~selected[n0:]].sum(axis=1)).ravel()
+            weight = np.where(open_row & (n_cand >= 2), area * h_deficit(h, h_t), 0.0)
+            raw = vis[:, n0:].T @ weight
+            ok = (raw >= min_gain) & ~selected[n0:] & ~np.isin(np.arange(len(raw)), list(refused))
+            if not ok.any():
+                return chosen, h
+            best = n0 + int(np.argmax(np.where(ok, raw / cost, -np.inf)))
+        if best - n0 in refuse and best - n0 not in refused:
+            refused.add(best - n0)
+            continue
+        selected[best] = True
+        chosen.append(best - n0)
+
+
+def test_closure_greedy_keeps_every_gain_exact_as_views_are_chosen():
+    # a few planned views over a 40 x 40 m field and 120 candidates around it, two of the greedy's picks
+    # refused (as the sky-view test refuses): the chosen views, in order, are those of the greedy that
+    # recomputes every gain each round
+    from semplan_ops.viewpoints.closure import _greedy
+
+    rng = np.random.default_rng(7)
+    pts = np.c_[rng.uniform(0, 40, (600, 2)), np.zeros(600)]
+    nrm = np.tile([0.0, 0.0, 1.0], (600, 1))
+    planned = np.c_[rng.uniform(5, 35, (6, 2)), np.full(6, 30.0)]
+    cand = np.c_[rng.uniform(-10, 50, (120, 2)), rng.uniform(20, 40, 120)]
+    pos = np.vstack([planned, cand])
+    aim = np.c_[rng.uniform(0, 40, (len(pos), 2)), np.zeros(len(pos))]
+    pitch, yaw = pitch_yaw_from_direction(aim - pos)
+    d_max = np.where(pts[:, 0] < 20, 60.0, 90.0)
+    vis = visibility(pts, nrm, pos, pitch, yaw, None, P.camera, d_max)
+    grp = (pts[:, 1] > 20).astype(np.int64)
+    area = rng.uniform(0.5, 1.5, 600)
+    need_ok = np.array([0.99, 0.97]) * np.bincount(grp)
+    cost = 20.0 + rng.uniform(0, 10, len(cand))
+    h_t, min_gain, refuse = P.viewpoints.h_threshold, 0.05, {6, 37}
+    h0 = reconstructability(pts, nrm, planned, vis[:, :6], d_max)
+    n_ok = np.bincount(grp[h0 >= h_t], minlength=2)
+    chosen, h = _greedy(vis, 6, pos, pts, nrm, d_max, h0.copy(), area, grp, n_ok, need_ok, cost, h_t, min_gain,
+                        lambda c: c not in refuse)
+    ref_chosen, ref_h = _greedy_reference(vis, 6, pos, pts, nrm, d_max, area, grp, need_ok, cost, h_t, min_gain,
+                                          refuse)
+    assert len(chosen) >= 5 and not refuse & set(chosen.tolist())
+    assert chosen.tolist() == ref_chosen
+    # H is followed while a sample counts (below h_t, its group short of its target): never overstated
+    assert (h <= ref_h + 1e-9).all()
+    assert (np.bincount(grp[h >= h_t], minlength=2) >= need_ok).all()
