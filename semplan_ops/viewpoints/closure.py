@@ -43,7 +43,6 @@ import numba
 
 import numpy as np
 import pandas as pd
-import shapely
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 import scipy.sparse as sp
@@ -55,8 +54,8 @@ from semplan_ops.core.errors import InputError
 from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
-from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction, plane_view_pose
-from semplan_ops.viewpoints.coverage import h_deficit, polygon_samples
+from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
+from semplan_ops.viewpoints.coverage import h_deficit, target_samples
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _pair_c, pair_sum,
                                                        reconstructability, visibility)
 from semplan_ops.viewpoints.strips import prune_redundant_strips
@@ -74,38 +73,6 @@ _BURIED_OFFSET_CELLS = 2.0
 _SNAP_CELLS = 2.0
 #: Elevation of candidate directions is kept within [-_MAX_DOWN_DEG, 90] deg (views from below a facade).
 _MAX_DOWN_DEG = 30.0
-
-
-def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
-                   samples_per_m2: float, classes=None) -> dict:
-    """Grid samples (`coverage.polygon_samples`) of the surface targets of `classes` (default
-    params.classes) whose plane some view can face (gimbal range). A class's grid spacing is
-    multiplier / sqrt(samples_per_m2) m: its images, GSD and footprint scale with its distance multiplier.
-    Returns dict points (S, 3), normals (S, 3), cls (S,) object, building_id (S,) int64 (-1 for other
-    classes), target_id (S,) int64, area_m2 (S,) (each sample's share of its target's area)."""
-    classes = [c for c in (params.classes if classes is None else classes) if c in params.classes]
-    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(classes)]
-    out = {k: [] for k in ("points", "normals", "cls", "building_id", "target_id", "area_m2")}
-    for geom, n, c, b, t, a in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
-                                   surf[["nx", "ny", "nz"]].to_numpy(np.float64), surf["class"],
-                                   surf["building_id"].to_numpy(np.int64), surf["target_id"].to_numpy(np.int64),
-                                   surf["area_m2"].to_numpy(np.float64)):
-        n = n / np.linalg.norm(n)
-        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
-            continue
-        p = polygon_samples(geom, n, params.multiplier(c) / math.sqrt(samples_per_m2))
-        k = len(p)
-        out["points"].append(p)
-        out["normals"].append(np.broadcast_to(n, p.shape))
-        out["cls"].append(np.full(k, c, dtype=object))
-        out["building_id"].append(np.full(k, b if c == "building" else -1, dtype=np.int64))
-        out["target_id"].append(np.full(k, t, dtype=np.int64))
-        out["area_m2"].append(np.full(k, a / max(k, 1)))
-    if not out["points"]:
-        return {"points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "cls": np.zeros(0, dtype=object),
-                "building_id": np.zeros(0, np.int64), "target_id": np.zeros(0, np.int64), "area_m2": np.zeros(0)}
-    return {k: np.concatenate(v) if k in ("cls", "building_id", "target_id", "area_m2") else np.vstack(v)
-            for k, v in out.items()}
 
 
 def mesh_class_samples(vertices, faces, face_labels, samples_per_m2: float, classes=("building",)) -> dict:

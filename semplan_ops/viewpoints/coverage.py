@@ -54,31 +54,54 @@ def polygon_samples(polygon, normal, spacing_m: float = 1.0) -> np.ndarray:
     return centre + gx[inside, None] * e1 + gy[inside, None] * e2
 
 
+def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: CameraParams,
+                   samples_per_m2: float, classes=None) -> dict:
+    """Grid samples (`coverage.polygon_samples`) of the surface targets of `classes` (default
+    params.classes) whose plane some view can face (gimbal range). A class's grid spacing is
+    multiplier / sqrt(samples_per_m2) m: its images, GSD and footprint scale with its distance multiplier.
+    Returns dict points (S, 3), normals (S, 3), cls (S,) object, building_id (S,) int64 (-1 for other
+    classes), target_id (S,) int64, area_m2 (S,) (each sample's share of its target's area)."""
+    classes = [c for c in (params.classes if classes is None else classes) if c in params.classes]
+    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(classes)]
+    out = {k: [] for k in ("points", "normals", "cls", "building_id", "target_id", "area_m2")}
+    for geom, n, c, b, t, a in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
+                                   surf[["nx", "ny", "nz"]].to_numpy(np.float64), surf["class"],
+                                   surf["building_id"].to_numpy(np.int64), surf["target_id"].to_numpy(np.int64),
+                                   surf["area_m2"].to_numpy(np.float64)):
+        n = unit_normals(n, "surface target")
+        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
+            continue
+        p = polygon_samples(geom, n, params.multiplier(c) / math.sqrt(samples_per_m2))
+        k = len(p)
+        out["points"].append(p)
+        out["normals"].append(np.broadcast_to(n, p.shape))
+        out["cls"].append(np.full(k, c, dtype=object))
+        out["building_id"].append(np.full(k, b if c == "building" else -1, dtype=np.int64))
+        out["target_id"].append(np.full(k, t, dtype=np.int64))
+        out["area_m2"].append(np.full(k, a / max(k, 1)))
+    if not out["points"]:
+        return {"points": np.zeros((0, 3)), "normals": np.zeros((0, 3)), "cls": np.zeros(0, dtype=object),
+                "building_id": np.zeros(0, np.int64), "target_id": np.zeros(0, np.int64), "area_m2": np.zeros(0)}
+    return {k: np.concatenate(v) if k in ("cls", "building_id", "target_id", "area_m2") else np.vstack(v)
+            for k, v in out.items()}
+
+
+
 def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
                                params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
                                samples_per_m2: float = 1.0) -> dict:
-    """Per class: H of surface-target samples (grid of samples_per_m2) with all views of the table.
+    """Per class: H of surface-target samples (`target_samples` at samples_per_m2: a class's grid as much
+    coarser as its distance multiplier, like its images) with all views of the table.
 
     Surfaces outside the gimbal range (no view can face them) are left out. Returns {class: {"n_samples",
     "fraction_h_ok" (H >= params.h_threshold), "median_h_capped" (median of min(H, 5))}}; H is
     accumulated only up to 5 (the top of the paper's satisfactory range (1.3, 5.0)), which keeps dense
     view sets cheap and the threshold test exact.
     """
-    surf = targets[(targets["kind"] == "surface") & targets["class"].isin(params.classes)]
-    spacing = 1.0 / math.sqrt(samples_per_m2)
-    pts, nrm, cls = [], [], []
-    for geom, n, c in zip(shapely.from_wkb(surf["geometry"].to_numpy()),
-                          surf[["nx", "ny", "nz"]].to_numpy(dtype=np.float64), surf["class"]):
-        n = unit_normals(n, "surface target")
-        if not plane_view_pose(n, camera, params.nadir_tolerance_deg)[4]:
-            continue
-        p = polygon_samples(geom, n, spacing)
-        pts.append(p)
-        nrm.append(np.broadcast_to(n, p.shape))
-        cls.append(np.full(len(p), c, dtype=object))
-    if not pts:
+    s = target_samples(targets, params, camera, samples_per_m2)
+    pts, nrm, cls = s["points"], s["normals"], s["cls"]
+    if not len(pts):
         return {}
-    pts, nrm, cls = np.vstack(pts), np.vstack(nrm), np.concatenate(cls)
     dmax = class_d_max(cls, params)
     pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
     vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,

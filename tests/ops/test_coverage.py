@@ -33,7 +33,9 @@ def test_surface_reconstructability_scores_strip_views():
     params, cam = ViewpointParams(), CameraParams()
     views = class_viewpoints(targets, "ground", params, cam)
     out = surface_reconstructability(views, targets, None, params, cam, samples_per_m2=0.25)
-    assert out["ground"]["n_samples"] == 300
+    # the ground's grid is its distance multiplier (2) x the 2 m building grid: 10 x 7 samples on 40 x 30 m
+    assert params.multiplier("ground") == 2.0
+    assert out["ground"]["n_samples"] == 70
     assert out["ground"]["fraction_h_ok"] > 0.9
     assert surface_reconstructability(views.iloc[:1], targets, None, params, cam, 0.25)["ground"]["fraction_h_ok"] == 0.0
     assert np.allclose(class_d_max(["ground", "building"], params),
