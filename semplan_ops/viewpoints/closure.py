@@ -55,7 +55,7 @@ from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
-from semplan_ops.viewpoints.coverage import h_deficit, target_samples
+from semplan_ops.viewpoints.coverage import csr_to_csc, h_deficit, initial_gains, refresh_terms, take_view, target_samples
 from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _pair_c, pair_sum,
                                                        reconstructability, visibility)
 from semplan_ops.viewpoints.strips import prune_redundant_strips
@@ -415,87 +415,6 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     return final, patches, summary
 
 
-@numba.njit(cache=True)
-def _csr_to_csc(row_ptr, row_idx, col_ptr, col_idx):
-    """Position in the CSC arrays of each CSR entry of one sparse matrix (both with sorted indices)."""
-    out = np.empty(len(row_idx), dtype=np.int64)
-    cursor = row_ptr[:-1].copy()
-    for u in range(len(col_ptr) - 1):
-        for e in range(col_ptr[u], col_ptr[u + 1]):
-            r = col_idx[e]
-            out[cursor[r]] = e
-            cursor[r] += 1
-    return out
-
-
-@numba.njit(cache=True)
-def _deficit_drop(area, h, dh, h_t):
-    """A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`: a sample's deficit decrease when H grows by dH."""
-    return area * (h_deficit(h, h_t) - h_deficit(h + dh, h_t)) if dh > 0.0 else 0.0
-
-
-@numba.njit(cache=True)
-def _initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
-                   positions, dmax, h_t):
-    """Per CSC entry (sample r, candidate u >= n0) of the open samples: ps = `reconstructability.pair_sum`
-    (H added to r by u with the selected views) and term = its deficit decrease; per candidate its gain
-    (the sum of its terms). -> ps (nnz,), term (nnz,), gain (n_all - n0,)."""
-    ps = np.zeros(len(col_idx))
-    term = np.zeros(len(col_idx))
-    gain = np.zeros(len(col_ptr) - 1 - n0)
-    for u in range(n0, len(col_ptr) - 1):
-        g = 0.0
-        for e in range(col_ptr[u], col_ptr[u + 1]):
-            r = col_idx[e]
-            if not open_row[r]:
-                continue
-            ps[e] = pair_sum(r, u, row_ptr, row_idx, selected, samples, normals, positions, dmax, K1, ALPHA1, K3,
-                             ALPHA3)
-            term[e] = _deficit_drop(area[r], hh[r], ps[e], h_t)
-            g += term[e]
-        gain[u - n0] = g
-    return ps, term, gain
-
-
-@numba.njit(cache=True)
-def _take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples, normals,
-               positions, dmax):
-    """Candidate v joins the selected views: H of each open sample it sees grows by its ps, and each other
-    unselected candidate u seeing that sample adds c(s, u, v) to its ps there. -> the samples (k,) whose H
-    changed (their terms are stale until `_refresh_terms`)."""
-    selected[v] = True
-    rows = np.empty(col_ptr[v + 1] - col_ptr[v], dtype=np.int64)
-    k = 0
-    for e in range(col_ptr[v], col_ptr[v + 1]):
-        r = col_idx[e]
-        if not open_row[r]:
-            continue
-        hh[r] += ps[e]
-        rows[k] = r
-        k += 1
-        for i in range(row_ptr[r], row_ptr[r + 1]):
-            u = row_idx[i]
-            if u >= n0 and not selected[u]:
-                ps[to_csc[i]] += _pair_c(samples[r, 0], samples[r, 1], samples[r, 2], normals[r, 0], normals[r, 1],
-                                         normals[r, 2], positions[u], positions[v], dmax[r], K1, ALPHA1, K3, ALPHA3)
-    return rows[:k]
-
-
-@numba.njit(cache=True)
-def _refresh_terms(rows, n0, row_ptr, row_idx, to_csc, selected, hh, open_row, area, ps, term, gain, h_t):
-    """Recompute the terms (and the candidates' gains) of the unselected candidates at samples `rows` from
-    their current H, ps and open state (a closed sample's terms are 0)."""
-    for r in rows:
-        for i in range(row_ptr[r], row_ptr[r + 1]):
-            u = row_idx[i]
-            if u < n0 or selected[u]:
-                continue
-            e = to_csc[i]
-            new = _deficit_drop(area[r], hh[r], ps[e], h_t) if open_row[r] else 0.0
-            gain[u - n0] += new - term[e]
-            term[e] = new
-
-
 def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_ok, need_ok, cost, h_t: float,
             min_gain: float, accept) -> tuple[np.ndarray, np.ndarray]:
     """Greedy choice of candidate views (columns n0.. of vis (S, n0 + C) CSR, sorted indices) by deficit
@@ -510,7 +429,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
     csc = vis.tocsc()
     col_ptr, col_idx = csc.indptr.astype(np.int64), csc.indices.astype(np.int64)
     row_ptr, row_idx = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
-    to_csc = _csr_to_csc(row_ptr, row_idx, col_ptr, col_idx)
+    to_csc = csr_to_csc(row_ptr, row_idx, col_ptr, col_idx)
     n_all = vis.shape[1]
     selected = np.zeros(n_all, dtype=np.bool_)
     selected[:n0] = True
@@ -519,7 +438,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
     n_cand = np.asarray(cand_vis.sum(axis=1)).ravel()
     need = n_ok < need_ok - 1e-9
     open_row = (hh < h_t) & need[grp]
-    ps, term, gain = _initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples,
+    ps, term, gain = initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples,
                                     normals, positions, d_max, h_t)
     by_group = np.argsort(grp, kind="stable")
     group_start = np.searchsorted(grp[by_group], np.arange(len(need_ok) + 1))
@@ -539,7 +458,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
             refused[c] = True
             continue
         v = n0 + c
-        rows = _take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples,
+        rows = take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples,
                           normals, positions, d_max)
         chosen.append(c)
         n_cand[col_idx[col_ptr[v]:col_ptr[v + 1]]] -= 1
@@ -552,7 +471,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         closed = [by_group[group_start[g]:group_start[g + 1]] for g in np.flatnonzero(was_needed & ~need)]
         closed = np.concatenate(closed)[open_row[np.concatenate(closed)]] if closed else np.zeros(0, np.int64)
         open_row[closed] = False
-        _refresh_terms(np.concatenate([rows, closed]).astype(np.int64), n0, row_ptr, row_idx, to_csc, selected, hh,
+        refresh_terms(np.concatenate([rows, closed]).astype(np.int64), n0, row_ptr, row_idx, to_csc, selected, hh,
                        open_row, area, ps, term, gain, h_t)
     return np.asarray(chosen, dtype=np.int64), hh
 

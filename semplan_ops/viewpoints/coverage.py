@@ -2,8 +2,10 @@
 on the surface targets, per class.
 
 `polygon_samples` lays the samples on a target polygon (a square grid in the plane frame of
-core.geometry.plane_axes); `surface_reconstructability` scores every surface target against all views
-with the Smith et al. H of viewpoints.reconstructability. Coordinates are LOCAL metres.
+core.geometry.plane_axes), `target_samples` on every surface target; `surface_reconstructability` scores
+them against all views with the Smith et al. H of viewpoints.reconstructability. `initial_gains`,
+`take_view` and `refresh_terms` keep the deficit gains of a greedy view choice exact as views are chosen
+(the point views of viewpoints.strips and the coverage closure). Coordinates are LOCAL metres.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import shapely
 from semplan_ops.core.geometry import polygon_in_plane, unit_normals
 from semplan_ops.core.params import CameraParams, ViewpointParams
 from semplan_ops.viewpoints.camera import plane_view_pose
-from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
+from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _pair_c, pair_sum,
+                                                       reconstructability, visibility)
 
 #: Summary H is accumulated up to this value (top of the satisfactory range (1.3, 5.0), Zhou et al.).
 H_REPORT_CAP = 5.0
@@ -29,6 +32,95 @@ def h_deficit(h, h_t):
     """The paper's per-sample deficit (Eq. 7) exp(H_T - H) - 1 clipped at 0: what a sample still lacks (0
     once H >= H_T). A numpy ufunc (h (S,), h_t scalar -> (S,)), also callable on scalars from numba code."""
     return max(0.0, math.expm1(h_t - h))
+
+
+# Deficit gains of a greedy view choice (Eq. 7; the point views of viewpoints.strips, the coverage closure).
+# Candidates are columns >= n0 of a (samples x views) visibility with sorted indices; each candidate's gain,
+# the deficit decrease sum_s A_s (d(H_s) - d(H_s + dH_s)) over the open samples it sees, is kept exact as
+# views are chosen: per (sample, candidate) entry of the CSC arrays its pair-sum dH and its term are stored,
+# a chosen view adds its pair contribution to the other candidates at the samples they share (H is a sum over
+# view pairs, so gains grow as well as shrink) and only those terms are refreshed.
+
+@numba.njit(cache=True)
+def csr_to_csc(row_ptr, row_idx, col_ptr, col_idx):
+    """Position in the CSC arrays of each CSR entry of one sparse matrix (both with sorted indices)."""
+    out = np.empty(len(row_idx), dtype=np.int64)
+    cursor = row_ptr[:-1].copy()
+    for u in range(len(col_ptr) - 1):
+        for e in range(col_ptr[u], col_ptr[u + 1]):
+            r = col_idx[e]
+            out[cursor[r]] = e
+            cursor[r] += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _deficit_drop(area, h, dh, h_t):
+    """A_s (d(H) - d(H + dH)), d = `coverage.h_deficit`: a sample's deficit decrease when H grows by dH."""
+    return area * (h_deficit(h, h_t) - h_deficit(h + dh, h_t)) if dh > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
+                   positions, dmax, h_t):
+    """Per CSC entry (sample r, candidate u >= n0) of the open samples: ps = `reconstructability.pair_sum`
+    (H added to r by u with the selected views) and term = its deficit decrease; per candidate its gain
+    (the sum of its terms). -> ps (nnz,), term (nnz,), gain (n_all - n0,)."""
+    ps = np.zeros(len(col_idx))
+    term = np.zeros(len(col_idx))
+    gain = np.zeros(len(col_ptr) - 1 - n0)
+    for u in range(n0, len(col_ptr) - 1):
+        g = 0.0
+        for e in range(col_ptr[u], col_ptr[u + 1]):
+            r = col_idx[e]
+            if not open_row[r]:
+                continue
+            ps[e] = pair_sum(r, u, row_ptr, row_idx, selected, samples, normals, positions, dmax, K1, ALPHA1, K3,
+                             ALPHA3)
+            term[e] = _deficit_drop(area[r], hh[r], ps[e], h_t)
+            g += term[e]
+        gain[u - n0] = g
+    return ps, term, gain
+
+
+@numba.njit(cache=True)
+def take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples, normals,
+               positions, dmax):
+    """Candidate v joins the selected views: H of each open sample it sees grows by its ps, and each other
+    unselected candidate u seeing that sample adds c(s, u, v) to its ps there. -> the samples (k,) whose H
+    changed (their terms are stale until `refresh_terms`)."""
+    selected[v] = True
+    rows = np.empty(col_ptr[v + 1] - col_ptr[v], dtype=np.int64)
+    k = 0
+    for e in range(col_ptr[v], col_ptr[v + 1]):
+        r = col_idx[e]
+        if not open_row[r]:
+            continue
+        hh[r] += ps[e]
+        rows[k] = r
+        k += 1
+        for i in range(row_ptr[r], row_ptr[r + 1]):
+            u = row_idx[i]
+            if u >= n0 and not selected[u]:
+                ps[to_csc[i]] += _pair_c(samples[r, 0], samples[r, 1], samples[r, 2], normals[r, 0], normals[r, 1],
+                                         normals[r, 2], positions[u], positions[v], dmax[r], K1, ALPHA1, K3, ALPHA3)
+    return rows[:k]
+
+
+@numba.njit(cache=True)
+def refresh_terms(rows, n0, row_ptr, row_idx, to_csc, selected, hh, open_row, area, ps, term, gain, h_t):
+    """Recompute the terms (and the candidates' gains) of the unselected candidates at samples `rows` from
+    their current H, ps and open state (a closed sample's terms are 0)."""
+    for r in rows:
+        for i in range(row_ptr[r], row_ptr[r + 1]):
+            u = row_idx[i]
+            if u < n0 or selected[u]:
+                continue
+            e = to_csc[i]
+            new = _deficit_drop(area[r], hh[r], ps[e], h_t) if open_row[r] else 0.0
+            gain[u - n0] += new - term[e]
+            term[e] = new
+
 
 
 def class_d_max(classes, params: ViewpointParams) -> np.ndarray:

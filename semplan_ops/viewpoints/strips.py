@@ -30,7 +30,6 @@ placed like a strip piece. A view is s + d n looking along -n (Eq. 6).
 
 from __future__ import annotations
 
-import heapq
 import math
 
 import numpy as np
@@ -45,7 +44,8 @@ from semplan_ops.core.geometry import plane_axes, polygon_in_plane, unit_normals
 from semplan_ops.targets.decomposition import TARGET_COLUMNS as PHOTO_TARGET_COLUMNS
 from semplan_ops.core.labels import PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
-from semplan_ops.viewpoints.coverage import class_d_max, h_deficit, surface_reconstructability
+from semplan_ops.viewpoints.coverage import (class_d_max, csr_to_csc, h_deficit, initial_gains, refresh_terms,
+                                             surface_reconstructability, take_view)
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
 from semplan_ops.core.errors import InputError, ParameterError
 
@@ -258,8 +258,8 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     samples (S, 3) point-target samples, normals (S, 3), areas (S,) A_s m^2, d_max scalar or (S,) m;
     positions (E + C, 3): the E views already in the plan (surface/line) followed by C candidates;
     visible (S, E + C) CSR bool. Objective: the deficit E_H = sum_s A_s max(0, exp(H_T - H(s, V)) - 1);
-    each step adds the candidate with the largest decrease of E_H (exact gains kept in a heap; when a
-    view is chosen only the candidates sharing a sample with it are re-evaluated). H is a sum over view
+    each step adds the candidate with the largest decrease of E_H (exact gains, kept up to date at the
+    samples a chosen view sees: `coverage.take_view`, `coverage.refresh_terms`). H is a sum over view
     PAIRS, so a sample that no chosen view sees cannot gain from a single view: when the best decrease
     is 0, the candidate seeing the largest deficit of such samples (each seen by >= 2 remaining
     candidates) is taken as a seed, as the paper's E_H ranks it. Stops when neither gains (E_H cannot
@@ -281,62 +281,46 @@ def select_point_views(samples, normals, areas, d_max, visible, positions, n_exi
     h = reconstructability(samples, normals, positions[:n_existing], vis[:, :n_existing], dmax,
                            h_cap=h_threshold) if n_existing else np.zeros(n_s)
     csc = vis.tocsc()
-    gains = ViewGains(samples, normals, positions, vis, dmax)
+    col_ptr, col_idx = csc.indptr.astype(np.int64), csc.indices.astype(np.int64)
+    row_ptr, row_idx = vis.indptr.astype(np.int64), vis.indices.astype(np.int64)
+    to_csc = csr_to_csc(row_ptr, row_idx, col_ptr, col_idx)
+    open_row = h < h_threshold  # satisfied samples gain nothing
+    ps, term, gain = initial_gains(n_existing, col_ptr, col_idx, row_ptr, row_idx, selected, h, open_row, areas,
+                                   samples, normals, positions, dmax, h_threshold)
     n_seen = np.asarray(vis[:, :n_existing].sum(axis=1)).ravel()
     n_cand = np.asarray(vis[:, n_existing:].sum(axis=1)).ravel()
     cand_vis = vis[:, n_existing:].tocsr().astype(np.float64)
-
-    def col_rows(v):
-        return csc.indices[csc.indptr[v]:csc.indptr[v + 1]].astype(np.int64)
-
-    def gain(v):
-        rows = col_rows(v)
-        rows = rows[h[rows] < h_threshold]  # satisfied samples gain nothing
-        delta = gains.gain(v, rows, selected)
-        return float(np.sum(areas[rows] * (h_deficit(h[rows], h_threshold) - h_deficit(h[rows] + delta, h_threshold)))), rows, delta
 
     def seed_weight(rows):
         eligible = (n_seen[rows] == 0) & (n_cand[rows] >= 2)
         return np.where(eligible, areas[rows] * h_deficit(h[rows], h_threshold), 0.0)
 
-    version = np.zeros(n_all, dtype=np.int64)
-    heap = []
-    for v in range(n_existing, n_all):
-        heap.append((-gain(v)[0], v, 0))
-    heapq.heapify(heap)
     seed_w = seed_weight(np.arange(n_s))
     seed_score = cand_vis.T @ seed_w
     chosen = []
     while True:
-        while heap and (selected[heap[0][1]] or heap[0][2] != version[heap[0][1]]):
-            heapq.heappop(heap)
-        best = -heap[0][0] if heap else 0.0
-        if best > 1e-12:
-            v = heap[0][1]
-        else:
-            open_ = ~selected[n_existing:]
-            if not open_.any():
-                break
+        open_ = ~selected[n_existing:]
+        if not open_.any():
+            break
+        score = np.where(open_, gain, -np.inf)
+        c = int(np.argmax(score))
+        if score[c] <= 1e-12:
             score = np.where(open_, seed_score, -np.inf)
             c = int(np.argmax(score))
             if score[c] <= 1e-12:
                 break
-            v = n_existing + c
-        g, rows, delta = gain(v)
-        selected[v] = True
-        chosen.append(v - n_existing)
+        v = n_existing + c
+        rows = take_view(v, n_existing, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, h, open_row, ps,
+                         samples, normals, positions, dmax)
+        chosen.append(c)
         old_w = seed_w[rows].copy()
-        h[rows] += delta
         n_seen[rows] += 1
         n_cand[rows] -= 1
         seed_w[rows] = seed_weight(rows)
         seed_score += cand_vis[rows].T @ (seed_w[rows] - old_w)
-        # Gains change only for candidates sharing a sample with v: re-evaluate exactly those.
-        touched = np.unique(vis[rows].indices)
-        for u in touched[(touched >= n_existing)]:
-            if not selected[u]:
-                version[u] += 1
-                heapq.heappush(heap, (-gain(u)[0], int(u), int(version[u])))
+        open_row[rows[h[rows] >= h_threshold]] = False
+        refresh_terms(rows, n_existing, row_ptr, row_idx, to_csc, selected, h, open_row, areas, ps, term, gain,
+                      h_threshold)
     return np.asarray(chosen, dtype=np.int64), h
 
 
