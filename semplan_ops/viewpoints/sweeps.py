@@ -86,7 +86,11 @@ def sweep_regions(polygons, heights, gap_m, band_m: float, rank=None) -> tuple[l
     gap = np.broadcast_to(np.asarray(gap_m, dtype=np.float64), (n,))
     rank = np.zeros(n, dtype=np.int64) if rank is None else np.asarray(rank, dtype=np.int64)
     tree = shapely.STRtree(polys)
-    i, j = tree.query(polys, predicate="dwithin", distance=float(gap.max()))
+    # candidate pairs by bounding boxes grown by the largest gap; the exact distance is computed once, below
+    # (a dwithin query computes it for every candidate pair, before the height band leaves most out)
+    x0, y0, x1, y1 = shapely.bounds(polys).T
+    g = float(gap.max())
+    i, j = tree.query(shapely.box(x0 - g, y0 - g, x1 + g, y1 + g))
     keep = (i < j) & (np.abs(z[i] - z[j]) <= band_m)
     i, j = i[keep], j[keep]
     keep = shapely.distance(polys[i], polys[j]) <= np.minimum(gap[i], gap[j])
