@@ -24,6 +24,7 @@ from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.route.rows import home_legs, leg_starts
+from semplan_ops.viewpoints.coverage import H_REPORT_CAP
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 
@@ -122,7 +123,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
     vertices (V, 3) LOCAL m, faces (F, 3), face_labels (F,) planner codes; photos: the photo views
     (internal viewpoint table: view_id, x, y, z, pitch_deg, yaw_deg, class), one row per image;
     collider, raycaster, samples as in `evaluate_plan`. Returns n_images, images_by_class,
-    coverage_by_class, area_by_class_m2, samples_by_class, median_h_by_class, gsd_by_class,
+    coverage_by_class, area_by_class_m2, samples_by_class, median_h_capped_by_class (median of min(H, 5)), gsd_by_class,
     min_clearance_views_m, worst_view_id, (with a collider) min_shell_clearance_views_m and
     worst_shell_view_id, and view_ids (sorted list of the photos' view_id).
     """
@@ -144,7 +145,10 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
     pos = photos[["x", "y", "z"]].to_numpy(np.float64)
     vis = visibility(pts, nrm, pos, photos["pitch_deg"].to_numpy(np.float64),
                      photos["yaw_deg"].to_numpy(np.float64), rc, camera, d_max, params.ray_offset_m)
-    h = reconstructability(pts, nrm, pos, vis, d_max) if len(pts) else np.zeros(0)
+    # H is summed up to the top of the satisfactory range: coverage (H >= H_T) stays exact, and a dense
+    # plan's samples cost O(k) instead of O(k^2) for k views (the reference baselines' most of all)
+    h_cap = max(H_REPORT_CAP, params.h_threshold)
+    h = reconstructability(pts, nrm, pos, vis, d_max, h_cap=h_cap) if len(pts) else np.zeros(0)
     nearest = _nearest_view(vis, pts, pos)
     # GSD counts views at any range: samples no view sees within d_max get a second, unbounded pass
     # (H is unaffected, pairs beyond d_max contribute 0).
@@ -162,7 +166,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
         area[c] = float(face_area[labels == code].sum())
         n_samples[c] = int(sel.sum())
         coverage[c] = float(np.mean(h[sel] >= params.h_threshold))
-        median_h[c] = float(np.median(h[sel]))
+        median_h[c] = float(np.median(np.minimum(h[sel], h_cap)))
         seen = sel & np.isfinite(nearest)
         g = gsd_from_distance(nearest[seen], camera)
         gsd[c] = {"target_m": float(gsd_from_distance(dist_of[c], camera)),
@@ -177,7 +181,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
         "coverage_by_class": coverage,
         "area_by_class_m2": area,
         "samples_by_class": n_samples,
-        "median_h_by_class": median_h,
+        "median_h_capped_by_class": median_h,
         "gsd_by_class": gsd,
         "min_clearance_views_m": float(view_clear.min()) if len(view_clear) else None,
         "worst_view_id": int(photos["view_id"].iloc[int(np.argmin(view_clear))]) if len(view_clear) else None,
@@ -251,7 +255,7 @@ def evaluate_plan(vertices, faces, face_labels, views: pd.DataFrame, route: pd.D
 
     Returns a dict: n_images, images_by_class {class: n}, energy_wh, battery_pct, n_sorties,
     path_length_m, sortie_energy_wh, coverage_by_class {class: fraction of area with H >= h_threshold},
-    area_by_class_m2, samples_by_class, median_h_by_class, gsd_by_class {class: {target_m, median_m,
+    area_by_class_m2, samples_by_class, median_h_capped_by_class (median of min(H, 5)), gsd_by_class {class: {target_m, median_m,
     p95_m, seen_fraction}} (best = nearest view that sees the sample at any range, GSD = distance x
     pixel / focal; seen_fraction = share of the class's samples some view sees),
     min_clearance_m (views and en-route legs to the mesh surface; vertical take-off/landing legs at home

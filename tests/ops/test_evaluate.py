@@ -88,7 +88,7 @@ def test_wall_two_views_90_degree_parallax_matches_formula():
     ev = evaluate_plan(v, f, labels, views, route, summary_for(route), params, CAM, report)
     assert ev["coverage_by_class"]["building"] == pytest.approx(np.mean(h >= thr), abs=1e-12)
     assert 0.5 < ev["coverage_by_class"]["building"] < 0.8
-    assert ev["median_h_by_class"]["building"] == pytest.approx(np.median(h), rel=1e-9)
+    assert ev["median_h_capped_by_class"]["building"] == pytest.approx(np.median(np.minimum(h, 5.0)), rel=1e-9)
     assert ev["samples_by_class"]["building"] == len(s)
     # At the wall centre alpha = 90 deg, theta = 45 deg, d = 15 m: the pair value from the paper.
     w1 = 1 / (1 + math.exp(-32 * (math.pi / 2 - math.pi / 16)))
@@ -100,7 +100,7 @@ def test_wall_two_views_90_degree_parallax_matches_formula():
     route1 = route_for(one, [30, 0, 0])
     ev1 = evaluate_plan(v, f, labels, one, route1, summary_for(route1), params, CAM, report)
     assert ev1["coverage_by_class"]["building"] == 0.0
-    assert ev1["median_h_by_class"]["building"] == 0.0
+    assert ev1["median_h_capped_by_class"]["building"] == 0.0
     assert ev1["n_images"] == 1 and ev1["images_by_class"] == {"building": 1}
 
 
