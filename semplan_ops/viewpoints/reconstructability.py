@@ -238,37 +238,48 @@ def _pair_c(sx, sy, sz, nx, ny, nz, p, q, dmax, k1, a1, k3, a3):
 
 
 @numba.njit(cache=True)
-def _h_rows(indptr, indices, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
-    """H per CSR row: sum of _pair_c over the pairs i < j of the row's visible views, stopped once >= h_cap.
-    Each view's offset, distance and cosine are computed once per row (the same values `_pair_c` uses)."""
-    n = len(indptr) - 1
-    h = np.zeros(n)
+def _h_of_row(s, lo, hi, indices, use, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap, off, dist, cos):
+    """H of sample s over its visible views indices[lo:hi] with use[view]: sum of _pair_c over their pairs
+    i < j, stopped once >= h_cap. Each view's offset, distance and cosine are computed once (into the
+    scratch arrays off, dist, cos; the same values `_pair_c` uses)."""
+    sx, sy, sz = samples[s, 0], samples[s, 1], samples[s, 2]
+    nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
+    k = 0
+    for i in range(lo, hi):
+        if not use[indices[i]]:
+            continue
+        p = positions[indices[i]]
+        ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
+        off[k, 0], off[k, 1], off[k, 2] = ux, uy, uz
+        dist[k] = math.sqrt(ux * ux + uy * uy + uz * uz)
+        cos[k] = (ux * nx + uy * ny + uz * nz) / dist[k] if dist[k] != 0.0 else 0.0
+        k += 1
+    acc = 0.0
+    for i in range(k):
+        if dist[i] != 0.0:
+            for j in range(i + 1, k):
+                if dist[j] != 0.0:
+                    acc += _pair_c_of(off[i, 0], off[i, 1], off[i, 2], dist[i], cos[i], off[j, 0], off[j, 1],
+                                      off[j, 2], dist[j], cos[j], dmax[s], k1, a1, k3, a3)
+        if acc >= h_cap:
+            break
+    return acc
+
+
+@numba.njit(cache=True)
+def _h_rows(rows, indptr, indices, use, samples, normals, positions, dmax, k1, a1, k3, a3, h_cap):
+    """H (k,) of the CSR rows `rows` (k,) over the views with use[view] (`_h_of_row`)."""
     k_max = 0
-    for s in range(n):
+    for s in rows:
         k_max = max(k_max, indptr[s + 1] - indptr[s])
     off = np.empty((k_max, 3))
     dist = np.empty(k_max)
     cos = np.empty(k_max)
-    for s in range(n):
-        lo, hi = indptr[s], indptr[s + 1]
-        sx, sy, sz = samples[s, 0], samples[s, 1], samples[s, 2]
-        nx, ny, nz = normals[s, 0], normals[s, 1], normals[s, 2]
-        for i in range(hi - lo):
-            p = positions[indices[lo + i]]
-            ux, uy, uz = p[0] - sx, p[1] - sy, p[2] - sz
-            off[i, 0], off[i, 1], off[i, 2] = ux, uy, uz
-            dist[i] = math.sqrt(ux * ux + uy * uy + uz * uz)
-            cos[i] = (ux * nx + uy * ny + uz * nz) / dist[i] if dist[i] != 0.0 else 0.0
-        acc = 0.0
-        for i in range(hi - lo):
-            if dist[i] != 0.0:
-                for j in range(i + 1, hi - lo):
-                    if dist[j] != 0.0:
-                        acc += _pair_c_of(off[i, 0], off[i, 1], off[i, 2], dist[i], cos[i], off[j, 0], off[j, 1],
-                                          off[j, 2], dist[j], cos[j], dmax[s], k1, a1, k3, a3)
-            if acc >= h_cap:
-                break
-        h[s] = acc
+    h = np.zeros(len(rows))
+    for k in range(len(rows)):
+        s = rows[k]
+        h[k] = _h_of_row(s, indptr[s], indptr[s + 1], indices, use, samples, normals, positions, dmax, k1, a1, k3,
+                         a3, h_cap, off, dist, cos)
     return h
 
 
@@ -353,8 +364,9 @@ def reconstructability(samples, normals, positions, visible, d_max, k1=K1, alpha
     positions = _as_points("positions", positions)
     vis = _check_visible(visible, len(samples), len(positions))
     dmax = _broadcast_dmax(d_max, len(samples))
-    return _h_rows(vis.indptr.astype(np.int64), vis.indices.astype(np.int64), samples, normals, positions,
-                   dmax, float(k1), float(alpha1), float(k3), float(alpha3), float(h_cap))
+    return _h_rows(np.arange(len(samples), dtype=np.int64), vis.indptr.astype(np.int64),
+                   vis.indices.astype(np.int64), np.ones(len(positions), dtype=np.bool_), samples, normals,
+                   positions, dmax, float(k1), float(alpha1), float(k3), float(alpha3), float(h_cap))
 
 
 class ViewGains:
@@ -382,6 +394,13 @@ class ViewGains:
                           np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
                           self.d_max, *self._constants)
 
+
+    def h(self, rows, selected, h_cap: float = np.inf) -> np.ndarray:
+        """H (k,) of the samples `rows` (k,) over the views with selected (V,) bool, summed up to h_cap (as
+        `reconstructability` of those views' columns: the same value)."""
+        return _h_rows(np.asarray(rows, dtype=np.int64), self._indptr, self._indices,
+                       np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
+                       self.d_max, *self._constants, float(h_cap))
 
     def loss(self, removed, rows, selected) -> np.ndarray:
         """Decrease of H (k,) of the samples `rows` (k,) when the views with removed (V,) bool leave

@@ -529,16 +529,17 @@ def prune_redundant_strips(views: pd.DataFrame, samples, normals, raycaster: Mes
     def resum(rows: np.ndarray, need: float) -> None:
         # H of the live views, summed up to need + bound: the test's need and a margin for later ones
         top = need + bound
-        h_now[rows] = reconstructability(gains.samples[rows], gains.normals[rows], pos_a[live],
-                                         gains.visible[rows][:, live], gains.d_max[rows], h_cap=top)
+        h_now[rows] = gains.h(rows, live, top)
         exact[rows] = h_now[rows] < top
 
     def removable(idx: np.ndarray) -> bool:
         c = col_index[idx]
-        rows = np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
+        rows = by_col.indices[by_col.indptr[c[0]]:by_col.indptr[c[0] + 1]] if len(c) == 1 else \
+            np.unique(np.concatenate([by_col.indices[by_col.indptr[k]:by_col.indptr[k + 1]] for k in c]))
         # min(H, cap) < h_floor <=> H < h_floor (h_floor < cap). The samples with the least margin come
         # first: most removals are refused, and a refusal shows on them.
-        rows = rows[np.argsort(h_now[rows] - h_floor[rows], kind="stable")]
+        if len(rows) > _PRUNE_FIRST_ROWS:
+            rows = rows[np.argpartition(h_now[rows] - h_floor[rows], _PRUNE_FIRST_ROWS)]
         h = np.empty(len(rows))
         removed[c] = True
         for lo, hi in ((0, min(_PRUNE_FIRST_ROWS, len(rows))), (min(_PRUNE_FIRST_ROWS, len(rows)), len(rows))):
