@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import shapely
 
@@ -254,3 +255,76 @@ def check_mesh_arrays(vertices, faces, where: str, allow_empty: bool = True) -> 
     """`check_vertices` then `check_faces`: (V, 3) finite float64 and (F, 3) int64 indices in range."""
     v = check_vertices(vertices, where)
     return v, check_faces(faces, len(v), where, allow_empty=allow_empty)
+
+
+@numba.njit(cache=True)
+def _clipped_triangle_area(tri, poly, lo, hi, buf_a, buf_b) -> float:
+    """Area (m^2) of triangle tri (3, 2) inside the convex counter-clockwise polygon poly[lo:hi] (Sutherland-
+    Hodgman, one half-plane per polygon edge; buf_a / buf_b scratch (>= 3 + hi - lo, 2))."""
+    n = 3
+    for i in range(3):
+        buf_a[i, 0], buf_a[i, 1] = tri[i, 0], tri[i, 1]
+    m = hi - lo
+    for e in range(m):
+        ax, ay = poly[lo + e, 0], poly[lo + e, 1]
+        bx, by = poly[lo + (e + 1) % m, 0], poly[lo + (e + 1) % m, 1]
+        ex, ey = bx - ax, by - ay
+        k = 0
+        for i in range(n):
+            px, py = buf_a[i, 0], buf_a[i, 1]
+            qx, qy = buf_a[(i + 1) % n, 0], buf_a[(i + 1) % n, 1]
+            sp = ex * (py - ay) - ey * (px - ax)
+            sq = ex * (qy - ay) - ey * (qx - ax)
+            if sp >= 0.0:
+                buf_b[k, 0], buf_b[k, 1] = px, py
+                k += 1
+            if (sp >= 0.0) != (sq >= 0.0):
+                t = sp / (sp - sq)
+                buf_b[k, 0], buf_b[k, 1] = px + t * (qx - px), py + t * (qy - py)
+                k += 1
+        n = k
+        if n < 3:
+            return 0.0
+        buf_a, buf_b = buf_b, buf_a
+    area = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        area += buf_a[i, 0] * buf_a[j, 1] - buf_a[j, 0] * buf_a[i, 1]
+    return 0.5 * abs(area)
+
+
+@numba.njit(cache=True)
+def _pair_overlap_areas(tris, poly, ptr, pair_t, pair_p, n_polys):
+    out = np.zeros(n_polys)
+    m_max = 0
+    for p in range(n_polys):
+        m_max = max(m_max, ptr[p + 1] - ptr[p])
+    buf_a = np.empty((3 + m_max + 1, 2))
+    buf_b = np.empty((3 + m_max + 1, 2))
+    for k in range(len(pair_t)):
+        p = pair_p[k]
+        out[p] += _clipped_triangle_area(tris[pair_t[k]], poly, ptr[p], ptr[p + 1], buf_a, buf_b)
+    return out
+
+
+def triangles_in_convex_polygons(triangles, polygons) -> np.ndarray:
+    """Area (F,) m^2 of the union of non-overlapping triangles (T, 3, 2) inside each convex polygon of
+    `polygons` (F sequences of (m_i, 2) vertices, either orientation): the sum of each triangle's
+    clipped area, since the triangles do not overlap (e.g. Delaunay cells of an alpha shape)."""
+    tris = np.ascontiguousarray(np.asarray(triangles, dtype=np.float64).reshape(-1, 3, 2))
+    polys = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in polygons]
+    if not polys:
+        return np.zeros(0)
+    # counter-clockwise, so the inside of each edge is on its left
+    polys = [p if np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]) >= 0 else p[::-1]
+             for p in polys]
+    ptr = np.concatenate([[0], np.cumsum([len(p) for p in polys])]).astype(np.int64)
+    flat = np.ascontiguousarray(np.vstack(polys))
+    if not len(tris):
+        return np.zeros(len(polys))
+    t_lo, t_hi = tris.min(axis=1), tris.max(axis=1)
+    p_lo = np.array([p.min(axis=0) for p in polys])
+    p_hi = np.array([p.max(axis=0) for p in polys])
+    hit = ((t_lo[:, None, :] <= p_hi[None, :, :]) & (t_hi[:, None, :] >= p_lo[None, :, :])).all(axis=2)
+    pair_t, pair_p = np.nonzero(hit)
+    return _pair_overlap_areas(tris, flat, ptr, pair_t.astype(np.int64), pair_p.astype(np.int64), len(polys))

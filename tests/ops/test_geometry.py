@@ -142,3 +142,26 @@ def test_write_site_toml_round_trips(tmp_path):
     text = path.read_text(encoding="utf-8")
     assert text.startswith("# made by a test\n")
     assert tomllib.loads(text) == {"site": {"name": "x", "origin_lat": 47.5, "crs": "EPSG:32632"}}
+
+
+def test_triangles_in_convex_polygons_equals_the_area_of_the_union_inside_them():
+    import shapely
+
+    from semplan_ops.core.geometry import triangles_in_convex_polygons
+    from semplan_ops.targets.outlines import alpha_triangles
+
+    rng = np.random.default_rng(0)
+    tris = alpha_triangles(rng.uniform(0, 30, (3000, 2)), 1.5)  # an alpha shape's cells: no overlaps
+    polys = []
+    for k in range(40):
+        ang = np.sort(rng.uniform(0, 2 * np.pi, int(rng.integers(3, 9))))
+        ring = np.asarray(shapely.convex_hull(shapely.multipoints(
+            rng.uniform(0, 30, 2) + rng.uniform(1, 8) * np.c_[np.cos(ang), np.sin(ang)])).exterior.coords)[:-1]
+        polys.append(ring if k % 2 else ring[::-1])  # both orientations
+    polys += [np.array([[0, 0], [30, 0], [30, 30], [0, 30.0]]), np.array([[40, 40], [45, 40], [45, 45.0]])]
+    got = triangles_in_convex_polygons(tris, polys)
+    alpha = shapely.coverage_union_all(shapely.polygons(tris))
+    want = shapely.area(shapely.intersection(np.array([shapely.Polygon(p) for p in polys]), alpha))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    assert got[-1] == 0.0 and 0 < got[-2] < 900
+    assert triangles_in_convex_polygons(np.zeros((0, 3, 2)), polys[:2]).tolist() == [0.0, 0.0]

@@ -10,9 +10,11 @@ import shapely
 from scipy import sparse
 from scipy.optimize import Bounds, LinearConstraint, milp
 
+from semplan_ops.core.geometry import triangles_in_convex_polygons
 from semplan_ops.core.params import TargetParams
 from semplan_ops.targets.polyfit.arrangement import Candidates
-from semplan_ops.targets.polyfit.planes import Planes, _alpha_triangles
+from semplan_ops.targets.outlines import alpha_triangles
+from semplan_ops.targets.polyfit.planes import Planes
 
 
 def face_terms(cand: Candidates, points: np.ndarray, planes: Planes, alpha_radius: float):
@@ -34,11 +36,9 @@ def face_terms(cand: Candidates, points: np.ndarray, planes: Planes, alpha_radiu
         tree = shapely.STRtree(polys)
         hit = tree.query(shapely.points(uv), predicate="within")
         count[fids] = np.bincount(hit[1], minlength=len(fids))
-        tris = _alpha_triangles(uv, alpha_radius)
-        if len(tris):
-            # Delaunay cells form a coverage (edge-matched, no overlaps): their fast coverage union is exact
-            alpha = shapely.coverage_union_all(tris)
-            covered[fids] = shapely.area(shapely.intersection(polys, alpha))
+        # the alpha shape's Delaunay cells do not overlap: its area in a face is the sum of theirs
+        covered[fids] = triangles_in_convex_polygons(alpha_triangles(uv, alpha_radius) if len(uv) >= 3 else
+                                                     np.zeros((0, 3, 2)), [cand.face_poly2d[f] for f in fids])
     return count, area, covered
 
 
