@@ -39,8 +39,6 @@ from __future__ import annotations
 import math
 import time
 
-import numba
-
 import numpy as np
 import pandas as pd
 from scipy.sparse.csgraph import connected_components
@@ -56,8 +54,7 @@ from semplan_ops.safety.shell import ShellCollider, sight_lines_blocked
 from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.viewpoints.coverage import csr_to_csc, h_deficit, initial_gains, refresh_terms, take_view, target_samples
-from semplan_ops.viewpoints.reconstructability import (ALPHA1, ALPHA3, K1, K3, MeshRaycaster, _pair_c, pair_sum,
-                                                       reconstructability, visibility)
+from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
