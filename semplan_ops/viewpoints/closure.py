@@ -436,7 +436,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
     need = n_ok < need_ok - 1e-9
     open_row = (hh < h_t) & need[grp]
     ps, term, gain = initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples,
-                                    normals, positions, d_max, h_t)
+                                   normals, positions, d_max, h_t)
     by_group = np.argsort(grp, kind="stable")
     group_start = np.searchsorted(grp[by_group], np.arange(len(need_ok) + 1))
     chosen = []
@@ -456,7 +456,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
             continue
         v = n0 + c
         rows = take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples,
-                          normals, positions, d_max)
+                         normals, positions, d_max)
         chosen.append(c)
         n_cand[col_idx[col_ptr[v]:col_ptr[v + 1]]] -= 1
         reached = rows[hh[rows] >= h_t]
@@ -469,7 +469,7 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         closed = np.concatenate(closed)[open_row[np.concatenate(closed)]] if closed else np.zeros(0, np.int64)
         open_row[closed] = False
         refresh_terms(np.concatenate([rows, closed]).astype(np.int64), n0, row_ptr, row_idx, to_csc, selected, hh,
-                       open_row, area, ps, term, gain, h_t)
+                      open_row, area, ps, term, gain, h_t)
     return np.asarray(chosen, dtype=np.int64), hh
 
 

@@ -62,7 +62,7 @@ def _deficit_drop(area, h, dh, h_t):
 
 @numba.njit(cache=True)
 def initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples, normals,
-                   positions, dmax, h_t):
+                  positions, dmax, h_t):
     """Per CSC entry (sample r, candidate u >= n0) of the open samples: ps = `reconstructability.pair_sum`
     (H added to r by u with the selected views) and term = its deficit decrease; per candidate its gain
     (the sum of its terms). -> ps (nnz,), term (nnz,), gain (n_all - n0,)."""
@@ -85,7 +85,7 @@ def initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row
 
 @numba.njit(cache=True)
 def take_view(v, n0, col_ptr, col_idx, row_ptr, row_idx, to_csc, selected, hh, open_row, ps, samples, normals,
-               positions, dmax):
+              positions, dmax):
     """Candidate v joins the selected views: H of each open sample it sees grows by its ps, and each other
     unselected candidate u seeing that sample adds c(s, u, v) to its ps there. -> the samples (k,) whose H
     changed (their terms are stale until `refresh_terms`)."""
