@@ -24,7 +24,7 @@ from semplan_ops.core.labels import CLASS_NAMES, PHOTO_CLASSES
 from semplan_ops.core.params import CameraParams, ReportParams, ViewpointParams
 from semplan_ops.evaluation.samples import sample_classes, surface_samples
 from semplan_ops.route.rows import home_legs, leg_starts
-from semplan_ops.viewpoints.coverage import H_REPORT_CAP
+from semplan_ops.viewpoints.coverage import report_h_cap
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
 from semplan_ops.core.errors import InputError
 
@@ -147,7 +147,7 @@ def evaluate_views(vertices, faces, face_labels, photos: pd.DataFrame,
                      photos["yaw_deg"].to_numpy(np.float64), rc, camera, d_max, params.ray_offset_m)
     # H is summed up to the top of the satisfactory range: coverage (H >= H_T) stays exact, and a dense
     # plan's samples cost O(k) instead of O(k^2) for k views (the reference baselines' most of all)
-    h_cap = max(H_REPORT_CAP, params.h_threshold)
+    h_cap = report_h_cap(params.h_threshold)
     h = reconstructability(pts, nrm, pos, vis, d_max, h_cap=h_cap) if len(pts) else np.zeros(0)
     nearest = _nearest_view(vis, pts, pos)
     # GSD counts views at any range: samples no view sees within d_max get a second, unbounded pass

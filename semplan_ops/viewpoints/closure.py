@@ -437,8 +437,6 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
     open_row = (hh < h_t) & need[grp]
     ps, term, gain = initial_gains(n0, col_ptr, col_idx, row_ptr, row_idx, selected, hh, open_row, area, samples,
                                    normals, positions, d_max, h_t)
-    by_group = np.argsort(grp, kind="stable")
-    group_start = np.searchsorted(grp[by_group], np.arange(len(need_ok) + 1))
     chosen = []
     while need.any():
         score = np.where(selected[n0:] | refused | (gain < min_gain), -np.inf, gain / cost)
@@ -465,8 +463,8 @@ def _greedy(vis, n0: int, positions, samples, normals, d_max, hh, area, grp, n_o
         need = n_ok < need_ok - 1e-9
         open_row[reached] = False
         # a group that met its target closes all its samples: their terms leave every candidate's gain
-        closed = [by_group[group_start[g]:group_start[g + 1]] for g in np.flatnonzero(was_needed & ~need)]
-        closed = np.concatenate(closed)[open_row[np.concatenate(closed)]] if closed else np.zeros(0, np.int64)
+        met = np.flatnonzero(was_needed & ~need)
+        closed = np.flatnonzero(open_row & np.isin(grp, met)) if len(met) else np.zeros(0, np.int64)
         open_row[closed] = False
         refresh_terms(np.concatenate([rows, closed]).astype(np.int64), n0, row_ptr, row_idx, to_csc, selected, hh,
                       open_row, area, ps, term, gain, h_t)

@@ -122,6 +122,10 @@ def refresh_terms(rows, n0, row_ptr, row_idx, to_csc, selected, hh, open_row, ar
             term[e] = new
 
 
+def report_h_cap(h_threshold: float) -> float:
+    """The H that scores sum up to (H_REPORT_CAP, at least the threshold): H >= h_threshold stays exact."""
+    return max(H_REPORT_CAP, float(h_threshold))
+
 
 def class_d_max(classes, params: ViewpointParams) -> np.ndarray:
     """Reconstructability range d_max (m) per sample class (N,): d_max_factor x the class distance."""
@@ -178,7 +182,6 @@ def target_samples(targets: pd.DataFrame, params: ViewpointParams, camera: Camer
             for k, v in out.items()}
 
 
-
 def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRaycaster | None,
                                params: ViewpointParams = ViewpointParams(), camera: CameraParams = CameraParams(),
                                samples_per_m2: float = 1.0) -> dict:
@@ -198,7 +201,8 @@ def surface_reconstructability(views: pd.DataFrame, targets: pd.DataFrame, rayca
     pos = views[["x", "y", "z"]].to_numpy(dtype=np.float64)
     vis = visibility(pts, nrm, pos, views["pitch_deg"].to_numpy(), views["yaw_deg"].to_numpy(), raycaster,
                      camera, dmax, params.ray_offset_m)
-    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=max(H_REPORT_CAP, params.h_threshold))
+    h_cap = report_h_cap(params.h_threshold)
+    h = reconstructability(pts, nrm, pos, vis, dmax, h_cap=h_cap)
     return {c: {"n_samples": int((cls == c).sum()), "fraction_h_ok": float(np.mean(h[cls == c] >= params.h_threshold)),
-                "median_h_capped": float(np.median(np.minimum(h[cls == c], max(H_REPORT_CAP, params.h_threshold))))}
+                "median_h_capped": float(np.median(np.minimum(h[cls == c], h_cap)))}
             for c in np.unique(cls)}

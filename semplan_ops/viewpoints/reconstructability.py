@@ -287,7 +287,7 @@ def _h_rows(rows, indptr, indices, use, samples, normals, positions, dmax, k1, a
 def pair_sum(s, view, indptr, indices, selected, samples, normals, positions, dmax, k1, a1, k3, a3):
     """Increase of H of sample s (a CSR row of the visibility) when view `view` joins the views with
     selected[w]: the sum of c(s, view, w) over the row's views w != view with selected[w]. The one
-    gain formula of every greedy view choice (`_gain_rows`, closure's candidate gains)."""
+    gain formula of every greedy view choice (`_gain_rows`, `coverage.initial_gains`)."""
     p = positions[view]
     acc = 0.0
     for i in range(indptr[s], indptr[s + 1]):
@@ -393,7 +393,6 @@ class ViewGains:
         return _gain_rows(np.asarray(rows, dtype=np.int64), int(view), self._indptr, self._indices,
                           np.asarray(selected, dtype=np.bool_), self.samples, self.normals, self.positions,
                           self.d_max, *self._constants)
-
 
     def h(self, rows, selected, h_cap: float = np.inf) -> np.ndarray:
         """H (k,) of the samples `rows` (k,) over the views with selected (V,) bool, summed up to h_cap (as

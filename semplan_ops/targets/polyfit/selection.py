@@ -37,8 +37,8 @@ def face_terms(cand: Candidates, points: np.ndarray, planes: Planes, alpha_radiu
         hit = tree.query(shapely.points(uv), predicate="within")
         count[fids] = np.bincount(hit[1], minlength=len(fids))
         # the alpha shape's Delaunay cells do not overlap: its area in a face is the sum of theirs
-        covered[fids] = triangles_in_convex_polygons(alpha_triangles(uv, alpha_radius) if len(uv) >= 3 else
-                                                     np.zeros((0, 3, 2)), [cand.face_poly2d[f] for f in fids])
+        covered[fids] = triangles_in_convex_polygons(alpha_triangles(uv, alpha_radius),
+                                                     [cand.face_poly2d[f] for f in fids])
     return count, area, covered
 
 
