@@ -28,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.spatial import cKDTree
 
 from semplan_ops.core.params import PlanParams, SynthParams
+from semplan_ops.viewpoints.strip_gaps import ON_LINE_TOL_M
 
 #: (name, seed, SynthParams overrides): one site per style of `synthetic.styles` (unseen seeds).
 SITES = (
@@ -42,13 +44,31 @@ SITES = (
 )
 
 
+def on_line_stops(views: pd.DataFrame) -> np.ndarray:
+    """view_ids of the stop photos flown on a sweep's line (`strip_gaps.cut_strips_at_stops`): a stop
+    (strip_id -1) within ON_LINE_TOL_M of the midpoint of its two nearest strip photos (a piece between
+    two cuts may be one photo, a stop), found in viewpoints.parquet as the evaluator sees it."""
+    moving = views[views["strip_id"] >= 0]
+    stops = views[views["strip_id"] < 0]
+    if len(moving) < 2 or not len(stops):
+        return np.zeros(0, dtype=np.int64)
+    xyz = moving[["x", "y", "z"]].to_numpy(np.float64)
+    p = stops[["x", "y", "z"]].to_numpy(np.float64)
+    _, nn = cKDTree(xyz).query(p, k=2)
+    mid = 0.5 * (xyz[nn[:, 0]] + xyz[nn[:, 1]])
+    return stops["view_id"].to_numpy()[np.linalg.norm(p - mid, axis=1) <= ON_LINE_TOL_M]
+
+
 def transit_share(out: Path) -> tuple[float, float, dict]:
     """(transit share of the path, path length m, {class: share of the path flown into its photos
     within the class}) of a plan's output folder. Transit: legs into view_id = -1 rows (take-off,
     detours, landing at home) plus legs into a photo whose previous photo in the sortie has another
-    class, over the whole path. A sortie starts and ends at home (its last row)."""
+    class, over the whole path; a leg into or out of a stop flown on a sweep's line (`on_line_stops`)
+    is part of the sweep, not a class switch. A sortie starts and ends at home (its last row)."""
     route = pd.read_parquet(out / "route.parquet")
-    views = pd.read_parquet(out / "viewpoints.parquet").set_index("view_id")
+    views = pd.read_parquet(out / "viewpoints.parquet")
+    on_line = set(on_line_stops(views).tolist())
+    views = views.set_index("view_id")
     xyz = route[["x", "y", "z"]].to_numpy(np.float64)
     sortie = route["sortie"].to_numpy()
     first = np.r_[True, sortie[1:] != sortie[:-1]]
@@ -60,7 +80,9 @@ def transit_share(out: Path) -> tuple[float, float, dict]:
     cls = route["view_id"].map(views["class"])
     photo = route["view_id"].to_numpy() >= 0
     prev_cls = cls.where(photo).groupby(sortie).transform(lambda c: c.ffill().shift())
-    switch = photo & prev_cls.notna().to_numpy() & (prev_cls.to_numpy() != cls.to_numpy())
+    prev_vid = route["view_id"].where(photo).groupby(sortie).transform(lambda c: c.ffill().shift())
+    along = route["view_id"].isin(on_line).to_numpy() | prev_vid.isin(on_line).to_numpy()
+    switch = photo & prev_cls.notna().to_numpy() & (prev_cls.to_numpy() != cls.to_numpy()) & ~along
     total = leg.sum()
     inside = photo & ~switch
     by_class = {str(c): float(leg[inside & (cls.to_numpy() == c)].sum() / total) for c in sorted(set(cls[photo]))}
@@ -85,7 +107,8 @@ def view_kinds(views: pd.DataFrame) -> pd.Series:
 def path_breakdown(route: pd.DataFrame, views: pd.DataFrame) -> pd.DataFrame:
     """Where the path goes: one row per hop between consecutive photos of a sortie (the legs from one
     photo to the next, detour corners included) and per sortie's flight to its first and from its last
-    photo ("home"). Columns: cat ("strip" inside one strip, "building hop" between two strips or views
+    photo ("home"). Columns: cat ("strip" inside one strip, "sweep stop" into or out of a stop flown on a
+    sweep's line (`on_line_stops`), "building hop" between two strips or views
     of one building, "class hop" between two views of one class off buildings, "switch" between buildings or
     classes, "home"), kind (of the photo the hop arrives at, `view_kinds`), m (path), detour_m (m minus
     the straight distance), transit_m (legs into transit rows, the transit share's part)."""
@@ -101,6 +124,7 @@ def path_breakdown(route: pd.DataFrame, views: pd.DataFrame) -> pd.DataFrame:
     prev[first] = home[first]
     leg = np.linalg.norm(xyz - prev, axis=1)
     strip, bid, cls = v["strip_id"], v["building_id"], v["class"]
+    on_line = set(on_line_stops(views).tolist())
     rows = []
     for s in np.unique(sortie):
         idx = np.flatnonzero(sortie == s)
@@ -113,6 +137,8 @@ def path_breakdown(route: pd.DataFrame, views: pd.DataFrame) -> pd.DataFrame:
             va, vb = vid[a], vid[b]
             if strip[va] >= 0 and strip[va] == strip[vb]:
                 cat = "strip"
+            elif va in on_line or vb in on_line:
+                cat = "sweep stop"
             elif bid[va] >= 0 and bid[va] == bid[vb]:
                 cat = "building hop"
             elif bid[va] < 0 and bid[vb] < 0 and cls[va] == cls[vb]:

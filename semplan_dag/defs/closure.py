@@ -27,6 +27,7 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
     from semplan_ops.evaluation.completeness import closure_lines
     from semplan_ops.viewpoints.closure import close_coverage, mesh_class_samples, prune_after_closure
     from semplan_ops.viewpoints.reconstructability import MeshRaycaster
+    from semplan_ops.viewpoints.strip_gaps import cut_strips_at_stops
     from semplan_ops.viewpoints.strips import prune_redundant_strips
 
     params = sites.params(context)
@@ -52,6 +53,10 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
                                     params.report.samples_per_m2)
         pruned.update(pruned_after_closure=int(views.attrs.get("pruned_views", 0)))
         summary["pruned_after_closure"] = pruned["pruned_after_closure"]
+    # the stops chosen at a sweep's gaps are flown inside it: the sweep is cut there (issue 16)
+    views = cut_strips_at_stops(views)
+    summary["stops_on_strips"] = int(views.attrs["n_stops_on_strips"])
+    summary["strip_cuts"] = int(views.attrs["n_cuts"])
     lines = closure_lines(summary, patches, mesh.origin)
     for line in lines:
         context.log.info(line)
@@ -63,5 +68,6 @@ def coverage_closure(context: dg.AssetExecutionContext, sites: SiteStore, sky_vi
                      mesh_coverage_before=dg.MetadataValue.json(summary["mesh_coverage_before"]),
                      mesh_coverage_after=dg.MetadataValue.json(summary["mesh_coverage_after"]),
                      under_target=dg.MetadataValue.json(summary["groups_under_target"]),
-                     open_patches=summary["open_patches"], seconds=float(summary["seconds"]),
+                     open_patches=summary["open_patches"], stops_on_strips=summary["stops_on_strips"],
+                     strip_cuts=summary["strip_cuts"], seconds=float(summary["seconds"]),
                      patches=table_preview(patches[patches["status"] == "open"], 10))

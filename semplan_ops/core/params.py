@@ -310,6 +310,11 @@ class ViewpointParams(ParamGroup):
     classes: tuple = _p(PHOTO_CLASSES, doc="classes that get views")
     nadir_tolerance_deg: float = _p(5.0, 0.0, 30.0, doc="surfaces this close to horizontal fly nadir, strip direction free")
     point_tilt_deg: float = _p(20.0, 0.0, 60.0, doc="tilt of 4 extra point-target candidates; 0 = Eq. (6) view only")
+    # Beyond the paper (issue 16): point targets and coverage holes first get candidates halfway between two
+    # photos of a terrain sweep that passes within reach (viewpoints.strip_gaps), flown without a detour;
+    # the Eq. (6) candidates then close what those leave. Measured on six bench_energy sites: the same
+    # point-target deficit E_H on five, lower on street, with 36-74 views on the sweeps instead of 34-55 stops.
+    gap_candidates: int = _p(12, 0, doc="candidates per target at sweep gaps; 0 = Eq. (6) candidates only")
     ray_offset_m: float = _p(0.3, 0.0, doc="visibility rays start this far off the target plane (proxy-mesh noise)")
     # Beyond the paper (issue 16): the nadir-photographed terrain of these classes is flown as a few
     # boustrophedon sweeps (viewpoints.sweeps) instead of one set of strips per polygon.

@@ -113,6 +113,9 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
     if summary.get("pruned_after_closure"):
         lines.append(f"redundant building views pruned after the closure: {summary['pruned_after_closure']} "
                      "(the mesh coverage above holds: its samples are protected)")
+    if summary.get("stops_on_strips"):
+        lines.append(f"stops flown on the sweeps' lines: {summary['stops_on_strips']} "
+                     f"({summary['strip_cuts']} cuts of their strips, no detour)")
     under = summary.get("groups_under_target", [])
     if under:
         lines.append(f"under target after closure: {', '.join(under[:10])}{' ...' if len(under) > 10 else ''}")

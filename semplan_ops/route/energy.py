@@ -53,7 +53,7 @@ from semplan_ops.core.params import CameraParams, MissionParams, RouteParams
 from semplan_ops.safety.shell import dsm_footprint, grow_dsm
 from semplan_ops.core.errors import InfeasiblePlanError
 from semplan_ops.viewpoints.camera import gsd_from_distance
-from semplan_ops.viewpoints.columns import CAPTURE_DISTANCE, CAPTURE_STOP, strip_capture
+from semplan_ops.viewpoints.columns import CAPTURE_DISTANCE, CAPTURE_STOP, ON_STRIP_COLUMN, strip_capture
 
 G_ACC = 9.80665  # standard gravity, m/s^2
 
@@ -734,14 +734,25 @@ def check_home(home, collider) -> np.ndarray:
 
 
 def _cluster_codes(v: pd.DataFrame) -> np.ndarray:
-    """Flight-order group (N,) int64 of sorted views: building_id when >= 0, else -2 - class code."""
+    """Flight-order group (N,) int64 of sorted views: building_id when >= 0, else -2 - class code; a stop
+    flown inside a strip's gap (`strip_gaps.ON_STRIP_COLUMN` >= 0) takes the group of that strip, so
+    flying it between the strip's pieces is no switch of class."""
     from semplan_ops.core.labels import CLASS_NAMES
 
     bid = v["building_id"].to_numpy(np.int64) if "building_id" in v.columns else np.full(len(v), -1)
     code_of = {name: code for code, name in CLASS_NAMES.items()}
     cls = v["class"].to_numpy() if "class" in v.columns else np.full(len(v), "")
     code = np.array([code_of.get(c, 0) for c in cls], dtype=np.int64)
-    return np.where(bid >= 0, bid, -2 - code)
+    out = np.where(bid >= 0, bid, -2 - code)
+    if ON_STRIP_COLUMN in v.columns:
+        host = v[ON_STRIP_COLUMN].to_numpy(np.int64)
+        sid = v["strip_id"].to_numpy(np.int64)
+        on, strips = np.flatnonzero(host >= 0), np.flatnonzero(sid >= 0)
+        if len(on) and len(strips):
+            first = pd.Series(strips, index=sid[strips]).groupby(level=0).first()
+            known = np.isin(host[on], first.index.to_numpy())
+            out[on[known]] = out[first.loc[host[on[known]]].to_numpy()]
+    return out
 
 
 def build_energy_graph(views: pd.DataFrame, collider, d_safe: float, model: EnergyModel, home,

@@ -12,14 +12,15 @@ trees, which the vegetation targets -- nadir polygons of the canopy -- leave out
 - candidates around each patch's mean normal n, aimed at the patch centre c, along n turned by
   `turn_steps_deg` in azimuth and tilted by `tilt_steps_deg` in elevation (up to 75 deg: from above,
   looking down into a canyon or a narrow yard): at f x d (f in `distance_factors`, d the class distance)
-  and at the nearest safe distance up to `reach_factor` x d (`candidate_views`);
+  and at the nearest safe distance up to `reach_factor` x d (`candidate_views`); and halfway between two
+  photos of a terrain sweep within reach (`strip_gaps.gap_candidates`), where the drone flies anyway;
 - each candidate passes the same tests as the planned views: gimbal pitch range, the safety shell
   (view box of side 2 d_safe, `ShellCollider.boxes_collide`, and clear of the d_safe-grown shell the
   route's legs are tested against, so a leg can reach it: `safe_poses`), the sight line to c
   (`shell.sight_lines_blocked`) and, for low building views, the sky-view ratio (`skyview.sky_view_ratio`);
 - the survivors are chosen greedily by the decrease of the paper's deficit sum A_s (exp(H_T - H) - 1)+
   over the hole samples per added cost (one image = `image_cost_m` of flight, plus the distance to the
-  nearest planned view), until every group (each building; each other class) meets its target
+  nearest planned view; none for a view at a sweep's gap), until every group (each building; each other class) meets its target
   (`ClosureParams`) or no candidate adds anything. H is a sum over view pairs, so a sample no view sees
   gains nothing from one view: then the candidate seeing the most deficit that another candidate also
   sees is taken as a seed (as `strips.select_point_views` does). A crown-side patch gets oblique views
@@ -55,6 +56,7 @@ from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.viewpoints.coverage import csr_to_csc, h_deficit, initial_gains, refresh_terms, take_view, target_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
+from semplan_ops.viewpoints.strip_gaps import REACH_FACTOR as GAP_REACH_FACTOR, gap_candidates, strip_gaps
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
@@ -302,6 +304,17 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         pnorm[p] = n / np.linalg.norm(n)
     pdist = np.array([dist_of[cls[hole[patch == p][0]]] for p in range(n_patch)], dtype=np.float64)
     cpos, cpatch, cfac, reach = candidate_views(centre, pnorm, pdist, collider, params, camera, safety)
+    # and at the gaps of the sweeps, which the drone flies through (no detour: their cost is one image)
+    gaps = strip_gaps(kept, viewpoints.sweep_classes)["positions"]
+    gc = gap_candidates(centre, pnorm, GAP_REACH_FACTOR * pdist, viewpoints.d_max_factor * pdist, gaps,
+                        viewpoints.gap_candidates, camera)
+    safe = safe_poses(collider, gc["positions"], safety.d_safe) if len(gc["positions"]) else np.zeros(0, bool)
+    np.maximum.at(reach, gc["target"], 1)
+    np.maximum.at(reach, gc["target"][safe], 2)
+    on_sweep = np.r_[np.zeros(len(cpos), bool), np.ones(int(safe.sum()), bool)]
+    cpos = np.vstack([cpos, gc["positions"][safe]])
+    cpatch = np.r_[cpatch, gc["target"][safe]]
+    cfac = np.r_[cfac, gc["distance_m"][safe] / pdist[gc["target"][safe]]] if n_patch else cfac
     caim = centre[cpatch]
     pitch, yaw = pitch_yaw_from_direction(caim - cpos) if len(cpos) else (np.zeros(0), np.zeros(0))
     alive = ~sight_lines_blocked(collider, cpos, caim) if len(cpos) else np.zeros(0, bool)
@@ -317,8 +330,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         low = (pcls[cpatch] == "building") & (cpos[:, 2] - cb < skyview.height_fraction * (ct - cb)) if n_patch \
             else np.zeros(len(cpos), dtype=bool)
     live = np.flatnonzero(alive)
-    cpos, pitch, yaw, cpatch, cfac, caim, low = (cpos[live], pitch[live], yaw[live], cpatch[live], cfac[live],
-                                                 caim[live], low[live])
+    cpos, pitch, yaw, cpatch, cfac, caim, low, on_sweep = (cpos[live], pitch[live], yaw[live], cpatch[live],
+                                                           cfac[live], caim[live], low[live], on_sweep[live])
     sky = np.full(len(cpos), np.nan)
 
     def sky_ok(i: int) -> bool:
@@ -337,6 +350,7 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
                          np.concatenate([kept["yaw_deg"].to_numpy(np.float64), yaw]), raycaster, camera,
                          d_max[hs], viewpoints.ray_offset_m)
         nearest = cKDTree(pos0).query(cpos)[0] if len(pos0) else np.zeros(len(cpos))
+        nearest[on_sweep] = 0.0
         chosen, h[hs] = _greedy(vis, len(pos0), allpos, pts[hs], nrm[hs], d_max[hs], h[hs].copy(), s["area_m2"][hs],
                                 group[hs], n_ok, target * n_in, params.image_cost_m + nearest, h_t, params.min_gain_m2,
                                 sky_ok)

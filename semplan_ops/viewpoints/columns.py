@@ -16,6 +16,9 @@ VIEWPOINT_OUTPUT_COLUMNS: tuple[str, ...] = (*VIEW_COLUMNS[:VIEW_COLUMNS.index("
 #: `capture` values: "stop" = hover, aim, shoot; "distance" = taken on the move inside a strip by a
 #: distance trigger (DESIGN.md viewpoints.parquet). A table without the column is all "stop".
 CAPTURE_STOP, CAPTURE_DISTANCE = "stop", "distance"
+#: Internal column (`strip_gaps.cut_strips_at_stops`) of a stop flown inside a strip's gap: the strip id
+#: of the piece before it, -1 off the strips' lines.
+ON_STRIP_COLUMN = "on_strip"
 #: Views of one strip within this of the strip's first pitch / yaw count as one fixed gimbal setting, deg.
 _GIMBAL_FIXED_DEG = 0.5
 

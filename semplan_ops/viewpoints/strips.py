@@ -47,6 +47,7 @@ from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
 from semplan_ops.viewpoints.coverage import (class_d_max, csr_to_csc, h_deficit, initial_gains, refresh_terms,
                                              surface_reconstructability, take_view)
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
+from semplan_ops.viewpoints.strip_gaps import REACH_FACTOR as GAP_REACH_FACTOR, gap_candidates, strip_gaps
 from semplan_ops.core.errors import InputError, ParameterError
 
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
@@ -588,11 +589,14 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
     class_tables: {class name: class_viewpoints table}; they are concatenated in PHOTO_CLASSES order and
     view_id / strip_id renumbered globally (strip ids stay distinct per strip). Point targets of the
     classes in params.classes are the samples of Eq. (7) with A_s = area_m2 and d_max = d_max_factor x
-    class distance; H counts all strip views. Visibility uses `raycaster` (the proxy mesh).
+    class distance; H counts all strip views. The greedy runs twice: first over the candidates at the gaps
+    of the sweeps (`strip_gaps.gap_candidates`, params.gap_candidates per target: the drone flies through
+    them), then over Eq. (6)'s (`point_candidates`) for the deficit those leave. Visibility uses
+    `raycaster` (the proxy mesh).
     Returns (viewpoint table, summary) with summary = {"counts": {class: {kind: n}}, "n_views",
     "reconstructability": {class: {"n_samples", "fraction_h_ok", "median_h_capped"}} over surface-target
     samples at samples_per_m2 (targets outside the gimbal range excluded), "point_targets":
-    {"n", "candidates", "chosen", "fraction_h_ok"}, "skipped_out_of_gimbal": {class: n}}.
+    {"n", "candidates", "chosen", "on_sweeps" (chosen at sweep gaps), "fraction_h_ok"}, "skipped_out_of_gimbal": {class: n}}.
     """
     unknown = [c for c in class_tables if c not in PHOTO_CLASSES]
     if unknown:
@@ -616,6 +620,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
     pts = targets[(targets["kind"] == "point") & targets["class"].isin(params.classes)]
     chosen = np.zeros(0, dtype=np.int64)
     cand = {"positions": np.zeros((0, 3))}
+    n_gap = 0
     h_pts = np.zeros(0)
     if len(pts):
         geoms = shapely.from_wkb(pts["geometry"].to_numpy())
@@ -625,13 +630,26 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         cls_pts = pts["class"].to_numpy()
         dist = np.array([params.class_distance(c) for c in cls_pts])
         dmax = class_d_max(cls_pts, params)
-        cand = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
+        # first the poses on the sweeps' lines (no detour), then Eq. (6)'s for what those leave
+        gaps = strip_gaps(views, params.sweep_classes)["positions"]
+        on_sweep = gap_candidates(s_pts, n_pts, GAP_REACH_FACTOR * dist, dmax, gaps, params.gap_candidates, camera)
+        eq6 = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
+        eq6["distance_m"] = dist[eq6["target"]]
+        cand = {k: np.concatenate([on_sweep[k], eq6[k]]) for k in ("positions", "pitch_deg", "yaw_deg", "target",
+                                                                  "distance_m")}
+        n_gap = len(on_sweep["positions"])
         pos = np.vstack([views[["x", "y", "z"]].to_numpy(), cand["positions"]])
         pitch = np.concatenate([views["pitch_deg"].to_numpy(), cand["pitch_deg"]])
         yaw = np.concatenate([views["yaw_deg"].to_numpy(), cand["yaw_deg"]])
-        vis = visibility(s_pts, n_pts, pos, pitch, yaw, raycaster, camera, dmax, params.ray_offset_m)
-        chosen, h_pts = select_point_views(s_pts, n_pts, pts["area_m2"].to_numpy(dtype=np.float64), dmax, vis,
-                                           pos, len(views), params.h_threshold)
+        vis = visibility(s_pts, n_pts, pos, pitch, yaw, raycaster, camera, dmax, params.ray_offset_m).tocsc()
+        area = pts["area_m2"].to_numpy(dtype=np.float64)
+        n_v = len(views)
+        first, _ = select_point_views(s_pts, n_pts, area, dmax, vis[:, :n_v + n_gap].tocsr(), pos[:n_v + n_gap],
+                                      n_v, params.h_threshold)
+        cols = np.r_[np.arange(n_v), n_v + first, np.arange(n_v + n_gap, len(pos))]
+        then, h_pts = select_point_views(s_pts, n_pts, area, dmax, vis[:, cols].tocsr(), pos[cols],
+                                         n_v + len(first), params.h_threshold)
+        chosen = np.r_[first, n_gap + then]
         owner = cand["target"][chosen]
         pv = {"samples": s_pts[owner], "positions": cand["positions"][chosen],
               "pitch_deg": cand["pitch_deg"][chosen], "yaw_deg": cand["yaw_deg"][chosen],
@@ -639,7 +657,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         rows = _rows(pv, np.zeros(3), "", "point", 0.0, 0.0, 0, 0, 0)
         rows.update(target_nx=n_pts[owner, 0], target_ny=n_pts[owner, 1], target_nz=n_pts[owner, 2],
                     **{"class": cls_pts[owner].astype(object)},
-                    gsd_m=gsd_from_distance(dist[owner], camera), distance_m=dist[owner],
+                    gsd_m=gsd_from_distance(cand["distance_m"][chosen], camera), distance_m=cand["distance_m"][chosen],
                     target_id=pts["target_id"].to_numpy(dtype=np.int64)[owner],
                     building_id=pts["building_id"].to_numpy(dtype=np.int64)[owner])
         views = pd.concat([views, pd.DataFrame(rows)], ignore_index=True) if len(views) else pd.DataFrame(rows)
@@ -651,6 +669,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
     summary = {"n_views": int(len(views)), "counts": counts, "skipped_out_of_gimbal": skipped,
                "point_targets": {"n": int(len(pts)), "candidates": int(len(cand["positions"])),
                                  "chosen": int(len(chosen)),
+                                 "on_sweeps": int(np.sum(chosen < n_gap)),
                                  "fraction_h_ok": float(np.mean(h_pts >= params.h_threshold)) if len(h_pts) else None},
                "reconstructability": surface_reconstructability(views, targets, raycaster, params, camera,
                                                                 samples_per_m2)}

@@ -451,6 +451,30 @@ def test_dji_strip_spacing_follows_the_placemarks_flown():
     assert "kmz files take 9 images for 10 photo views" in bad
 
 
+def test_a_stop_flown_on_a_strips_line_splits_its_trigger_and_keeps_every_photo(tmp_path):
+    # a sweep cut at a tree's view (viewpoints.strip_gaps): 3 views, the stop halfway to the next, 3 views
+    rows = [(-1, 0, 0, 31.5, -90, 0, "stop", -1)]
+    rows += [(10 + k, 10 + 6.0 * k, 10, 31.5, -90, 90, "distance", 7) for k in range(3)]
+    rows += [(40, 25.0, 10, 31.5, -50, 0, "stop", -1)]
+    rows += [(13 + k, 28 + 6.0 * k, 10, 31.5, -90, 90, "distance", 9) for k in range(3)]
+    rows += [(-1, HOME[0], HOME[1], HOME[2], -90, 90, "stop", -1)]
+    route = pd.DataFrame(rows, columns=["view_id", "x", "y", "z", "pitch_deg", "yaw_deg", "capture", "strip_id"])
+    route = route.astype({c: float for c in ("x", "y", "z", "pitch_deg", "yaw_deg")})
+    route.insert(0, "order", np.arange(len(route), dtype=np.int64))
+    route["sortie"] = 1
+    files, report = _build(route)
+    assert report["n_distance_strips"] == 2 and report["n_views"] == 7
+    items = _load_wpl(files["mission.waypoints"], tmp_path).wpoints
+    trig = [w.param1 for w in items if w.command == ML.MAV_CMD_DO_SET_CAM_TRIGG_DIST]
+    assert trig == pytest.approx([6.0, 0.0, 6.0, 0.0], rel=2e-3)
+    assert sum(w.command == ML.MAV_CMD_IMAGE_START_CAPTURE for w in items) == 1  # the stop, between the two
+    images = _check_all(files, report, MissionParams(), tmp_path)
+    assert images["waypoints"] == images["kmz"] == 7 == report["n_capture_items"]["waypoints"]
+    groups = _kmz_docs(files["mission.kmz"])["wpmz/waylines.wpml"].findall(".//wpml:actionGroup", NS)
+    kinds = [g.find("wpml:actionTrigger/wpml:actionTriggerType", NS).text for g in groups]
+    assert kinds.count("multipleDistance") == 2 and kinds.count("reachPoint") >= 1
+
+
 def test_a_strip_is_not_cut_between_parts_when_it_fits(tmp_path):
     files, report = _build(_strip_route(), params=MissionParams(max_mission_items=24))
     assert report["parts_per_sortie"][1] > 1
