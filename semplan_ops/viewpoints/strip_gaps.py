@@ -94,15 +94,16 @@ def cut_strips_at_stops(views: pd.DataFrame, tol_m: float = ON_LINE_TOL_M) -> pd
     photo is a stop (`columns.strip_capture`). The stop's ON_STRIP_COLUMN names the piece before it, so
     the route counts it in that strip's flight-order group. Every other row is unchanged.
 
-    views: internal viewpoint table (without capture / strip columns nothing is cut). Returns a new table (same row order) with
-    ON_STRIP_COLUMN (int64, -1 off the strips' lines); attrs n_cut_strips, n_cuts, n_stops_on_strips.
+    views: internal viewpoint table (without capture / strip columns nothing is cut). Returns a new table
+    (same row order) with ON_STRIP_COLUMN (int64, -1 off the strips' lines); attrs n_cut_strips, n_cuts,
+    n_stops_on_strips.
     """
     out = views.copy()
     out[ON_STRIP_COLUMN] = np.int64(-1)
     out.attrs.update(n_cut_strips=0, n_cuts=0, n_stops_on_strips=0)
     if not len(out):
         return out
-    gaps = strip_gaps(out, out["class"].unique())
+    gaps = strip_gaps(out, out["class"].unique() if "class" in out.columns else ())
     stops = np.flatnonzero(out["strip_id"].to_numpy(np.int64) < 0)
     if not len(gaps["positions"]) or not len(stops):
         return out
