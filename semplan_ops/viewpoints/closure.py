@@ -13,8 +13,7 @@ trees, which the vegetation targets -- nadir polygons of the canopy -- leave out
   `turn_steps_deg` in azimuth and tilted by `tilt_steps_deg` in elevation (up to 75 deg: from above,
   looking down into a canyon or a narrow yard): at f x d (f in `distance_factors`, d the class distance)
   and at the nearest safe distance up to `reach_factor` x d (`candidate_views`); and halfway between two
-  photos of a terrain sweep or a building strip within reach (`strip_gaps.gap_candidates`), where the
-  drone flies anyway;
+  photos of a terrain sweep within reach (`strip_gaps.gap_candidates`), where the drone flies anyway;
 - each candidate passes the same tests as the planned views: gimbal pitch range, the safety shell
   (view box of side 2 d_safe, `ShellCollider.boxes_collide`, and clear of the d_safe-grown shell the
   route's legs are tested against, so a leg can reach it: `safe_poses`), the sight line to c
@@ -305,9 +304,8 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
         pnorm[p] = n / np.linalg.norm(n)
     pdist = np.array([dist_of[cls[hole[patch == p][0]]] for p in range(n_patch)], dtype=np.float64)
     cpos, cpatch, cfac, reach = candidate_views(centre, pnorm, pdist, collider, params, camera, safety)
-    # and at the gaps of the sweeps and building strips, which the drone flies through (no detour: their
-    # cost is one image)
-    gaps = strip_gaps(kept, (*viewpoints.sweep_classes, "building"))["positions"]
+    # and at the gaps of the sweeps, which the drone flies through (no detour: their cost is one image)
+    gaps = strip_gaps(kept, viewpoints.sweep_classes)["positions"]
     gc = gap_candidates(centre, pnorm, GAP_REACH_FACTOR * pdist, viewpoints.d_max_factor * pdist, gaps,
                         viewpoints.gap_candidates, camera)
     safe = safe_poses(collider, gc["positions"], safety.d_safe) if len(gc["positions"]) else np.zeros(0, bool)
