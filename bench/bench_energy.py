@@ -31,7 +31,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 from semplan_ops.core.params import PlanParams, SynthParams
-from semplan_ops.viewpoints.strip_gaps import ON_LINE_TOL_M
+from semplan_ops.viewpoints.strip_gaps import on_segments
 
 #: (name, seed, SynthParams overrides): one site per style of `synthetic.styles` (unseen seeds).
 SITES = (
@@ -45,18 +45,20 @@ SITES = (
 
 
 def on_line_stops(views: pd.DataFrame) -> np.ndarray:
-    """view_ids of the stop photos flown on a sweep's line (`strip_gaps.cut_strips_at_stops`): a stop
-    (strip_id -1) within ON_LINE_TOL_M of the midpoint of its two nearest strip photos (a piece between
-    two cuts may be one photo, a stop), found in viewpoints.parquet as the evaluator sees it."""
-    moving = views[views["strip_id"] >= 0]
+    """view_ids of the stop photos flown on a strip's line (`strip_gaps.cut_strips_at_stops`): a stop
+    (strip_id -1) on the segment between two of its four nearest strip photos (`strip_gaps.on_segments`; a
+    piece between two cuts may be one photo, a stop), found in viewpoints.parquet as the evaluator sees it."""
+    strips = views[views["strip_id"] >= 0]
     stops = views[views["strip_id"] < 0]
-    if len(moving) < 2 or not len(stops):
+    if len(strips) < 2 or not len(stops):
         return np.zeros(0, dtype=np.int64)
-    xyz = moving[["x", "y", "z"]].to_numpy(np.float64)
+    xyz = strips[["x", "y", "z"]].to_numpy(np.float64)
     p = stops[["x", "y", "z"]].to_numpy(np.float64)
-    _, nn = cKDTree(xyz).query(p, k=2)
-    mid = 0.5 * (xyz[nn[:, 0]] + xyz[nn[:, 1]])
-    return stops["view_id"].to_numpy()[np.linalg.norm(p - mid, axis=1) <= ON_LINE_TOL_M]
+    k = min(4, len(xyz))
+    nn = cKDTree(xyz).query(p, k=k)[1].reshape(len(p), k)
+    i, j = np.triu_indices(k, 1)
+    on = on_segments(p, xyz[nn[:, i]], xyz[nn[:, j]]) >= 0
+    return stops["view_id"].to_numpy()[on]
 
 
 def transit_share(out: Path) -> tuple[float, float, dict]:

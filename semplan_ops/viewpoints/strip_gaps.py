@@ -28,24 +28,41 @@ from semplan_ops.viewpoints.columns import CAPTURE_DISTANCE, ON_STRIP_COLUMN, st
 REACH_FACTOR = 1.2
 #: ... and see the target at most acos(0.3) ~ 73 deg off its normal (cos(theta) weighs every pair term).
 MIN_COS = 0.3
-#: A stop within this of a gap's midpoint stands on the strip's line, m.
+#: A stop within this of the segment between two consecutive photos of a strip stands on its line, m.
 ON_LINE_TOL_M = 0.25
+#: Gaps tested per stop, nearest midpoints first (a gap left by a dropped photo is twice as long, so its
+#: midpoint may be farther than the next gap's).
+_GAPS_PER_STOP = 4
 
 
 def strip_gaps(views: pd.DataFrame, classes) -> dict:
     """Midpoints of consecutive photos of the strips flown on the move (capture "distance") whose class is
     in `classes`. Returns dict positions (G, 3) m, strip_id (G,) int64, order (G,) int64: the strip_order
-    of the photo before the gap. A table without capture / strip columns has none (all its photos are
-    stops)."""
+    of the photo before the gap, start (G, 3) and end (G, 3): the photos either side. A table without
+    capture / strip columns has none (all its photos are stops)."""
     if not {"capture", "class", "strip_id", "strip_order"} <= set(views.columns):
-        return {"positions": np.zeros((0, 3)), "strip_id": np.zeros(0, np.int64), "order": np.zeros(0, np.int64)}
+        return {"positions": np.zeros((0, 3)), "strip_id": np.zeros(0, np.int64), "order": np.zeros(0, np.int64),
+                "start": np.zeros((0, 3)), "end": np.zeros((0, 3))}
     v = views[(views["capture"] == CAPTURE_DISTANCE) & views["class"].isin(list(classes)) & (views["strip_id"] >= 0)]
     v = v.sort_values(["strip_id", "strip_order"], kind="stable")
     xyz = v[["x", "y", "z"]].to_numpy(np.float64)
     sid = v["strip_id"].to_numpy(np.int64)
     same = sid[1:] == sid[:-1]
-    return {"positions": 0.5 * (xyz[1:][same] + xyz[:-1][same]), "strip_id": sid[:-1][same],
-            "order": v["strip_order"].to_numpy(np.int64)[:-1][same]}
+    start, end = xyz[:-1][same], xyz[1:][same]
+    return {"positions": 0.5 * (start + end), "strip_id": sid[:-1][same],
+            "order": v["strip_order"].to_numpy(np.int64)[:-1][same], "start": start, "end": end}
+
+
+def on_segments(points, start, end, tol_m: float = ON_LINE_TOL_M) -> np.ndarray:
+    """For points (N, 3) and K candidate segments each (start, end (N, K, 3)): the first k whose segment
+    the point stands on -- within tol_m of it, its foot strictly between the ends -- else -1. (N,) int64."""
+    q = np.asarray(points, dtype=np.float64)[:, None, :]
+    ab = end - start
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.einsum("nkj,nkj->nk", q - start, ab) / np.einsum("nkj,nkj->nk", ab, ab)
+    dist = np.linalg.norm(start + t[..., None] * ab - q, axis=2)
+    ok = (t > 0.0) & (t < 1.0) & (dist <= tol_m)
+    return np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1).astype(np.int64)
 
 
 def gap_candidates(aim, normals, reach_m, d_max, gaps: np.ndarray, per_target: int,
@@ -89,8 +106,9 @@ def gap_candidates(aim, normals, reach_m, d_max, gaps: np.ndarray, per_target: i
 
 
 def cut_strips_at_stops(views: pd.DataFrame, tol_m: float = ON_LINE_TOL_M) -> pd.DataFrame:
-    """Cut each strip flown on the move at the gaps where a stop view stands (within tol_m of the gap's
-    midpoint): the photos after a cut form a new strip (new strip_id, strip_order from 0); a piece of one
+    """Cut each strip flown on the move at the gaps where a stop view stands (`on_segments`: on the
+    segment between the two photos, e.g. at its midpoint, where `gap_candidates` puts them, or anywhere
+    along a gap that a dropped photo left): the photos after a cut form a new strip (new strip_id, strip_order from 0); a piece of one
     photo is a stop (`columns.strip_capture`). The stop's ON_STRIP_COLUMN names the piece before it, so
     the route counts it in that strip's flight-order group. Every other row is unchanged.
 
@@ -107,9 +125,12 @@ def cut_strips_at_stops(views: pd.DataFrame, tol_m: float = ON_LINE_TOL_M) -> pd
     stops = np.flatnonzero(out["strip_id"].to_numpy(np.int64) < 0)
     if not len(gaps["positions"]) or not len(stops):
         return out
-    d, g = cKDTree(gaps["positions"]).query(out[["x", "y", "z"]].to_numpy(np.float64)[stops])
-    on = d <= tol_m
-    stops, g = stops[on], g[on]
+    q = out[["x", "y", "z"]].to_numpy(np.float64)[stops]
+    k = min(_GAPS_PER_STOP, len(gaps["positions"]))
+    near = cKDTree(gaps["positions"]).query(q, k=k)[1].reshape(len(q), k)
+    pick = on_segments(q, gaps["start"][near], gaps["end"][near], tol_m)
+    on = pick >= 0
+    stops, g = stops[on], near[on, pick[on]]
     if not len(stops):
         return out
     cut_sid, cut_order = gaps["strip_id"][g], gaps["order"][g]

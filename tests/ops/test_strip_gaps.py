@@ -76,6 +76,10 @@ def test_a_stop_at_a_gap_cuts_its_strip_there_and_names_the_piece_before_it():
     out = cut_strips_at_stops(views)
     assert out["capture"].tolist()[:4] == ["distance", "distance", "distance", "stop"]
     assert out["strip_id"].tolist()[:4] == [4, 4, 4, 5]
+    # a photo the safety step dropped leaves a longer gap: a stop anywhere along it is on the line
+    views = pd.concat([_sweep(6).drop(index=3), _stop(10, (43.0, 50.1, 30))], ignore_index=True)
+    out = cut_strips_at_stops(views)
+    assert out["strip_id"].tolist()[:5] == [4, 4, 4, 5, 5] and out[ON_STRIP_COLUMN].tolist()[-1] == 4
     # no stop on a line: the table is the same plus an all -1 column
     plain = cut_strips_at_stops(_sweep(4))
     assert plain.drop(columns=[ON_STRIP_COLUMN]).equals(_sweep(4)) and (plain[ON_STRIP_COLUMN] == -1).all()
