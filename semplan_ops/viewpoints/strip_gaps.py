@@ -28,8 +28,10 @@ from semplan_ops.viewpoints.columns import CAPTURE_DISTANCE, ON_STRIP_COLUMN, st
 REACH_FACTOR = 1.2
 #: ... and see the target at most acos(0.3) ~ 73 deg off its normal (cos(theta) weighs every pair term).
 MIN_COS = 0.3
-#: A stop within this of the segment between two consecutive photos of a strip stands on its line, m.
-ON_LINE_TOL_M = 0.25
+#: A stop within this of the segment between two consecutive photos of a strip stands on its line, m: the
+#: safety step may have moved it a little, and flying through it costs 2 e^2 / g more than the gap g
+#: (0.3 m for e = 1 m on a 6.5 m gap).
+ON_LINE_TOL_M = 1.0
 #: Gaps tested per stop, nearest midpoints first (a gap left by a dropped photo is twice as long, so its
 #: midpoint may be farther than the next gap's).
 _GAPS_PER_STOP = 4

@@ -61,12 +61,13 @@ def test_gap_candidates_aim_at_their_target_best_first_within_reach():
 
 
 def test_a_stop_at_a_gap_cuts_its_strip_there_and_names_the_piece_before_it():
-    views = pd.concat([_sweep(7), _stop(10, (35.0, 50, 30)), _stop(11, (35.1, 50, 30)), _stop(12, (55.0, 50, 30)),
+    views = pd.concat([_sweep(7), _stop(10, (35.0, 50, 30)), _stop(11, (35.1, 50, 30)), _stop(12, (55.0, 50.6, 30.3)),
                        _stop(13, (62.0, 58, 30)), _stop(14, (75.0, 50, 30))], ignore_index=True)
     out = cut_strips_at_stops(views)
     assert out.attrs["n_cuts"] == 2 and out.attrs["n_cut_strips"] == 1 and out.attrs["n_stops_on_strips"] == 3
     strip = out[out["view_id"] < 7]
-    # photos at x = 10, 20, 30 | 40, 50 | 60, 70 (off the line at 62, 58 and past the end at 75: no cut)
+    # photos at x = 10, 20, 30 | 40, 50 | 60, 70 (the stop at 55 moved 0.7 m off the line still cuts it; 8 m
+    # off at 62, 58 and past the end at 75: no cut)
     assert strip["strip_id"].tolist() == [4, 4, 4, 5, 5, 6, 6]
     assert strip["strip_order"].tolist() == [0, 1, 2, 0, 1, 0, 1]
     assert (strip["capture"] == "distance").all()
