@@ -513,8 +513,9 @@ class ClosureParams(ParamGroup):
     water_target: float = _p(0.0, 0.0, 1.0, doc="water does not reconstruct; off by default")
     # the report scores building coverage on the mesh's building faces, not on the targets (a model face
     # inside the proxy, a wall foot the model cuts off): closure closes those samples too (issue 16: the
-    # plan's building coverage at or above the geometry-only baseline's, ~0.99 on the demo)
-    mesh_building_target: float = _p(0.99, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the building-labelled mesh faces")
+    # plan's building coverage at or above the geometry-only baseline's, ~0.99 on the demo, 0.9935 on the
+    # harbour site of bench_energy, which 0.99 left 0.002 under; 0.995 costs 1-40 images a site there)
+    mesh_building_target: float = _p(0.995, 0.0, 1.0, doc="site-wide, on the evaluator's samples of the building-labelled mesh faces")
     # most of a canopy's surface is crown sides (|nz| < 0.3), which the nadir sweeps see at grazing angles;
     # the vegetation targets are the nadir polygons only, so the closure closes the evaluator's samples of the
     # vegetation-labelled faces with oblique views (issue 16: vegetation coverage within 3 points of the
