@@ -103,10 +103,10 @@ def closure_lines(summary: dict, patches: pd.DataFrame, origin=(0.0, 0.0, 0.0), 
     lines = []
     for c in summary.get("coverage_after", {}):
         lines.append(f"coverage closure {c}: {summary['coverage_before'][c]:.3f} -> {summary['coverage_after'][c]:.3f} "
-                     f"(target {summary['targets'][c]:.2f}), +{summary['views_added'].get(c, 0)} views")
+                     f"(target {summary['targets'][c]:g}), +{summary['views_added'].get(c, 0)} views")
     for c, v in summary.get("mesh_coverage_after", {}).items():
         lines.append(f"coverage closure {c} (mesh faces, as the report scores it): "
-                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_targets'][c]:.2f})"
+                     f"{summary['mesh_coverage_before'][c]:.3f} -> {v:.3f} (target {summary['mesh_targets'][c]:g})"
                      # a class closed on its mesh samples only gets its views counted here
                      + ("" if c in summary.get("coverage_after", {})
                         else f", +{summary['views_added'].get(c, 0)} views"))
