@@ -20,8 +20,8 @@ trees, which the vegetation targets -- nadir polygons of the canopy -- leave out
   (`shell.sight_lines_blocked`) and, for low building views, the sky-view ratio (`skyview.sky_view_ratio`);
 - the survivors are chosen greedily by the decrease of the paper's deficit sum A_s (exp(H_T - H) - 1)+
   over the hole samples per added cost (one image = `image_cost_m` of flight, plus the distance to the
-  nearest planned view; none for a view at a sweep's gap), until every group (each building; each other class) meets its target
-  (`ClosureParams`) or no candidate adds anything. H is a sum over view pairs, so a sample no view sees
+  nearest planned view; none for a view at a sweep's gap), until every group (each building; each other
+  class) meets its target (`ClosureParams`) or no candidate adds anything. H is a sum over view pairs, so a sample no view sees
   gains nothing from one view: then the candidate seeing the most deficit that another candidate also
   sees is taken as a seed (as `strips.select_point_views` does). A crown-side patch gets oblique views
   at the vegetation distance from around its clump (its normal turned and tilted), and one such view
@@ -56,7 +56,7 @@ from semplan_ops.safety.skyview import sky_view_ratio
 from semplan_ops.viewpoints.camera import gsd_from_distance, pitch_yaw_from_direction
 from semplan_ops.viewpoints.coverage import csr_to_csc, h_deficit, initial_gains, refresh_terms, take_view, target_samples
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, reconstructability, visibility
-from semplan_ops.viewpoints.strip_gaps import REACH_FACTOR as GAP_REACH_FACTOR, gap_candidates, strip_gaps
+from semplan_ops.viewpoints.strip_gaps import gap_candidates, strip_gaps
 from semplan_ops.viewpoints.strips import prune_redundant_strips
 
 #: Reasons a patch stays open, in test order (the furthest test any candidate passed names the reason).
@@ -306,15 +306,15 @@ def close_coverage(views: pd.DataFrame, targets: pd.DataFrame, raycaster: MeshRa
     cpos, cpatch, cfac, reach = candidate_views(centre, pnorm, pdist, collider, params, camera, safety)
     # and at the gaps of the sweeps, which the drone flies through (no detour: their cost is one image)
     gaps = strip_gaps(kept, viewpoints.sweep_classes)["positions"]
-    gc = gap_candidates(centre, pnorm, GAP_REACH_FACTOR * pdist, viewpoints.d_max_factor * pdist, gaps,
-                        viewpoints.gap_candidates, camera)
+    gc = gap_candidates(centre, pnorm, pdist, viewpoints.d_max_factor * pdist, gaps, viewpoints.gap_candidates,
+                        camera)
     safe = safe_poses(collider, gc["positions"], safety.d_safe) if len(gc["positions"]) else np.zeros(0, bool)
     np.maximum.at(reach, gc["target"], 1)
     np.maximum.at(reach, gc["target"][safe], 2)
     on_sweep = np.r_[np.zeros(len(cpos), bool), np.ones(int(safe.sum()), bool)]
     cpos = np.vstack([cpos, gc["positions"][safe]])
     cpatch = np.r_[cpatch, gc["target"][safe]]
-    cfac = np.r_[cfac, gc["distance_m"][safe] / pdist[gc["target"][safe]]] if n_patch else cfac
+    cfac = np.r_[cfac, gc["distance_m"][safe] / pdist[gc["target"][safe]]]
     caim = centre[cpatch]
     pitch, yaw = pitch_yaw_from_direction(caim - cpos) if len(cpos) else (np.zeros(0), np.zeros(0))
     alive = ~sight_lines_blocked(collider, cpos, caim) if len(cpos) else np.zeros(0, bool)

@@ -67,10 +67,11 @@ def on_segments(points, start, end, tol_m: float = ON_LINE_TOL_M) -> np.ndarray:
     return np.where(ok.any(axis=1), np.argmax(ok, axis=1), -1).astype(np.int64)
 
 
-def gap_candidates(aim, normals, reach_m, d_max, gaps: np.ndarray, per_target: int,
+def gap_candidates(aim, normals, distance_m, d_max, gaps: np.ndarray, per_target: int,
                    camera: CameraParams = CameraParams()) -> dict:
     """Candidate views at strip gaps for targets: for each target i (aim point (P, 3) m, unit normal
-    (P, 3)) the gaps within reach_m (P,) of it that see it at cos(theta) >= MIN_COS, best first by
+    (P, 3), class distance distance_m (P,) m) the gaps within REACH_FACTOR x distance_m of it that see
+    it at cos(theta) >= MIN_COS, best first by
     (1 - d / d_max) cos(theta) (Smith et al.'s w2 and cosine of one view), at most per_target of them,
     aimed at the target and within the gimbal pitch range. d_max (P,) m; gaps (G, 3) m.
     Returns dict positions (C, 3), pitch_deg (C,), yaw_deg (C,), target (C,) index into the targets,
@@ -82,7 +83,7 @@ def gap_candidates(aim, normals, reach_m, d_max, gaps: np.ndarray, per_target: i
              "target": np.zeros(0, np.int64), "distance_m": np.zeros(0)}
     if per_target <= 0 or not len(aim) or not len(gaps):
         return empty
-    reach = np.broadcast_to(np.asarray(reach_m, dtype=np.float64), (len(aim),))
+    reach = REACH_FACTOR * np.broadcast_to(np.asarray(distance_m, dtype=np.float64), (len(aim),))
     dmax = np.broadcast_to(np.asarray(d_max, dtype=np.float64), (len(aim),))
     near = cKDTree(gaps).query_ball_point(aim, reach)
     target = np.repeat(np.arange(len(aim)), [len(g) for g in near])
@@ -110,8 +111,8 @@ def gap_candidates(aim, normals, reach_m, d_max, gaps: np.ndarray, per_target: i
 def cut_strips_at_stops(views: pd.DataFrame, tol_m: float = ON_LINE_TOL_M) -> pd.DataFrame:
     """Cut each strip flown on the move at the gaps where a stop view stands (`on_segments`: on the
     segment between the two photos, e.g. at its midpoint, where `gap_candidates` puts them, or anywhere
-    along a gap that a dropped photo left): the photos after a cut form a new strip (new strip_id, strip_order from 0); a piece of one
-    photo is a stop (`columns.strip_capture`). The stop's ON_STRIP_COLUMN names the piece before it, so
+    along a gap that a dropped photo left): the photos after a cut form a new strip (new strip_id,
+    strip_order from 0); a piece of one photo is a stop (`columns.strip_capture`). The stop's ON_STRIP_COLUMN names the piece before it, so
     the route counts it in that strip's flight-order group. Every other row is unchanged.
 
     views: internal viewpoint table (without capture / strip columns nothing is cut). Returns a new table

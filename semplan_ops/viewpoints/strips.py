@@ -47,7 +47,7 @@ from semplan_ops.core.params import CameraParams, SafetyParams, ViewpointParams
 from semplan_ops.viewpoints.coverage import (class_d_max, csr_to_csc, h_deficit, initial_gains, refresh_terms,
                                              surface_reconstructability, take_view)
 from semplan_ops.viewpoints.reconstructability import MeshRaycaster, ViewGains, reconstructability, visibility
-from semplan_ops.viewpoints.strip_gaps import REACH_FACTOR as GAP_REACH_FACTOR, gap_candidates, strip_gaps
+from semplan_ops.viewpoints.strip_gaps import gap_candidates, strip_gaps
 from semplan_ops.core.errors import InputError, ParameterError
 
 #: Photo-target columns the viewpoint stage reads (targets.decomposition.TARGET_COLUMNS but `source_id`).
@@ -596,7 +596,8 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
     Returns (viewpoint table, summary) with summary = {"counts": {class: {kind: n}}, "n_views",
     "reconstructability": {class: {"n_samples", "fraction_h_ok", "median_h_capped"}} over surface-target
     samples at samples_per_m2 (targets outside the gimbal range excluded), "point_targets":
-    {"n", "candidates", "chosen", "on_sweeps" (chosen at sweep gaps), "fraction_h_ok"}, "skipped_out_of_gimbal": {class: n}}.
+    {"n", "candidates", "chosen", "on_sweeps" (chosen at sweep gaps), "fraction_h_ok"},
+    "skipped_out_of_gimbal": {class: n}}.
     """
     unknown = [c for c in class_tables if c not in PHOTO_CLASSES]
     if unknown:
@@ -632,7 +633,7 @@ def merge_viewpoints(class_tables: dict[str, pd.DataFrame], targets: pd.DataFram
         dmax = class_d_max(cls_pts, params)
         # first the poses on the sweeps' lines (no detour), then Eq. (6)'s for what those leave
         gaps = strip_gaps(views, params.sweep_classes)["positions"]
-        on_sweep = gap_candidates(s_pts, n_pts, GAP_REACH_FACTOR * dist, dmax, gaps, params.gap_candidates, camera)
+        on_sweep = gap_candidates(s_pts, n_pts, dist, dmax, gaps, params.gap_candidates, camera)
         eq6 = point_candidates(s_pts, n_pts, dist, params.point_tilt_deg, camera)
         eq6["distance_m"] = dist[eq6["target"]]
         cand = {k: np.concatenate([on_sweep[k], eq6[k]]) for k in ("positions", "pitch_deg", "yaw_deg", "target",

@@ -12,7 +12,7 @@ from semplan_ops.route.sorties import plan_sorties, route_table
 from semplan_ops.safety.shell import DSMShell, ShellCollider
 from semplan_ops.viewpoints.camera import direction_from_pitch_yaw
 from semplan_ops.viewpoints.columns import ON_STRIP_COLUMN
-from semplan_ops.viewpoints.strip_gaps import MIN_COS, cut_strips_at_stops, gap_candidates, strip_gaps
+from semplan_ops.viewpoints.strip_gaps import MIN_COS, REACH_FACTOR, cut_strips_at_stops, gap_candidates, strip_gaps
 
 
 def _sweep(n=10, spacing=10.0, z=30.0, strip_id=4, cls="ground"):
@@ -45,7 +45,7 @@ def test_gap_candidates_aim_at_their_target_best_first_within_reach():
     # a crown side at (50, 40, 10) facing +y (towards the sweep) and one facing -y (away from it)
     aim = np.array([[50.0, 40, 10], [50.0, 40, 10]])
     normals = np.array([[0.0, 1, 0], [0.0, -1, 0]])
-    c = gap_candidates(aim, normals, reach_m=40.0, d_max=90.0, gaps=gaps, per_target=3)
+    c = gap_candidates(aim, normals, distance_m=40.0 / REACH_FACTOR, d_max=90.0, gaps=gaps, per_target=3)
     assert set(c["target"].tolist()) == {0}  # the far side sees none at cos(theta) >= MIN_COS
     assert len(c["target"]) == 3
     # best first: the gaps nearest above the target (45 and 55 m along x), then the next one
@@ -56,8 +56,8 @@ def test_gap_candidates_aim_at_their_target_best_first_within_reach():
     assert looking == pytest.approx(rel / np.linalg.norm(rel, axis=1, keepdims=True), abs=1e-9)
     assert np.all((-rel / c["distance_m"][:, None]) @ normals[0] >= MIN_COS)
     # out of reach or no candidates asked: none
-    assert len(gap_candidates(aim, normals, 15.0, 90.0, gaps, 3)["target"]) == 0
-    assert len(gap_candidates(aim, normals, 40.0, 90.0, gaps, 0)["target"]) == 0
+    assert len(gap_candidates(aim, normals, 15.0 / REACH_FACTOR, 90.0, gaps, 3)["target"]) == 0
+    assert len(gap_candidates(aim, normals, 40.0 / REACH_FACTOR, 90.0, gaps, 0)["target"]) == 0
 
 
 def test_a_stop_at_a_gap_cuts_its_strip_there_and_names_the_piece_before_it():
